@@ -1,0 +1,1 @@
+"""The shell: CLI, config, Zenoh bus, the two daemons, runs and reports."""

@@ -1,0 +1,169 @@
+"""The controller's settings: defaults live here, YAML files only override them.
+
+Vectors are per axis ``(x, y, z)``. Every type checks its own values, so a
+library user gets the same errors as the config loader.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+Vec3 = tuple[float, float, float]
+
+
+def _check_positive(owner: object, *names: str, allow_zero: bool = False) -> None:
+    for name in names:
+        value = getattr(owner, name)
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if not (v >= 0 if allow_zero else v > 0):
+                bound = ">= 0" if allow_zero else "> 0"
+                raise ValueError(f"{name} must be {bound} (got {value!r})")
+
+
+def _check_ordered(low_name: str, low: Vec3, high_name: str, high: Vec3) -> None:
+    for axis, lo, hi in zip("xyz", low, high, strict=True):
+        if not lo < hi:
+            raise ValueError(f"{low_name}[{axis}] = {lo} must be below {high_name}[{axis}] = {hi}")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Quadratic cost weights of the MPC (per stage; the terminal cost is the DARE's).
+
+    Attributes:
+        position: on end-effector position error, 1/m², per axis.
+        velocity: on end-effector velocity error, (s/m)², per axis.
+        sway: on the sphere's horizontal offset x_AB, y_AB from the feed-forward
+            sway the reference acceleration calls for, 1/m².
+        sway_rate: on the offset's rate error, (s/m)².
+        force: on force error from the reference's feed-forward force, 1/N².
+        force_rate: on the change of force from one control period to the next, 1/N².
+        slack: exact-penalty weight on the soft constraints' violation, per unit of
+            violation normalised by the limit it breaks (dimensionless); must exceed
+            the constraints' multipliers for the penalty to be exact.
+    """
+
+    position: Vec3 = (300.0, 300.0, 300.0)
+    velocity: Vec3 = (10.0, 10.0, 10.0)
+    sway: float = 100.0
+    sway_rate: float = 5.0
+    force: float = 1e-3
+    force_rate: float = 1e-2
+    slack: float = 1e4
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "position", "velocity", "force")
+        _check_positive(self, "sway", "sway_rate", "force_rate", "slack", allow_zero=True)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Constraints of the MPC.
+
+    Attributes:
+        force_min, force_max: hard bounds on the total end-effector force, N, per axis
+            (u_z's must bracket the weight (m_e+m_s) g for the plant to be holdable).
+        sway_deg: soft bound on the pole's angle from the vertical, degrees (0, 90).
+        workspace_min, workspace_max: soft box on the end-effector position, m; targets
+            outside it are rejected.
+        velocity_max: soft bound on |end-effector velocity|, m/s, per axis.
+    """
+
+    force_min: Vec3 = (-40.0, -40.0, 0.0)
+    force_max: Vec3 = (40.0, 40.0, 60.0)
+    sway_deg: float = 20.0
+    workspace_min: Vec3 = (-1.0, -1.0, -0.5)
+    workspace_max: Vec3 = (1.0, 1.0, 1.0)
+    velocity_max: Vec3 = (1.5, 1.5, 1.0)
+
+    def __post_init__(self) -> None:
+        _check_ordered("force_min", self.force_min, "force_max", self.force_max)
+        _check_ordered("workspace_min", self.workspace_min, "workspace_max", self.workspace_max)
+        if not 0 < self.sway_deg < 90:
+            raise ValueError(f"sway_deg must be in (0, 90) degrees (got {self.sway_deg!r})")
+        _check_positive(self, "velocity_max")
+
+
+@dataclass(frozen=True)
+class ReferenceLimits:
+    """Kinematic limits of the Ruckig reference, per axis.
+
+    Attributes:
+        velocity: m/s. acceleration: m/s². jerk: m/s³.
+    """
+
+    velocity: Vec3 = (0.8, 0.8, 0.5)
+    acceleration: Vec3 = (2.0, 2.0, 2.0)
+    jerk: Vec3 = (20.0, 20.0, 20.0)
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "velocity", "acceleration", "jerk")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """OSQP settings, chosen for warm-started MPC (see controller/qp.py for why).
+
+    Attributes:
+        max_iter: ADMM iteration cap per step.
+        eps_abs, eps_rel: termination tolerances.
+        rho: initial ADMM step.
+        adaptive_rho_interval: iterations between rho updates; fixed, so iteration
+            counts do not depend on the machine's timing (0 turns adaptation off).
+        check_termination: iterations between convergence checks.
+        time_limit_fraction: the solve's time limit as a fraction of controller.dt.
+    """
+
+    max_iter: int = 200
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    rho: float = 0.1
+    adaptive_rho_interval: int = 25
+    check_termination: int = 5
+    time_limit_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "max_iter", "eps_abs", "eps_rel", "rho", "check_termination")
+        _check_positive(self, "adaptive_rho_interval", allow_zero=True)
+        if not 0 < self.time_limit_fraction <= 1:
+            raise ValueError(
+                f"time_limit_fraction must be in (0, 1] (got {self.time_limit_fraction!r})"
+            )
+
+
+@dataclass(frozen=True)
+class TelemetrySettings:
+    """How often the controller node publishes its telemetry, Hz (0 = never)."""
+
+    reference_hz: float = 50.0
+    plan_hz: float = 10.0
+    status_hz: float = 5.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "reference_hz", "plan_hz", "status_hz", allow_zero=True)
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Everything the controller needs besides the plant.
+
+    Attributes:
+        dt: control period and MPC stage length, s.
+        horizon: MPC stages (>= 1).
+        state_timeout_s: the node's watchdog: no state for this long is a fault, s.
+    """
+
+    dt: float = 0.005
+    horizon: int = 40
+    weights: Weights = field(default_factory=Weights)
+    limits: Limits = field(default_factory=Limits)
+    reference: ReferenceLimits = field(default_factory=ReferenceLimits)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
+    state_timeout_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "dt", "state_timeout_s")
+        if not self.horizon >= 1:
+            raise ValueError(f"horizon must be >= 1 (got {self.horizon!r})")

@@ -1,0 +1,144 @@
+"""The simulator's settings: defaults live here, YAML files only override them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Literal
+
+from model import PlantParams
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PlantOverrides:
+    """Values that make the simulated truth differ from ``plant`` (None = same)."""
+
+    m_e: float | None = None
+    m_s: float | None = None
+    l: float | None = None  # noqa: E741
+    g: float | None = None
+
+    def apply(self, params: PlantParams) -> PlantParams:
+        """``params`` with every set override applied (validated by PlantParams)."""
+        changes = {f.name: getattr(self, f.name) for f in fields(self)}
+        return replace(params, **{k: v for k, v in changes.items() if v is not None})
+
+
+@dataclass(frozen=True)
+class ActuatorSettings:
+    """The end-effector's drive.
+
+    Attributes:
+        force_min, force_max: per-axis saturation of the applied force, N.
+        lag_s: first-order lag time constant, s (0 = none).
+        delay_s: transport delay, s (0 = none).
+    """
+
+    force_min: Vec3 = (-60.0, -60.0, -20.0)
+    force_max: Vec3 = (60.0, 60.0, 80.0)
+    lag_s: float = 0.0
+    delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for axis, lo, hi in zip("xyz", self.force_min, self.force_max, strict=True):
+            if not lo < hi:
+                raise ValueError(f"force_min[{axis}] = {lo} must be below force_max[{axis}] = {hi}")
+        for name in ("lag_s", "delay_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0 (got {getattr(self, name)!r})")
+
+
+@dataclass(frozen=True)
+class Impulse:
+    """An impulse on the sphere: ``impulse`` N·s (world frame) at time ``t`` s."""
+
+    t: float
+    impulse: Vec3
+
+
+@dataclass(frozen=True)
+class WindSettings:
+    """A force on the sphere: constant ``force`` N plus, if ``gust_std`` > 0, a
+    seeded Ornstein-Uhlenbeck gust of that standard deviation (N) and correlation
+    time ``gust_time_s``, from ``start_s`` on."""
+
+    force: Vec3 = (0.0, 0.0, 0.0)
+    gust_std: float = 0.0
+    gust_time_s: float = 1.0
+    start_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.gust_std >= 0:
+            raise ValueError(f"gust_std must be >= 0 (got {self.gust_std!r})")
+        if not self.gust_time_s > 0:
+            raise ValueError(f"gust_time_s must be > 0 (got {self.gust_time_s!r})")
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """Seeded Gaussian noise, standard deviations.
+
+    Attributes:
+        force: added to the applied force, N, per axis.
+        position, velocity: on the published end-effector position (m) and velocity (m/s).
+        sway, sway_rate: on the published x_AB, y_AB (m) and their rates (m/s).
+    """
+
+    force: Vec3 = (0.0, 0.0, 0.0)
+    position: float = 0.0
+    velocity: float = 0.0
+    sway: float = 0.0
+    sway_rate: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Everything the simulator needs besides the plant.
+
+    Attributes:
+        mode: ``realtime`` (wall-clock paced) or ``lockstep`` (waits for each command).
+        rate_hz: state publication and step rate, Hz; None = one step per controller.dt.
+        substeps: RK4 substeps per step.
+        plant: overrides of ``plant`` for the simulated truth (model mismatch).
+        initial_state: the state at t = 0 (10 floats, DESIGN.md's order); None = at
+            rest at the origin, pole vertical.
+        fault_angle_deg: a sway beyond this is a fall: the sim stops integrating, degrees.
+        command_timeout_s: no fresh command for this long → the safe action, s.
+        brake_gain: the safe action's velocity feedback, N·s/m (the safe action holds
+            gravity compensation and brakes the end-effector).
+        status_hz: how often the sim node publishes its status, Hz.
+        seed: seeds every random process; the same seed gives the same run.
+    """
+
+    mode: Literal["realtime", "lockstep"] = "realtime"
+    rate_hz: float | None = None
+    substeps: int = 10
+    plant: PlantOverrides = field(default_factory=PlantOverrides)
+    actuator: ActuatorSettings = field(default_factory=ActuatorSettings)
+    impulses: tuple[Impulse, ...] = ()
+    wind: WindSettings = field(default_factory=WindSettings)
+    noise: NoiseSettings = field(default_factory=NoiseSettings)
+    initial_state: tuple[float, ...] | None = None
+    fault_angle_deg: float = 60.0
+    command_timeout_s: float = 0.1
+    brake_gain: float = 20.0
+    status_hz: float = 5.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rate_hz is not None and not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0 (got {self.rate_hz!r})")
+        if not self.substeps >= 1:
+            raise ValueError(f"substeps must be >= 1 (got {self.substeps!r})")
+        if self.initial_state is not None and len(self.initial_state) != 10:
+            raise ValueError(f"initial_state must have 10 entries (got {len(self.initial_state)})")
+        if not 0 < self.fault_angle_deg < 90:
+            raise ValueError(
+                f"fault_angle_deg must be in (0, 90) degrees (got {self.fault_angle_deg!r})"
+            )
+        for name in ("command_timeout_s", "status_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 (got {getattr(self, name)!r})")
+        if not self.brake_gain >= 0:
+            raise ValueError(f"brake_gain must be >= 0 (got {self.brake_gain!r})")
