@@ -44,13 +44,13 @@ class Weights:
             the constraints' multipliers for the penalty to be exact.
     """
 
-    position: Vec3 = (300.0, 300.0, 300.0)
-    velocity: Vec3 = (10.0, 10.0, 10.0)
+    position: Vec3 = (30.0, 30.0, 30.0)
+    velocity: Vec3 = (3.0, 3.0, 3.0)
     sway: float = 100.0
     sway_rate: float = 5.0
-    force: float = 1e-3
-    force_rate: float = 1e-2
-    slack: float = 1e4
+    force: float = 1e-2
+    force_rate: float = 1e-1
+    slack: float = 1e3
 
     def __post_init__(self) -> None:
         _check_positive(self, "position", "velocity", "force")
@@ -68,6 +68,8 @@ class Limits:
         workspace_min, workspace_max: soft box on the end-effector position, m; targets
             outside it are rejected.
         velocity_max: soft bound on |end-effector velocity|, m/s, per axis.
+        soft_stride: the soft constraints hold on every soft_stride-th stage and on
+            the last one (the pendulum's time scale is far longer than a stage).
     """
 
     force_min: Vec3 = (-40.0, -40.0, 0.0)
@@ -76,8 +78,11 @@ class Limits:
     workspace_min: Vec3 = (-1.0, -1.0, -0.5)
     workspace_max: Vec3 = (1.0, 1.0, 1.0)
     velocity_max: Vec3 = (1.5, 1.5, 1.0)
+    soft_stride: int = 4
 
     def __post_init__(self) -> None:
+        if not self.soft_stride >= 1:
+            raise ValueError(f"soft_stride must be >= 1 (got {self.soft_stride!r})")
         _check_ordered("force_min", self.force_min, "force_max", self.force_max)
         _check_ordered("workspace_min", self.workspace_min, "workspace_max", self.workspace_max)
         if not 0 < self.sway_deg < 90:
@@ -151,11 +156,15 @@ class ControllerSettings:
     Attributes:
         dt: control period and MPC stage length, s.
         horizon: MPC stages (>= 1).
+        correction_blocks: the QP's correction to the closed-form optimum is held
+            constant over this many blocks of stages, growing geometrically from one
+            stage (move blocking; the feed-forward itself is exact at every stage).
         state_timeout_s: the node's watchdog: no state for this long is a fault, s.
     """
 
     dt: float = 0.005
     horizon: int = 40
+    correction_blocks: int = 10
     weights: Weights = field(default_factory=Weights)
     limits: Limits = field(default_factory=Limits)
     reference: ReferenceLimits = field(default_factory=ReferenceLimits)
@@ -167,3 +176,8 @@ class ControllerSettings:
         _check_positive(self, "dt", "state_timeout_s")
         if not self.horizon >= 1:
             raise ValueError(f"horizon must be >= 1 (got {self.horizon!r})")
+        if not 1 <= self.correction_blocks <= self.horizon:
+            raise ValueError(
+                f"correction_blocks must be in [1, horizon = {self.horizon}] "
+                f"(got {self.correction_blocks!r})"
+            )

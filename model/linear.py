@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from numbers import Real
+
 import numpy as np
 
 
@@ -33,13 +36,13 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     Args:
         A: (n, n) continuous state matrix.
         B: (n, m) continuous input matrix.
-        dt: step, s (> 0).
+        dt: step, s (finite, > 0).
 
     Returns:
         (Ad, Bd): (n, n) and (n, m), with x[k+1] = Ad x[k] + Bd u[k].
     """
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0 (got {dt!r})")
+    if not (isinstance(dt, Real) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number of seconds > 0 (got {dt!r})")
     n, m = B.shape
     block = np.zeros((n + m, n + m))
     block[:n, :n] = A

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from numbers import Real
 from typing import Literal
 
 Configuration = Literal["inverted", "hanging"]
@@ -18,10 +20,10 @@ class PlantParams:
     1/sqrt(g (m_e+m_s)/(m_e l)) = 0.21 s, a classic cart-pole scale.
 
     Attributes:
-        m_e: end-effector mass, kg (> 0).
-        m_s: sphere mass, kg (> 0).
-        l: pole length, pivot A to sphere centre B, m (> 0).
-        g: gravitational acceleration, m/s² (> 0).
+        m_e: end-effector mass, kg (finite, > 0).
+        m_s: sphere mass, kg (finite, > 0).
+        l: pole length, pivot A to sphere centre B, m (finite, > 0).
+        g: gravitational acceleration, m/s² (finite, > 0).
         configuration: ``"inverted"`` (sphere above the pivot) or ``"hanging"``
             (sphere below it, a crane load).
     """
@@ -35,8 +37,8 @@ class PlantParams:
     def __post_init__(self) -> None:
         for name in ("m_e", "m_s", "l", "g"):
             value = getattr(self, name)
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0 (got {value!r})")
+            if not (isinstance(value, Real) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0 (got {value!r})")
         if self.configuration not in ("inverted", "hanging"):
             raise ValueError(
                 f"configuration must be 'inverted' or 'hanging' (got {self.configuration!r})"

@@ -11,6 +11,10 @@ pre-compensated). An optional force ``f_s`` (N, world frame) acts on the sphere.
     M(q) q̈ + C(q, q̇) = [u_x, u_y, u_z, 0, 0] + J_B(q)ᵀ f_s
 
 with ``M = ∂²T/∂q̇²``, ``C = (∂/∂q ∂T/∂q̇) q̇ − ∂(T − V)/∂q`` and ``J_B = ∂r_B/∂q``.
+
+The seed document prints M and C with typos (M's (4,4) entry, C's first two rows and the sign of
+the x_AB y_AB ẋ_AB ẏ_AB term in C's third row and in its equation (7)); this derivation is the
+truth. docs/physics.md lists them; tests/model/test_seed_equations.py shows each one.
 """
 
 from __future__ import annotations
@@ -74,6 +78,8 @@ class CasadiFunctions:
 @cache
 def casadi_functions(configuration: Configuration) -> CasadiFunctions:
     """Derive the plant's equations of motion symbolically, once per configuration."""
+    if configuration not in ("inverted", "hanging"):
+        raise ValueError(f"configuration must be 'inverted' or 'hanging' (got {configuration!r})")
     sign = 1.0 if configuration == "inverted" else -1.0
     q = ca.SX.sym("q", 5)
     qd = ca.SX.sym("qd", 5)

@@ -8,12 +8,16 @@ from sim.settings import (
     SimSettings,
     WindSettings,
 )
+from sim.simulator import Fault, Simulator, fault_of
 
 __all__ = [
     "ActuatorSettings",
+    "Fault",
     "Impulse",
     "NoiseSettings",
     "PlantOverrides",
     "SimSettings",
+    "Simulator",
     "WindSettings",
+    "fault_of",
 ]

@@ -1,0 +1,275 @@
+"""The anti-sway MPC: Ruckig reference in, force out, with fallbacks and stats."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+
+from controller.qp import NU, NX, CondensedQP
+from controller.reference import Reference, TargetError
+from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
+from model import PlantParams
+
+_SOLVED = {osqp.constant("OSQP_SOLVED"), osqp.constant("OSQP_SOLVED_INACCURATE")}
+#: A constraint is active when its multiplier exceeds this (OSQP's y, unscaled).
+ACTIVE_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class StepStats:
+    """What one step did.
+
+    Attributes:
+        t: the step's time, s.
+        law: which law produced the force: ``"mpc"`` (OSQP's solution), ``"shifted"``
+            (the previous plan shifted by one stage, when OSQP failed) or ``"lqr"``
+            (the unconstrained optimum — the LQR law of the same weights with the
+            reference's preview — when there was no plan to shift).
+        status: OSQP's status string.
+        iterations: ADMM iterations.
+        solve_time_us: OSQP's own run time (update excluded), µs.
+        cost: the QP's objective value (without the constant part).
+        active: names of the constraint groups that bind: force, sway, workspace, velocity.
+        slack: the largest soft-constraint violation, as a fraction of its limit.
+        u: the force returned, N (3,).
+        reference_done: whether the reference has reached its target.
+    """
+
+    t: float
+    law: str
+    status: str
+    iterations: int
+    solve_time_us: float
+    cost: float
+    active: tuple[str, ...]
+    slack: float
+    u: tuple[float, float, float]
+    reference_done: bool
+
+
+def osqp_settings(solver: SolverSettings, dt: float) -> dict:
+    """OSQP settings for warm-started MPC.
+
+    * ``adaptive_rho_interval`` fixed: OSQP's default times rho updates from the
+      factorisation time, so iteration counts would vary from run to run and
+      machine to machine; a fixed interval keeps them deterministic.
+    * ``check_termination`` small: the warm start is often already optimal, and
+      with the default of 25 no solve could end before 25 iterations.
+    * ``polishing`` off: it costs a second factorisation per solve.
+    * ``time_limit`` a fraction of the control period, so a hard QP never
+      delays the command; the controller then falls back.
+    """
+    return dict(
+        verbose=False,
+        eps_abs=solver.eps_abs,
+        eps_rel=solver.eps_rel,
+        max_iter=solver.max_iter,
+        rho=solver.rho,
+        adaptive_rho=solver.adaptive_rho_interval > 0,
+        adaptive_rho_interval=solver.adaptive_rho_interval,
+        check_termination=solver.check_termination,
+        polishing=False,
+        warm_starting=True,
+        time_limit=solver.time_limit_fraction * dt,
+    )
+
+
+@dataclass
+class Tuning:
+    """A re-tune prepared off the control loop (see :meth:`AntiSwayController.prepare`)."""
+
+    settings: ControllerSettings
+    qp: CondensedQP
+    solver: osqp.OSQP | None = field(default=None)  # a new solver when the QP's shape changed
+
+
+class AntiSwayController:
+    """MPC that moves the end-effector along a Ruckig reference while damping the sway.
+
+    Args:
+        plant: the model's plant parameters (what the controller believes).
+        settings: the controller's settings.
+
+    Use: ``set_target(position)``, then ``u = step(t, x)`` once per control period
+    with the measured state x (10,); ``stats`` describes the last step.
+    """
+
+    def __init__(self, plant: PlantParams, settings: ControllerSettings):
+        self.plant = plant
+        self.settings = settings
+        self.qp = CondensedQP(plant, settings)
+        self._solver = self._new_solver(self.qp, settings)
+        self.reference = Reference(settings.reference, settings.limits, np.zeros(3))
+        self._started = False
+        self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
+        self._u_prev = self.qp.u_op.copy()
+        self._t = 0.0
+        self._v: np.ndarray | None = None  # last plan's pre-stabilised inputs (3N,)
+        self._zero_z = np.zeros(self.qp.A.shape[1])
+        self._plan_age = 0
+        self._xi0 = np.zeros(NX + NU)
+        self._active_last = False
+        self.stats: StepStats | None = None
+
+    # -- targets ------------------------------------------------------------------
+    def set_target(self, position, limits: ReferenceLimits | None = None, t: float | None = None):
+        """Move to ``position`` (3,) m; replans from the reference's current state.
+
+        Args:
+            position: target, inside the workspace.
+            limits: optional per-move velocity/acceleration/jerk limits.
+            t: the time of the request, s (default: the last step's time).
+
+        Returns:
+            The move's duration, s (None before the first step: it is planned then).
+
+        Raises:
+            TargetError: outside the workspace, malformed, or not plannable.
+        """
+        target = np.asarray(position, dtype=float).reshape(-1)
+        if not self._started:
+            if target.shape != (3,) or not np.all(np.isfinite(target)):
+                raise TargetError(f"target position must be 3 finite numbers (got {position!r})")
+            self.reference._check_inside(target, "target")
+            self._pending = (target, limits)
+            return None
+        return self.reference.set_target(self._t if t is None else t, target, limits)
+
+    def reset(self, t: float, x) -> None:
+        """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
+        x = np.asarray(x, dtype=float)
+        self.reference.reset(t, x[0:3], x[3:6])
+        self._v = None
+        self._active_last = False
+        self._started = True
+
+    # -- the step -----------------------------------------------------------------
+    def step(self, t: float, x) -> np.ndarray:
+        """The force (3,) N for measured state x (10,) at time t s."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
+        qp = self.qp
+        if not self._started:
+            self.reset(t, x)
+            if self._pending is not None:
+                self.reference.set_target(t, *self._pending)
+                self._pending = None
+        self._t = t
+        N, dt = qp.N, self.settings.dt
+        ref = self.reference.sample(t, dt, N)
+        sign = self.plant.sign
+        sway_gain = sign * self.plant.l / self.plant.g
+        x_ref = np.hstack(
+            [
+                ref.position,
+                ref.velocity,
+                sway_gain * ref.acceleration[:, :2],
+                sway_gain * ref.jerk[:, :2],
+            ]
+        )
+        u_ref = self.plant.total_mass * ref.acceleration[:N]
+        xi0 = self._xi0
+        xi0[:NX] = x
+        xi0[NX:] = self._u_prev - qp.u_op
+        # The exact unconstrained optimum (its ξ₀ term vanishes, see controller/qp.py).
+        v_ff = -(qp.F_ref @ np.concatenate([x_ref.ravel(), u_ref.ravel()])) / qp.hess_diag
+        shift = qp.G @ np.concatenate([xi0, v_ff])
+        self._solver.update(l=qp.l0 - shift, u=qp.u0 - shift)
+        if not self._active_last:
+            self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
+        result = self._solver.solve()
+        info = result.info
+        active: tuple[str, ...] = ()
+        slack = 0.0
+        if info.status_val in _SOLVED:
+            v = v_ff + qp.M @ result.x[: qp.nb]
+            law = "mpc"
+            self._v, self._plan_age = v, 0
+            active, slack = self._active(result.x, result.y)
+            self._active_last = bool(active) or slack > 0
+        elif self._v is not None and self._plan_age < N - 1:
+            self._plan_age += 1
+            v = np.concatenate([self._v[NU * self._plan_age :], np.zeros(NU * self._plan_age)])
+            law = "shifted"
+            self._active_last = False
+        else:
+            v = v_ff
+            law = "lqr"
+            self._v = None
+            self._active_last = False
+        u = qp.u_op - qp.K @ xi0 + v[:NU]
+        u = np.clip(u, self.settings.limits.force_min, self.settings.limits.force_max)
+        self._u_prev = u
+        self._plan_v = v
+        self.stats = StepStats(
+            t=t,
+            law=law,
+            status=info.status,
+            iterations=int(info.iter),
+            solve_time_us=float(info.run_time) * 1e6,
+            cost=float(info.obj_val) if law == "mpc" else float("nan"),
+            active=active,
+            slack=slack,
+            u=(float(u[0]), float(u[1]), float(u[2])),
+            reference_done=t >= self.reference.end_time(),
+        )
+        return u.copy()
+
+    def _active(self, z: np.ndarray, y: np.ndarray) -> tuple[tuple[str, ...], float]:
+        groups = self.qp.groups
+        names = []
+        for name in ("force", "sway", "workspace", "velocity"):
+            if np.any(np.abs(y[getattr(groups, name)]) > ACTIVE_TOL):
+                names.append(name)
+        return tuple(names), float(max(0.0, z[self.qp.nb :].max(initial=0.0)))
+
+    def plan(self) -> np.ndarray:
+        """The last step's predicted states over the horizon, (N+1, 10)."""
+        if self.stats is None:
+            raise RuntimeError("no step yet")
+        return self.qp.predict(self._xi0, self._plan_v)[:, :NX]
+
+    # -- re-tuning ----------------------------------------------------------------
+    def prepare(self, settings: ControllerSettings) -> Tuning:
+        """Build everything a re-tune needs; pure and slow (tens of ms), so call it
+        outside the control loop and hand the result to :meth:`apply`."""
+        qp = CondensedQP(self.plant, settings)
+        same_shape = qp.A.shape == self.qp.A.shape and qp.A.nnz == self.qp.A.nnz
+        solver = None if same_shape else self._new_solver(qp, settings)
+        return Tuning(settings, qp, solver)
+
+    def apply(self, tuning: Tuning) -> None:
+        """Switch to a prepared re-tune before the next step (cheap: values in place)."""
+        if tuning.solver is None:
+            self._solver.update(Px=tuning.qp.P.data, Ax=tuning.qp.A.data)
+            s = osqp_settings(tuning.settings.solver, tuning.settings.dt)
+            self._solver.update_settings(
+                **{
+                    k: s[k]
+                    for k in ("eps_abs", "eps_rel", "max_iter", "check_termination", "time_limit")
+                }
+            )
+        else:
+            self._solver = tuning.solver
+            self._v = None
+            self._zero_z = np.zeros(tuning.qp.A.shape[1])
+        self._active_last = False
+        self.qp = tuning.qp
+        self.settings = tuning.settings
+        self.reference.retune(tuning.settings.reference, tuning.settings.limits)
+
+    def retune(self, settings: ControllerSettings) -> None:
+        """:meth:`prepare` then :meth:`apply`, for library use between steps."""
+        self.apply(self.prepare(settings))
+
+    @staticmethod
+    def _new_solver(qp: CondensedQP, settings: ControllerSettings) -> osqp.OSQP:
+        solver = osqp.OSQP()
+        solver.setup(qp.P, qp.q, qp.A, qp.l0, qp.u0, **osqp_settings(settings.solver, settings.dt))
+        return solver
+
+
+__all__ = ["AntiSwayController", "StepStats", "TargetError", "Tuning", "osqp_settings"]

@@ -1,0 +1,297 @@
+"""The MPC's quadratic program: an exact feed-forward plus a QP for the constraints.
+
+Why this shape (and not OSQP's textbook sparse MPC, which costs hundreds of µs here):
+
+* The augmented state ``ξ = [x; u_prev − u_op]`` (13) carries the last force, so
+  the force-rate cost is a state cost. The terminal cost ``P`` is the DARE's, and
+  that DARE's gain ``K`` pre-stabilises the prediction: ``w_k = −K ξ_k + v_k``.
+  Then the quadratic part of the cost is exactly ``ξ₀ᵀPξ₀ + Σ v_kᵀ (R̃ + B̃ᵀPB̃) v_k``:
+  a *diagonal* Hessian in ``v``, and a linear term that depends on the reference
+  only (its ξ₀ part vanishes). Both facts are tested in tests/controller/test_qp.py.
+* So the unconstrained optimum ``v_ff = −q / diag(H)`` is closed-form and exact at
+  every stage. The QP only computes the constraints' correction ``δv = M δb`` on
+  a move-blocked grid (``correction_blocks`` blocks growing from one stage):
+  ``min ½ δbᵀ(MᵀHM)δb + slack terms`` subject to the constraints shifted by the
+  feed-forward. Its ``q`` is constant; each step only ``l`` and ``u`` change.
+  When nothing binds, ``δb = 0`` is optimal and OSQP confirms it at its first check.
+* Condensing removes the 10·N dynamics rows; the prediction under ``Φ = Ã − B̃K``
+  is stable, so the dense rows stay well scaled even for the inverted pole.
+* Force limits (hard) hold on each block's first stage (the applied force's stage
+  among them; a hard row inside a block could make the QP infeasible). Soft
+  constraints (sway, workspace, velocity) hold on every ``soft_stride``-th stage
+  and the last, normalised by their limit and relaxed by one non-negative slack
+  per such stage with an exact (linear) penalty plus a small quadratic one, so
+  the QP is always feasible.
+* The sway cone is approximated by the octagon inscribed in it: the allowed sway
+  is 92.4 % of the limit in the worst direction and never more than the limit.
+* The sparsity pattern is structural (causality, and which axis an input moves),
+  so a re-tune rewrites values in place.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from controller.settings import ControllerSettings
+from model import Plant, PlantParams
+
+INF = 1e30  # OSQP's infinity
+NX, NU, NXI = 10, 3, 13
+SLACK_QUADRATIC = 1e-2  # relative quadratic slack weight, keeps the slack's Hessian nonzero
+OCTAGON = np.array([[np.cos(i * np.pi / 4), np.sin(i * np.pi / 4)] for i in range(8)])
+OCTAGON_APOTHEM = np.cos(np.pi / 8)
+
+
+@dataclass(frozen=True)
+class RowGroups:
+    """Row indices of the constraint matrix, by what they constrain."""
+
+    force: np.ndarray
+    sway: np.ndarray
+    workspace: np.ndarray
+    velocity: np.ndarray
+    slack: np.ndarray
+
+
+def lqr_terms(plant: PlantParams, settings: ControllerSettings):
+    """The augmented discrete model, its DARE solution and gain.
+
+    Returns:
+        (A_aug (13,13), B_aug (13,3), P (13,13), K (3,13), H0 (3,3), Q (10,10), R (3,3), S (3,3))
+    """
+    Ad, Bd = Plant(plant).discretize(settings.dt)
+    w = settings.weights
+    Q = np.diag([*w.position, *w.velocity, w.sway, w.sway, w.sway_rate, w.sway_rate])
+    R = w.force * np.eye(NU)
+    S = w.force_rate * np.eye(NU)
+    A_aug = np.zeros((NXI, NXI))
+    A_aug[:NX, :NX] = Ad
+    B_aug = np.vstack([Bd, np.eye(NU)])
+    N_cross = np.vstack([np.zeros((NX, NU)), -S])
+    P = scipy.linalg.solve_discrete_are(
+        A_aug, B_aug, scipy.linalg.block_diag(Q, S), R + S, s=N_cross
+    )
+    P = 0.5 * (P + P.T)
+    H0 = R + S + B_aug.T @ P @ B_aug
+    K = np.linalg.solve(H0, B_aug.T @ P @ A_aug + N_cross.T)
+    return A_aug, B_aug, P, K, H0, Q, R, S
+
+
+def block_lengths(horizon: int, blocks: int) -> list[int]:
+    """Stage counts of the correction's blocks: growing geometrically from 1, summing to horizon."""
+    edges = sorted({round(horizon ** (i / blocks)) for i in range(blocks + 1)} | {0})
+    edges = [e for e in edges if e <= horizon]
+    if edges[-1] != horizon:
+        edges.append(horizon)
+    return [b - a for a, b in itertools.pairwise(edges)]
+
+
+class CondensedQP:
+    """The QP's matrices for one plant and settings, and the maps that update its vectors.
+
+    Shapes, with N = horizon, nb = 3·blocks, ns = soft stages, m = rows:
+
+    Attributes:
+        K (3, 13), P_dare (13, 13), H0 (3, 3): gain, terminal cost, per-stage Hessian.
+        hess_diag (3N,): diag of the condensed Hessian in v (it is diagonal).
+        F_ref (3N, n_ref), F_xi (3N, 13): q_v = F_ref r̄ + F_xi ξ₀ (F_xi is zero
+            up to rounding; kept for the test that shows it).
+        E_xi (13(N+1), 13), E_v (13(N+1), 3N): the prediction ξ̄ = E_xi ξ₀ + E_v v.
+        M (3N, nb): the move-blocking map δv = M δb.
+        P (nb+ns, nb+ns), q (nb+ns,), A (m, nb+ns) sparse; l0, u0 (m,): the QP.
+        G (m, 13 + 3N): the rows' bounds shift by −G [ξ₀; v_ff].
+        u_op (3,): the force at equilibrium, N.
+    """
+
+    def __init__(self, plant: PlantParams, settings: ControllerSettings):
+        N = settings.horizon
+        self.N = N
+        self.plant = plant
+        self.settings = settings
+        A_aug, B_aug, P, K, H0, Q, R, S = lqr_terms(plant, settings)
+        self.K, self.P_dare, self.H0 = K, P, H0
+        self.u_op = np.array([0.0, 0.0, plant.total_mass * plant.g])
+        Phi = A_aug - B_aug @ K
+
+        E_xi = np.zeros((NXI * (N + 1), NXI))
+        E_v = np.zeros((NXI * (N + 1), NU * N))
+        power = np.eye(NXI)
+        for k in range(N + 1):
+            E_xi[NXI * k : NXI * (k + 1)] = power
+            power = Phi @ power
+        for k in range(1, N + 1):
+            E_v[NXI * k : NXI * (k + 1)] = Phi @ E_v[NXI * (k - 1) : NXI * k]
+            E_v[NXI * k : NXI * (k + 1), NU * (k - 1) : NU * k] = B_aug
+        K_blk = np.kron(np.eye(N), K)
+        W_xi = -K_blk @ E_xi[: NXI * N]
+        W_v = -K_blk @ E_v[: NXI * N] + np.eye(NU * N)
+        self.E_xi, self.E_v = E_xi, E_v
+
+        self._build_cost(N, Q, R, S, P, E_xi, E_v, W_xi, W_v)
+        lengths = block_lengths(N, settings.correction_blocks)
+        stage_block = np.repeat(np.arange(len(lengths)), lengths)
+        self.M = np.kron(_blocking(stage_block), np.eye(NU))
+        self._build_constraints(N, E_xi, E_v, W_xi, W_v, stage_block)
+
+    # -- cost ---------------------------------------------------------------------
+    def _build_cost(self, N, Q, R, S, P, E_xi, E_v, W_xi, W_v) -> None:
+        n_ref = NX * (N + 1) + NU * N
+        nv = NU * N
+        hess = np.zeros((nv, nv))
+        F_xi = np.zeros((nv, NXI))
+        F_ref = np.zeros((nv, n_ref))
+
+        def add(Av, Axi, Aref, W):
+            AvW = Av.T @ W
+            hess[:] += 2.0 * AvW @ Av
+            F_xi[:] += 2.0 * AvW @ Axi
+            F_ref[:] += 2.0 * AvW @ Aref
+
+        u_ref0 = NX * (N + 1)
+        for k in range(N):
+            xs = slice(NXI * k, NXI * k + NX)
+            ref_x = np.zeros((NX, n_ref))
+            ref_x[:, NX * k : NX * (k + 1)] = -np.eye(NX)
+            add(E_v[xs], E_xi[xs], ref_x, Q)  # state error
+            ws = slice(NU * k, NU * (k + 1))
+            ref_u = np.zeros((NU, n_ref))
+            ref_u[:, u_ref0 + NU * k : u_ref0 + NU * (k + 1)] = -np.eye(NU)
+            add(W_v[ws], W_xi[ws], ref_u, R)  # force error from the feed-forward force
+            prev = slice(NXI * k + NX, NXI * (k + 1))
+            add(W_v[ws] - E_v[prev], W_xi[ws] - E_xi[prev], np.zeros((NU, n_ref)), S)  # rate
+        term = slice(NXI * N, NXI * (N + 1))
+        ref_t = np.zeros((NXI, n_ref))
+        ref_t[:NX, NX * N : NX * (N + 1)] = -np.eye(NX)
+        ref_t[NX:, u_ref0 + NU * (N - 1) :] = -np.eye(NU)
+        add(E_v[term], E_xi[term], ref_t, P)
+
+        self.n_ref = n_ref
+        self.hessian_condensed = hess
+        self.F_xi, self.F_ref = F_xi, F_ref
+        self.hess_diag = np.tile(2.0 * np.diag(self.H0), N)
+
+    # -- constraints --------------------------------------------------------------
+    def _build_constraints(self, N, E_xi, E_v, W_xi, W_v, stage_block) -> None:
+        lim = self.settings.limits
+        stride = lim.soft_stride
+        soft_stages = sorted(set(range(stride, N + 1, stride)) | {N})
+        # Hard force rows at each block's first stage, where the block's own free
+        # correction can always meet them: the QP stays feasible.
+        force_stages = sorted({int(k) for k in np.flatnonzero(np.diff(stage_block, prepend=-1))})
+        n_soft = len(soft_stages)
+        nb = self.M.shape[1]
+        self.soft_stages, self.force_stages = soft_stages, force_stages
+        self.nv, self.nb, self.n_soft = NU * N, nb, n_soft
+
+        sway_bound = self.plant.l * np.sin(np.radians(lim.sway_deg)) * OCTAGON_APOTHEM
+        ws_lo, ws_hi = np.asarray(lim.workspace_min), np.asarray(lim.workspace_max)
+        ws_scale = 0.5 * (ws_hi - ws_lo)
+        v_max = np.asarray(lim.velocity_max)
+        soft_rows = []  # (kind, coefficients on ξ_k (13,), axes touched, upper bound)
+        for d in OCTAGON:
+            c = np.zeros(NXI)
+            c[6:8] = d / sway_bound
+            soft_rows.append(("sway", c, [a for a in range(2) if abs(d[a]) > 1e-12], 1.0))
+        for a in range(3):
+            for sign in (1.0, -1.0):
+                c = np.zeros(NXI)
+                c[a] = sign / ws_scale[a]
+                bound = ws_hi[a] if sign > 0 else -ws_lo[a]
+                soft_rows.append(("workspace", c, [a], bound / ws_scale[a]))
+                c = np.zeros(NXI)
+                c[3 + a] = sign / v_max[a]
+                soft_rows.append(("velocity", c, [a], 1.0))
+
+        block_axis = np.tile(np.arange(NU), nb // NU)
+        first_stage = np.array([np.flatnonzero(stage_block == b)[0] for b in range(nb // NU)])
+        block_start = np.repeat(first_stage, NU)
+        rows_v, masks, G, lower, upper, kinds = [], [], [], [], [], []
+        du_lo = np.asarray(lim.force_min) - self.u_op
+        du_hi = np.asarray(lim.force_max) - self.u_op
+        for k in force_stages:
+            for a in range(NU):
+                i = NU * k + a
+                rows_v.append(W_v[i])
+                masks.append((block_start <= k) & (block_axis == a))
+                G.append(np.concatenate([W_xi[i], W_v[i]]))
+                lower.append(du_lo[a])
+                upper.append(du_hi[a])
+                kinds.append("force")
+        for k in soft_stages:
+            block = slice(NXI * k, NXI * (k + 1))
+            for kind, c, axes, ub in soft_rows:
+                row = c @ E_v[block]
+                rows_v.append(row)
+                masks.append((block_start < k) & np.isin(block_axis, axes))
+                G.append(np.concatenate([c @ E_xi[block], row]))
+                lower.append(-INF)
+                upper.append(ub)
+                kinds.append(kind)
+        rows_b = np.array(rows_v) @ self.M
+        mask = np.array(masks)
+        if np.abs(rows_b[~mask]).max(initial=0.0) > 1e-9 * np.abs(rows_b).max():
+            raise AssertionError("a constraint entry lies outside the structural pattern")
+        n_rows = rows_b.shape[0]
+        soft_index = [
+            soft_stages.index(k) if kind != "force" else -1
+            for kind, k in zip(
+                kinds,
+                [s for s in force_stages for _ in range(NU)]
+                + [s for s in soft_stages for _ in soft_rows],
+                strict=True,
+            )
+        ]
+        r_idx, c_idx = np.nonzero(mask)
+        data = [rows_b[r_idx, c_idx]]
+        rr, cc = [r_idx], [c_idx]
+        soft_r = np.array([i for i, j in enumerate(soft_index) if j >= 0])
+        rr.append(soft_r)
+        cc.append(nb + np.array([soft_index[i] for i in soft_r]))
+        data.append(-np.ones(len(soft_r)))
+        rr.append(n_rows + np.arange(n_soft))
+        cc.append(nb + np.arange(n_soft))
+        data.append(np.ones(n_soft))
+        shape = (n_rows + n_soft, nb + n_soft)
+        self.A = sp.csc_matrix(
+            (np.concatenate(data), (np.concatenate(rr), np.concatenate(cc))), shape=shape
+        )
+        self.A.sort_indices()
+        self.G = np.vstack([np.array(G), np.zeros((n_soft, NXI + NU * N))])
+        self.l0 = np.concatenate([lower, np.zeros(n_soft)])
+        self.u0 = np.concatenate([upper, np.full(n_soft, INF)])
+        kinds = np.array(kinds + ["slack"] * n_soft)
+        self.groups = RowGroups(
+            *(
+                np.flatnonzero(kinds == k)
+                for k in ("force", "sway", "workspace", "velocity", "slack")
+            )
+        )
+
+        # Cost, normalised so the blocked Hessian's mean diagonal is 1 (better ADMM scaling).
+        hess_b = self.M.T @ (self.hess_diag[:, None] * self.M)
+        scale = float(np.mean(np.diag(hess_b)))
+        self.cost_scale = scale
+        diag = np.concatenate([np.diag(hess_b) / scale, np.full(n_soft, SLACK_QUADRATIC)])
+        self.P = sp.csc_matrix(sp.diags(diag))
+        self.q = np.concatenate(
+            [np.zeros(nb), np.full(n_soft, self.settings.weights.slack / scale)]
+        )
+        #: The dual of an inactive soft stage's "s >= 0" row at the optimum: −q_s.
+        self.y_rest = np.concatenate([np.zeros(n_rows), -self.q[nb:]])
+
+    # -- per-step helpers -----------------------------------------------------------
+    def predict(self, xi0: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Predicted augmented states (N+1, 13) for ξ₀ (13,) and v (3N,)."""
+        return (self.E_xi @ xi0 + self.E_v @ v).reshape(self.N + 1, NXI)
+
+
+def _blocking(stage_block: np.ndarray) -> np.ndarray:
+    """(N, blocks) 0/1 matrix: stage k uses block stage_block[k]."""
+    M = np.zeros((stage_block.size, stage_block.max() + 1))
+    M[np.arange(stage_block.size), stage_block] = 1.0
+    return M

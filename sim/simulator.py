@@ -1,0 +1,330 @@
+"""The simulated plant: nonlinear dynamics, actuator, disturbances, noise and faults.
+
+One call of :meth:`Simulator.step` advances the truth by ``dt`` with the commanded
+force held over the step. What happens to the command, in order:
+
+    u ─► transport delay (FIFO of whole steps) ─► per-axis saturation
+      ─► first-order lag ─► + force noise ─► plant (RK4, ``substeps`` per step)
+
+The sphere feels the wind (constant force plus an Ornstein-Uhlenbeck gust) over
+each step and the scheduled impulses at the start of the step they fall in.
+After each step the state is checked; a fall, a state outside the coordinates'
+domain or a non-finite state is a :class:`Fault`, after which the plant stays
+frozen at its last good state while time goes on.
+
+Randomness: ``SeedSequence(settings.seed)`` spawns three independent streams
+(force noise, gust, sensor noise), so the same seed gives a bit-identical run and
+reading :meth:`Simulator.measure` more or less often never changes the plant's
+trajectory.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from functools import cache
+
+import casadi as ca
+import numpy as np
+
+import model
+from model.plant import q_qdot
+from sim.settings import SimSettings
+
+#: Event times within this fraction of a step of a step boundary count as on it
+#: (k·dt is not exact in binary: 100 · 0.005 must be 0.5).
+_TIME_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class Fault:
+    """Why the simulator stopped integrating.
+
+    Attributes:
+        t: sim time of detection (the end of the bad step), s.
+        kind: ``"fall"`` (sway beyond fault_angle_deg), ``"domain"`` (pole at or
+            beyond horizontal) or ``"non_finite"`` (a NaN or inf in the state).
+        reason: human-readable, with the numbers.
+    """
+
+    t: float
+    kind: str
+    reason: str
+
+
+def fault_of(x: np.ndarray, t: float, length: float, fault_angle: float) -> Fault | None:
+    """The fault a state (10,) at time t (s) shows, or None if it is good.
+
+    Checked in this order: non-finite, outside the domain (x_AB² + y_AB² ≥ l²),
+    sway angle above ``fault_angle`` (rad). ``length`` is the pole length l, m.
+    """
+    if not np.all(np.isfinite(x)):
+        bad = np.flatnonzero(~np.isfinite(x)).tolist()
+        return Fault(t, "non_finite", f"state entries {bad} became non-finite at t = {t:.4f} s")
+    offset = float(np.hypot(x[6], x[7]))
+    if not offset < length:
+        return Fault(
+            t,
+            "domain",
+            f"sphere offset sqrt(x_AB²+y_AB²) = {offset:.6g} m reached the pole length "
+            f"l = {length} m at t = {t:.4f} s: the pole is horizontal or beyond",
+        )
+    angle = np.arcsin(offset / length)
+    if angle > fault_angle:
+        return Fault(
+            t,
+            "fall",
+            f"sway angle {np.degrees(angle):.2f}° exceeded fault_angle_deg = "
+            f"{np.degrees(fault_angle):.2f}° at t = {t:.4f} s",
+        )
+    return None
+
+
+@cache
+def _step_function(truth: model.PlantParams, substeps: int, dt: float) -> ca.Function:
+    """(x (10,), u (3,), f_s (3,)) -> x after dt: ``substeps`` RK4 substeps, unrolled.
+
+    The truth's parameters are baked in as constants, which lets CasADi fold them.
+    """
+    f = model.casadi_functions(truth.configuration).dynamics
+    p = ca.DM(truth.as_vector())
+    x = ca.SX.sym("x", model.N_STATES)
+    u = ca.SX.sym("u", model.N_INPUTS)
+    f_s = ca.SX.sym("f_s", 3)
+    h = dt / substeps
+    xi = x
+    for _ in range(substeps):
+        k1 = f(xi, u, f_s, p)
+        k2 = f(xi + h / 2 * k1, u, f_s, p)
+        k3 = f(xi + h / 2 * k2, u, f_s, p)
+        k4 = f(xi + h * k3, u, f_s, p)
+        xi = xi + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("sim_step", [x, u, f_s], [xi], ["x", "u", "f_s"], ["x_next"], {"cse": True})
+
+
+@cache
+def _impulse_function(truth: model.PlantParams) -> ca.Function:
+    """(x (10,), P (3,) N·s on the sphere) -> x with q̇ += M⁻¹ J_Bᵀ P."""
+    functions = model.casadi_functions(truth.configuration)
+    p = ca.DM(truth.as_vector())
+    x = ca.SX.sym("x", model.N_STATES)
+    impulse = ca.SX.sym("P", 3)
+    q, _ = q_qdot(x)
+    dqd = ca.solve(functions.mass_matrix(q, p), functions.sphere_jacobian(q, p).T @ impulse)
+    x_after = x + ca.vertcat(ca.DM.zeros(3), dqd[:3], ca.DM.zeros(2), dqd[3:])
+    return ca.Function("sim_impulse", [x, impulse], [x_after], ["x", "P"], ["x_after"])
+
+
+def _vector(value, n: int, name: str) -> np.ndarray:
+    """``value`` as a finite float array of shape (n,), else ValueError naming ``name``."""
+    try:
+        v = np.array(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name} must be {n} numbers (got {value!r})") from e
+    if v.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},) (got shape {v.shape})")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} has a non-finite entry: {v.tolist()}")
+    return v
+
+
+class Simulator:
+    """The simulated rig, stepped by its owner; pure (no clock, no I/O).
+
+    Args:
+        truth: the simulated plant's parameters (the shell passes
+            ``settings.plant.apply(cfg.plant)``).
+        settings: actuator, disturbances, noise, faults, seed, initial state.
+        dt: step, s (> 0).
+
+    Raises:
+        ValueError: dt not positive, or an initial state that is non-finite, outside
+            the domain or already beyond the fault angle.
+    """
+
+    def __init__(self, truth: model.PlantParams, settings: SimSettings, dt: float):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite number > 0 s (got {dt!r})")
+        self._truth = truth
+        self._settings = settings
+        self._dt = float(dt)
+        self._fault_angle = np.radians(settings.fault_angle_deg)
+        x0 = settings.initial_state
+        self._x = (
+            np.zeros(model.N_STATES) if x0 is None else _vector(x0, model.N_STATES, "initial_state")
+        )
+        bad = fault_of(self._x, 0.0, truth.l, self._fault_angle)
+        if bad is not None:
+            raise ValueError(f"initial_state is not a good start ({bad.kind}): {bad.reason}")
+        self._k = 0
+        self._fault: Fault | None = None
+
+        # Zero-copy evaluation of the step: the buffer reads and writes these arrays.
+        self._step_fn = _step_function(truth, settings.substeps, self._dt)
+        self._x_in = np.zeros(model.N_STATES)
+        self._u_in = np.zeros(model.N_INPUTS)
+        self._fs_in = np.zeros(3)
+        self._x_out = np.zeros(model.N_STATES)
+        self._buffer, self._evaluate = self._step_fn.buffer()
+        for i, array in enumerate((self._x_in, self._u_in, self._fs_in)):
+            self._buffer.set_arg(i, memoryview(array))
+        self._buffer.set_res(0, memoryview(self._x_out))
+        self._impulse_fn = _impulse_function(truth)
+
+        act = settings.actuator
+        self._force_min = np.array(act.force_min, dtype=float)
+        self._force_max = np.array(act.force_max, dtype=float)
+        initial_force = self.safe_force()  # the delay line and the lag start from it
+        self._fifo = deque(
+            [initial_force.copy() for _ in range(round(act.delay_s / self._dt))],
+        )
+        self._lag_state = np.clip(initial_force, self._force_min, self._force_max)
+        # Exact over a step with the target s held: y(t) = s + (y0 − s)·exp(−t/τ), whose
+        # end is s + (y0 − s)·decay and whose mean is s + (y0 − s)·(τ/dt)(1 − decay).
+        self._lag_decay = np.exp(-self._dt / act.lag_s) if act.lag_s > 0 else 0.0
+        self._lag_mean = act.lag_s / self._dt * (1.0 - self._lag_decay) if act.lag_s > 0 else 0.0
+        self._applied = self._lag_state.copy()
+        self._sphere_force = np.zeros(3)
+
+        self._pending = [
+            (imp.t, _vector(imp.impulse, 3, f"impulses[{i}].impulse"))
+            for i, imp in sorted(enumerate(settings.impulses), key=lambda e: e[1].t)
+        ]
+        self._wind = np.array(settings.wind.force, dtype=float)
+        self._gust: np.ndarray | None = None
+        self._gust_decay = np.exp(-self._dt / settings.wind.gust_time_s)
+
+        self._force_rng, self._gust_rng, self._sensor_rng = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3)
+        )
+        self._force_std = np.array(settings.noise.force, dtype=float)
+        n = settings.noise
+        self._sensor_std = np.repeat(
+            [n.position, n.velocity, n.sway, n.sway_rate], [3, 3, 2, 2]
+        ).astype(float)
+
+    # -- read-outs ------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Sim time, s: k·dt. It keeps advancing after a fault."""
+        return self._k * self._dt
+
+    @property
+    def k(self) -> int:
+        """Steps taken (including no-op steps after a fault)."""
+        return self._k
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the true state (10,); after a fault, the last good state."""
+        return self._x.copy()
+
+    @property
+    def fault(self) -> Fault | None:
+        """The fault that stopped the integration, or None."""
+        return self._fault
+
+    @property
+    def applied_force(self) -> np.ndarray:
+        """Force on the end-effector over the last integrated step (3,), N: after delay,
+        saturation, lag (its mean over the step) and noise. Before the first step, the
+        lag's initial output (the initial safe force, saturated)."""
+        return self._applied.copy()
+
+    @property
+    def sphere_force(self) -> np.ndarray:
+        """Wind force on the sphere over the last integrated step (3,), N."""
+        return self._sphere_force.copy()
+
+    def measure(self) -> np.ndarray:
+        """The state plus seeded Gaussian sensor noise (10,); one draw per call."""
+        return self._x + self._sensor_std * self._sensor_rng.standard_normal(model.N_STATES)
+
+    def safe_force(self) -> np.ndarray:
+        """The safe action for the current state (3,), N: gravity compensation
+        (m_e+m_s)·g on z (truth params) minus brake_gain · end-effector velocity."""
+        gravity = np.array([0.0, 0.0, self._truth.total_mass * self._truth.g])
+        return gravity - self._settings.brake_gain * self._x[model.VEL]
+
+    # -- actions --------------------------------------------------------------------
+    def push(self, impulse) -> None:
+        """Apply an impulse (3,) N·s (world frame) to the sphere now.
+
+        Raises ValueError for a non-finite or wrong-shaped impulse. Ignored after a fault.
+        """
+        P = _vector(impulse, 3, "impulse")
+        if self._fault is None:
+            self._x = self._kick(self._x, P)
+
+    def step(self, u) -> None:
+        """Advance by dt holding the commanded force u (3,), N (total force, gravity
+        not pre-compensated).
+
+        After a fault this only advances t and k (the node keeps publishing the frozen
+        state and the fault). Raises ValueError, with the state unchanged, for a
+        non-finite or wrong-shaped u; huge finite values are saturated.
+        """
+        command = _vector(u, model.N_INPUTS, "force command u")
+        t_next = (self._k + 1) * self._dt
+        if self._fault is not None:
+            self._k += 1
+            return
+
+        delayed = self._fifo[0] if self._fifo else command
+        target = np.clip(delayed, self._force_min, self._force_max)
+        y0 = self._lag_state
+        lag_end = target + (y0 - target) * self._lag_decay
+        applied = target + (y0 - target) * self._lag_mean
+        if self._force_std.any():
+            applied = applied + self._force_std * self._force_rng.standard_normal(3)
+
+        sphere_force = np.zeros(3)
+        if self.t >= self._settings.wind.start_s - _TIME_TOLERANCE * self._dt:
+            sphere_force = self._wind + self._gust_now()
+
+        x = self._x
+        while self._pending and self._pending[0][0] <= t_next + _TIME_TOLERANCE * self._dt:
+            x = self._kick(x, self._pending.pop(0)[1])
+
+        self._x_in[:] = x
+        self._u_in[:] = applied
+        self._fs_in[:] = sphere_force
+        self._evaluate()
+        x_next = self._x_out.copy()
+
+        self._k += 1
+        self._fault = fault_of(x_next, t_next, self._truth.l, self._fault_angle)
+        if self._fault is not None:
+            return
+        self._x = x_next
+        if self._fifo:
+            self._fifo.popleft()
+            self._fifo.append(command)
+        self._lag_state = lag_end
+        self._applied = applied
+        self._sphere_force = sphere_force
+        if self._gust is not None:
+            self._advance_gust()
+
+    # -- internals ------------------------------------------------------------------
+    def _kick(self, x: np.ndarray, impulse: np.ndarray) -> np.ndarray:
+        return np.array(self._impulse_fn(x, impulse)).reshape(-1)
+
+    def _gust_now(self) -> np.ndarray:
+        """The gust over this step (x, y horizontal; z none), N; started at its
+        stationary distribution on the first windy step."""
+        std = self._settings.wind.gust_std
+        if std == 0:
+            return np.zeros(3)
+        if self._gust is None:
+            self._gust = np.zeros(3)
+            self._gust[:2] = std * self._gust_rng.standard_normal(2)
+        return self._gust
+
+    def _advance_gust(self) -> None:
+        """Exact Ornstein-Uhlenbeck update over dt (stationary std kept)."""
+        std = self._settings.wind.gust_std
+        a = self._gust_decay
+        self._gust[:2] = a * self._gust[:2] + std * np.sqrt(1 - a * a) * (
+            self._gust_rng.standard_normal(2)
+        )
