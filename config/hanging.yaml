@@ -1,0 +1,39 @@
+# A suspended load under a gantry crane: the hanging case of the same Lagrangian (the
+# sphere below the pivot). Numbers for a lab-scale crane: a 10 kg trolley carrying a 5 kg
+# load on a 1.0 m rope, modelled as a massless rigid pole (valid while the rope is taut,
+# i.e. while it pulls: the load is never thrown upward here).
+#   Sway: omega = sqrt(g (m_e+m_s)/(m_e l)) = 3.84 rad/s, a period of 1.64 s; far slower
+#   than the inverted pole, so a 20 ms control period and 40 stages (0.8 s, half a sway
+#   period of preview) are enough.
+#   Forces: the weight (m_e+m_s) g = 147 N; the hoist only lifts, so u_z in [0, 250] N;
+#   ±60 N horizontally (up to 4 m/s² on the 15 kg total, well above the reference's
+#   0.5 m/s²). The simulated drives saturate later than the controller is allowed to ask
+#   (±80 N, u_z in [0, 300] N), as real drives are rated above their controller limits.
+#   Reference: gentle, as cranes move: 0.5 m/s, 0.5 m/s², 2 m/s³.
+#   Sway kept below 10°, a common bound for crane loads near people and structures.
+
+plant:
+  m_e: 10.0
+  m_s: 5.0
+  l: 1.0
+  configuration: hanging
+
+controller:
+  dt: 0.02
+  horizon: 40
+  limits:
+    force_min: [-60.0, -60.0, 0.0]
+    force_max: [60.0, 60.0, 250.0]
+    sway_deg: 10.0
+  reference:
+    velocity: [0.5, 0.5, 0.5]
+    acceleration: [0.5, 0.5, 0.5]
+    jerk: [2.0, 2.0, 2.0]
+
+sim:
+  actuator:
+    force_min: [-80.0, -80.0, 0.0]
+    force_max: [80.0, 80.0, 300.0]
+
+bus:
+  rig: crane
