@@ -21,6 +21,14 @@ plant:
 controller:
   dt: 0.02
   horizon: 40
+  # A 15 kg crane needs ten times the sway weight of the small inverted pole for
+  # the load to arrive without residual swing (tests/controller/test_closed_loop.py).
+  weights:
+    position: [100.0, 100.0, 100.0]
+    sway: 1000.0
+    sway_rate: 100.0
+    force: 1.0e-3
+    force_rate: 1.0e-2
   limits:
     force_min: [-60.0, -60.0, 0.0]
     force_max: [60.0, 60.0, 250.0]

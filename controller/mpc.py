@@ -72,7 +72,7 @@ def osqp_settings(solver: SolverSettings, dt: float) -> dict:
         check_termination=solver.check_termination,
         polishing=False,
         warm_starting=True,
-        time_limit=solver.time_limit_fraction * dt,
+        time_limit=1e10 if solver.time_limit_fraction is None else solver.time_limit_fraction * dt,
     )
 
 
@@ -101,7 +101,12 @@ class AntiSwayController:
         self.settings = settings
         self.qp = CondensedQP(plant, settings)
         self._solver = self._new_solver(self.qp, settings)
-        self.reference = Reference(settings.reference, settings.limits, np.zeros(3))
+        self.reference = Reference(
+            settings.reference,
+            settings.limits,
+            np.zeros(3),
+            max_sway_accel=self._sway_accel(settings),
+        )
         self._started = False
         self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
         self._u_prev = self.qp.u_op.copy()
@@ -194,12 +199,14 @@ class AntiSwayController:
             self._plan_age += 1
             v = np.concatenate([self._v[NU * self._plan_age :], np.zeros(NU * self._plan_age)])
             law = "shifted"
-            self._active_last = False
         else:
             v = v_ff
             law = "lqr"
             self._v = None
-            self._active_last = False
+        if law != "mpc":
+            # Keep OSQP's last iterate as the next warm start: the iterations of
+            # consecutive hard steps add up instead of restarting from zero.
+            self._active_last = True
         u = qp.u_op - qp.K @ xi0 + v[:NU]
         u = np.clip(u, self.settings.limits.force_min, self.settings.limits.force_max)
         self._u_prev = u
@@ -259,11 +266,24 @@ class AntiSwayController:
         self._active_last = False
         self.qp = tuning.qp
         self.settings = tuning.settings
-        self.reference.retune(tuning.settings.reference, tuning.settings.limits)
+        self.reference.retune(
+            tuning.settings.reference, tuning.settings.limits, self._sway_accel(tuning.settings)
+        )
 
     def retune(self, settings: ControllerSettings) -> None:
         """:meth:`prepare` then :meth:`apply`, for library use between steps."""
         self.apply(self.prepare(settings))
+
+    def _sway_accel(self, settings: ControllerSettings) -> float:
+        """The reference's horizontal acceleration cap, m/s²: the smaller of 90 % of
+        g·sin(sway limit), whose feed-forward sway l·a/g stays inside the limit, and
+        80 % of the horizontal force headroom over the total mass, so the reference
+        never asks for more than the MPC may give (the rest is for feedback)."""
+        lim = settings.limits
+        headroom = min(-lim.force_min[0], lim.force_max[0], -lim.force_min[1], lim.force_max[1])
+        by_force = 0.8 * max(headroom, 0.0) / self.plant.total_mass
+        by_sway = 0.9 * self.plant.g * np.sin(np.radians(lim.sway_deg))
+        return min(by_sway, by_force)
 
     @staticmethod
     def _new_solver(qp: CondensedQP, settings: ControllerSettings) -> osqp.OSQP:

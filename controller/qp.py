@@ -19,9 +19,12 @@ Why this shape (and not OSQP's textbook sparse MPC, which costs hundreds of µs 
 * Force limits (hard) hold on each block's first stage (the applied force's stage
   among them; a hard row inside a block could make the QP infeasible). Soft
   constraints (sway, workspace, velocity) hold on every ``soft_stride``-th stage
-  and the last, normalised by their limit and relaxed by one non-negative slack
-  per such stage with an exact (linear) penalty plus a small quadratic one, so
-  the QP is always feasible.
+  and the last, normalised by their limit and relaxed by one slack per such
+  stage with a heavy quadratic penalty, so the QP is always feasible. An exact
+  (L1) penalty was tried first: with it ADMM needed 1 000–10 000 iterations
+  whenever a soft row bound, against about 50 with the quadratic one. The price:
+  a binding limit is exceeded by about multiplier / weight (a fraction of a
+  percent of the limit at the default weight) instead of not at all.
 * The sway cone is approximated by the octagon inscribed in it: the allowed sway
   is 92.4 % of the limit in the worst direction and never more than the limit.
 * The sparsity pattern is structural (causality, and which axis an input moves),
@@ -42,7 +45,6 @@ from model import Plant, PlantParams
 
 INF = 1e30  # OSQP's infinity
 NX, NU, NXI = 10, 3, 13
-SLACK_QUADRATIC = 1e-2  # relative quadratic slack weight, keeps the slack's Hessian nonzero
 OCTAGON = np.array([[np.cos(i * np.pi / 4), np.sin(i * np.pi / 4)] for i in range(8)])
 OCTAGON_APOTHEM = np.cos(np.pi / 8)
 
@@ -55,7 +57,6 @@ class RowGroups:
     sway: np.ndarray
     workspace: np.ndarray
     velocity: np.ndarray
-    slack: np.ndarray
 
 
 def lqr_terms(plant: PlantParams, settings: ControllerSettings):
@@ -84,10 +85,9 @@ def lqr_terms(plant: PlantParams, settings: ControllerSettings):
 
 def block_lengths(horizon: int, blocks: int) -> list[int]:
     """Stage counts of the correction's blocks: growing geometrically from 1, summing to horizon."""
-    edges = sorted({round(horizon ** (i / blocks)) for i in range(blocks + 1)} | {0})
-    edges = [e for e in edges if e <= horizon]
-    if edges[-1] != horizon:
-        edges.append(horizon)
+    edges = sorted({0, horizon} | {round(horizon ** (i / blocks)) for i in range(blocks)})
+    while len(edges) - 1 > blocks:
+        del edges[-2]  # merge the last two blocks
     return [b - a for a, b in itertools.pairwise(edges)]
 
 
@@ -253,36 +253,27 @@ class CondensedQP:
         rr.append(soft_r)
         cc.append(nb + np.array([soft_index[i] for i in soft_r]))
         data.append(-np.ones(len(soft_r)))
-        rr.append(n_rows + np.arange(n_soft))
-        cc.append(nb + np.arange(n_soft))
-        data.append(np.ones(n_soft))
-        shape = (n_rows + n_soft, nb + n_soft)
+        shape = (n_rows, nb + n_soft)
         self.A = sp.csc_matrix(
             (np.concatenate(data), (np.concatenate(rr), np.concatenate(cc))), shape=shape
         )
         self.A.sort_indices()
-        self.G = np.vstack([np.array(G), np.zeros((n_soft, NXI + NU * N))])
-        self.l0 = np.concatenate([lower, np.zeros(n_soft)])
-        self.u0 = np.concatenate([upper, np.full(n_soft, INF)])
-        kinds = np.array(kinds + ["slack"] * n_soft)
+        self.G = np.array(G)
+        self.l0 = np.array(lower)
+        self.u0 = np.array(upper)
+        kinds = np.array(kinds)
         self.groups = RowGroups(
-            *(
-                np.flatnonzero(kinds == k)
-                for k in ("force", "sway", "workspace", "velocity", "slack")
-            )
+            *(np.flatnonzero(kinds == k) for k in ("force", "sway", "workspace", "velocity"))
         )
 
         # Cost, normalised so the blocked Hessian's mean diagonal is 1 (better ADMM scaling).
         hess_b = self.M.T @ (self.hess_diag[:, None] * self.M)
         scale = float(np.mean(np.diag(hess_b)))
         self.cost_scale = scale
-        diag = np.concatenate([np.diag(hess_b) / scale, np.full(n_soft, SLACK_QUADRATIC)])
-        self.P = sp.csc_matrix(sp.diags(diag))
-        self.q = np.concatenate(
-            [np.zeros(nb), np.full(n_soft, self.settings.weights.slack / scale)]
-        )
-        #: The dual of an inactive soft stage's "s >= 0" row at the optimum: −q_s.
-        self.y_rest = np.concatenate([np.zeros(n_rows), -self.q[nb:]])
+        slack = np.full(n_soft, self.settings.weights.slack / scale)
+        self.P = sp.csc_matrix(sp.diags(np.concatenate([np.diag(hess_b) / scale, slack])))
+        self.q = np.zeros(nb + n_soft)  # the feed-forward is optimal: no linear term left
+        self.y_rest = np.zeros(n_rows)  # the duals when nothing binds
 
     # -- per-step helpers -----------------------------------------------------------
     def predict(self, xi0: np.ndarray, v: np.ndarray) -> np.ndarray:

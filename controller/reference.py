@@ -43,10 +43,22 @@ class Reference:
         workspace: the box targets and trajectories must stay in.
         position: where the reference starts, at rest, (3,) m.
         t: the time it starts, s.
+        max_sway_accel: the largest horizontal acceleration whose feed-forward sway
+            (x_AB = ±l·a/g) stays inside the sway limit, m/s² (None: no cap). Each
+            move caps x and y at this times the move's direction cosines, so the
+            reference never asks for more sway than the MPC may allow.
     """
 
-    def __init__(self, limits: ReferenceLimits, workspace: Limits, position, t: float = 0.0):
+    def __init__(
+        self,
+        limits: ReferenceLimits,
+        workspace: Limits,
+        position,
+        t: float = 0.0,
+        max_sway_accel: float | None = None,
+    ):
         self._otg = Ruckig(3)
+        self._max_sway_accel = max_sway_accel
         self._limits = limits
         self._workspace = workspace
         self._trajectory: Trajectory | None = None
@@ -69,10 +81,13 @@ class Reference:
         """The current trajectory's duration, s (0 when at rest)."""
         return 0.0 if self._trajectory is None else self._trajectory.duration
 
-    def retune(self, limits: ReferenceLimits, workspace: Limits) -> None:
-        """New default limits and workspace for the next target (the running move keeps its own)."""
+    def retune(
+        self, limits: ReferenceLimits, workspace: Limits, max_sway_accel: float | None = None
+    ) -> None:
+        """New default limits for the next target (the running move keeps its own)."""
         self._limits = limits
         self._workspace = workspace
+        self._max_sway_accel = max_sway_accel
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration), each (3,), at time t."""
@@ -120,7 +135,9 @@ class Reference:
             raise TargetError(f"target position must be 3 finite numbers (got {position!r})")
         self._check_inside(target, "target")
         p, v, a = self.at(t)
-        trajectory = self._calculate(p, v, a, target, limits or self._limits)
+        trajectory = self._calculate(
+            p, v, a, target, self._sway_capped(limits or self._limits, target - p)
+        )
         self._check_extrema(trajectory)
         self._trajectory = trajectory
         self._t_start = t
@@ -143,6 +160,22 @@ class Reference:
     # -- internals ----------------------------------------------------------------
     def _invalidate(self) -> None:
         self._segments = None if self._trajectory is None else _Segments(self._trajectory)
+
+    def _sway_capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:
+        """``limits`` with x/y accelerations capped so that |a_xy| stays below the sway cap.
+
+        Per axis the cap is max_sway_accel·|d_i| for the move's horizontal direction d
+        (floored at 10 % of max_sway_accel so a replan can still brake the other axis):
+        then |a_xy| <= max_sway_accel whatever Ruckig's synchronisation does.
+        """
+        if self._max_sway_accel is None:
+            return limits
+        horizontal = np.hypot(move[0], move[1])
+        d = np.abs(move[:2]) / horizontal if horizontal > 1e-9 else np.ones(2) / np.sqrt(2)
+        caps = np.maximum(d, 0.1) * self._max_sway_accel
+        acc = list(limits.acceleration)
+        acc[0], acc[1] = (min(acc[i], caps[i]) for i in range(2))
+        return ReferenceLimits(limits.velocity, tuple(acc), limits.jerk)
 
     @staticmethod
     def _input(p, v, a, limits: ReferenceLimits) -> InputParameter:

@@ -39,9 +39,8 @@ class Weights:
         sway_rate: on the offset's rate error, (s/m)².
         force: on force error from the reference's feed-forward force, 1/N².
         force_rate: on the change of force from one control period to the next, 1/N².
-        slack: exact-penalty weight on the soft constraints' violation, per unit of
-            violation normalised by the limit it breaks (dimensionless); must exceed
-            the constraints' multipliers for the penalty to be exact.
+        slack: quadratic penalty on the soft constraints' violation, per unit of
+            violation normalised by the limit it breaks, squared (dimensionless).
     """
 
     position: Vec3 = (30.0, 30.0, 30.0)
@@ -50,7 +49,7 @@ class Weights:
     sway_rate: float = 5.0
     force: float = 1e-2
     force_rate: float = 1e-1
-    slack: float = 1e3
+    slack: float = 1e4
 
     def __post_init__(self) -> None:
         _check_positive(self, "position", "velocity", "force")
@@ -117,7 +116,9 @@ class SolverSettings:
         adaptive_rho_interval: iterations between rho updates; fixed, so iteration
             counts do not depend on the machine's timing (0 turns adaptation off).
         check_termination: iterations between convergence checks.
-        time_limit_fraction: the solve's time limit as a fraction of controller.dt.
+        time_limit_fraction: the solve's wall-clock limit as a fraction of
+            controller.dt; None = none, so that results depend on iterations only
+            (deterministic offline runs and tests).
     """
 
     max_iter: int = 200
@@ -126,12 +127,12 @@ class SolverSettings:
     rho: float = 0.1
     adaptive_rho_interval: int = 25
     check_termination: int = 5
-    time_limit_fraction: float = 0.5
+    time_limit_fraction: float | None = 0.9
 
     def __post_init__(self) -> None:
         _check_positive(self, "max_iter", "eps_abs", "eps_rel", "rho", "check_termination")
         _check_positive(self, "adaptive_rho_interval", allow_zero=True)
-        if not 0 < self.time_limit_fraction <= 1:
+        if self.time_limit_fraction is not None and not 0 < self.time_limit_fraction <= 1:
             raise ValueError(
                 f"time_limit_fraction must be in (0, 1] (got {self.time_limit_fraction!r})"
             )

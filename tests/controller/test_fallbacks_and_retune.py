@@ -1,0 +1,91 @@
+"""Fallbacks when OSQP fails, and live re-tuning."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from controller import AntiSwayController
+from tests.controller.conftest import config, run_loop
+
+TARGET = [0.5, 0.0, 0.0]
+
+
+def test_osqp_failing_falls_back_to_the_shifted_plan_then_lqr_and_the_pole_stays_up(inverted):
+    ctl = AntiSwayController(inverted.plant, inverted.controller)
+    broken = replace(
+        inverted.controller,
+        solver=replace(inverted.controller.solver, max_iter=1, time_limit_fraction=1e-6),
+    )
+    fail_from = 100
+
+    def on_step(k, c):
+        if k == fail_from:
+            c.retune(broken)
+
+    trace = run_loop(inverted, TARGET, duration=4.0, controller=ctl, on_step=on_step)
+    laws = trace.laws
+    assert laws[fail_from - 1] == "mpc"
+    # Right after the failure: the previous plan, shifted, for at most N−1 steps, then LQR.
+    n = inverted.controller.horizon
+    assert laws[fail_from] == "shifted"
+    assert laws[fail_from : fail_from + n - 1] == ["shifted"] * (n - 1)
+    rest = laws[fail_from + n - 1 :]
+    # LQR while the move needs it; once at rest one ADMM iteration can be enough again.
+    assert rest[:50] == ["lqr"] * 50 and "shifted" not in rest
+    # It stays up (run_loop asserts no fall) though the fallbacks ignore the sway limit.
+    assert trace.sway_deg.max() < inverted.sim.fault_angle_deg
+    assert np.linalg.norm(trace.final[:3] - TARGET) < 0.01
+
+
+def test_no_plan_to_shift_goes_straight_to_lqr(inverted):
+    settings = replace(
+        inverted.controller,
+        solver=replace(inverted.controller.solver, max_iter=1, time_limit_fraction=1e-6),
+    )
+    ctl = AntiSwayController(inverted.plant, settings)
+    ctl.set_target(TARGET)
+    ctl.step(
+        0.0, np.r_[np.zeros(6), 0.3, 0.0, 0.0, 0.0]
+    )  # needs the force limit: 1 iteration fails
+    assert ctl.stats.law == "lqr"
+    assert ctl.stats.status in ("maximum iterations reached", "run time limit reached")
+
+
+def test_retuning_mid_run_changes_behaviour_with_no_missed_step(inverted):
+    soft = config("default.yaml")
+    stiff = replace(
+        soft.controller, weights=replace(soft.controller.weights, position=(300.0,) * 3)
+    )
+    ctl = AntiSwayController(soft.plant, soft.controller)
+    tuning = ctl.prepare(stiff)  # built off the loop
+    switch = 40
+    steps = []
+
+    def on_step(k, c):
+        steps.append(k)
+        if k == switch:
+            c.apply(tuning)
+
+    tuned = run_loop(soft, TARGET, duration=2.0, controller=ctl, on_step=on_step)
+    plain = run_loop(soft, TARGET, duration=2.0)
+    assert steps == list(range(len(tuned.t)))  # every step ran, none skipped
+    assert tuned.laws[switch:].count("mpc") > 0.95 * len(tuned.laws[switch:])
+    np.testing.assert_array_equal(tuned.u[:switch], plain.u[:switch])
+    assert np.abs(tuned.u[switch:] - plain.u[switch:]).max() > 0.1  # behaviour changed
+    assert ctl.settings.weights.position == (300.0,) * 3
+
+
+def test_retune_with_a_new_horizon_builds_a_new_solver(inverted):
+    ctl = AntiSwayController(inverted.plant, inverted.controller)
+    tuning = ctl.prepare(replace(inverted.controller, horizon=20))
+    assert tuning.solver is not None
+    same = ctl.prepare(
+        replace(inverted.controller, weights=replace(inverted.controller.weights, sway=50.0))
+    )
+    assert same.solver is None  # values in place: same sparsity
+    ctl.set_target(TARGET)
+    ctl.apply(tuning)
+    u = ctl.step(0.0, np.zeros(10))
+    assert ctl.stats.law == "mpc" and ctl.plan().shape == (21, 10) and np.all(np.isfinite(u))
