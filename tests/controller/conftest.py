@@ -36,7 +36,7 @@ def sway_deg(x: np.ndarray, l: float) -> np.ndarray:  # noqa: E741
 
 def initial_state(cfg: Config, tilt_deg: float = 0.0) -> tuple[float, ...]:
     x0 = np.zeros(10)
-    x0[6] = cfg.plant.sign * 0 + cfg.plant.l * np.sin(np.radians(tilt_deg))
+    x0[6] = cfg.plant.l * np.sin(np.radians(tilt_deg))
     return tuple(x0)
 
 
@@ -58,7 +58,7 @@ def run_loop(
     simulator = Simulator(cfg.truth, sim_settings, cfg.controller.dt)
     ctl = controller or AntiSwayController(cfg.plant, cfg.controller)
     ctl.set_target(target)
-    n = int(round(duration / cfg.controller.dt))
+    n = round(duration / cfg.controller.dt)
     ts, xs, us, laws, iters, sways = [], [], [], [], [], []
     for k in range(n):
         if on_step is not None:

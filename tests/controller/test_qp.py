@@ -42,7 +42,7 @@ def test_feed_forward_equals_the_unconstrained_sparse_mpc_solution():
     w0 = -qp.K @ xi + v_ff[:3]
 
     # Independent: a dense least-squares in the inputs w_0..w_{N-1} of the open-loop model.
-    A_aug, B_aug, P, K, H0, Q, R, S = lqr_terms(plant, settings)
+    A_aug, B_aug, P, _, _, Q, R, S = lqr_terms(plant, settings)
     rows, rhs = [], []
     n = 3 * N
 
