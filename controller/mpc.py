@@ -5,14 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import osqp
 
 from controller.qp import NU, NX, CondensedQP
 from controller.reference import Reference, TargetError
 from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
+from controller.solver import QPSolver
 from model import PlantParams
 
-_SOLVED = {osqp.constant("OSQP_SOLVED"), osqp.constant("OSQP_SOLVED_INACCURATE")}
 #: A constraint is active when its multiplier exceeds this (OSQP's y, unscaled).
 ACTIVE_TOL = 1e-6
 
@@ -82,7 +81,7 @@ class Tuning:
 
     settings: ControllerSettings
     qp: CondensedQP
-    solver: osqp.OSQP | None = field(default=None)  # a new solver when the QP's shape changed
+    solver: QPSolver | None = field(default=None)  # a new solver when the QP's shape changed
 
 
 class AntiSwayController:
@@ -113,6 +112,8 @@ class AntiSwayController:
         self._t = 0.0
         self._v: np.ndarray | None = None  # last plan's pre-stabilised inputs (3N,)
         self._zero_z = np.zeros(self.qp.A.shape[1])
+        self._sway_gain = plant.sign * plant.l / plant.g  # feed-forward sway per m/s², s²
+        self._buffers(self.qp)
         self._plan_age = 0
         self._xi0 = np.zeros(NX + NU)
         self._active_last = False
@@ -142,6 +143,13 @@ class AntiSwayController:
             return None
         return self.reference.set_target(self._t if t is None else t, target, limits)
 
+    def _buffers(self, qp: CondensedQP) -> None:
+        """The reference vector r̄ = [x_ref (N+1, 10), u_ref (N, 3)] and its views."""
+        self._ref = np.zeros(qp.n_ref)
+        self._ref_x = self._ref[: NX * (qp.N + 1)].reshape(qp.N + 1, NX)
+        self._ref_u = self._ref[NX * (qp.N + 1) :].reshape(qp.N, NU)
+        self._ff_cache: tuple[int, np.ndarray, np.ndarray] | None = None
+
     def reset(self, t: float, x) -> None:
         """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
         x = np.asarray(x, dtype=float)
@@ -154,7 +162,7 @@ class AntiSwayController:
     def step(self, t: float, x) -> np.ndarray:
         """The force (3,) N for measured state x (10,) at time t s."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        if x.shape != (NX,) or not np.isfinite(x).all():
             raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
         qp = self.qp
         if not self._started:
@@ -163,33 +171,20 @@ class AntiSwayController:
                 self.reference.set_target(t, *self._pending)
                 self._pending = None
         self._t = t
-        N, dt = qp.N, self.settings.dt
-        ref = self.reference.sample(t, dt, N)
-        sign = self.plant.sign
-        sway_gain = sign * self.plant.l / self.plant.g
-        x_ref = np.hstack(
-            [
-                ref.position,
-                ref.velocity,
-                sway_gain * ref.acceleration[:, :2],
-                sway_gain * ref.jerk[:, :2],
-            ]
-        )
-        u_ref = self.plant.total_mass * ref.acceleration[:N]
         xi0 = self._xi0
         xi0[:NX] = x
-        xi0[NX:] = self._u_prev - qp.u_op
-        # The exact unconstrained optimum (its ξ₀ term vanishes, see controller/qp.py).
-        v_ff = -(qp.F_ref @ np.concatenate([x_ref.ravel(), u_ref.ravel()])) / qp.hess_diag
-        shift = qp.G @ np.concatenate([xi0, v_ff])
-        self._solver.update(l=qp.l0 - shift, u=qp.u0 - shift)
+        np.subtract(self._u_prev, qp.u_op, out=xi0[NX:])
+        v_ff, shift_ff = self._feed_forward(t)
+        shift = qp.G_xi @ xi0
+        shift += shift_ff
+        self._solver.update_bounds(qp.l0 - shift, qp.u0 - shift)
         if not self._active_last:
             self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
         result = self._solver.solve()
-        info = result.info
         active: tuple[str, ...] = ()
         slack = 0.0
-        if info.status_val in _SOLVED:
+        N = qp.N
+        if result.solved:
             v = v_ff + qp.M @ result.x[: qp.nb]
             law = "mpc"
             self._v, self._plan_age = v, 0
@@ -208,16 +203,16 @@ class AntiSwayController:
             # consecutive hard steps add up instead of restarting from zero.
             self._active_last = True
         u = qp.u_op - qp.K @ xi0 + v[:NU]
-        u = np.clip(u, self.settings.limits.force_min, self.settings.limits.force_max)
+        np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
         self._u_prev = u
         self._plan_v = v
         self.stats = StepStats(
             t=t,
             law=law,
-            status=info.status,
-            iterations=int(info.iter),
-            solve_time_us=float(info.run_time) * 1e6,
-            cost=float(info.obj_val) if law == "mpc" else float("nan"),
+            status=result.status,
+            iterations=result.iterations,
+            solve_time_us=result.run_time * 1e6,
+            cost=result.objective if law == "mpc" else float("nan"),
             active=active,
             slack=slack,
             u=(float(u[0]), float(u[1]), float(u[2])),
@@ -225,13 +220,39 @@ class AntiSwayController:
         )
         return u.copy()
 
+    def _feed_forward(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The exact unconstrained optimum v_ff (3N,) and its bound shift G_v v_ff (m,).
+
+        Both are constant once the reference is at rest, so they are cached then.
+        """
+        ref = self.reference
+        at_rest = t >= ref.end_time()
+        if at_rest and self._ff_cache is not None and self._ff_cache[0] == ref.version:
+            return self._ff_cache[1], self._ff_cache[2]
+        qp = self.qp
+        samples = ref.sample(t, self.settings.dt, qp.N)
+        x_ref, u_ref = self._ref_x, self._ref_u  # views into self._ref
+        x_ref[:, 0:3] = samples.position
+        x_ref[:, 3:6] = samples.velocity
+        np.multiply(self._sway_gain, samples.acceleration[:, :2], out=x_ref[:, 6:8])
+        np.multiply(self._sway_gain, samples.jerk[:, :2], out=x_ref[:, 8:10])
+        np.multiply(self.plant.total_mass, samples.acceleration[: qp.N], out=u_ref)
+        v_ff = qp.FF @ self._ref
+        shift_ff = qp.G_v @ v_ff
+        if at_rest:
+            self._ff_cache = (ref.version, v_ff, shift_ff)
+        return v_ff, shift_ff
+
     def _active(self, z: np.ndarray, y: np.ndarray) -> tuple[tuple[str, ...], float]:
+        slack = float(max(0.0, z[self.qp.nb :].max(initial=0.0)))
+        if np.abs(y).max(initial=0.0) <= ACTIVE_TOL:
+            return (), slack
         groups = self.qp.groups
         names = []
         for name in ("force", "sway", "workspace", "velocity"):
             if np.any(np.abs(y[getattr(groups, name)]) > ACTIVE_TOL):
                 names.append(name)
-        return tuple(names), float(max(0.0, z[self.qp.nb :].max(initial=0.0)))
+        return tuple(names), slack
 
     def plan(self) -> np.ndarray:
         """The last step's predicted states over the horizon, (N+1, 10)."""
@@ -251,13 +272,10 @@ class AntiSwayController:
     def apply(self, tuning: Tuning) -> None:
         """Switch to a prepared re-tune before the next step (cheap: values in place)."""
         if tuning.solver is None:
-            self._solver.update(Px=tuning.qp.P.data, Ax=tuning.qp.A.data)
             s = osqp_settings(tuning.settings.solver, tuning.settings.dt)
-            self._solver.update_settings(
-                **{
-                    k: s[k]
-                    for k in ("eps_abs", "eps_rel", "max_iter", "check_termination", "time_limit")
-                }
+            updatable = ("eps_abs", "eps_rel", "max_iter", "check_termination", "time_limit")
+            self._solver.update_values(
+                tuning.qp.P.data, tuning.qp.A.data, {k: s[k] for k in updatable}
             )
         else:
             self._solver = tuning.solver
@@ -265,6 +283,7 @@ class AntiSwayController:
             self._zero_z = np.zeros(tuning.qp.A.shape[1])
         self._active_last = False
         self.qp = tuning.qp
+        self._buffers(tuning.qp)
         self.settings = tuning.settings
         self.reference.retune(
             tuning.settings.reference, tuning.settings.limits, self._sway_accel(tuning.settings)
@@ -286,10 +305,8 @@ class AntiSwayController:
         return min(by_sway, by_force)
 
     @staticmethod
-    def _new_solver(qp: CondensedQP, settings: ControllerSettings) -> osqp.OSQP:
-        solver = osqp.OSQP()
-        solver.setup(qp.P, qp.q, qp.A, qp.l0, qp.u0, **osqp_settings(settings.solver, settings.dt))
-        return solver
+    def _new_solver(qp: CondensedQP, settings: ControllerSettings) -> QPSolver:
+        return QPSolver(qp.P, qp.q, qp.A, qp.l0, qp.u0, osqp_settings(settings.solver, settings.dt))
 
 
 __all__ = ["AntiSwayController", "StepStats", "TargetError", "Tuning", "osqp_settings"]

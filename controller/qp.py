@@ -104,7 +104,9 @@ class CondensedQP:
         E_xi (13(N+1), 13), E_v (13(N+1), 3N): the prediction ξ̄ = E_xi ξ₀ + E_v v.
         M (3N, nb): the move-blocking map δv = M δb.
         P (nb+ns, nb+ns), q (nb+ns,), A (m, nb+ns) sparse; l0, u0 (m,): the QP.
-        G (m, 13 + 3N): the rows' bounds shift by −G [ξ₀; v_ff].
+        G (m, 13 + 3N) = [G_xi G_v]: the rows' bounds shift by −(G_xi ξ₀ + G_v v_ff).
+        FF (3N, n_ref): the feed-forward v_ff = FF r̄ (= −F_ref r̄ / diag H).
+        force_min, force_max (3,): the force limits, N.
         u_op (3,): the force at equilibrium, N.
     """
 
@@ -174,6 +176,7 @@ class CondensedQP:
         self.hessian_condensed = hess
         self.F_xi, self.F_ref = F_xi, F_ref
         self.hess_diag = np.tile(2.0 * np.diag(self.H0), N)
+        self.FF = -F_ref / self.hess_diag[:, None]  # v_ff = FF r̄
 
     # -- constraints --------------------------------------------------------------
     def _build_constraints(self, N, E_xi, E_v, W_xi, W_v, stage_block) -> None:
@@ -259,6 +262,10 @@ class CondensedQP:
         )
         self.A.sort_indices()
         self.G = np.array(G)
+        self.G_xi = np.ascontiguousarray(self.G[:, :NXI])
+        self.G_v = np.ascontiguousarray(self.G[:, NXI:])
+        self.force_min = np.asarray(lim.force_min, dtype=float)
+        self.force_max = np.asarray(lim.force_max, dtype=float)
         self.l0 = np.array(lower)
         self.u0 = np.array(upper)
         kinds = np.array(kinds)

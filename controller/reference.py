@@ -65,6 +65,8 @@ class Reference:
         self._t_start = t
         self._target = np.asarray(position, dtype=float).copy()
         self._segments: _Segments | None = None
+        #: Increments whenever the trajectory changes (for callers' caches).
+        self.version = 0
 
     @property
     def target(self) -> np.ndarray:
@@ -159,6 +161,7 @@ class Reference:
 
     # -- internals ----------------------------------------------------------------
     def _invalidate(self) -> None:
+        self.version += 1
         self._segments = None if self._trajectory is None else _Segments(self._trajectory)
 
     def _sway_capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:

@@ -1,0 +1,186 @@
+"""The Zenoh bus: sessions, key expressions and typed publish/subscribe helpers.
+
+Topology (measured with real processes, eclipse-zenoh 1.10): the sim node's session
+is a **peer listening** on ``bus.listen``, the rig's meeting point. The controller and
+the tools open sessions in ``bus.mode`` that **connect** to ``bus.connect``.
+
+- ``peer`` (default): each peer also listens on an ephemeral port, and Zenoh's gossip
+  scouting (kept on; multicast scouting is off) tells the peers about each other
+  through the sim, so they link directly into a full mesh. A tool then receives the
+  controller's messages peer to peer, and keeps receiving them if the sim stops. A
+  peer that listens on nothing (gossip cannot reach it) does *not* get them: a peer,
+  and even a router, does not forward between peers. The ephemeral port is on the
+  connect endpoint's host if that is a loopback address, else on all interfaces.
+- ``client``: the session only connects; the sim's peer session routes for its
+  clients (checked: a client tool receives a peer's or another client's messages).
+  Use it where the extra listening ports of the mesh are unwanted; each message
+  then takes one more hop through the sim's process.
+
+Start order does not matter in peer mode (a peer keeps retrying its connect
+endpoints); a client fails to open while nothing listens at ``bus.connect``.
+A router session is not needed for either.
+
+Round trip on loopback, state from the sim's session → a controller-like session
+that answers in its subscriber callback → cmd back, 2000 states at 200 Hz, with
+these helpers, on the shared 2-core machine (other jobs running): median 440 µs
+(peer) and 460 µs (client), p99 2.1 and 2.6 ms at a load average of 3; at a load
+of 9 the medians stayed at 360–410 µs but the p99 rose to 55–80 ms. The lockstep
+sim answered by such a session runs about 2900 steps/s. (NOTES.md: 220 µs idle.)
+
+``state`` and ``cmd`` use congestion control BLOCK, not Zenoh's default DROP: under
+that load DROP lost 2–5 % of the states in bursts (a put drops when the queue stays full
+for a moment), and a lost state or command costs a lockstep run its determinism.
+On loopback a put blocks for microseconds.
+
+Key expressions are ``antisway/<rig>/<topic>``; payloads are the compact JSON of
+:mod:`antisway.messages`, sent with Zenoh encoding ``application/json``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from antisway.config import BusSettings
+from antisway.messages import MessageError, decode, encode
+
+#: Topics whose publishers skip batching and get real-time priority: the control loop.
+REALTIME_TOPICS = frozenset({"state", "cmd"})
+
+_LOOPBACK = re.compile(r"^(?:tcp|udp|quic|tls)/(127\.\d+\.\d+\.\d+|localhost|\[::1\]):\d+$")
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one rig (``antisway/<rig>/...``)."""
+
+    rig: str
+    state: str
+    cmd: str
+    target: str
+    reference: str
+    plan: str
+    status: str
+    events: str
+    alive_sim: str
+    alive_controller: str
+    #: Liveliness wildcard matching every node's token.
+    alive: str
+    #: Queryable: ask the controller to reload its config.
+    config_reload: str
+
+    def topic(self, name: str) -> str:
+        """The key of topic ``name`` (one of :data:`antisway.messages.TOPICS`)."""
+        return f"antisway/{self.rig}/{name}"
+
+
+def keys(rig: str) -> Keys:
+    """The key expressions of ``rig``."""
+    base = f"antisway/{rig}"
+    return Keys(
+        rig=rig,
+        state=f"{base}/state",
+        cmd=f"{base}/cmd",
+        target=f"{base}/target",
+        reference=f"{base}/reference",
+        plan=f"{base}/plan",
+        status=f"{base}/status",
+        events=f"{base}/events",
+        alive_sim=f"{base}/alive/sim",
+        alive_controller=f"{base}/alive/controller",
+        alive=f"{base}/alive/*",
+        config_reload=f"{base}/config/reload",
+    )
+
+
+def session_config(bus: BusSettings, *, listen: bool) -> zenoh.Config:
+    """The Zenoh config of a node: ``bus.zenoh_config`` (if any) with ours merged over it.
+
+    ``listen=True`` is the sim's meeting point (peer, listening on ``bus.listen``);
+    otherwise ``bus.mode``, connecting to ``bus.connect``. Raises ``zenoh.ZError`` for
+    a raw config file Zenoh cannot read.
+    """
+    config = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
+    settings: dict[str, Any] = {"scouting/multicast/enabled": False}
+    if listen:
+        settings |= {
+            "mode": "peer",
+            "listen/endpoints": list(bus.listen),
+            "connect/endpoints": [],
+            "scouting/gossip/enabled": True,
+        }
+    else:
+        settings |= {"mode": bus.mode, "connect/endpoints": list(bus.connect)}
+        if bus.mode == "peer":
+            settings |= {
+                "listen/endpoints": [_ephemeral_endpoint(bus.connect)],
+                "scouting/gossip/enabled": True,
+            }
+    for key, value in settings.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
+def _ephemeral_endpoint(connect: tuple[str, ...]) -> str:
+    """A port-0 endpoint on the (loopback) host of the first connect endpoint."""
+    match = _LOOPBACK.match(connect[0]) if connect else None
+    return f"tcp/{match.group(1)}:0" if match else "tcp/[::]:0"
+
+
+def open_session(bus: BusSettings, *, listen: bool) -> zenoh.Session:
+    """Open a Zenoh session per :func:`session_config`."""
+    return zenoh.open(session_config(bus, listen=listen))
+
+
+def declare_publisher(session: zenoh.Session, key: str, topic: str) -> zenoh.Publisher:
+    """A JSON publisher on ``key``; for ``state``/``cmd`` express (no batching),
+    real-time priority and blocking congestion control (see the module doc)."""
+    if topic in REALTIME_TOPICS:
+        return session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            express=True,
+            priority=zenoh.Priority.REAL_TIME,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+    return session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+
+def publish(publisher: zenoh.Publisher, msg: Any) -> None:
+    """Encode ``msg`` (a :mod:`antisway.messages` model) and put it."""
+    publisher.put(encode(msg))
+
+
+def subscribe(
+    session: zenoh.Session,
+    key: str,
+    kind: Any,
+    on_message: Callable[[Any], None],
+    on_error: Callable[[str, bytes], None],
+) -> zenoh.Subscriber:
+    """Subscribe to ``key``, decoding every sample as ``kind``.
+
+    ``on_message(msg)`` gets each valid message; ``on_error(reason, payload)`` each
+    payload that is not one. Both run on a Zenoh thread; an exception escaping either
+    is printed to stderr and swallowed, so a bad message never kills the subscriber.
+    """
+
+    def callback(sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        try:
+            try:
+                msg = decode(kind, payload)
+            except MessageError as exc:
+                on_error(str(exc), payload)
+                return
+            on_message(msg)
+        except Exception as exc:  # a callback must never raise into Zenoh
+            print(f"antisway: error handling a message on {key}: {exc!r}", file=sys.stderr)
+
+    return session.declare_subscriber(key, callback)

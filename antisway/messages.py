@@ -1,0 +1,273 @@
+"""The bus's message types: one pydantic model per topic, which both encodes and validates.
+
+Every message is a compact JSON object with ``v`` (schema version, always 1), ``seq``
+(a sequence number >= 0) and ``t`` (simulation time, s). Vectors are JSON arrays in
+SI units; the state is in DESIGN.md's order
+``[x_A, y_A, z_A, ẋ_A, ẏ_A, ż_A, x_AB, y_AB, ẋ_AB, ẏ_AB]``.
+
+Decoding is strict: extra keys, missing keys, NaN or ±inf, wrong vector lengths and
+wrong types (a string or ``true`` where a number belongs, ``1.0`` where an integer
+belongs) are all rejected with a :class:`MessageError` that names the field. Huge but
+finite numbers are valid messages (the sim saturates a huge force; it is not a
+malformed one). Building a message in Python is lax (a tuple, a list or numpy floats
+all work) but still validated.
+
+    msg = decode(Command, payload)   # raises MessageError
+    payload = encode(msg)            # bytes, compact JSON
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+#: The schema version every message carries.
+SCHEMA_VERSION = 1
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Variable-length tuples with length bounds, so a wrong length says "should have at
+# least 3 items" rather than "u.2: Field required".
+Vec3 = Annotated[tuple[Finite, ...], Field(min_length=3, max_length=3)]
+StateVector = Annotated[tuple[Finite, ...], Field(min_length=10, max_length=10)]
+Node = Literal["sim", "controller"]
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected topic; the text says why."""
+
+
+class Message(BaseModel):
+    """Fields every message has: schema version ``v``, ``seq`` >= 0 and sim time ``t``, s."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    v: Literal[1] = SCHEMA_VERSION
+    seq: Annotated[int, Field(ge=0)]
+    t: Finite
+
+
+class State(Message):
+    """``state``: the sim's measured (noisy) state at step ``seq`` = k.
+
+    Attributes:
+        x: the 10 state values, DESIGN.md's order, SI units.
+        fault: the simulator's fault kind once it has stopped integrating, else None.
+    """
+
+    x: StateVector
+    fault: str | None = None
+
+
+class Command(Message):
+    """``cmd``: the force answering the state with the same ``seq``.
+
+    Attributes:
+        u: total end-effector force [u_x, u_y, u_z], N (gravity not pre-compensated).
+        law: which control law produced it, e.g. ``"mpc"``, ``"shifted"``, ``"lqr"``.
+    """
+
+    u: Vec3
+    law: Annotated[str, Field(min_length=1)]
+
+
+class Target(Message):
+    """``target``: move the end-effector to ``position`` (m), at rest.
+
+    The optional per-move limits (per axis) replace the controller's reference limits
+    for this move: ``velocity`` m/s, ``acceleration`` m/s², ``jerk`` m/s³.
+    """
+
+    position: Vec3
+    velocity: Vec3 | None = None
+    acceleration: Vec3 | None = None
+    jerk: Vec3 | None = None
+
+
+class Reference(Message):
+    """``reference``: the controller's current reference sample.
+
+    Attributes:
+        position: m. velocity: m/s. acceleration: m/s² (each [x, y, z]).
+        done: the reference has reached its target.
+    """
+
+    position: Vec3
+    velocity: Vec3
+    acceleration: Vec3
+    done: bool
+
+
+class Plan(Message):
+    """``plan``: the MPC's predicted trajectory.
+
+    Attributes:
+        t0: sim time of the first sample, s.
+        dt: time between samples, s (> 0).
+        end_effector: predicted end-effector positions [x, y, z], m.
+        sphere: predicted sphere positions [x, y, z], m (world frame).
+    """
+
+    t0: Finite
+    dt: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    end_effector: tuple[Vec3, ...]
+    sphere: tuple[Vec3, ...]
+
+
+class FaultInfo(BaseModel):
+    """A simulator fault: ``kind`` (e.g. ``"fall"``), a human ``reason``, sim time ``t``, s."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Annotated[str, Field(min_length=1)]
+    reason: str
+    t: Finite
+
+
+class SimStatus(Message):
+    """``status`` from the sim node (``node = "sim"``).
+
+    Attributes:
+        mode: ``realtime`` or ``lockstep``.
+        rate_hz: steps per second achieved since the previous status, Hz.
+        commands_received: valid commands applied so far.
+        commands_rejected: malformed commands (bad JSON, types, values, lengths).
+        commands_late: well-formed commands whose ``seq`` was stale or unknown.
+        fault: the simulator's fault, None while it integrates.
+        safe_action: the safe action (gravity compensation + braking) is applied
+            because commands timed out or have not started yet.
+    """
+
+    node: Literal["sim"] = "sim"
+    mode: Literal["realtime", "lockstep"]
+    rate_hz: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    commands_received: Annotated[int, Field(ge=0)]
+    commands_rejected: Annotated[int, Field(ge=0)]
+    commands_late: Annotated[int, Field(ge=0)]
+    fault: FaultInfo | None
+    safe_action: bool
+
+
+class Percentiles(BaseModel):
+    """The ``median`` and ``p99`` of a duration over one status period, µs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    median: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    p99: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class ControllerStatus(Message):
+    """``status`` from the controller node (``node = "controller"``).
+
+    The last step's solver fields are None before the first step; the percentiles
+    are over the steps since the previous status (None if there were none).
+
+    Attributes:
+        law: the law of the last step: ``"mpc"``, ``"shifted"`` or ``"lqr"``.
+        osqp_status: OSQP's status string of the last step.
+        iterations: ADMM iterations of the last step.
+        solve_time_us: OSQP's own solve time.
+        step_time_us: state received → command sent, in the node (decode, step, encode).
+        steps: states answered so far.
+        missed_deadlines: steps whose step time exceeded controller.dt, so far.
+        states_rejected: malformed or non-finite states, so far (never answered).
+        targets_rejected: malformed or refused targets, so far.
+        fault: the node's fault, e.g. ``"state_timeout"``; None while states flow.
+        target: where the reference ends, m [x, y, z].
+        reference_done: the reference has reached its target.
+        active: the constraint groups binding at the last step (force, sway, ...).
+        slack: the last step's largest soft-constraint violation, fraction of its limit.
+    """
+
+    node: Literal["controller"] = "controller"
+    law: str | None
+    osqp_status: str | None
+    iterations: Annotated[int, Field(ge=0)] | None
+    solve_time_us: Percentiles | None
+    step_time_us: Percentiles | None
+    steps: Annotated[int, Field(ge=0)]
+    missed_deadlines: Annotated[int, Field(ge=0)]
+    states_rejected: Annotated[int, Field(ge=0)]
+    targets_rejected: Annotated[int, Field(ge=0)]
+    fault: str | None
+    target: Vec3
+    reference_done: bool
+    active: tuple[str, ...]
+    slack: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+Status = Annotated[SimStatus | ControllerStatus, Field(discriminator="node")]
+
+EventKind = Literal[
+    "bad_message",
+    "fault",
+    "command_timeout",
+    "target_rejected",
+    "config_rejected",
+    "config_applied",
+    "restart_required",
+    "state_timeout",
+    "state_resumed",
+]
+
+
+class Event(Message):
+    """``events``: something a person should know about, once per occurrence.
+
+    Attributes:
+        source: the node that saw it.
+        kind: what happened.
+        topic: the topic of the message concerned, if any.
+        reason: a short human explanation.
+    """
+
+    source: Node
+    kind: EventKind
+    topic: str | None = None
+    reason: str
+
+
+#: The message type of every topic under ``antisway/<rig>/``.
+TOPICS: dict[str, Any] = {
+    "state": State,
+    "cmd": Command,
+    "target": Target,
+    "reference": Reference,
+    "plan": Plan,
+    "status": Status,
+    "events": Event,
+}
+
+
+@cache
+def _adapter(kind: Any) -> TypeAdapter:
+    return TypeAdapter(kind)
+
+
+def _where(loc: tuple) -> str:
+    return ".".join(str(part) for part in loc) or "message"
+
+
+def decode(kind: Any, payload: bytes | bytearray | str) -> Any:
+    """Parse and validate ``payload`` (JSON) as a message of type ``kind``.
+
+    ``kind`` is a model class (e.g. :class:`Command`) or a union such as :data:`Status`.
+    Raises :class:`MessageError` naming the first offending field(s).
+    """
+    try:
+        msg = _adapter(kind).validate_json(payload, strict=True)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        reasons = [f"{_where(e['loc'])}: {e['msg']}" for e in errors[:3]]
+        more = f" (+{len(errors) - 3} more)" if len(errors) > 3 else ""
+        raise MessageError("; ".join(reasons) + more) from None
+    if "v" not in msg.model_fields_set:
+        raise MessageError("v: Field required")
+    return msg
+
+
+def encode(msg: BaseModel) -> bytes:
+    """The compact JSON bytes of ``msg``."""
+    return msg.model_dump_json().encode()

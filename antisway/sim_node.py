@@ -1,0 +1,332 @@
+"""The sim node, ``antisway sim``: the simulated rig on the bus.
+
+Each step k it publishes the measured state (``seq`` = k) and then steps the plant
+with a command:
+
+- ``realtime``: steps at 1/sim_dt, paced by the wall clock on absolute deadlines
+  (``time.perf_counter``), holding the latest valid command (zero-order hold).
+- ``lockstep``: after publishing state k it waits for the command answering it
+  (``seq`` = k), then steps at once: deterministic, and as fast as the loop allows.
+  It publishes state 0 only once a controller is there (its liveliness token
+  ``alive/controller`` is up and a subscriber matches ``state``), so a run does not
+  depend on which process started first.
+
+A command answers state ``seq``; it is *late* (counted, reported on ``events``, not
+applied) when it answers a state other than the one awaited in lockstep, or, in
+realtime, one older than the last applied command, newer than the last published
+state, or older than ``sim.command_timeout_s``. A malformed command (not JSON,
+wrong types or lengths, NaN, inf) is *rejected* the same way. Neither reaches the
+plant; a huge finite force does, and the actuator saturates it.
+
+Without a fresh command for ``sim.command_timeout_s`` (in realtime also before the
+first one) the node applies ``Simulator.safe_force()``: ``status.safe_action`` is
+true, and one ``command_timeout`` event marks each episode after commands had
+started. A simulator fault is reported once on ``events``; the frozen state (with
+``fault`` set) and the status keep coming. SIGINT or SIGTERM stops the node: its
+liveliness token is dropped, a final status published, the session closed, exit 0.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from antisway import bus
+from antisway.config import Config
+from antisway.messages import Command, Event, FaultInfo, SimStatus, State
+from sim import Simulator
+
+#: At most this many bad-command events (and stderr lines) per second; the rest are
+#: only counted in the status, so a flood of garbage cannot flood the bus.
+BAD_COMMAND_EVENTS_PER_S = 20.0
+
+#: Longest single wait in lockstep, s, so a stop request or a status is never held up.
+_WAIT_SLICE_S = 0.02
+
+
+class _Commands:
+    """The command inbox, filled from the Zenoh thread and read by the step loop.
+
+    Attributes (guarded by ``lock``):
+        published: seq of the last published state.
+        applied_seq: seq of the last command taken by the loop (-1 = none yet).
+        latest, latest_seq, latest_at: the newest acceptable command's force (3,) N,
+            the state seq it answers, and its arrival (perf_counter, s); None = none.
+    """
+
+    def __init__(self, lockstep: bool, max_age_steps: int) -> None:
+        self.lockstep = lockstep
+        self.max_age_steps = max_age_steps
+        self.lock = threading.Lock()
+        self.arrived = threading.Event()
+        self.published = -1
+        self.applied_seq = -1
+        self.latest: np.ndarray | None = None
+        self.latest_seq = -1
+        self.latest_at = 0.0
+        self.received = 0
+        self.rejected = 0
+        self.late = 0
+
+    def offer(self, cmd: Command) -> str | None:
+        """Keep ``cmd`` if it answers an acceptable state; else the reason it is late."""
+        with self.lock:
+            if self.lockstep:
+                ok = cmd.seq == self.published and self.latest_seq != cmd.seq
+                why = f"awaiting the answer to state {self.published}"
+            else:
+                newest = max(self.latest_seq, self.applied_seq)
+                ok = newest < cmd.seq <= self.published
+                ok = ok and self.published - cmd.seq <= self.max_age_steps
+                why = f"last published state {self.published}, last command {newest}"
+            if not ok:
+                self.late += 1
+                return f"command answers state {cmd.seq}, {why}"
+            self.latest = np.array(cmd.u, dtype=float)
+            self.latest_seq = cmd.seq
+            self.latest_at = time.perf_counter()
+            self.received += 1
+        self.arrived.set()
+        return None
+
+    def reject(self) -> None:
+        with self.lock:
+            self.rejected += 1
+
+    def take(self, max_age_s: float) -> np.ndarray | None:
+        """The command to hold for the next step, or None if there is no fresh one."""
+        with self.lock:
+            if self.latest is None or time.perf_counter() - self.latest_at > max_age_s:
+                return None
+            if self.lockstep and self.latest_seq != self.published:
+                return None
+            self.applied_seq = self.latest_seq
+            return self.latest
+
+
+class SimNode:
+    """The sim node's state and loop; build it, then :meth:`run` until ``stop`` is set."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.settings = cfg.sim
+        self.dt = cfg.sim_dt
+        self.lockstep = cfg.sim.mode == "lockstep"
+        self.sim = Simulator(cfg.truth, cfg.sim, self.dt)
+        self.keys = bus.keys(cfg.bus.rig)
+        self.stop = threading.Event()
+        self.inbox = _Commands(self.lockstep, max(1, round(cfg.sim.command_timeout_s / self.dt)))
+        self.safe_action = True
+        self._commands_started = False
+        self._fault_reported = False
+        self._event_seq = 0
+        self._status_seq = 0
+        self._event_budget = BAD_COMMAND_EVENTS_PER_S
+        self._event_budget_at = time.perf_counter()
+        self._events_lock = threading.Lock()
+        self._rate_k, self._rate_at = 0, time.perf_counter()
+        self._rate_hz = 0.0
+
+        self.session = bus.open_session(cfg.bus, listen=True)
+        self.pub_state = bus.declare_publisher(self.session, self.keys.state, "state")
+        self.pub_status = bus.declare_publisher(self.session, self.keys.status, "status")
+        self.pub_events = bus.declare_publisher(self.session, self.keys.events, "events")
+        self.token = self.session.liveliness().declare_token(self.keys.alive_sim)
+        self.controller_alive = threading.Event()
+        self.sub_alive = self.session.liveliness().declare_subscriber(
+            self.keys.alive_controller, self._on_controller_token, history=True
+        )
+        self.sub_cmd = bus.subscribe(
+            self.session, self.keys.cmd, Command, self._on_command, self._on_bad_command
+        )
+
+    # -- commands (Zenoh thread) ------------------------------------------------------
+    def _on_controller_token(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.controller_alive.set()
+        else:
+            self.controller_alive.clear()
+
+    def _on_command(self, cmd: Command) -> None:
+        reason = self.inbox.offer(cmd)
+        if reason is not None:
+            self._report_bad(f"late command: {reason}")
+
+    def _on_bad_command(self, reason: str, payload: bytes) -> None:
+        self.inbox.reject()
+        shown = payload[:80].decode("utf-8", "replace")
+        self._report_bad(f"rejected command {shown!r}: {reason}")
+
+    def _report_bad(self, reason: str) -> None:
+        with self._events_lock:
+            now = time.perf_counter()
+            self._event_budget = min(
+                BAD_COMMAND_EVENTS_PER_S,
+                self._event_budget + (now - self._event_budget_at) * BAD_COMMAND_EVENTS_PER_S,
+            )
+            self._event_budget_at = now
+            if self._event_budget < 1:
+                return
+            self._event_budget -= 1
+        self._event("bad_message", reason, topic="cmd")
+
+    # -- publishing -------------------------------------------------------------------
+    def _event(self, kind: str, reason: str, topic: str | None = None) -> None:
+        print(f"antisway sim: {kind}: {reason}", file=sys.stderr, flush=True)
+        with self._events_lock:
+            seq = self._event_seq
+            self._event_seq += 1
+        msg = Event(seq=seq, t=self.sim.t, source="sim", kind=kind, topic=topic, reason=reason)
+        bus.publish(self.pub_events, msg)
+
+    def _publish_state(self) -> None:
+        fault = self.sim.fault
+        x = self.sim.measure() if fault is None else self.sim.state
+        msg = State(seq=self.sim.k, t=self.sim.t, x=x.tolist(), fault=fault and fault.kind)
+        with self.inbox.lock:
+            self.inbox.published = self.sim.k
+        self.inbox.arrived.clear()
+        bus.publish(self.pub_state, msg)
+
+    def status(self) -> SimStatus:
+        """The node's status now."""
+        fault = self.sim.fault
+        with self.inbox.lock:
+            counts = self.inbox.received, self.inbox.rejected, self.inbox.late
+        return SimStatus(
+            seq=self._status_seq,
+            t=self.sim.t,
+            mode=self.settings.mode,
+            rate_hz=self._rate_hz,
+            commands_received=counts[0],
+            commands_rejected=counts[1],
+            commands_late=counts[2],
+            fault=fault and FaultInfo(kind=fault.kind, reason=fault.reason, t=fault.t),
+            safe_action=self.safe_action,
+        )
+
+    def _publish_status(self) -> None:
+        now = time.perf_counter()
+        if now > self._rate_at:
+            self._rate_hz = (self.sim.k - self._rate_k) / (now - self._rate_at)
+        self._rate_k, self._rate_at = self.sim.k, now
+        bus.publish(self.pub_status, self.status())
+        self._status_seq += 1
+
+    # -- the loop ---------------------------------------------------------------------
+    def _step(self, u: np.ndarray | None) -> None:
+        """Step the plant with ``u`` (3,) N, or the safe action if None."""
+        if u is None:
+            if not self.safe_action and self._commands_started:
+                self._event(
+                    "command_timeout",
+                    f"no valid command for {self.settings.command_timeout_s} s: "
+                    "applying the safe action",
+                    topic="cmd",
+                )
+            self.safe_action = True
+            u = self.sim.safe_force()
+        else:
+            self._commands_started = True
+            self.safe_action = False
+        self.sim.step(u)
+        if self.sim.fault is not None and not self._fault_reported:
+            self._fault_reported = True
+            self._event("fault", f"{self.sim.fault.kind}: {self.sim.fault.reason}")
+
+    def _await_answer(self, next_status: float) -> float:
+        """Lockstep: wait for the answer to the published state or the timeout; keeps
+        the status going. Returns the next status time."""
+        give_up = time.perf_counter() + self.settings.command_timeout_s
+        while not self.stop.is_set():
+            now = time.perf_counter()
+            if now >= next_status:
+                self._publish_status()
+                next_status = max(next_status + 1.0 / self.settings.status_hz, now)
+            if now >= give_up or self.inbox.arrived.wait(
+                min(_WAIT_SLICE_S, give_up - now, max(next_status - now, 0.0))
+            ):
+                break
+        return next_status
+
+    def _await_controller(self) -> float:
+        """Lockstep: wait until a controller is there (see module doc), keeping the
+        status going. Returns the next status time."""
+        next_status = time.perf_counter()
+        while not self.stop.is_set():
+            if self.controller_alive.is_set() and self.pub_state.matching_status.matching:
+                break
+            now = time.perf_counter()
+            if now >= next_status:
+                self._publish_status()
+                next_status = now + 1.0 / self.settings.status_hz
+            self.stop.wait(_WAIT_SLICE_S)
+        return next_status
+
+    def run(self) -> None:
+        """Step until ``stop`` is set."""
+        status_period = 1.0 / self.settings.status_hz
+        next_status = self._await_controller() if self.lockstep else time.perf_counter()
+        deadline = time.perf_counter()
+        while not self.stop.is_set():
+            self._publish_state()
+            if self.lockstep:
+                next_status = self._await_answer(next_status)
+                if self.stop.is_set():
+                    break
+            else:
+                deadline += self.dt
+                now = time.perf_counter()
+                if deadline > now:
+                    time.sleep(deadline - now)
+                elif now - deadline > self.dt:  # overrun: re-anchor, do not burst
+                    deadline = now
+                now = time.perf_counter()
+                if now >= next_status:
+                    self._publish_status()
+                    next_status = max(next_status + status_period, now)
+            self._step(self.inbox.take(self.settings.command_timeout_s))
+
+    def close(self) -> None:
+        """Drop the liveliness token, publish a final status, close the session."""
+        self.sub_cmd.undeclare()
+        self.sub_alive.undeclare()
+        self.token.undeclare()
+        self._publish_status()
+        self.session.close()
+
+
+def main(cfg: Config) -> int:
+    """Run the sim node until SIGINT or SIGTERM; returns the exit code: 0 after a stop,
+    2 for a config the simulator refuses, 1 if the Zenoh session cannot open."""
+    try:
+        node = SimNode(cfg)
+    except ValueError as exc:
+        print(f"antisway sim: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:
+        print(f"antisway sim: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        return 1
+
+    def request_stop(signum: int, _frame: object) -> None:
+        node.stop.set()
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(
+        f"antisway sim: rig {cfg.bus.rig!r}, mode {cfg.sim.mode}, {1.0 / node.dt:.1f} Hz "
+        f"(dt {node.dt} s), listening on {', '.join(cfg.bus.listen)}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        node.run()
+    finally:
+        node.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 0
