@@ -310,6 +310,8 @@ class _Builder:
             return value
         elif tp is str and isinstance(value, str):
             return value
+        elif tp is bool and isinstance(value, bool):
+            return value
         self._error(path, value, f"expected {_describe(expected or tp)}")
         return _BAD
 
@@ -341,7 +343,7 @@ def _describe(tp: Any) -> str:
         count = "" if args[-1] is Ellipsis else f"{len(args)} "
         noun = {float: "numbers", int: "integers", str: "strings"}.get(args[0], "mappings")
         return f"a list of {count}{noun}"
-    return {float: "a number", int: "an integer", str: "a string"}[tp]
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}[tp]
 
 
 def _plain(value: Any) -> Any:

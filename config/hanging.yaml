@@ -24,11 +24,16 @@ controller:
   # A 15 kg crane needs ten times the sway weight of the small inverted pole for
   # the load to arrive without residual swing (tests/controller/test_closed_loop.py).
   weights:
-    position: [100.0, 100.0, 100.0]
+    position: [300.0, 300.0, 300.0]
     sway: 1000.0
     sway_rate: 100.0
     force: 1.0e-3
     force_rate: 1.0e-2
+  # A 5 kg load in wind is a large, fast-changing sphere force; the crane's gentle
+  # sway gain lets the estimator follow it quickly without a noisy force.
+  estimator:
+    force_drift: 5.0
+    sphere_force_drift: 0.5
   limits:
     force_min: [-60.0, -60.0, 0.0]
     force_max: [60.0, 60.0, 250.0]

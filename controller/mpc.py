@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.estimator import DisturbanceEstimator
 from controller.qp import NU, NX, CondensedQP
 from controller.reference import Reference, TargetError
 from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
@@ -34,6 +35,8 @@ class StepStats:
         slack: the largest soft-constraint violation, as a fraction of its limit.
         u: the force returned, N (3,).
         reference_done: whether the reference has reached its target.
+        disturbance: the estimated [d_u (3) N on the end-effector, d_s (2) N on the
+            sphere] (zeros with the estimator off).
     """
 
     t: float
@@ -46,6 +49,7 @@ class StepStats:
     slack: float
     u: tuple[float, float, float]
     reference_done: bool
+    disturbance: tuple[float, ...]
 
 
 def osqp_settings(solver: SolverSettings, dt: float) -> dict:
@@ -81,6 +85,7 @@ class Tuning:
 
     settings: ControllerSettings
     qp: CondensedQP
+    estimator: DisturbanceEstimator | None
     solver: QPSolver | None = field(default=None)  # a new solver when the QP's shape changed
 
 
@@ -100,6 +105,10 @@ class AntiSwayController:
         self.settings = settings
         self.qp = CondensedQP(plant, settings)
         self._solver = self._new_solver(self.qp, settings)
+        self.estimator = (
+            DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
+        )
+        self._offsets = np.zeros(NX + NU)
         self.reference = Reference(
             settings.reference,
             settings.limits,
@@ -154,6 +163,8 @@ class AntiSwayController:
         """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
         x = np.asarray(x, dtype=float)
         self.reference.reset(t, x[0:3], x[3:6])
+        if self.estimator is not None:
+            self.estimator.reset(x)
         self._v = None
         self._active_last = False
         self._started = True
@@ -171,12 +182,19 @@ class AntiSwayController:
                 self.reference.set_target(t, *self._pending)
                 self._pending = None
         self._t = t
+        # Deviation coordinates about the steady state the disturbance estimate implies.
+        off = self._offsets
+        if self.estimator is not None:
+            x = self.estimator.update(x, self._u_prev)
+            off = self.estimator.offsets()
         xi0 = self._xi0
-        xi0[:NX] = x
-        np.subtract(self._u_prev, qp.u_op, out=xi0[NX:])
+        np.subtract(x, off[:NX], out=xi0[:NX])
+        xi0[NX:] = self._u_prev - qp.u_op - off[NX:]
         v_ff, shift_ff = self._feed_forward(t)
         shift = qp.G_xi @ xi0
         shift += shift_ff
+        if self.estimator is not None:
+            shift += qp.C_rows @ off
         self._solver.update_bounds(qp.l0 - shift, qp.u0 - shift)
         if not self._active_last:
             self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
@@ -202,10 +220,11 @@ class AntiSwayController:
             # Keep OSQP's last iterate as the next warm start: the iterations of
             # consecutive hard steps add up instead of restarting from zero.
             self._active_last = True
-        u = qp.u_op - qp.K @ xi0 + v[:NU]
+        u = qp.u_op + off[NX:] - qp.K @ xi0 + v[:NU]
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
         self._u_prev = u
         self._plan_v = v
+        self._plan_off = off
         self.stats = StepStats(
             t=t,
             law=law,
@@ -217,6 +236,9 @@ class AntiSwayController:
             slack=slack,
             u=(float(u[0]), float(u[1]), float(u[2])),
             reference_done=t >= self.reference.end_time(),
+            disturbance=tuple(
+                float(d) for d in (self.estimator.disturbance if self.estimator else np.zeros(5))
+            ),
         )
         return u.copy()
 
@@ -258,7 +280,7 @@ class AntiSwayController:
         """The last step's predicted states over the horizon, (N+1, 10)."""
         if self.stats is None:
             raise RuntimeError("no step yet")
-        return self.qp.predict(self._xi0, self._plan_v)[:, :NX]
+        return self.qp.predict(self._xi0, self._plan_v)[:, :NX] + self._plan_off[:NX]
 
     # -- re-tuning ----------------------------------------------------------------
     def prepare(self, settings: ControllerSettings) -> Tuning:
@@ -267,7 +289,10 @@ class AntiSwayController:
         qp = CondensedQP(self.plant, settings)
         same_shape = qp.A.shape == self.qp.A.shape and qp.A.nnz == self.qp.A.nnz
         solver = None if same_shape else self._new_solver(qp, settings)
-        return Tuning(settings, qp, solver)
+        estimator = (
+            DisturbanceEstimator(self.plant, settings) if settings.estimator.enabled else None
+        )
+        return Tuning(settings, qp, estimator, solver)
 
     def apply(self, tuning: Tuning) -> None:
         """Switch to a prepared re-tune before the next step (cheap: values in place)."""
@@ -284,6 +309,9 @@ class AntiSwayController:
         self._active_last = False
         self.qp = tuning.qp
         self._buffers(tuning.qp)
+        if tuning.estimator is not None and self.estimator is not None:
+            tuning.estimator.z = self.estimator.z  # keep what has been learnt
+        self.estimator = tuning.estimator
         self.settings = tuning.settings
         self.reference.retune(
             tuning.settings.reference, tuning.settings.limits, self._sway_accel(tuning.settings)

@@ -213,7 +213,7 @@ class CondensedQP:
         block_axis = np.tile(np.arange(NU), nb // NU)
         first_stage = np.array([np.flatnonzero(stage_block == b)[0] for b in range(nb // NU)])
         block_start = np.repeat(first_stage, NU)
-        rows_v, masks, G, lower, upper, kinds = [], [], [], [], [], []
+        rows_v, masks, G, C_rows, lower, upper, kinds = [], [], [], [], [], [], []
         du_lo = np.asarray(lim.force_min) - self.u_op
         du_hi = np.asarray(lim.force_max) - self.u_op
         for k in force_stages:
@@ -222,6 +222,7 @@ class CondensedQP:
                 rows_v.append(W_v[i])
                 masks.append((block_start <= k) & (block_axis == a))
                 G.append(np.concatenate([W_xi[i], W_v[i]]))
+                C_rows.append(np.eye(NXI)[NX + a])
                 lower.append(du_lo[a])
                 upper.append(du_hi[a])
                 kinds.append("force")
@@ -232,6 +233,7 @@ class CondensedQP:
                 rows_v.append(row)
                 masks.append((block_start < k) & np.isin(block_axis, axes))
                 G.append(np.concatenate([c @ E_xi[block], row]))
+                C_rows.append(c)
                 lower.append(-INF)
                 upper.append(ub)
                 kinds.append(kind)
@@ -262,6 +264,7 @@ class CondensedQP:
         )
         self.A.sort_indices()
         self.G = np.array(G)
+        self.C_rows = np.array(C_rows)  # (m, 13): each row's coefficients on [x; u − u_op]
         self.G_xi = np.ascontiguousarray(self.G[:, :NXI])
         self.G_v = np.ascontiguousarray(self.G[:, NXI:])
         self.force_min = np.asarray(lim.force_min, dtype=float)

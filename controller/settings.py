@@ -115,7 +115,8 @@ class SolverSettings:
         rho: initial ADMM step.
         adaptive_rho_interval: iterations between rho updates; fixed, so iteration
             counts do not depend on the machine's timing (0 turns adaptation off).
-        check_termination: iterations between convergence checks.
+        check_termination: iterations between convergence checks (0: never, so
+            every solve runs max_iter and ends unsolved — for testing the fallbacks).
         time_limit_fraction: the solve's wall-clock limit as a fraction of
             controller.dt; None = none, so that results depend on iterations only
             (deterministic offline runs and tests).
@@ -130,8 +131,8 @@ class SolverSettings:
     time_limit_fraction: float | None = 0.9
 
     def __post_init__(self) -> None:
-        _check_positive(self, "max_iter", "eps_abs", "eps_rel", "rho", "check_termination")
-        _check_positive(self, "adaptive_rho_interval", allow_zero=True)
+        _check_positive(self, "max_iter", "eps_abs", "eps_rel", "rho")
+        _check_positive(self, "adaptive_rho_interval", "check_termination", allow_zero=True)
         if self.time_limit_fraction is not None and not 0 < self.time_limit_fraction <= 1:
             raise ValueError(
                 f"time_limit_fraction must be in (0, 1] (got {self.time_limit_fraction!r})"
@@ -148,6 +149,49 @@ class TelemetrySettings:
 
     def __post_init__(self) -> None:
         _check_positive(self, "reference_hz", "plan_hz", "status_hz", allow_zero=True)
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The offset-free disturbance estimator (a steady-state Kalman filter).
+
+    It estimates constant force offsets on the end-effector's three axes and a
+    constant horizontal force on the sphere, so the MPC cancels model errors and
+    holds the equilibrium that a steady push implies.
+
+    Attributes:
+        enabled: on by default; off, the MPC sees the measured state as it is.
+        force_drift: random-walk density of the end-effector force offsets, N/√s.
+        sphere_force_drift: random-walk density of the sphere force, N/√s. Keep it
+            small for the inverted pole: the lean it implies feeds the MPC's stiff
+            sway gain, so noise in it shows up in the force (the crane can take more).
+        position_std: measurement noise of the end-effector position, m.
+        velocity_std: measurement noise of its velocity, m/s.
+        sway_std: measurement noise of x_AB, y_AB, m.
+        sway_rate_std: measurement noise of their rates, m/s.
+        model_std: process noise on the velocities, m/s per step (model error).
+    """
+
+    enabled: bool = True
+    force_drift: float = 0.5
+    sphere_force_drift: float = 0.003
+    position_std: float = 1e-4
+    velocity_std: float = 1e-3
+    sway_std: float = 1e-4
+    sway_rate_std: float = 1e-3
+    model_std: float = 1e-4
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            "force_drift",
+            "sphere_force_drift",
+            "position_std",
+            "velocity_std",
+            "sway_std",
+            "sway_rate_std",
+            "model_std",
+        )
 
 
 @dataclass(frozen=True)
@@ -170,6 +214,7 @@ class ControllerSettings:
     limits: Limits = field(default_factory=Limits)
     reference: ReferenceLimits = field(default_factory=ReferenceLimits)
     solver: SolverSettings = field(default_factory=SolverSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
     state_timeout_s: float = 0.25
 

@@ -48,11 +48,13 @@ def run_loop(
     controller=None,
     law=None,
     on_step=None,
+    measured: bool = False,
 ) -> Trace:
     """Run ``controller`` (default: a new AntiSwayController) against the nonlinear sim.
 
     ``law(t, x, ctl) -> u`` replaces the controller's force if given; ``on_step(k, ctl)``
-    is called before each step (for re-tuning mid-run).
+    is called before each step (for re-tuning mid-run). ``measured``: the controller
+    sees the sim's noisy measurement; the trace keeps the true state.
     """
     sim_settings = replace(cfg.sim, initial_state=initial_state(cfg, tilt_deg))
     simulator = Simulator(cfg.truth, sim_settings, cfg.controller.dt)
@@ -64,7 +66,7 @@ def run_loop(
         if on_step is not None:
             on_step(k, ctl)
         t, x = simulator.t, simulator.state
-        u = ctl.step(t, x)
+        u = ctl.step(t, simulator.measure() if measured else x)
         if law is not None:
             u = law(t, x, ctl)
         simulator.step(u)

@@ -1,0 +1,96 @@
+"""Offset-free estimation: what the model gets wrong, as constant disturbances.
+
+The linear model is augmented with five constant disturbances (Pannocchia &
+Rawlings' offset-free MPC): force offsets ``d_u`` (3, N) on the end-effector's
+axes, entering like the input, and a horizontal force ``d_s`` (2, N) on the
+sphere. At the equilibrium the two act on different states (``d_u`` on the
+end-effector's acceleration, ``d_s`` only on the sphere's relative one), so with
+the full state measured both are observable. A steady-state Kalman filter
+estimates state and disturbances; :meth:`DisturbanceEstimator.offsets` gives the
+steady state ``(Δx, Δu)`` they imply at the same end-effector position — the
+lean a steady push calls for and the force that cancels it — so the MPC works in
+deviation coordinates about it and has no steady-state error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from controller.settings import ControllerSettings
+from model import Plant, PlantParams, zoh
+
+NX, NU, ND = 10, 3, 5
+
+
+class DisturbanceEstimator:
+    """Kalman filter on ``[x (10); d_u (3); d_s (2)]`` for one plant and settings.
+
+    Args:
+        plant: the model's parameters.
+        settings: the controller's settings (dt, estimator).
+    """
+
+    def __init__(self, plant: PlantParams, settings: ControllerSettings):
+        est = settings.estimator
+        dt = settings.dt
+        model = Plant(plant)
+        A, B = model.linearize()
+        B_s = model.sphere_force_matrix()[:, :2]
+        Ad, Bd_all = zoh(A, np.hstack([B, B_s]), dt)
+        self.A = np.block([[Ad, Bd_all], [np.zeros((ND, NX)), np.eye(ND)]])  # (15, 15)
+        self.B = np.vstack([Bd_all[:, :NU], np.zeros((ND, NU))])  # (15, 3)
+        C = np.hstack([np.eye(NX), np.zeros((NX, ND))])
+        self.u_op = model.equilibrium()[1]
+
+        vel = est.model_std**2
+        q_diag = np.r_[
+            np.full(3, 1e-3 * vel),
+            np.full(3, vel),
+            np.full(2, 1e-3 * vel),
+            np.full(2, vel),
+            np.full(3, est.force_drift**2 * dt),
+            np.full(2, est.sphere_force_drift**2 * dt),
+        ]
+        r_diag = np.r_[
+            np.full(3, est.position_std**2),
+            np.full(3, est.velocity_std**2),
+            np.full(2, est.sway_std**2),
+            np.full(2, est.sway_rate_std**2),
+        ]
+        P = scipy.linalg.solve_discrete_are(self.A.T, C.T, np.diag(q_diag), np.diag(r_diag))
+        S = C @ P @ C.T + np.diag(r_diag)
+        self.L = P @ C.T @ np.linalg.inv(S)  # (15, 10) measurement-update gain
+
+        # Steady state at the origin for a disturbance d: (Ad − I) x + Bd u = −B_dist d,
+        # position = 0; unknowns [x; u]. Rows: 10 dynamics + 3 position pins.
+        lhs = np.zeros((NX + 3, NX + NU))
+        lhs[:NX, :NX] = Ad - np.eye(NX)
+        lhs[:NX, NX:] = Bd_all[:, :NU]
+        lhs[NX:, :3] = np.eye(3)
+        rhs = np.vstack([-Bd_all, np.zeros((3, ND))])
+        self.steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
+        self.z: np.ndarray | None = None
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        """[d_u (3) N, d_s (2) N], the current estimate (zeros before the first update)."""
+        return np.zeros(ND) if self.z is None else self.z[NX:].copy()
+
+    def reset(self, x: np.ndarray) -> None:
+        """Start from a measured state with no disturbance."""
+        self.z = np.r_[x, np.zeros(ND)]
+
+    def update(self, y: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
+        """One predict-correct step: measurement y (10,) taken after u_applied (3,) N
+        was held for one period. Returns the filtered state (10,)."""
+        if self.z is None:
+            self.reset(y)
+            return self.z[:NX]
+        z_pred = self.A @ self.z + self.B @ (u_applied - self.u_op)
+        self.z = z_pred + self.L @ (y - z_pred[:NX])
+        return self.z[:NX]
+
+    def offsets(self) -> np.ndarray:
+        """The steady-state shift [Δx (10); Δu (3)] the estimated disturbance implies."""
+        return self.steady @ self.disturbance

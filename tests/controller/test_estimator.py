@@ -1,0 +1,108 @@
+"""Offset-free tracking: model mismatch, a steady wind, and sensor noise (issue 6)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import AntiSwayController
+from controller.estimator import DisturbanceEstimator
+from tests.controller.conftest import config, run_loop
+
+TARGET = [0.5, 0.0, 0.0]
+CASES = {"inverted": ("default.yaml", 5.0), "hanging": ("hanging.yaml", 8.0)}
+
+
+def _mismatched(name: str, estimator: bool):
+    base = config(name)
+    m_s_true = 1.3 * base.plant.m_s
+    wind = 0.1 * m_s_true * base.plant.g  # 10 % of the true sphere weight, N
+    cfg = config(
+        name,
+        [
+            f"sim.plant.m_s={m_s_true}",
+            f"sim.plant.m_e={0.8 * base.plant.m_e}",
+            f"sim.wind.force=[{wind}, 0, 0]",
+            f"controller.estimator.enabled={str(estimator).lower()}",
+        ],
+    )
+    return cfg, wind, m_s_true
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_estimator_removes_the_offset_and_holds_the_true_lean(case):
+    name, duration = CASES[case]
+    cfg, wind, m_s_true = _mismatched(name, estimator=True)
+    trace = run_loop(cfg, TARGET, duration=duration)
+    after = trace.t >= trace.reference_end + 3.0
+    assert after.any()
+    err = np.linalg.norm(trace.x[after, :3] - TARGET, axis=1)
+    assert err.max() < 0.002, err.max()
+    # The pole lines up with gravity plus wind: atan(F / (m_s g)) from the vertical,
+    # the inverted one leaning into the wind (x_AB < 0), the load hanging off it.
+    lean = np.degrees(np.arctan(wind / (m_s_true * cfg.plant.g)))
+    signed = np.degrees(np.arcsin(trace.x[after, 6] / cfg.truth.l))
+    expected = -lean if case == "inverted" else lean
+    assert np.abs(signed - expected).max() < 0.2, (signed.min(), signed.max(), expected)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_without_the_estimator_the_offset_stays(case):
+    name, duration = CASES[case]
+    cfg, _, _ = _mismatched(name, estimator=False)
+    trace = run_loop(cfg, TARGET, duration=duration)
+    after = trace.t >= trace.reference_end + 3.0
+    err = np.linalg.norm(trace.x[after, :3] - TARGET, axis=1)
+    # Measured here: about 0.43 m (inverted) and 0.45 m (hanging): the wind and the
+    # wrong masses hold the end-effector far from the target.
+    assert err.min() > 0.1, err.min()
+
+
+NOISE = [
+    "sim.noise.position=0.0005",
+    "sim.noise.velocity=0.005",
+    "sim.noise.sway=0.0005",
+    "sim.noise.sway_rate=0.005",
+    "controller.estimator.position_std=0.0005",
+    "controller.estimator.velocity_std=0.005",
+    "controller.estimator.sway_std=0.0005",
+    "controller.estimator.sway_rate_std=0.005",
+]
+
+
+def test_with_sensor_noise_the_move_still_passes_and_the_filter_smooths_the_force():
+    runs = {}
+    for estimator in (True, False):
+        cfg = config(
+            "default.yaml", [*NOISE, f"controller.estimator.enabled={str(estimator).lower()}"]
+        )
+        runs[estimator] = (cfg, run_loop(cfg, TARGET, duration=3.5, tilt_deg=5.0, measured=True))
+    cfg, trace = runs[True]
+    lim = cfg.controller.limits
+    assert trace.sway_deg.max() <= lim.sway_deg
+    after = trace.t >= trace.reference_end + 1.5
+    assert np.linalg.norm(trace.x[after, :3] - TARGET, axis=1).max() < 0.01
+    assert trace.sway_deg[after].max() < 0.5
+    std = {k: tr.u[tr.t >= tr.reference_end + 1.5, 0].std() for k, (_, tr) in runs.items()}
+    assert std[True] < std[False], std  # measured: about 0.18 N against 0.24 N
+
+
+def test_estimator_sees_a_force_offset_and_a_sphere_force_apart():
+    cfg = config("default.yaml")
+    est = DisturbanceEstimator(cfg.plant, cfg.controller)
+    d_true = np.array([0.7, -0.4, 1.1, 0.05, -0.02])
+    z = np.r_[np.zeros(10), d_true]
+    est.reset(np.zeros(10))
+    u = est.u_op.copy()
+    for _ in range(500):  # 2.5 s: the uncontrolled inverted model grows like exp(4.6 t)
+        z = est.A @ z + est.B @ (u - est.u_op)
+        est.update(z[:10], u)
+    np.testing.assert_allclose(est.disturbance, d_true, rtol=1e-3, atol=1e-4)
+
+
+def test_stats_report_the_disturbance():
+    cfg, _, _ = _mismatched("default.yaml", estimator=True)
+    ctl = AntiSwayController(cfg.plant, cfg.controller)
+    run_loop(cfg, TARGET, duration=2.0, controller=ctl)
+    d = np.array(ctl.stats.disturbance)
+    assert d.shape == (5,) and abs(d[3]) > 0.05  # the wind on the sphere, N
