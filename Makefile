@@ -25,8 +25,11 @@ test: install
 test-quick: install
 	$(BIN)/pytest -q -m 'not slow'
 
+# TinyMPC 0.0.8 pins scipy<1.12 though it never imports scipy: installed without
+# its dependencies so that the peer does not downgrade the project's numpy/scipy.
 bench: install
 	$(BIN)/pip install --quiet -e '.[test,bench]'
+	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	$(BIN)/python -m bench.run
 
 lint: install

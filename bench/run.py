@@ -1,0 +1,533 @@
+"""The benchmarks, in one run so ratios are fair: ``python -m bench.run`` (``make bench``).
+
+Every MPC runs in its own closed loop with the nonlinear simulator, the same move
+(0.5 m along x from a 5° tilt about x), episode after episode, interleaved across
+the MPCs so machine drift hits them alike. Times are wall-clock
+(``time.perf_counter_ns``) around the call named in each row; see bench/README.md.
+Writes bench/results.md and prints it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import importlib.metadata
+import os
+import platform
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from ruckig import InputParameter, Ruckig, Trajectory
+
+from antisway.config import Config, load_config
+from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
+from controller import AntiSwayController
+from controller.mpc import osqp_settings
+from controller.reference import Reference
+from sim import Simulator
+
+CONFIG = "config/default.yaml"
+TARGET = (0.5, 0.0, 0.0)  # m
+TILT_DEG = 5.0
+EPISODE_S = 3.0
+TINYMPC_RHO = 0.03
+TINYMPC_SETTINGS = dict(abs_pri_tol=1e-4, abs_dua_tol=1e-4, max_iter=500, check_termination=1)
+RESULTS = Path(__file__).with_name("results.md")
+
+
+def us(ns) -> np.ndarray:
+    return np.asarray(ns, dtype=float) / 1e3
+
+
+def spread(values_us) -> tuple[float, float, float]:
+    """(median, p99, max) of a sample."""
+    v = np.asarray(values_us, dtype=float)
+    return float(np.median(v)), float(np.percentile(v, 99)), float(v.max())
+
+
+def ints(values) -> str:
+    v = np.asarray(values)
+    return f"{np.median(v):.0f}/{np.percentile(v, 99):.0f}/{v.max():.0f}"
+
+
+# -- the closed loops -------------------------------------------------------------------
+def start_state(cfg: Config) -> np.ndarray:
+    x = np.zeros(10)
+    x[7] = cfg.plant.l * np.sin(np.radians(TILT_DEG))  # y_AB: a tilt about the x axis
+    return x
+
+
+@dataclasses.dataclass
+class Episode:
+    """One closed-loop run: per-step times (ns) and the outcome."""
+
+    step_ns: list
+    sim_ns: list
+    extra: dict
+    max_sway_deg: float
+    final_error_mm: float
+    final_sway_deg: float
+    saturated_steps: int
+
+
+def sway_deg(x: np.ndarray, length: float) -> float:
+    return float(np.degrees(np.arcsin(min(1.0, np.hypot(x[6], x[7]) / length))))
+
+
+def run_episode(cfg: Config, make_law) -> Episode:
+    """Run the move with the control law ``make_law()`` returns: (t, x) -> (u, timed ns)."""
+    sim = Simulator(
+        cfg.truth, dataclasses.replace(cfg.sim, initial_state=tuple(start_state(cfg))), cfg.sim_dt
+    )
+    law, extra = make_law()
+    lim = cfg.controller.limits
+    step_ns, sim_ns = [], []
+    max_sway, saturated = 0.0, 0
+    for _ in range(round(EPISODE_S / cfg.sim_dt)):
+        x = sim.state
+        u, dt_ns = law(sim.t, x)
+        step_ns.append(dt_ns)
+        saturated += bool(np.any(u <= np.asarray(lim.force_min) + 1e-9))
+        saturated += bool(np.any(u >= np.asarray(lim.force_max) - 1e-9))
+        t0 = time.perf_counter_ns()
+        sim.step(u)
+        sim_ns.append(time.perf_counter_ns() - t0)
+        max_sway = max(max_sway, sway_deg(sim.state, cfg.plant.l))
+        if sim.fault is not None:
+            break
+    x = sim.state
+    extra["fault"] = None if sim.fault is None else sim.fault.kind
+    return Episode(
+        step_ns,
+        sim_ns,
+        extra,
+        max_sway,
+        1e3 * float(np.linalg.norm(x[:3] - np.asarray(TARGET))),
+        sway_deg(x, cfg.plant.l),
+        saturated,
+    )
+
+
+def ours(cfg: Config):
+    """Our controller: the time of ctl.step(t, x); the split is measured off the clock."""
+    ctl = AntiSwayController(cfg.plant, cfg.controller)
+    ctl.set_target(TARGET)
+    extra = {"sample_ns": [], "solve_us": [], "iterations": [], "laws": Counter()}
+    N, dt = cfg.controller.horizon, cfg.controller.dt
+
+    def law(t, x):
+        t0 = time.perf_counter_ns()
+        u = ctl.step(t, x)
+        elapsed = time.perf_counter_ns() - t0
+        sample_ns = 0
+        if t < ctl.reference.end_time():  # the step sampled (it caches the reference at rest)
+            t1 = time.perf_counter_ns()  # the same sampling again, to split the step
+            ctl.reference.sample(t, dt, N)
+            sample_ns = time.perf_counter_ns() - t1
+        extra["sample_ns"].append(sample_ns)
+        extra["solve_us"].append(ctl.stats.solve_time_us)
+        extra["iterations"].append(ctl.stats.iterations)
+        extra["laws"][ctl.stats.law] += 1
+        return u, elapsed
+
+    return law, extra
+
+
+def peer(cfg: Config, problem: RateProblem, make_solver):
+    """A peer on RateProblem: the timed part is the solver's step (state and reference
+    in, force change out); the full step (sampling + ξ̄ + solver + clip) goes in extra."""
+    solver, iterations = make_solver()
+    reference = Reference(cfg.controller.reference, cfg.controller.limits, np.zeros(3))
+    started = False
+    u_prev = problem.u_op.copy()
+    lim = cfg.controller.limits
+    extra = {"full_ns": [], "iterations": [], "unsolved": 0}
+    N, dt = problem.N, cfg.controller.dt
+
+    def law(t, x):
+        nonlocal started, u_prev
+        t_full = time.perf_counter_ns()
+        if not started:
+            reference.reset(t, x[0:3], x[3:6])
+            reference.set_target(t, TARGET)
+            started = True
+        xi_ref = problem.xi_ref(reference.sample(t, dt, N))
+        xi0 = problem.xi0(x, u_prev)
+        t0 = time.perf_counter_ns()
+        w = solver.step(xi0, xi_ref)
+        elapsed = time.perf_counter_ns() - t0
+        u = np.clip(u_prev + w, lim.force_min, lim.force_max)
+        u_prev = u
+        extra["full_ns"].append(time.perf_counter_ns() - t_full)
+        n, solved = iterations(solver)
+        extra["iterations"].append(n)
+        extra["unsolved"] += not solved
+        return u, elapsed
+
+    return law, extra
+
+
+def tinympc_law(cfg, problem):
+    return peer(
+        cfg,
+        problem,
+        lambda: (
+            TinyMPCPeer(problem, TINYMPC_RHO, **TINYMPC_SETTINGS),
+            lambda s: (s.iterations, s.solved),
+        ),
+    )
+
+
+def sparse_settings(cfg: Config) -> dict:
+    """Our solver settings (warm start, eps 1e-4, fixed adaptive-rho interval,
+    check_termination 5, no polishing) without the time limit, and OSQP's default
+    iteration cap, so the textbook peer's closed loop is its converged answer."""
+    s = osqp_settings(cfg.controller.solver, cfg.controller.dt)
+    s.pop("time_limit")
+    s["max_iter"] = 4000
+    return s
+
+
+def sparse_law(cfg, problem):
+    return peer(
+        cfg,
+        problem,
+        lambda: (
+            SparseOSQPPeer(problem, sparse_settings(cfg)),
+            lambda s: (s.result.info.iter, s.result.info.status_val == 1),
+        ),
+    )
+
+
+# -- micro-benchmarks -----------------------------------------------------------------
+def ruckig_rows(cfg: Config, repeats: int) -> list[tuple]:
+    lim = cfg.controller.reference
+    otg, traj = Ruckig(3), Trajectory(3)
+    rng = np.random.default_rng(0)
+    calc_ns = []
+    for _ in range(repeats):
+        inp = InputParameter(3)
+        inp.current_position = list(rng.uniform(-0.5, 0.5, 3))
+        inp.current_velocity = list(rng.uniform(-0.3, 0.3, 3))
+        inp.target_position = list(rng.uniform(-0.5, 0.5, 3))
+        inp.max_velocity, inp.max_acceleration = list(lim.velocity), list(lim.acceleration)
+        inp.max_jerk = list(lim.jerk)
+        t0 = time.perf_counter_ns()
+        otg.calculate(inp, traj)
+        calc_ns.append(time.perf_counter_ns() - t0)
+
+    N, dt = cfg.controller.horizon, cfg.controller.dt
+    reference = Reference(lim, cfg.controller.limits, np.zeros(3))
+    duration = reference.set_target(0.0, TARGET)
+    inp = InputParameter(3)
+    inp.current_position, inp.target_position = [0.0, 0.0, 0.0], list(TARGET)
+    inp.max_velocity, inp.max_acceleration = list(lim.velocity), list(lim.acceleration)
+    inp.max_jerk = list(lim.jerk)
+    otg.calculate(inp, traj)
+    vec_ns, loop_ns = [], []
+    for t0_s in np.linspace(0.0, duration, repeats):
+        t0 = time.perf_counter_ns()
+        reference.sample(t0_s, dt, N)
+        vec_ns.append(time.perf_counter_ns() - t0)
+        t0 = time.perf_counter_ns()
+        for k in range(N + 1):
+            traj.at_time(min(t0_s + k * dt, duration))
+        loop_ns.append(time.perf_counter_ns() - t0)
+    return [
+        ("Ruckig calculate, 3 DoF, state to state", *spread(us(calc_ns)), "", ""),
+        (
+            f"Reference.sample: vectorised, {N + 1} samples",
+            *spread(us(vec_ns)),
+            "",
+            "position, velocity, acceleration and jerk",
+        ),
+        (
+            f"Trajectory.at_time x {N + 1}",
+            *spread(us(loop_ns)),
+            "",
+            "position, velocity, acceleration only",
+        ),
+    ]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zenoh_echo(endpoint: str, rig: str) -> None:
+    """The echo process: every ``state`` sample goes straight back on ``cmd``."""
+    from antisway.bus import declare_publisher, keys, open_session
+    from antisway.config import BusSettings
+
+    bus = BusSettings(rig=rig, listen=(endpoint,), connect=(endpoint,))
+    session = open_session(bus, listen=True)
+    k = keys(rig)
+    pub = declare_publisher(session, k.cmd, "cmd")
+    session.declare_subscriber(k.state, lambda s: pub.put(s.payload.to_bytes()))
+    print("ready", flush=True)
+    sys.stdin.read()  # until the parent closes our stdin
+    session.close()
+
+
+def zenoh_rows(repeats: int) -> list[tuple]:
+    from antisway.bus import declare_publisher, keys, open_session
+    from antisway.config import BusSettings
+    from antisway.messages import State, encode
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    rig = f"bench{os.getpid()}"
+    echo = subprocess.Popen(
+        [sys.executable, "-m", "bench.run", "--zenoh-echo", endpoint, rig],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    session = None
+    try:
+        if echo.stdout.readline().strip() != "ready":
+            raise RuntimeError("the Zenoh echo process did not start")
+        bus = BusSettings(rig=rig, listen=(endpoint,), connect=(endpoint,))
+        session = open_session(bus, listen=False)
+        k = keys(rig)
+        got = threading.Event()
+        session.declare_subscriber(k.cmd, lambda s: got.set())
+        pub = declare_publisher(session, k.state, "state")
+        x = [0.1234567891234] * 10
+        payload = encode(State(seq=123456, t=12.345, x=x))
+        deadline = time.monotonic() + 10.0
+        while not got.is_set():  # until the route is up
+            if time.monotonic() > deadline:
+                raise RuntimeError("no echo from the Zenoh echo process within 10 s")
+            pub.put(payload)
+            got.wait(0.05)
+        rtt_ns = []
+        for i in range(repeats + 200):
+            got.clear()
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            if not got.wait(1.0):
+                raise RuntimeError("a Zenoh round trip took over 1 s")
+            if i >= 200:
+                rtt_ns.append(time.perf_counter_ns() - t0)
+    finally:
+        if session is not None:
+            session.close()
+        echo.stdin.close()
+        try:
+            echo.wait(5)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            echo.wait()
+    return [
+        (
+            "Zenoh round trip, two peer sessions, two processes, loopback",
+            *spread(us(rtt_ns)),
+            "",
+            f"`state` JSON ({len(payload)} B) out, same back; express; Python callbacks",
+        )
+    ]
+
+
+# -- the report -------------------------------------------------------------------------
+def machine() -> list[str]:
+    cpu = "unknown"
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            cpu = line.split(":", 1)[1].strip()
+            break
+    versions = []
+    for pkg in ("osqp", "tinympc", "ruckig", "eclipse-zenoh", "numpy", "scipy", "casadi"):
+        try:
+            versions.append(f"{pkg} {importlib.metadata.version(pkg)}")
+        except importlib.metadata.PackageNotFoundError:
+            versions.append(f"{pkg} not installed")
+    return [
+        f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
+        f"- machine: {os.cpu_count()} CPUs (nproc {len(os.sched_getaffinity(0))}), {cpu}, "
+        f"{platform.system()} {platform.release()}",
+        f"- Python {platform.python_version()}; {', '.join(versions)}",
+        "- load average (1, 5, 15 min) at the end: "
+        + ", ".join(f"{v:.2f}" for v in os.getloadavg())
+        + " (other work on the machine inflates every number; the ratios are fairer)",
+    ]
+
+
+def table(rows: list[tuple]) -> list[str]:
+    lines = [
+        "| what | median µs | p99 µs | max µs | ratio of medians vs TinyMPC | notes |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for what, med, p99, mx, ratio, notes in rows:
+        lines.append(f"| {what} | {med:.1f} | {p99:.1f} | {mx:.1f} | {ratio} | {notes} |")
+    return lines
+
+
+def outcome(eps: list[Episode]) -> str:
+    e = eps[0]
+    same = all(
+        (o.max_sway_deg, o.final_error_mm) == (e.max_sway_deg, e.final_error_mm) for o in eps
+    )
+    fault = e.extra.get("fault")
+    return (
+        f"closed loop: max sway {e.max_sway_deg:.2f}°, final error {e.final_error_mm:.2f} mm, "
+        f"final sway {e.final_sway_deg:.3f}°, {e.saturated_steps} steps at a force limit"
+        + (f", FAULT {fault}" if fault else "")
+        + ("" if same else " (episodes differ!)")
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=4, help="timed episodes per MPC")
+    parser.add_argument(
+        "--codegen", action="store_true", help="also run bench/codegen.py (builds C code)"
+    )
+    parser.add_argument(
+        "--zenoh-echo", nargs=2, metavar=("ENDPOINT", "RIG"), help=argparse.SUPPRESS
+    )
+    args = parser.parse_args(argv)
+    if args.zenoh_echo:
+        zenoh_echo(*args.zenoh_echo)
+        return 0
+
+    started = time.monotonic()
+    cfg = load_config(CONFIG)
+    problem = RateProblem.build(cfg.plant, cfg.controller)
+    loops = {"ours": lambda: ours(cfg), "sparse": lambda: sparse_law(cfg, problem)}
+    notes = []
+    try:
+        with quiet_stdout():
+            TinyMPCPeer(problem, TINYMPC_RHO, **TINYMPC_SETTINGS)
+        loops["tinympc"] = lambda: tinympc_law(cfg, problem)
+    except Exception as exc:  # the bench must run without TinyMPC
+        notes.append(
+            f"**TinyMPC unavailable** ({type(exc).__name__}: {exc}); its rows are missing."
+        )
+
+    episodes: dict[str, list[Episode]] = {name: [] for name in loops}
+    with quiet_stdout():  # TinyMPC's C++ core prints a line on every solve
+        for make in loops.values():  # warm-up: one episode each, not recorded
+            run_episode(cfg, make)
+        for _ in range(args.episodes):
+            for name, make in loops.items():
+                episodes[name].append(run_episode(cfg, make))
+
+    def pooled(name, key=None):
+        eps = episodes[name]
+        if key is None:
+            return [v for e in eps for v in e.step_ns]
+        return [v for e in eps for v in e.extra[key]]
+
+    n_steps = len(pooled("ours"))
+    tiny_median = float(np.median(us(pooled("tinympc")))) if "tinympc" in loops else None
+
+    def ratio(values_us):
+        return "n/a" if tiny_median is None else f"{np.median(values_us) / tiny_median:.2f}"
+
+    rows = []
+    step = us(pooled("ours"))
+    sample, solve = us(pooled("ours", "sample_ns")), np.asarray(pooled("ours", "solve_us"))
+    laws = sum((Counter(e.extra["laws"]) for e in episodes["ours"]), Counter())
+    law_text = " / ".join(f"{laws.get(k, 0)}" for k in ("mpc", "shifted", "lqr"))
+    rows.append(
+        (
+            "**ours**: MPC step ctl.step(t, x) (state in, force out)",
+            *spread(step),
+            ratio(step),
+            f"OSQP iterations median/p99/max {ints(pooled('ours', 'iterations'))}; "
+            f"laws mpc/shifted/lqr {law_text}; {outcome(episodes['ours'])}",
+        )
+    )
+    rows.append(("  ours: reference sampling (ctl.reference.sample)", *spread(sample), "", ""))
+    rows.append(
+        ("  ours: OSQP solve (its own run time)", *spread(solve), "", "stats.solve_time_us")
+    )
+    rows.append(
+        (
+            "  ours: the rest (step − sampling − OSQP run time)",
+            *spread(step - sample - solve),
+            "",
+            "feed-forward, bound shift, update(), warm start, clip, stats",
+        )
+    )
+    for name, label in (("tinympc", "TinyMPC 0.0.8"), ("sparse", "sparse OSQP (textbook)")):
+        if name not in loops:
+            continue
+        s = us(pooled(name))
+        full = us(pooled(name, "full_ns"))
+        unsolved = sum(e.extra["unsolved"] for e in episodes[name])
+        what = (
+            "set_x0 + set_x_ref + solve + read u0"
+            if name == "tinympc"
+            else "update(q, l, u) + solve + read u0"
+        )
+        rows.append(
+            (
+                f"**{label}**: {what}",
+                *spread(s),
+                ratio(s),
+                f"iterations median/p99/max {ints(pooled(name, 'iterations'))}; "
+                f"{unsolved} steps not converged; {outcome(episodes[name])}",
+            )
+        )
+        rows.append(
+            (
+                f"  {label}: full step (sampling + ξ̄ + solver + clip)",
+                *spread(full),
+                ratio(full),
+                "comparable to ours' ctl.step",
+            )
+        )
+    sim_ns = us([v for eps in episodes.values() for e in eps for v in e.sim_ns])
+    rows.append(
+        (
+            "Simulator.step (default: RK4, 10 substeps, CasADi)",
+            *spread(sim_ns),
+            "",
+            f"{len(sim_ns)} steps, all loops",
+        )
+    )
+    rows += ruckig_rows(cfg, 2000)
+    try:
+        rows += zenoh_rows(2000)
+    except Exception as exc:
+        notes.append(f"**Zenoh round trip failed**: {type(exc).__name__}: {exc}")
+    codegen_lines: list[str] = []
+    if args.codegen:
+        from bench import codegen
+
+        codegen_lines = codegen.report(cfg)
+
+    lines = [
+        "# Benchmark results",
+        "",
+        *machine(),
+        f"- plant {cfg.plant}; dt {cfg.controller.dt * 1e3:g} ms, horizon "
+        f"{cfg.controller.horizon}; move {TARGET} m from {TILT_DEG}° tilt about x, "
+        f"{EPISODE_S} s per episode; {n_steps} timed steps per MPC after one warm-up "
+        f"episode, episodes interleaved",
+        f"- TinyMPC: ρ = {TINYMPC_RHO}, {TINYMPC_SETTINGS}; peers' problem: bench/peers.py",
+        f"- bench wall time {time.monotonic() - started:.0f} s",
+        *(f"- {n}" for n in notes),
+        "",
+        *table(rows),
+        "",
+        *codegen_lines,
+    ]
+    text = "\n".join(lines) + "\n"
+    RESULTS.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
