@@ -127,7 +127,7 @@ class SolverSettings:
     eps_rel: float = 1e-4
     rho: float = 0.1
     adaptive_rho_interval: int = 25
-    check_termination: int = 5
+    check_termination: int = 1
     time_limit_fraction: float | None = 0.9
 
     def __post_init__(self) -> None:
