@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from antisway.config import Config, ConfigError, config_reference, dump_yaml, load_config
+from antisway.config import Config, ConfigError, config_keys_markdown, dump_yaml, load_config
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -44,10 +44,7 @@ def _config_show(args: argparse.Namespace) -> int:
 
 
 def _config_keys(args: argparse.Namespace) -> int:
-    print("| key | default | meaning |\n|---|---|---|")
-    for key, _type, default, doc in config_reference():
-        meaning = doc.replace("``", "`").replace("|", "\\|")
-        print(f"| `{key}` | `{default}` | {meaning} |")
+    print(config_keys_markdown(), end="")
     return 0
 
 

@@ -175,6 +175,15 @@ def config_reference() -> list[tuple[str, str, str, str]]:
     return list(_reference(Config, ""))
 
 
+def config_keys_markdown() -> str:
+    """Every config key as a markdown table (key | default | meaning), for the README."""
+    lines = ["| key | default | meaning |", "|---|---|---|"]
+    for key, _type, default, doc in config_reference():
+        meaning = doc.replace("``", "`").replace("|", "\\|")
+        lines.append(f"| `{key}` | `{default}` | {meaning} |")
+    return "\n".join(lines) + "\n"
+
+
 def _parse(text: str, source: str) -> Any:
     try:
         data = yaml.load(text, _Loader)
