@@ -148,20 +148,36 @@ class Reference:
         return trajectory.duration
 
     def sample(self, t0: float, dt: float, n: int) -> ReferenceSamples:
-        """The reference at t0 + k·dt for k = 0..n, vectorised over Ruckig's profiles.
+        """The reference at t0 + k·dt for k = 0..n, exact (jerk is the profile's own).
 
-        Jerk is exact (the profile's own piecewise-constant jerk).
+        The first call on a trajectory evaluates it, vectorised, on the whole grid
+        t_start + j·dt up to its end plus n samples; later calls on that grid (the
+        control loop's, one dt apart) are slices of it. Off the grid it evaluates
+        the n + 1 samples directly.
         """
-        times = t0 + dt * np.arange(n + 1)
         if self._segments is None or t0 >= self.end_time():
             pos = np.tile(self._target, (n + 1, 1))
             zeros = np.zeros((n + 1, 3))
-            return ReferenceSamples(pos, zeros, zeros.copy(), zeros.copy())
-        return self._segments.evaluate(times - self._t_start)
+            return ReferenceSamples(pos, zeros, zeros, zeros)
+        j = (t0 - self._t_start) / dt
+        k = round(j)
+        if abs(j - k) > 1e-6 or k < 0:
+            return self._segments.evaluate(t0 - self._t_start + dt * np.arange(n + 1))
+        grid = self._grid
+        if grid is None or grid[0] != dt or k + n + 1 > grid[1].position.shape[0]:
+            count = int(np.ceil(self.duration() / dt)) + n + 2
+            grid = (dt, self._segments.evaluate(dt * np.arange(max(count, k + n + 1))))
+            self._grid = grid
+        g = grid[1]
+        end = k + n + 1
+        return ReferenceSamples(
+            g.position[k:end], g.velocity[k:end], g.acceleration[k:end], g.jerk[k:end]
+        )
 
     # -- internals ----------------------------------------------------------------
     def _invalidate(self) -> None:
         self.version += 1
+        self._grid: tuple[float, ReferenceSamples] | None = None
         self._segments = None if self._trajectory is None else _Segments(self._trajectory)
 
     def _sway_capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:

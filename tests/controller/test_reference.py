@@ -1,0 +1,86 @@
+"""The Ruckig reference: exact samples, continuity on retarget, the workspace, the caps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import Limits, Reference, ReferenceLimits, TargetError
+
+LIMITS = ReferenceLimits()
+WORKSPACE = Limits()
+
+
+def _reference(**kw) -> Reference:
+    return Reference(LIMITS, WORKSPACE, np.zeros(3), **kw)
+
+
+def test_samples_equal_ruckig_on_and_off_the_grid():
+    ref = _reference()
+    ref.set_target(0.0, [0.5, -0.3, 0.2])
+    ref.set_target(0.4, [-0.2, 0.3, 0.1])  # mid-move
+    times = np.r_[np.arange(0.4, 3.0, 0.005), [0.4013, 1.2345, 2.0001]]
+    for t0 in times:
+        s = ref.sample(t0, 0.005, 40)
+        for k in (0, 7, 40):
+            p, v, a = ref.at(t0 + 0.005 * k)
+            np.testing.assert_allclose(s.position[k], p, atol=1e-12)
+            np.testing.assert_allclose(s.velocity[k], v, atol=1e-12)
+            np.testing.assert_allclose(s.acceleration[k], a, atol=1e-12)
+    # jerk: the profile's own, the derivative of the acceleration
+    s = ref.sample(0.5, 0.001, 10)
+    acc = np.array([ref.at(0.5 + 1e-4 * i)[2] for i in range(3)])
+    assert np.all(np.abs((acc[2] - acc[0]) / 2e-4 - s.jerk[0]) < 1e-6 + 1e-3 * np.abs(s.jerk[0]))
+
+
+def test_a_new_target_mid_move_keeps_position_velocity_and_acceleration_continuous():
+    ref = _reference()
+    ref.set_target(0.0, [0.5, 0.0, 0.0])
+    before = ref.at(0.3)
+    ref.set_target(0.3, [0.0, 0.4, 0.2])
+    after = ref.at(0.3)
+    for b, a in zip(before, after, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    assert np.abs(before[1]).max() > 0.1  # it really was moving
+    np.testing.assert_allclose(ref.at(ref.end_time() + 1.0)[0], [0.0, 0.4, 0.2])
+
+
+@pytest.mark.parametrize(
+    "target", [[1.5, 0, 0], [0, -1.2, 0], [0, 0, 1.01], [np.nan, 0, 0], [1, 2]]
+)
+def test_targets_outside_the_workspace_or_malformed_are_rejected(target):
+    ref = _reference()
+    with pytest.raises(TargetError):
+        ref.set_target(0.0, target)
+    assert ref.duration() == 0.0  # nothing planned
+
+
+def test_a_trajectory_that_would_leave_the_workspace_is_rejected():
+    ref = _reference()
+    ref.reset(0.0, [0.9, 0.0, 0.0], [1.0, 0.0, 0.0])  # at 1 m/s, 0.1 m from the edge
+    # Braking at 2 m/s² takes 0.25 m: any plan from here passes x = 1.
+    with pytest.raises(TargetError, match="leave the workspace"):
+        ref.set_target(0.0, [0.5, 0.0, 0.0])
+
+
+def test_reset_from_a_moving_state_brakes_without_a_jump():
+    ref = _reference()
+    ref.reset(1.0, [0.1, 0.2, 0.3], [0.5, -0.2, 0.0])
+    p, v, a = ref.at(1.0)
+    np.testing.assert_allclose(p, [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(v, [0.5, -0.2, 0.0])
+    end = ref.at(ref.end_time())
+    np.testing.assert_allclose(end[1], 0.0, atol=1e-12)
+    assert end[0][0] > 0.1 and end[0][1] < 0.2  # it stops ahead, where braking ends
+
+
+def test_the_sway_cap_bounds_the_horizontal_acceleration_in_any_direction():
+    cap = 1.0
+    ref = Reference(
+        ReferenceLimits(acceleration=(5, 5, 5)), WORKSPACE, np.zeros(3), max_sway_accel=cap
+    )
+    ref.set_target(0.0, [0.6, 0.4, 0.0])
+    s = ref.sample(0.0, 0.005, int(ref.end_time() / 0.005) + 1)
+    assert np.hypot(s.acceleration[:, 0], s.acceleration[:, 1]).max() <= cap * (1 + 1e-9)
+    free = Reference(ReferenceLimits(acceleration=(5, 5, 5)), WORKSPACE, np.zeros(3))
+    assert free.set_target(0.0, [0.6, 0.4, 0.0]) < ref.duration()
