@@ -66,7 +66,7 @@ def test_a_trajectory_that_would_leave_the_workspace_is_rejected():
 def test_reset_from_a_moving_state_brakes_without_a_jump():
     ref = _reference()
     ref.reset(1.0, [0.1, 0.2, 0.3], [0.5, -0.2, 0.0])
-    p, v, a = ref.at(1.0)
+    p, v, _ = ref.at(1.0)
     np.testing.assert_allclose(p, [0.1, 0.2, 0.3])
     np.testing.assert_allclose(v, [0.5, -0.2, 0.0])
     end = ref.at(ref.end_time())
