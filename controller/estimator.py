@@ -10,6 +10,12 @@ estimates state and disturbances; :meth:`DisturbanceEstimator.offsets` gives the
 steady state ``(Δx, Δu)`` they imply at the same end-effector position — the
 lean a steady push calls for and the force that cancels it — so the MPC works in
 deviation coordinates about it and has no steady-state error.
+
+A push on the sphere changes its velocity at once, which in one step looks just
+like a large sphere force; booked as a disturbance it would shift the lean the MPC
+aims for (measured: the push scenario's peak sway doubled, 4.2° → 8.9°). An
+innovation beyond ``jump_gate`` standard deviations is therefore taken as a jump:
+the state estimate takes the measurement and the disturbance estimate stays.
 """
 
 from __future__ import annotations
@@ -61,6 +67,7 @@ class DisturbanceEstimator:
         P = scipy.linalg.solve_discrete_are(self.A.T, C.T, np.diag(q_diag), np.diag(r_diag))
         S = C @ P @ C.T + np.diag(r_diag)
         self.L = P @ C.T @ np.linalg.inv(S)  # (15, 10) measurement-update gain
+        self.gate = est.jump_gate * np.sqrt(np.diag(S))  # (10,) innovation bounds
 
         # Steady state at the origin for a disturbance d: (Ad − I) x + Bd u = −B_dist d,
         # position = 0; unknowns [x; u]. Rows: 10 dynamics + 3 position pins.
@@ -71,6 +78,7 @@ class DisturbanceEstimator:
         rhs = np.vstack([-Bd_all, np.zeros((3, ND))])
         self.steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
         self.z: np.ndarray | None = None
+        self.jumps = 0  # measurement updates that were taken as jumps of the state
 
     @property
     def disturbance(self) -> np.ndarray:
@@ -88,7 +96,12 @@ class DisturbanceEstimator:
             self.reset(y)
             return self.z[:NX]
         z_pred = self.A @ self.z + self.B @ (u_applied - self.u_op)
-        self.z = z_pred + self.L @ (y - z_pred[:NX])
+        innovation = y - z_pred[:NX]
+        if np.any(np.abs(innovation) > self.gate):  # a push: jump, keep d
+            self.z = np.r_[y, z_pred[NX:]]
+            self.jumps += 1
+        else:
+            self.z = z_pred + self.L @ innovation
         return self.z[:NX]
 
     def offsets(self) -> np.ndarray:

@@ -170,6 +170,9 @@ class EstimatorSettings:
         sway_std: measurement noise of x_AB, y_AB, m.
         sway_rate_std: measurement noise of their rates, m/s.
         model_std: process noise on the velocities, m/s per step (model error).
+        jump_gate: an innovation beyond this many of its standard deviations is a
+            jump of the state (a push), not a disturbance: the filter takes the
+            measured state and leaves the disturbance estimate as it was.
     """
 
     enabled: bool = True
@@ -180,10 +183,12 @@ class EstimatorSettings:
     sway_std: float = 1e-4
     sway_rate_std: float = 1e-3
     model_std: float = 1e-4
+    jump_gate: float = 20.0
 
     def __post_init__(self) -> None:
         _check_positive(
             self,
+            "jump_gate",
             "force_drift",
             "sphere_force_drift",
             "position_std",

@@ -106,3 +106,22 @@ def test_stats_report_the_disturbance():
     run_loop(cfg, TARGET, duration=2.0, controller=ctl)
     d = np.array(ctl.stats.disturbance)
     assert d.shape == (5,) and abs(d[3]) > 0.05  # the wind on the sphere, N
+
+
+def test_a_push_is_a_jump_of_the_state_not_a_disturbance():
+    from dataclasses import replace
+
+    from sim import Impulse
+
+    peaks = {}
+    for estimator in (True, False):
+        cfg = config("default.yaml", [f"controller.estimator.enabled={str(estimator).lower()}"])
+        cfg = replace(cfg, sim=replace(cfg.sim, impulses=(Impulse(0.5, (0.05, 0.0, 0.0)),)))
+        ctl = AntiSwayController(cfg.plant, cfg.controller)
+        trace = run_loop(cfg, [0.0, 0.0, 0.0], duration=3.0, controller=ctl)
+        peaks[estimator] = trace.sway_deg.max()
+        if estimator:
+            assert ctl.estimator.jumps >= 1
+            assert np.abs(ctl.estimator.disturbance).max() < 0.05  # N: nothing booked
+    # Booked as a sphere force, the push doubled the peak (8.9° against 4.2°).
+    assert peaks[True] < 1.1 * peaks[False], peaks
