@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-quick bench lint format clean
+.PHONY: install demo test test-quick bench lint format readme clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 demo: install
-	$(BIN)/antisway run --config config/default.yaml --scenario config/scenarios/single_move.yaml
+	$(BIN)/antisway run --config config/default.yaml --scenario config/scenarios/single_move.yaml --lockstep
 
 test: install
 	$(BIN)/pytest -q
@@ -42,3 +42,9 @@ format: install
 
 clean:
 	rm -rf $(VENV) build *.egg-info runs .pytest_cache
+
+# Regenerates the README's config-key table from the settings types.
+readme: install
+	$(BIN)/python -c "import re, pathlib; from antisway.config import config_keys_markdown as t; \
+	p = pathlib.Path('README.md'); \
+	p.write_text(re.sub(r'(?s)(<!-- config-keys:start -->\n).*?(<!-- config-keys:end -->)', lambda g: g[1] + t() + g[2], p.read_text()))"

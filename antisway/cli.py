@@ -163,3 +163,7 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("file", type=Path, metavar="FILE")
     report.add_argument("--out", type=Path, metavar="DIR", help="directory for the report")
     return parser
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -148,16 +148,16 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
             raise ConfigError(
                 [f"{source}: cannot read: {getattr(e, 'strerror', None) or e}"]
             ) from None
-        data = _parse(text, source)
+        data = parse_yaml(text, source)
         bus = data.get("bus") if isinstance(data, dict) else None
         if isinstance(bus, dict) and isinstance(bus.get("zenoh_config"), str):
             bus["zenoh_config"] = str(Path(path).parent / bus["zenoh_config"])
-    return _Builder(source, overrides).config(data)
+    return Builder(source, overrides).config(data)
 
 
 def config_from_dict(data: dict, source: str) -> Config:
     """The config a parsed YAML mapping describes; ``source`` names it in errors."""
-    return _Builder(source, ()).config(data)
+    return Builder(source, ()).config(data)
 
 
 def config_to_dict(cfg: Config) -> dict:
@@ -184,7 +184,7 @@ def config_keys_markdown() -> str:
     return "\n".join(lines) + "\n"
 
 
-def _parse(text: str, source: str) -> Any:
+def parse_yaml(text: str, source: str) -> Any:
     try:
         data = yaml.load(text, _Loader)
     except yaml.YAMLError as e:
@@ -200,7 +200,7 @@ def _parse(text: str, source: str) -> Any:
 _BAD = object()  # a value that failed validation (its error is already recorded)
 
 
-class _Builder:
+class Builder:
     """Builds a Config from data bottom-up, collecting every error with its key path."""
 
     def __init__(self, source: str, overrides: Sequence[str]) -> None:
@@ -264,7 +264,7 @@ class _Builder:
         for key, value in data.items():
             sub = f"{path}.{key}" if path else str(key)
             if key in names:
-                kwargs[key] = self._convert(hints[key], value, sub)
+                kwargs[key] = self.convert(hints[key], value, sub)
             else:
                 near = get_close_matches(str(key), names, n=1)
                 self._error(
@@ -272,7 +272,7 @@ class _Builder:
                 )
         for f in fields(cls):
             if f.name not in data and f.default is MISSING and f.default_factory is MISSING:
-                self._error(f"{path}.{f.name}", _BAD, "missing required key")
+                self._error(f"{path}.{f.name}" if path else f.name, _BAD, "missing required key")
         if len(self.errors) > before:
             return _BAD
         try:
@@ -296,18 +296,18 @@ class _Builder:
         key = ".".join(([path] if path else []) + dotted)
         self._error(key, _plain(value), message, section=path or key)
 
-    def _convert(self, tp: Any, value: Any, path: str, expected: Any = None) -> Any:
+    def convert(self, tp: Any, value: Any, path: str, expected: Any = None) -> Any:
         origin, args = typing.get_origin(tp), typing.get_args(tp)
         if dataclasses.is_dataclass(tp):
             return self._build(tp, value, path)
         if origin in (types.UnionType, typing.Union):  # X | None
             (inner,) = [a for a in args if a is not type(None)]
-            return None if value is None else self._convert(inner, value, path, tp)
+            return None if value is None else self.convert(inner, value, path, tp)
         if origin is tuple and isinstance(value, list | tuple):
             items = args[:1] * len(value) if args[-1] is Ellipsis else args
             if len(items) == len(value):
                 converted = [
-                    self._convert(t, v, f"{path}[{i}]")
+                    self.convert(t, v, f"{path}[{i}]")
                     for i, (t, v) in enumerate(zip(items, value, strict=True))
                 ]
                 return _BAD if any(v is _BAD for v in converted) else tuple(converted)

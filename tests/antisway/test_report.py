@@ -1,0 +1,167 @@
+"""Recordings and their metrics: a hand-made recording with known answers, and a real
+run whose recordings (the run's own and ``antisway record``'s) report its metrics.json."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from antisway.config import Config, load_config
+from antisway.messages import Command, Reference, State, encode
+from antisway.recording import Recorder, read_recording
+from antisway.report import DETERMINISTIC, compute_metrics, main
+from tests.antisway.conftest import ANTISWAY
+
+REPO = Path(__file__).resolve().parents[2]
+DT = 0.005
+L = Config().plant.l
+
+
+def sway_at(t: float) -> float:
+    """The hand-made run's sway, degrees: 10° at t = 0.1 s, decaying linearly to 0 at 0.5 s."""
+    return 0.0 if t < 0.1 or t >= 0.5 else 10.0 * (0.5 - t) / 0.4
+
+
+def hand_made(path: Path) -> None:
+    """2 s at 200 Hz: the end-effector steps to x = 0.2 m at t = 0.3 s and stays; every
+    command arrives 300 µs after its state except seq 50's (10 ms: a deadline miss)."""
+    scenario = {
+        "name": "hand",
+        "duration_s": 2.0,
+        "targets": [{"t": 0.0, "position": [0.2, 0.0, 0.0]}],
+        "disturbances": [],
+        "pass": {
+            "max_sway_deg": 9.0,
+            "residual_sway_deg": 0.6,
+            "settle_time_s": 1.0,
+            "position_tolerance_m": 0.01,
+            "tracking_rmse_m": None,
+        },
+    }
+    with Recorder(path, Config(), {"scenario": scenario}) as rec:
+        key = "antisway/demo/"
+        log = 1_000_000_000
+        for k in range(401):
+            t = k * DT
+            x = [0.2 if t >= 0.3 else 0.0] + [0.0] * 9
+            x[6] = L * math.sin(math.radians(sway_at(t)))
+            rec.add(key + "state", encode(State(seq=k, t=t, x=x)), log)
+            if k % 4 == 0:
+                ref = Reference(
+                    seq=k // 4, t=t, position=[0.2, 0, 0], velocity=[0] * 3,
+                    acceleration=[0] * 3, done=True,
+                )  # fmt: skip
+                rec.add(key + "reference", encode(ref), log + 1000)
+            latency = 10_000_000 if k == 50 else 300_000
+            u = [45.0 if k == 10 else 1.0, 0.0, 21.6]  # 45 N is beyond force_max = 40 N
+            rec.add(key + "cmd", encode(Command(seq=k, t=t, u=u, law="mpc")), log + latency)
+            log += 5_000_000
+        rec.add(key + "cmd", b'{"not": "a command"}', log)
+
+
+def test_metrics_of_a_hand_made_recording(tmp_path):
+    path = tmp_path / "hand.mcap"
+    hand_made(path)
+    rec = read_recording(path)
+    assert len(rec.messages["state"]) == 401
+    assert rec.undecodable == {"cmd": 1}
+    m = compute_metrics(rec)
+    assert m["scenario"] == "hand"
+    assert m["steps"] == 401
+    assert m["max_sway_deg"] == pytest.approx(10.0, rel=1e-4)
+    assert m["residual_sway_deg"] == 0.0
+    # Within 1 cm of the target from 0.3 s on, sway below 0.6° from t = 0.48 s on.
+    first_ok = next(k * DT for k in range(401) if k * DT >= 0.3 and sway_at(k * DT) <= 0.6)
+    assert first_ok == pytest.approx(0.48)
+    assert m["settle_time_s"] == pytest.approx(first_ok)
+    assert m["tracking_rmse_m"] == pytest.approx(math.sqrt(15 / 101 * 0.2**2), rel=1e-4)
+    assert m["max_force_n"] == [45.0, 0.0, 21.6]
+    assert m["force_limit_violations"] == 1
+    assert m["loop_latency_us"] == {"median": 300.0, "p99": pytest.approx(300.0), "max": 10000.0}
+    assert m["deadline_misses"] == 1
+    assert m["laws"] == {"mpc": 401}
+    assert m["passed"] is False
+    assert m["failed"] == ["max_sway_deg", "force_limit_violations"]
+
+
+def test_the_scene_channel_draws_the_rig(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "hand.mcap"
+    hand_made(path)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        scenes = [
+            (schema, json.loads(msg.data))
+            for schema, channel, msg in reader.iter_messages(topics=["antisway/demo/scene"])
+        ]
+    assert scenes[0][0].name == "foxglove.SceneUpdate"
+    assert scenes[0][0].encoding == "jsonschema"
+    assert 55 <= len(scenes) <= 65  # ~30 Hz over 2 s of sim time
+    entity = scenes[-1][1]["entities"][0]
+    cube = entity["cubes"][0]["pose"]["position"]
+    sphere = entity["spheres"][0]["pose"]["position"]
+    assert cube == {"x": 0.2, "y": 0.0, "z": 0.0}
+    assert sphere == pytest.approx({"x": 0.2, "y": 0.0, "z": L})  # upright at the end
+    assert [p for p in entity["lines"][0]["points"]] == [cube, sphere]
+
+
+def test_report_of_a_file_that_is_not_a_recording(tmp_path, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("hello", encoding="utf-8")
+    assert main(bad, None) == 2
+    assert f"{bad}: not an antisway MCAP recording" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_record_then_report_reproduces_the_runs_metrics(tmp_path, write_config, spawn):
+    """A run with a bound it cannot meet: exit 1 naming the criterion; ``antisway report``
+    of its recording reproduces metrics.json; ``antisway record`` running beside it
+    records the same states."""
+    scenario = tmp_path / "strict.yaml"
+    text = (REPO / "config/scenarios/single_move.yaml").read_text(encoding="utf-8")
+    scenario.write_text(text.replace("max_sway_deg: 16.0", "max_sway_deg: 1.0"), "utf-8")
+    config = write_config(sim={"mode": "lockstep"})
+    recorded = tmp_path / "tool.mcap"
+    rec = spawn(["record", "--config", config, recorded])
+    rec.wait_for_output("recording")
+    out = tmp_path / "run"
+    run = spawn(["run", "--config", config, "--scenario", scenario, "--out", out])
+    assert run.popen.wait(120) == 1, run.output()
+    assert "failed: max_sway_deg" in run.output()
+    assert rec.stop(signal.SIGINT) == 0, rec.output()
+
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["failed"] == ["max_sway_deg"]
+    again = subprocess.run(
+        [ANTISWAY, "report", str(out / "recording.mcap"), "--out", str(tmp_path / "report")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert again.returncode == 1, again.stderr
+    reported = json.loads((tmp_path / "report" / "metrics.json").read_text(encoding="utf-8"))
+    assert {k: reported[k] for k in DETERMINISTIC} == {k: metrics[k] for k in DETERMINISTIC}
+    assert reported == metrics  # the same file: the timing statistics agree too
+    for name in ("position", "sway", "forces", "timing", "path_xy"):
+        assert (tmp_path / "report" / f"{name}.png").stat().st_size > 10_000
+
+    # The tool connects when the run's sim is up (a peer retries its endpoint), so it
+    # may miss the first states; what it has must equal the run's own recording.
+    run_states = {m.seq: m for _, m in read_recording(out / "recording.mcap").messages["state"]}
+    tool = read_recording(recorded)
+    tool_states = {m.seq: m for _, m in tool.messages["state"]}
+    common = set(run_states) & set(tool_states)
+    assert len(common) > 100, sorted(tool_states)[:5]
+    assert all(tool_states[k] == run_states[k] for k in common)
+    assert tool.config == load_config(config)
+    assert "scenario" not in tool.metadata
+    tool_metrics = compute_metrics(tool)
+    assert tool_metrics["passed"] is None  # no scenario, no criteria
+    assert np.isfinite(tool_metrics["max_sway_deg"])

@@ -1,0 +1,157 @@
+"""``antisway run`` end to end: real sim and controller processes on a real Zenoh bus."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from antisway.config import load_config
+from antisway.recording import read_recording
+from antisway.scenario import load_scenario
+from tests.antisway.conftest import ANTISWAY, wait_until
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIOS = REPO / "config" / "scenarios"
+PLOTS = ("position", "sway", "forces", "timing", "path_xy")
+
+
+def processes_mentioning(marker: str) -> list[str]:
+    """Command lines of the running processes (other than this one) that contain ``marker``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if marker in cmdline:
+            found.append(f"{entry.name}: {cmdline}")
+    return found
+
+
+def diagnosis(run, out: Path) -> str:
+    """The run's output, its nodes' logs and the metrics' events, for a failure message."""
+    parts = [run.output()]
+    for name in ("sim.log", "controller.log", "metrics.json"):
+        if (out / name).exists():
+            parts.append(f"--- {name}\n" + (out / name).read_text(encoding="utf-8")[-3000:])
+    return "\n".join(parts)
+
+
+def no_processes_left(marker: str) -> None:
+    wait_until(lambda: not processes_mentioning(marker), 5.0, f"no process mentioning {marker}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIOS.glob("*.yaml")))
+def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config, spawn):
+    out = tmp_path / "run"
+    scenario = SCENARIOS / f"{name}.yaml"
+    run = spawn(
+        ["run", "--config", write_config(), "--scenario", scenario, "--lockstep", "--out", out]
+    )
+    assert run.popen.wait(150) == 0, diagnosis(run, out)
+    output = run.output()
+    assert f"scenario {name} (lockstep): PASSED" in output
+    assert f"report: {out}" in output
+
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["passed"] is True and metrics["failed"] == []
+    assert metrics["fell"] is False
+    cfg = load_config(out / "config.yaml")
+    assert cfg.sim.mode == "lockstep"
+    duration = load_scenario(scenario).duration_s
+    assert metrics["steps"] == round(duration / cfg.sim_dt) + 1  # every state recorded
+    assert metrics["laws"].get("mpc", 0) > 0.9 * metrics["steps"]
+    assert metrics["loop_latency_us"]["median"] > 0
+    for key in ("max_sway_deg", "residual_sway_deg", "settle_time_s", "tracking_rmse_m"):
+        assert isinstance(metrics[key], float), key
+    for plot in PLOTS:
+        assert (out / f"{plot}.png").stat().st_size > 10_000
+    assert (out / "sim.log").read_text(encoding="utf-8").startswith("antisway sim:")
+    no_processes_left(str(out))
+
+
+@pytest.mark.slow
+def test_the_single_move_passes_in_realtime(tmp_path, write_config, spawn):
+    out = tmp_path / "run"
+    scenario = SCENARIOS / "single_move.yaml"
+    run = spawn(
+        ["run", "--config", write_config(), "--scenario", scenario, "--realtime", "--out", out]
+    )
+    assert run.popen.wait(150) == 0, diagnosis(run, out)
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["mode"] == "realtime"
+    assert metrics["passed"] is True
+    # Wall-clock paced: 5 s of sim time at 200 Hz (give or take a step at each end).
+    assert abs(metrics["steps"] - 1001) <= 2
+    no_processes_left(str(out))
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_stops_its_nodes_and_keeps_the_recording(tmp_path, write_config, spawn):
+    out = tmp_path / "run"
+    scenario = SCENARIOS / "single_move.yaml"
+    run = spawn(
+        ["run", "--config", write_config(), "--scenario", scenario, "--realtime", "--out", out]
+    )
+    run.wait_for_output("nodes up", timeout=90)
+    wait_until(lambda: "t   1." in run.output(), 60, "the run to reach t = 1 s")
+    nodes = " ".join(processes_mentioning(str(out)))
+    assert "sim --config" in nodes and "controller --config" in nodes
+    assert run.stop(signal.SIGINT, timeout=30) == 130, run.output()
+    assert "interrupted" in run.output()
+    no_processes_left(str(out))
+    states = read_recording(out / "recording.mcap").messages["state"]
+    assert len(states) > 100
+    assert not (out / "metrics.json").exists()
+
+
+def bad_run(tmp_path: Path, write_config, data: dict, *flags: str) -> subprocess.CompletedProcess:
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(yaml.safe_dump(data), encoding="utf-8")
+    out = tmp_path / "run"
+    args = ["run", "--config", str(write_config()), "--scenario", str(scenario), "--out", str(out)]
+    result = subprocess.run([ANTISWAY, *args, *flags], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert not out.exists()  # nothing started, nothing written
+    assert not processes_mentioning(str(tmp_path))
+    return result
+
+
+GOOD = yaml.safe_load((SCENARIOS / "single_move.yaml").read_text(encoding="utf-8"))
+
+
+def test_a_scenario_with_an_unknown_key_exits_2(tmp_path, write_config):
+    result = bad_run(tmp_path, write_config, {**GOOD, "duraton": 3})
+    assert result.stderr.strip() == f"{tmp_path / 'bad.yaml'}: duraton: unknown key" + (
+        " (did you mean 'duration_s'?)"
+    )
+
+
+def test_a_target_outside_the_workspace_exits_2(tmp_path, write_config):
+    targets = [{"t": 0.2, "position": [0.5, 0.0, 1.5]}]
+    result = bad_run(tmp_path, write_config, {**GOOD, "targets": targets})
+    assert "targets[0].position = [0.5, 0.0, 1.5]: outside the controller's workspace" in (
+        result.stderr
+    )
+    assert "z = 1.5 not in [-0.5, 1.0]" in result.stderr
+
+
+def test_targets_out_of_order_exit_2(tmp_path, write_config):
+    targets = [{"t": 1.0, "position": [0.5, 0, 0]}, {"t": 0.5, "position": [0, 0, 0]}]
+    result = bad_run(tmp_path, write_config, {**GOOD, "targets": targets})
+    assert "targets[1].t = 0.5: not after targets[0].t = 1.0" in result.stderr
+
+
+def test_realtime_refuses_a_scenario_that_needs_lockstep(tmp_path, write_config):
+    data = yaml.safe_load((SCENARIOS / "push.yaml").read_text(encoding="utf-8"))
+    result = bad_run(tmp_path, write_config, data, "--realtime")
+    assert "disturbances: need lockstep (--lockstep)" in result.stderr
