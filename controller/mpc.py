@@ -166,6 +166,7 @@ class AntiSwayController:
         """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
         x = np.asarray(x, dtype=float)
         self.reference.reset(t, x[0:3], x[3:6])
+        self._u_prev = self.qp.u_op.copy()  # the last force is stale after a gap
         if self.estimator is not None:
             self.estimator.reset(x)
         self._v = None

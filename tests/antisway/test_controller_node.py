@@ -241,12 +241,11 @@ def test_watchdog_faults_without_states_and_resumes_from_the_measured_state(rig)
     assert "state_timeout" in resumed.reason
     wait_until(lambda: len(r.cmds.snapshot()) > n_cmds + 100, 30.0, "commands flowing again")
     after = r.states.snapshot()[n_states:]
-    assert after[0].seq == 0
+    assert after[0].seq < 10  # a new sim (this test's subscriber may match after state 0)
     answered = {c.seq for c in r.cmds.snapshot()[n_cmds:]}
     assert {s.seq for s in after[:100]} <= answered
     # The reference restarted where the new sim is: it holds the origin instead of pulling
-    # it back to 0.3 m (which would saturate u_x at 40 N). The small force left is the
-    # controller's last force before the stop, which reset() keeps as its previous input.
+    # it back to 0.3 m (which would saturate u_x at 40 N).
     assert all(abs(s.x[0]) < 5e-3 for s in after)
     assert all(abs(c.u[0]) < 5.0 for c in r.cmds.snapshot()[n_cmds:])
     status = wait_until(
