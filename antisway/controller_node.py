@@ -212,6 +212,7 @@ class ControllerNode:
         self.fault: str | None = None
         self.stats: StepStats | None = None
         self.last_t: float | None = None  # the last answered state's sim time, s
+        self._timed_targets: list[Target] = []  # accepted, waiting for their sim time
         self.last_state_at: float | None = None  # its arrival, perf_counter s
         self._next_reference_t = -np.inf
         self._next_plan_t = -np.inf
@@ -252,6 +253,10 @@ class ControllerNode:
             resumed = self.fault is not None or (self.last_t is not None and state.t < self.last_t)
             if resumed:
                 self.ctl.reset(state.t, state.x)
+                if self.last_t is not None and state.t < self.last_t:
+                    self._timed_targets.clear()  # they were for the old sim's clock
+            while self._timed_targets and self._timed_targets[0].t <= state.t + 1e-9:
+                self._start_move(self._timed_targets.pop(0), state.t)
             started = time.perf_counter()
             try:
                 u = self.ctl.step(state.t, state.x)
@@ -260,7 +265,17 @@ class ControllerNode:
                 self._bad("state", f"state {state.seq} refused by the controller: {exc}")
                 return
             stats = self.ctl.stats
-            bus.publish(self.pub_cmd, Command(seq=state.seq, t=state.t, u=u, law=stats.law))
+            bus.publish(
+                self.pub_cmd,
+                Command(
+                    seq=state.seq,
+                    t=state.t,
+                    u=u,
+                    law=stats.law,
+                    solve_time_us=stats.solve_time_us,
+                    iterations=stats.iterations,
+                ),
+            )
             step_us = (time.perf_counter() - started) * 1e6
             settings = self.cfg.controller
             self.stats, self.last_t = stats, state.t
@@ -296,20 +311,37 @@ class ControllerNode:
 
     # -- targets (Zenoh thread) ---------------------------------------------------------
     def _on_target(self, target: Target) -> None:
+        """Check a target now; start its move now, or at the first state at its ``t``."""
         with self.lock:
             try:
-                limits = self._move_limits(target)
-                duration = self.ctl.set_target(target.position, limits, t=self.last_t)
+                self.ctl.reference.check_target(target.position)
+                self._move_limits(target)
             except (TargetError, ValueError) as exc:
-                self.counts.targets_rejected += 1
-                self._event("target_rejected", f"target {target.seq}: {exc}", topic="target")
+                self._reject_target(target, exc)
                 return
+            if self.last_t is not None and target.t > self.last_t:
+                self._timed_targets.append(target)
+                self._timed_targets.sort(key=lambda m: m.t)
+                return
+            self._start_move(target, self.last_t)
+
+    def _start_move(self, target: Target, t: float | None) -> None:
+        """Plan the move to ``target`` from the reference's state at ``t`` (holding the lock)."""
+        try:
+            duration = self.ctl.set_target(target.position, self._move_limits(target), t=t)
+        except (TargetError, ValueError) as exc:
+            self._reject_target(target, exc)
+            return
         when = "planned at the first state" if duration is None else f"{duration:.3f} s move"
         print(
             f"antisway controller: target {list(target.position)}: {when}",
             file=sys.stderr,
             flush=True,
         )
+
+    def _reject_target(self, target: Target, exc: Exception) -> None:
+        self.counts.targets_rejected += 1
+        self._event("target_rejected", f"target {target.seq}: {exc}", topic="target")
 
     def _move_limits(self, target: Target) -> ReferenceLimits | None:
         """The per-move reference limits a target asks for (None = the configured ones)."""
@@ -452,6 +484,7 @@ class ControllerNode:
             reference_done=done,
             active=stats.active if stats else (),
             slack=stats.slack if stats else 0.0,
+            disturbance=stats.disturbance if stats else (0.0,) * 5,
             **fields,
         )
 

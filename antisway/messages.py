@@ -66,14 +66,22 @@ class Command(Message):
     Attributes:
         u: total end-effector force [u_x, u_y, u_z], N (gravity not pre-compensated).
         law: which control law produced it, e.g. ``"mpc"``, ``"shifted"``, ``"lqr"``.
+        solve_time_us: OSQP's own solve time for this step, µs (optional).
+        iterations: OSQP's ADMM iterations for this step (optional).
     """
 
     u: Vec3
     law: Annotated[str, Field(min_length=1)]
+    solve_time_us: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    iterations: Annotated[int, Field(ge=0)] | None = None
 
 
 class Target(Message):
     """``target``: move the end-effector to ``position`` (m), at rest.
+
+    The move starts at the first state whose sim time reaches ``t`` (at once if ``t``
+    has passed, e.g. ``t = 0``), so a scenario can send its targets ahead of time and a
+    lockstep run stays reproducible.
 
     The optional per-move limits (per axis) replace the controller's reference limits
     for this move: ``velocity`` m/s, ``acceleration`` m/s², ``jerk`` m/s³.
@@ -179,6 +187,8 @@ class ControllerStatus(Message):
         reference_done: the reference has reached its target.
         active: the constraint groups binding at the last step (force, sway, ...).
         slack: the last step's largest soft-constraint violation, fraction of its limit.
+        disturbance: the estimator's [d_u x, y, z (end-effector force offsets), d_s x, y
+            (horizontal force on the sphere)], N; zeros with the estimator off.
     """
 
     node: Literal["controller"] = "controller"
@@ -196,6 +206,7 @@ class ControllerStatus(Message):
     reference_done: bool
     active: tuple[str, ...]
     slack: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    disturbance: Annotated[tuple[Finite, ...], Field(min_length=5, max_length=5)]
 
 
 Status = Annotated[SimStatus | ControllerStatus, Field(discriminator="node")]

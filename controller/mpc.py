@@ -146,11 +146,8 @@ class AntiSwayController:
         Raises:
             TargetError: outside the workspace, malformed, or not plannable.
         """
-        target = np.asarray(position, dtype=float).reshape(-1)
+        target = self.reference.check_target(position)
         if not self._started:
-            if target.shape != (3,) or not np.all(np.isfinite(target)):
-                raise TargetError(f"target position must be 3 finite numbers (got {position!r})")
-            self.reference._check_inside(target, "target")
             self._pending = (target, limits)
             return None
         return self.reference.set_target(self._t if t is None else t, target, limits)

@@ -132,10 +132,7 @@ class Reference:
             TargetError: the target is not 3 finite numbers, lies outside the
                 workspace, or its trajectory would leave it.
         """
-        target = np.asarray(position, dtype=float).reshape(-1)
-        if target.shape != (3,) or not np.all(np.isfinite(target)):
-            raise TargetError(f"target position must be 3 finite numbers (got {position!r})")
-        self._check_inside(target, "target")
+        target = self.check_target(position)
         p, v, a = self.at(t)
         trajectory = self._calculate(
             p, v, a, target, self._sway_capped(limits or self._limits, target - p)
@@ -146,6 +143,18 @@ class Reference:
         self._target = target
         self._invalidate()
         return trajectory.duration
+
+    def check_target(self, position) -> np.ndarray:
+        """``position`` as a (3,) array if it is 3 finite numbers inside the workspace.
+
+        Raises:
+            TargetError: otherwise, saying which axis is out and by how much.
+        """
+        target = np.asarray(position, dtype=float).reshape(-1)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise TargetError(f"target position must be 3 finite numbers (got {position!r})")
+        self._check_inside(target, "target")
+        return target
 
     def sample(self, t0: float, dt: float, n: int) -> ReferenceSamples:
         """The reference at t0 + k·dt for k = 0..n, exact (jerk is the profile's own).
