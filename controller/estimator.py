@@ -48,6 +48,7 @@ class DisturbanceEstimator:
         self.B = np.vstack([Bd_all[:, :NU], np.zeros((ND, NU))])  # (15, 3)
         C = np.hstack([np.eye(NX), np.zeros((NX, ND))])
         self.u_op = model.equilibrium()[1]
+        self._B_u_op = self.B @ self.u_op
 
         vel = est.model_std**2
         q_diag = np.r_[
@@ -95,9 +96,9 @@ class DisturbanceEstimator:
         if self.z is None:
             self.reset(y)
             return self.z[:NX]
-        z_pred = self.A @ self.z + self.B @ (u_applied - self.u_op)
+        z_pred = self.A @ self.z + self.B @ u_applied - self._B_u_op
         innovation = y - z_pred[:NX]
-        if np.any(np.abs(innovation) > self.gate):  # a push: jump, keep d
+        if (np.abs(innovation) > self.gate).any():  # a push: jump, keep d
             self.z = np.r_[y, z_pred[NX:]]
             self.jumps += 1
         else:
@@ -106,4 +107,4 @@ class DisturbanceEstimator:
 
     def offsets(self) -> np.ndarray:
         """The steady-state shift [Δx (10); Δu (3)] the estimated disturbance implies."""
-        return self.steady @ self.disturbance
+        return self.steady @ (np.zeros(ND) if self.z is None else self.z[NX:])

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from controller.estimator import DisturbanceEstimator
-from controller.qp import NU, NX, CondensedQP
+from controller.qp import NU, NX, ROW_KINDS, CondensedQP
 from controller.reference import Reference, TargetError
 from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
 from controller.solver import QPSolver
@@ -17,7 +18,7 @@ from model import PlantParams
 ACTIVE_TOL = 1e-6
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepStats:
     """What one step did.
 
@@ -174,7 +175,7 @@ class AntiSwayController:
     def step(self, t: float, x) -> np.ndarray:
         """The force (3,) N for measured state x (10,) at time t s."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NX,) or not np.isfinite(x).all():
+        if x.shape != (NX,) or not math.isfinite(x.sum()):  # NaN and inf propagate
             raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
         qp = self.qp
         if not self._started:
@@ -237,9 +238,7 @@ class AntiSwayController:
             slack=slack,
             u=(float(u[0]), float(u[1]), float(u[2])),
             reference_done=t >= self.reference.end_time(),
-            disturbance=tuple(
-                float(d) for d in (self.estimator.disturbance if self.estimator else np.zeros(5))
-            ),
+            disturbance=tuple(self.estimator.z[NX:].tolist()) if self.estimator else (0.0,) * 5,
         )
         return u.copy()
 
@@ -267,15 +266,12 @@ class AntiSwayController:
         return v_ff, shift_ff
 
     def _active(self, z: np.ndarray, y: np.ndarray) -> tuple[tuple[str, ...], float]:
-        slack = float(max(0.0, z[self.qp.nb :].max(initial=0.0)))
-        if np.abs(y).max(initial=0.0) <= ACTIVE_TOL:
+        slack = max(0.0, float(z[self.qp.nb :].max()))
+        binding = np.flatnonzero(np.abs(y) > ACTIVE_TOL)
+        if binding.size == 0:
             return (), slack
-        groups = self.qp.groups
-        names = []
-        for name in ("force", "sway", "workspace", "velocity"):
-            if np.any(np.abs(y[getattr(groups, name)]) > ACTIVE_TOL):
-                names.append(name)
-        return tuple(names), slack
+        kinds = set(self.qp.row_kind[binding].tolist())
+        return tuple(name for i, name in enumerate(ROW_KINDS) if i in kinds), slack
 
     def plan(self) -> np.ndarray:
         """The last step's predicted states over the horizon, (N+1, 10)."""

@@ -34,7 +34,6 @@ Why this shape (and not OSQP's textbook sparse MPC, which costs hundreds of µs 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -45,18 +44,10 @@ from model import Plant, PlantParams
 
 INF = 1e30  # OSQP's infinity
 NX, NU, NXI = 10, 3, 13
+#: What each constraint row bounds; ``CondensedQP.row_kind`` indexes this.
+ROW_KINDS = ("force", "sway", "workspace", "velocity")
 OCTAGON = np.array([[np.cos(i * np.pi / 4), np.sin(i * np.pi / 4)] for i in range(8)])
 OCTAGON_APOTHEM = np.cos(np.pi / 8)
-
-
-@dataclass(frozen=True)
-class RowGroups:
-    """Row indices of the constraint matrix, by what they constrain."""
-
-    force: np.ndarray
-    sway: np.ndarray
-    workspace: np.ndarray
-    velocity: np.ndarray
 
 
 def lqr_terms(plant: PlantParams, settings: ControllerSettings):
@@ -272,9 +263,7 @@ class CondensedQP:
         self.l0 = np.array(lower)
         self.u0 = np.array(upper)
         kinds = np.array(kinds)
-        self.groups = RowGroups(
-            *(np.flatnonzero(kinds == k) for k in ("force", "sway", "workspace", "velocity"))
-        )
+        self.row_kind = np.array([ROW_KINDS.index(k) for k in kinds])  # (m,)
 
         # Cost, normalised so the blocked Hessian's mean diagonal is 1 (better ADMM scaling).
         hess_b = self.M.T @ (self.hess_diag[:, None] * self.M)
