@@ -175,6 +175,17 @@ def config_reference() -> list[tuple[str, str, str, str]]:
     return list(_reference(Config, ""))
 
 
+def deep_merge(base: dict, extra: dict) -> dict:
+    """``base`` with ``extra`` merged in, nested mappings key by key (neither is changed)."""
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def config_keys_markdown() -> str:
     """Every config key as a markdown table (key | default | meaning), for the README."""
     lines = ["| key | default | meaning |", "|---|---|---|"]

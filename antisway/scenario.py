@@ -39,7 +39,15 @@ from typing import Any, Literal
 
 import numpy as np
 
-from antisway.config import Builder, Config, ConfigError, config_to_dict, load_config, parse_yaml
+from antisway.config import (
+    Builder,
+    Config,
+    ConfigError,
+    config_to_dict,
+    deep_merge,
+    load_config,
+    parse_yaml,
+)
 from sim import fault_of
 
 Vec3 = tuple[float, float, float]
@@ -269,7 +277,7 @@ def effective_config(
         data["bus"] = config_to_dict(cfg)["bus"]
     else:
         data = config_to_dict(cfg)
-    data = _merge(data, s.config_overrides)
+    data = deep_merge(data, s.config_overrides)
     sim = data.setdefault("sim", {})
     if isinstance(sim, dict):
         pushes = [{"t": d.t, "impulse": list(d.impulse)} for d in s.disturbances if d.impulse]
@@ -348,16 +356,6 @@ def _check_against(s: Scenario, cfg: Config) -> list[str]:
             key = "initial_state" if s.initial_state is not None else "initial_tilt_deg"
             errors.append(f"{s.source}: {key}: not a valid start: {fault.reason}")
     return errors
-
-
-def _merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def _lists(value: Any) -> Any:

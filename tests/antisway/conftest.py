@@ -15,7 +15,6 @@ the rig; ``Collector`` gathers one topic's decoded messages.
 
 from __future__ import annotations
 
-import copy
 import os
 import signal
 import socket
@@ -33,7 +32,7 @@ import yaml
 import zenoh
 
 from antisway import bus
-from antisway.config import BusSettings
+from antisway.config import BusSettings, deep_merge
 from antisway.messages import MessageError, decode
 
 #: The ``antisway`` console script of the interpreter running the tests.
@@ -57,16 +56,6 @@ def wait_until(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
         if time.monotonic() > give_up:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
         time.sleep(0.01)
-
-
-def _merge(base: dict, extra: dict) -> dict:
-    out = copy.deepcopy(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 @pytest.fixture
@@ -99,7 +88,9 @@ def write_config(tmp_path: Path, rig: str, endpoint: str) -> Callable[..., Path]
     deep-merged over the bus section."""
 
     def write(name: str = "config.yaml", **sections: Any) -> Path:
-        data = _merge({"bus": {"rig": rig, "listen": [endpoint], "connect": [endpoint]}}, sections)
+        data = deep_merge(
+            {"bus": {"rig": rig, "listen": [endpoint], "connect": [endpoint]}}, sections
+        )
         path = tmp_path / name
         path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
         return path

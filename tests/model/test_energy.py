@@ -11,18 +11,10 @@ import numpy as np
 import pytest
 
 import model
+from tests.model.rk4 import rk4_step
 
 DURATION = 5.0  # s
 STEP = 1e-3  # s, RK4
-
-
-def rk4_step(f, x, h):
-    """One classical Runge–Kutta step of ẋ = f(x); works on numpy arrays and CasADi symbols."""
-    k1 = f(x)
-    k2 = f(x + h / 2 * k1)
-    k3 = f(x + h / 2 * k2)
-    k4 = f(x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def simulate(params: model.PlantParams, x0, u, duration=DURATION, h=STEP) -> np.ndarray:

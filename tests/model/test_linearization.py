@@ -6,21 +6,13 @@ import numpy as np
 import pytest
 
 import model
+from tests.model.rk4 import rk4_step
 
 CONFIGURATIONS = ["inverted", "hanging"]
 # Away from equilibrium: sway in both axes, every velocity non-zero, forces on both bodies.
 X_OFF = np.array([0.1, -0.2, 0.3, 0.5, -0.4, 0.2, 0.12, -0.07, 0.3, -0.25])
 U_OFF = np.array([1.5, -2.0, 25.0])
 F_OFF = np.array([0.3, -0.1, 0.2])
-
-
-def rk4_step(f, x, h):
-    """One classical Runge–Kutta step of ẋ = f(x)."""
-    k1 = f(x)
-    k2 = f(x + h / 2 * k1)
-    k3 = f(x + h / 2 * k2)
-    k4 = f(x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def central_difference(f, v0, h=1e-6):
