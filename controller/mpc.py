@@ -117,7 +117,7 @@ class AntiSwayController:
             settings.reference,
             settings.limits,
             np.zeros(3),
-            max_sway_accel=self._sway_accel(settings),
+            max_horizontal_accel=self._horizontal_accel_cap(settings),
         )
         self._started = False
         self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
@@ -311,14 +311,16 @@ class AntiSwayController:
         self.estimator = tuning.estimator
         self.settings = tuning.settings
         self.reference.retune(
-            tuning.settings.reference, tuning.settings.limits, self._sway_accel(tuning.settings)
+            tuning.settings.reference,
+            tuning.settings.limits,
+            self._horizontal_accel_cap(tuning.settings),
         )
 
     def retune(self, settings: ControllerSettings) -> None:
         """:meth:`prepare` then :meth:`apply`, for library use between steps."""
         self.apply(self.prepare(settings))
 
-    def _sway_accel(self, settings: ControllerSettings) -> float:
+    def _horizontal_accel_cap(self, settings: ControllerSettings) -> float:
         """The reference's horizontal acceleration cap, m/s²: the smaller of 90 % of
         g·sin(sway limit), whose feed-forward sway l·a/g stays inside the limit, and
         80 % of the horizontal force headroom over the total mass, so the reference

@@ -43,10 +43,11 @@ class Reference:
         workspace: the box targets and trajectories must stay in.
         position: where the reference starts, at rest, (3,) m.
         t: the time it starts, s.
-        max_sway_accel: the largest horizontal acceleration whose feed-forward sway
-            (x_AB = ±l·a/g) stays inside the sway limit, m/s² (None: no cap). Each
-            move caps x and y at this times the move's direction cosines, so the
-            reference never asks for more sway than the MPC may allow.
+        max_horizontal_accel: the largest horizontal acceleration a move may ask for,
+            m/s² (None: no cap). The controller sets it so that the feed-forward sway
+            (x_AB = ±l·a/g) stays inside the sway limit and the feed-forward force
+            inside the force limit. Each move caps x and y at this times the move's
+            direction cosines.
     """
 
     def __init__(
@@ -55,10 +56,10 @@ class Reference:
         workspace: Limits,
         position,
         t: float = 0.0,
-        max_sway_accel: float | None = None,
+        max_horizontal_accel: float | None = None,
     ):
         self._otg = Ruckig(3)
-        self._max_sway_accel = max_sway_accel
+        self._max_horizontal_accel = max_horizontal_accel
         self._limits = limits
         self._workspace = workspace
         self._trajectory: Trajectory | None = None
@@ -84,12 +85,12 @@ class Reference:
         return 0.0 if self._trajectory is None else self._trajectory.duration
 
     def retune(
-        self, limits: ReferenceLimits, workspace: Limits, max_sway_accel: float | None = None
+        self, limits: ReferenceLimits, workspace: Limits, max_horizontal_accel: float | None = None
     ) -> None:
         """New default limits for the next target (the running move keeps its own)."""
         self._limits = limits
         self._workspace = workspace
-        self._max_sway_accel = max_sway_accel
+        self._max_horizontal_accel = max_horizontal_accel
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration), each (3,), at time t."""
@@ -135,7 +136,7 @@ class Reference:
         target = self.check_target(position)
         p, v, a = self.at(t)
         trajectory = self._calculate(
-            p, v, a, target, self._sway_capped(limits or self._limits, target - p)
+            p, v, a, target, self._capped(limits or self._limits, target - p)
         )
         self._check_extrema(trajectory)
         self._trajectory = trajectory
@@ -189,18 +190,18 @@ class Reference:
         self._grid: tuple[float, ReferenceSamples] | None = None
         self._segments = None if self._trajectory is None else _Segments(self._trajectory)
 
-    def _sway_capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:
-        """``limits`` with x/y accelerations capped so that |a_xy| stays below the sway cap.
+    def _capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:
+        """``limits`` with x/y accelerations capped so |a_xy| stays below max_horizontal_accel.
 
-        Per axis the cap is max_sway_accel·|d_i| for the move's horizontal direction d
-        (floored at 10 % of max_sway_accel so a replan can still brake the other axis):
-        then |a_xy| <= max_sway_accel whatever Ruckig's synchronisation does.
+        Per axis the cap is max_horizontal_accel·|d_i| for the move's horizontal direction d
+        (floored at 10 % of max_horizontal_accel so a replan can still brake the other axis):
+        then |a_xy| <= max_horizontal_accel whatever Ruckig's synchronisation does.
         """
-        if self._max_sway_accel is None:
+        if self._max_horizontal_accel is None:
             return limits
         horizontal = np.hypot(move[0], move[1])
         d = np.abs(move[:2]) / horizontal if horizontal > 1e-9 else np.ones(2) / np.sqrt(2)
-        caps = np.maximum(d, 0.1) * self._max_sway_accel
+        caps = np.maximum(d, 0.1) * self._max_horizontal_accel
         acc = list(limits.acceleration)
         acc[0], acc[1] = (min(acc[i], caps[i]) for i in range(2))
         return ReferenceLimits(limits.velocity, tuple(acc), limits.jerk)

@@ -77,7 +77,7 @@ def test_reset_from_a_moving_state_brakes_without_a_jump():
 def test_the_sway_cap_bounds_the_horizontal_acceleration_in_any_direction():
     cap = 1.0
     ref = Reference(
-        ReferenceLimits(acceleration=(5, 5, 5)), WORKSPACE, np.zeros(3), max_sway_accel=cap
+        ReferenceLimits(acceleration=(5, 5, 5)), WORKSPACE, np.zeros(3), max_horizontal_accel=cap
     )
     ref.set_target(0.0, [0.6, 0.4, 0.0])
     s = ref.sample(0.0, 0.005, int(ref.end_time() / 0.005) + 1)
