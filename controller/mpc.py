@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.estimator import DisturbanceEstimator
+from controller.estimator import ND, DisturbanceEstimator
 from controller.qp import NU, NX, ROW_KINDS, CondensedQP
 from controller.reference import Reference, TargetError
 from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
@@ -112,7 +112,6 @@ class AntiSwayController:
         self.estimator = (
             DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
         )
-        self._offsets = np.zeros(NX + NU)
         self.reference = Reference(
             settings.reference,
             settings.limits,
@@ -123,12 +122,14 @@ class AntiSwayController:
         self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
         self._u_prev = self.qp.u_op.copy()
         self._t = 0.0
-        self._v: np.ndarray | None = None  # last plan's pre-stabilised inputs (3N,)
+        self._solved: tuple[np.ndarray, np.ndarray] | None = None  # last solve's (v_ff, δb)
+        self._plan_v: np.ndarray | None = None  # the plan's v when not the solved one
         self._zero_z = np.zeros(self.qp.A.shape[1])
         self._sway_gain = plant.sign * plant.l / plant.g  # feed-forward sway per m/s², s²
+        self._w = np.zeros(NX + ND + NU)
         self._buffers(self.qp)
+        self._affine_maps()
         self._plan_age = 0
-        self._xi0 = np.zeros(NX + NU)
         self._active_last = False
         self.stats: StepStats | None = None
 
@@ -167,7 +168,7 @@ class AntiSwayController:
         self._u_prev = self.qp.u_op.copy()  # the last force is stale after a gap
         if self.estimator is not None:
             self.estimator.reset(x)
-        self._v = None
+        self._solved = None
         self._active_last = False
         self._started = True
 
@@ -184,19 +185,19 @@ class AntiSwayController:
                 self.reference.set_target(t, *self._pending)
                 self._pending = None
         self._t = t
-        # Deviation coordinates about the steady state the disturbance estimate implies.
-        off = self._offsets
+        # w = [x̂ (10), d̂ (5), u_prev (3)]: the MPC's deviation state about the steady
+        # state the disturbance estimate implies, its bound shift and its force are
+        # affine in w (see _affine_maps).
+        w = self._w
         if self.estimator is not None:
-            x = self.estimator.update(x, self._u_prev)
-            off = self.estimator.offsets()
-        xi0 = self._xi0
-        np.subtract(x, off[:NX], out=xi0[:NX])
-        xi0[NX:] = self._u_prev - qp.u_op - off[NX:]
+            self.estimator.update(x, self._u_prev)
+            w[: NX + ND] = self.estimator.z
+        else:
+            w[:NX] = x
+        w[NX + ND :] = self._u_prev
         v_ff, shift_ff = self._feed_forward(t)
-        shift = qp.G_xi @ xi0
+        shift = self._G_w @ w
         shift += shift_ff
-        if self.estimator is not None:
-            shift += qp.C_rows @ off
         self._solver.update_bounds(qp.l0 - shift, qp.u0 - shift)
         if not self._active_last:
             self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
@@ -205,28 +206,34 @@ class AntiSwayController:
         slack = 0.0
         N = qp.N
         if result.solved:
-            v = v_ff + qp.M @ result.x[: qp.nb]
             law = "mpc"
-            self._v, self._plan_age = v, 0
+            # The plan v = v_ff + M δb is built only when asked for (plan(), a fallback);
+            # the first block is one stage, so the force needs δb[:3] only.
+            self._solved = (v_ff, result.x[: qp.nb].copy())
+            self._plan_v, self._plan_age = None, 0
+            first = v_ff[:NU] + self._solved[1][:NU]
             active, slack = self._active(result.x, result.y)
             self._active_last = bool(active) or slack > 0
-        elif self._v is not None and self._plan_age < N - 1:
+        elif self._solved is not None and self._plan_age < N - 1:
             self._plan_age += 1
-            v = np.concatenate([self._v[NU * self._plan_age :], np.zeros(NU * self._plan_age)])
+            k = NU * self._plan_age
+            v = self._inputs(*self._solved)
+            self._plan_v = np.concatenate([v[k:], np.zeros(k)])
+            first = self._plan_v[:NU]
             law = "shifted"
         else:
-            v = v_ff
+            self._solved, self._plan_v = None, v_ff
+            first = v_ff[:NU]
             law = "lqr"
-            self._v = None
         if law != "mpc":
             # Keep OSQP's last iterate as the next warm start: the iterations of
             # consecutive hard steps add up instead of restarting from zero.
             self._active_last = True
-        u = qp.u_op + off[NX:] - qp.K @ xi0 + v[:NU]
+        u = self._K_w @ w
+        u += self._c_u
+        u += first
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
         self._u_prev = u
-        self._plan_v = v
-        self._plan_off = off
         self.stats = StepStats(
             t=t,
             law=law,
@@ -261,14 +268,15 @@ class AntiSwayController:
         np.multiply(self.plant.total_mass, samples.acceleration[: qp.N], out=u_ref)
         v_ff = qp.FF @ self._ref
         shift_ff = qp.G_v @ v_ff
+        shift_ff += self._c_shift
         if at_rest:
             self._ff_cache = (ref.version, v_ff, shift_ff)
         return v_ff, shift_ff
 
     def _active(self, z: np.ndarray, y: np.ndarray) -> tuple[tuple[str, ...], float]:
         slack = max(0.0, float(z[self.qp.nb :].max()))
-        binding = np.flatnonzero(np.abs(y) > ACTIVE_TOL)
-        if binding.size == 0:
+        binding = np.abs(y) > ACTIVE_TOL
+        if not binding.any():
             return (), slack
         kinds = set(self.qp.row_kind[binding].tolist())
         return tuple(name for i, name in enumerate(ROW_KINDS) if i in kinds), slack
@@ -277,7 +285,38 @@ class AntiSwayController:
         """The last step's predicted states over the horizon, (N+1, 10)."""
         if self.stats is None:
             raise RuntimeError("no step yet")
-        return self.qp.predict(self._xi0, self._plan_v)[:, :NX] + self._plan_off[:NX]
+        xi0 = self._T_w @ self._w + self._c_xi
+        offset = self._steady[:NX] @ self._w[NX : NX + ND]
+        v = self._plan_v if self._plan_v is not None else self._inputs(*self._solved)
+        return self.qp.predict(xi0, v)[:, :NX] + offset
+
+    def _inputs(self, v_ff: np.ndarray, db: np.ndarray) -> np.ndarray:
+        """The plan's pre-stabilised inputs v (3N,) from the feed-forward and the correction."""
+        return v_ff + self.qp.M @ db
+
+    def _affine_maps(self) -> None:
+        """The maps from w = [x̂ (10), d̂ (5), u_prev (3)] used in every step.
+
+        With the steady-state shift Δ = S d̂ (13: [Δx; Δu]), the MPC's initial state is
+        ξ₀ = [x̂ − Δx; u_prev − u_op − Δu] = T w + c_ξ; the rows' bounds shift by
+        G_ξ ξ₀ + C_rows Δ (+ the feed-forward's part) = G_w w + c_shift; the force is
+        u_op + Δu − K ξ₀ + v₀ = K_w w + c_u + v₀.
+        """
+        qp = self.qp
+        S = self.estimator.steady if self.estimator is not None else np.zeros((NX + NU, ND))
+        T = np.zeros((NX + NU, NX + ND + NU))
+        T[:NX, :NX] = np.eye(NX)
+        T[:, NX : NX + ND] = -S
+        T[NX:, NX + ND :] = np.eye(NU)
+        c_xi = np.r_[np.zeros(NX), -qp.u_op]
+        from_d = np.zeros((NX + NU, NX + ND + NU))
+        from_d[:, NX : NX + ND] = S
+        self._steady = S
+        self._T_w, self._c_xi = T, c_xi
+        self._G_w = qp.G_xi @ T + qp.C_rows @ from_d
+        self._c_shift = qp.G_xi @ c_xi
+        self._K_w = -qp.K @ T + from_d[NX:]
+        self._c_u = qp.u_op - qp.K @ c_xi
 
     # -- re-tuning ----------------------------------------------------------------
     def prepare(self, settings: ControllerSettings) -> Tuning:
@@ -301,7 +340,7 @@ class AntiSwayController:
             )
         else:
             self._solver = tuning.solver
-            self._v = None
+            self._solved = None
             self._zero_z = np.zeros(tuning.qp.A.shape[1])
         self._active_last = False
         self.qp = tuning.qp
@@ -309,6 +348,7 @@ class AntiSwayController:
         if tuning.estimator is not None and self.estimator is not None:
             tuning.estimator.z = self.estimator.z  # keep what has been learnt
         self.estimator = tuning.estimator
+        self._affine_maps()
         self.settings = tuning.settings
         self.reference.retune(
             tuning.settings.reference,
