@@ -402,7 +402,19 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     cfg = load_config(CONFIG)
     problem = RateProblem.build(cfg.plant, cfg.controller)
-    loops = {"ours": lambda: ours(cfg), "sparse": lambda: sparse_law(cfg, problem)}
+    # Without the Kalman filter, as TinyMPC and the sparse peer run: the like-for-like row.
+    no_filter = dataclasses.replace(
+        cfg,
+        controller=dataclasses.replace(
+            cfg.controller,
+            estimator=dataclasses.replace(cfg.controller.estimator, enabled=False),
+        ),
+    )
+    loops = {
+        "ours": lambda: ours(cfg),
+        "ours_no_filter": lambda: ours(no_filter),
+        "sparse": lambda: sparse_law(cfg, problem),
+    }
     notes = []
     try:
         with quiet_stdout():
@@ -445,6 +457,16 @@ def main(argv: list[str] | None = None) -> int:
             ratio(step),
             f"OSQP iterations median/p99/max {ints(pooled('ours', 'iterations'))}; "
             f"laws mpc/shifted/lqr {law_text}; {outcome(episodes['ours'])}",
+        )
+    )
+    bare = us(pooled("ours_no_filter"))
+    rows.append(
+        (
+            "  ours, estimator off (no Kalman filter, like the peers)",
+            *spread(bare),
+            ratio(bare),
+            f"OSQP iterations median/p99/max {ints(pooled('ours_no_filter', 'iterations'))}; "
+            f"{outcome(episodes['ours_no_filter'])}",
         )
     )
     rows.append(("  ours: reference sampling (ctl.reference.sample)", *spread(sample), "", ""))

@@ -274,7 +274,8 @@ class AntiSwayController:
         return v_ff, shift_ff
 
     def _active(self, z: np.ndarray, y: np.ndarray) -> tuple[tuple[str, ...], float]:
-        slack = max(0.0, float(z[self.qp.nb :].max()))
+        slack = float(z[self.qp.nb :].max())
+        slack = slack if slack > ACTIVE_TOL else 0.0  # ADMM leaves ~1e-10 where nothing binds
         binding = np.abs(y) > ACTIVE_TOL
         if not binding.any():
             return (), slack
