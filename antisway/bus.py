@@ -116,7 +116,17 @@ def session_config(bus: BusSettings, *, listen: bool) -> zenoh.Config:
             "scouting/gossip/enabled": True,
         }
     else:
-        settings |= {"mode": bus.mode, "connect/endpoints": list(bus.connect)}
+        # Retry the meeting point every 0.1–0.5 s, not Zenoh's 1–4 s: a tool started
+        # before the sim then hears it within half a second of its start.
+        settings |= {
+            "mode": bus.mode,
+            "connect/endpoints": list(bus.connect),
+            "connect/retry": {
+                "period_init_ms": 100,
+                "period_max_ms": 500,
+                "period_increase_factor": 1.5,
+            },
+        }
         if bus.mode == "peer":
             settings |= {
                 "listen/endpoints": [_ephemeral_endpoint(bus.connect)],

@@ -399,6 +399,19 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     ax.grid(True, alpha=0.3)
     save(fig, "timing.png")
 
+    fig, ax = plt.subplots(figsize=(8, 4))
+    d_t = [m.t - s.t0 for m in s.status]
+    d = np.array([m.disturbance for m in s.status]).reshape(-1, 5)
+    names = ("d_u x (end-effector)", "d_u y", "d_u z", "d_s x (sphere)", "d_s y")
+    for i, name in enumerate(names):
+        ax.plot(d_t, d[:, i], ".-", ms=3, ls="-" if i < 3 else "--", label=name)
+    ax.set_xlabel("t, s")
+    ax.set_ylabel("N")
+    ax.set_title("Estimated disturbances (controller status)")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    save(fig, "disturbance.png")
+
     fig, ax = plt.subplots(figsize=(6, 6))
     ax.plot(s.x[:, 0], s.x[:, 1], label="end-effector")
     ax.plot(s.sphere[:, 0], s.sphere[:, 1], label="sphere")

@@ -149,7 +149,7 @@ def test_record_then_report_reproduces_the_runs_metrics(tmp_path, write_config, 
     reported = json.loads((tmp_path / "report" / "metrics.json").read_text(encoding="utf-8"))
     assert {k: reported[k] for k in DETERMINISTIC} == {k: metrics[k] for k in DETERMINISTIC}
     assert reported == metrics  # the same file: the timing statistics agree too
-    for name in ("position", "sway", "forces", "timing", "path_xy"):
+    for name in ("position", "sway", "forces", "timing", "disturbance", "path_xy"):
         assert (tmp_path / "report" / f"{name}.png").stat().st_size > 10_000
 
     # The tool connects when the run's sim is up (a peer retries its endpoint), so it

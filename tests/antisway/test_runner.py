@@ -18,7 +18,7 @@ from tests.antisway.conftest import ANTISWAY, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "config" / "scenarios"
-PLOTS = ("position", "sway", "forces", "timing", "path_xy")
+PLOTS = ("position", "sway", "forces", "timing", "disturbance", "path_xy")
 
 
 def processes_mentioning(marker: str) -> list[str]:
