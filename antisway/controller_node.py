@@ -60,7 +60,6 @@ import dataclasses
 import json
 import os
 import queue
-import signal
 import sys
 import threading
 import time
@@ -74,6 +73,7 @@ import zenoh
 
 from antisway import bus
 from antisway.config import Config, ConfigError, config_to_dict, load_config
+from antisway.daemon import serve
 from antisway.messages import (
     Command,
     ControllerStatus,
@@ -244,6 +244,12 @@ class ControllerNode:
         """Start the telemetry and reload threads (control runs on Zenoh's callbacks)."""
         for thread in self._threads:
             thread.start()
+
+    def run(self) -> None:
+        """:meth:`start`, then wait until :attr:`stop` is set."""
+        self.start()
+        while not self.stop.wait(0.2):
+            pass
 
     # -- control (Zenoh thread) ---------------------------------------------------------
     def on_state(self, state: State) -> None:
@@ -586,36 +592,16 @@ def main(
     """Run the controller node until SIGINT or SIGTERM; returns the exit code: 0 after a
     stop, 2 for a config the controller refuses, 1 if the Zenoh session cannot open."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    try:
-        node = ControllerNode(cfg, config_path, overrides, watch)
-    except ValueError as exc:
-        print(f"antisway controller: bad configuration: {exc}", file=sys.stderr)
-        return 2
-    except zenoh.ZError as exc:
-        print(f"antisway controller: cannot open the Zenoh session: {exc}", file=sys.stderr)
-        return 1
 
-    def request_stop(signum: int, _frame: object) -> None:
-        node.stop.set()
+    def describe(node: ControllerNode) -> str:
+        settings = cfg.controller
+        watching = f", watching {config_path}" if node.watch else ""
+        if watch and not node.watch:
+            watching = ", --watch ignored (no --config file)"
+        return (
+            f"rig {cfg.bus.rig!r}, {cfg.plant.configuration}, dt {settings.dt} s, horizon "
+            f"{settings.horizon}, {cfg.bus.mode} connecting to {', '.join(cfg.bus.connect)}"
+            f"{watching}"
+        )
 
-    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    settings = cfg.controller
-    watching = f", watching {config_path}" if node.watch else ""
-    if watch and not node.watch:
-        watching = ", --watch ignored (no --config file)"
-    print(
-        f"antisway controller: rig {cfg.bus.rig!r}, {cfg.plant.configuration}, "
-        f"dt {settings.dt} s, horizon {settings.horizon}, {cfg.bus.mode} connecting to "
-        f"{', '.join(cfg.bus.connect)}{watching}",
-        file=sys.stderr,
-        flush=True,
-    )
-    node.start()
-    try:
-        while not node.stop.wait(0.2):
-            pass
-    finally:
-        node.close()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    return 0
+    return serve("controller", lambda: ControllerNode(cfg, config_path, overrides, watch), describe)

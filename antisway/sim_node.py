@@ -28,7 +28,6 @@ liveliness token is dropped, a final status published, the session closed, exit 
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -38,6 +37,7 @@ import zenoh
 
 from antisway import bus
 from antisway.config import Config
+from antisway.daemon import serve
 from antisway.messages import Command, Event, FaultInfo, SimStatus, State
 from sim import Simulator
 
@@ -304,29 +304,11 @@ class SimNode:
 def main(cfg: Config) -> int:
     """Run the sim node until SIGINT or SIGTERM; returns the exit code: 0 after a stop,
     2 for a config the simulator refuses, 1 if the Zenoh session cannot open."""
-    try:
-        node = SimNode(cfg)
-    except ValueError as exc:
-        print(f"antisway sim: bad configuration: {exc}", file=sys.stderr)
-        return 2
-    except zenoh.ZError as exc:
-        print(f"antisway sim: cannot open the Zenoh session: {exc}", file=sys.stderr)
-        return 1
 
-    def request_stop(signum: int, _frame: object) -> None:
-        node.stop.set()
+    def describe(node: SimNode) -> str:
+        return (
+            f"rig {cfg.bus.rig!r}, mode {cfg.sim.mode}, {1.0 / node.dt:.1f} Hz "
+            f"(dt {node.dt} s), listening on {', '.join(cfg.bus.listen)}"
+        )
 
-    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(
-        f"antisway sim: rig {cfg.bus.rig!r}, mode {cfg.sim.mode}, {1.0 / node.dt:.1f} Hz "
-        f"(dt {node.dt} s), listening on {', '.join(cfg.bus.listen)}",
-        file=sys.stderr,
-        flush=True,
-    )
-    try:
-        node.run()
-    finally:
-        node.close()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    return 0
+    return serve("sim", lambda: SimNode(cfg), describe)

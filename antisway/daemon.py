@@ -1,0 +1,48 @@
+"""The life of a daemon (``antisway sim``, ``antisway controller``), in one place."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from typing import Protocol
+
+import zenoh
+
+
+class Node(Protocol):
+    stop: threading.Event
+
+    def run(self) -> None: ...  # until ``stop`` is set
+
+    def close(self) -> None: ...
+
+
+def serve(name: str, make_node: Callable[[], Node], describe: Callable[[Node], str]) -> int:
+    """Build the node, say what it is on stderr, run it until SIGINT or SIGTERM, close it.
+
+    Returns the exit code: 0 after a stop, 2 for a config the node refuses (ValueError),
+    1 if its Zenoh session cannot open.
+    """
+    try:
+        node = make_node()
+    except ValueError as exc:
+        print(f"antisway {name}: bad configuration: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:
+        print(f"antisway {name}: cannot open the Zenoh session: {exc}", file=sys.stderr)
+        return 1
+
+    def request_stop(signum: int, _frame: object) -> None:
+        node.stop.set()
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"antisway {name}: {describe(node)}", file=sys.stderr, flush=True)
+    try:
+        node.run()
+    finally:
+        node.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 0
