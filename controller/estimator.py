@@ -6,7 +6,7 @@ axes, entering like the input, and a horizontal force ``d_s`` (2, N) on the
 sphere. At the equilibrium the two act on different states (``d_u`` on the
 end-effector's acceleration, ``d_s`` only on the sphere's relative one), so with
 the full state measured both are observable. A steady-state Kalman filter
-estimates state and disturbances; :meth:`DisturbanceEstimator.offsets` gives the
+estimates state and disturbances; ``DisturbanceEstimator.steady`` maps them to the
 steady state ``(Δx, Δu)`` they imply at the same end-effector position — the
 lean a steady push calls for and the force that cancels it — so the MPC works in
 deviation coordinates about it and has no steady-state error.
@@ -104,7 +104,3 @@ class DisturbanceEstimator:
         else:
             self.z = z_pred + self.L @ innovation
         return self.z[:NX]
-
-    def offsets(self) -> np.ndarray:
-        """The steady-state shift [Δx (10); Δu (3)] the estimated disturbance implies."""
-        return self.steady @ (np.zeros(ND) if self.z is None else self.z[NX:])

@@ -268,7 +268,6 @@ class CondensedQP:
         # Cost, normalised so the blocked Hessian's mean diagonal is 1 (better ADMM scaling).
         hess_b = self.M.T @ (self.hess_diag[:, None] * self.M)
         scale = float(np.mean(np.diag(hess_b)))
-        self.cost_scale = scale
         slack = np.full(n_soft, self.settings.weights.slack / scale)
         self.P = sp.csc_matrix(sp.diags(np.concatenate([np.diag(hess_b) / scale, slack])))
         self.q = np.zeros(nb + n_soft)  # the feed-forward is optimal: no linear term left
