@@ -1,10 +1,27 @@
-"""Jerk-limited end-effector reference from Ruckig, sampled over the MPC horizon.
+"""Jerk-limited paths from Ruckig, optionally smoothed, sampled over the MPC horizon.
+
+The controller plans one of two paths with Ruckig (``controller.plan.payload``):
+
+* the **payload's** (the sphere's, in end-effector-at-rest coordinates: the sphere's
+  position minus its rest offset ``(0, 0, ±l)``), smoothed by a moving average of
+  ``smoothing_s`` seconds. Ruckig's profile has piecewise-constant jerk; the
+  average makes its snap (4th derivative) bounded, ``|snap| ≤ 2·j_max/τ``. The
+  end-effector's motion then follows from the pendulum's flat output
+  (``model.flatness``): it needs the payload's snap for its acceleration, so the
+  force stays finite. The payload arrives at rest ``τ`` after Ruckig's own end.
+* the **end-effector's**, unsmoothed (τ = 0): the first landing's reference.
+
+A path is a table of constant-jerk segments per axis on the global time axis
+(:class:`_Path`). A new target splices Ruckig's new profile in at the time of the
+request, from the path's own position, velocity and acceleration there, so
+position to acceleration stay continuous; the average then reads the old path over
+the last τ and the new one after, so its derivatives up to jerk stay continuous too.
 
 Only Ruckig's state-to-state calculation is used: the community build sends
 ``intermediate_positions`` to a remote service, and a control loop must never
 make a network call. Ruckig's position limits are a Pro feature, so the
-workspace is enforced here: a target outside it, or a trajectory whose
-position extrema leave it, is rejected.
+workspace is enforced here: a target outside it, or a profile whose position
+extrema leave it, is rejected (the average never leaves the profile's hull).
 """
 
 from __future__ import annotations
@@ -15,6 +32,11 @@ import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
 from controller.settings import Limits, ReferenceLimits
+from model import PlantParams
+
+#: The second moving average's width as a fraction of the first's: it makes the snap
+#: continuous (so the force is), at the price of that much more time per move.
+SECOND_AVERAGE = 0.1
 
 
 class TargetError(ValueError):
@@ -23,31 +45,82 @@ class TargetError(ValueError):
 
 @dataclass(frozen=True)
 class ReferenceSamples:
-    """The reference on the horizon grid t0 + k·dt, k = 0..N.
+    """The path on the horizon grid t0 + k·dt, k = 0..N.
 
     Attributes:
-        position, velocity, acceleration, jerk: (N+1, 3) in m, m/s, m/s², m/s³.
+        position, velocity, acceleration, jerk, snap: (N+1, 3) in m, m/s, m/s², m/s³,
+            m/s⁴ (snap is zero for an unsmoothed path: its jerk is piecewise constant).
     """
 
     position: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
     jerk: np.ndarray
+    snap: np.ndarray
+
+
+def horizontal_accel_cap(limits: Limits, reference: ReferenceLimits, plant: PlantParams) -> float:
+    """The largest horizontal acceleration a move may ask for, m/s².
+
+    The smaller of two: the acceleration whose lean, atan(a/(g − a_z)) with the
+    vertical acceleration limit a_z working against gravity (a lowering that
+    brakes), is 80 % of the sway limit, so the planned sway leaves room for
+    feedback; and 80 % of the horizontal force headroom over the total mass, so the
+    reference never asks for more than the MPC may give.
+    """
+    by_force = 0.8 * max(_horizontal_headroom(limits), 0.0) / plant.total_mass
+    lift = max(plant.g - reference.acceleration[2], 0.1 * plant.g)
+    by_sway = lift * np.tan(np.radians(0.8 * limits.sway_deg))
+    return float(min(by_sway, by_force))
+
+
+def payload_shaping(
+    limits: Limits, reference: ReferenceLimits, plant: PlantParams, dt: float
+) -> tuple[float, float]:
+    """(τ s, horizontal jerk cap m/s³): the moving average and jerk a payload path
+    needs so that the force limits can follow it.
+
+    Averaging a profile of jerk up to j over τ bounds its snap by 2j/τ; the
+    end-effector then accelerates by up to (l/g)·2j/τ more than the payload
+    (model/flatness.py, small sway), which costs m_e·(l/g)·2j/τ of force on top of
+    the total mass's (m_e+m_s)·a. So τ = k·j with k = 2·m_e·l/(g·F), F the force left
+    for it from 70 % of the horizontal headroom (the rest is for feedback, and for a
+    pole up to 30 % longer than the model, whose lead costs that much more). A move
+    then takes about a/j (the jerk phases) + 1.25·k·j (the averages) longer than
+    an instant-acceleration one: least at j* = √(a/(1.25·k)), so the jerk is
+    capped there. τ is at least two control periods.
+    """
+    headroom = max(_horizontal_headroom(limits), 1e-9)
+    accel = min(
+        max(reference.acceleration[0], reference.acceleration[1]),
+        horizontal_accel_cap(limits, reference, plant),
+    )
+    budget = max(0.7 * headroom - plant.total_mass * accel, 0.2 * headroom)
+    k = 2.0 * plant.m_e * plant.l / (plant.g * budget)
+    jerk_cap = float(np.sqrt(accel / ((1.0 + SECOND_AVERAGE) * k)))
+    jerk = min(max(reference.jerk[0], reference.jerk[1]), jerk_cap)
+    return float(max(k * jerk, 2.0 * dt)), jerk_cap
+
+
+def _horizontal_headroom(limits: Limits) -> float:
+    """The smallest horizontal force bound, N."""
+    return min(-limits.force_min[0], limits.force_max[0], -limits.force_min[1], limits.force_max[1])
 
 
 class Reference:
-    """A 3-DoF jerk-limited reference that replans from its own current state.
+    """A 3-DoF jerk-limited path that replans from its own current state.
 
     Args:
         limits: default per-axis velocity, acceleration and jerk limits.
-        workspace: the box targets and trajectories must stay in.
-        position: where the reference starts, at rest, (3,) m.
+        workspace: the box targets and profiles must stay in.
+        position: where the path starts, at rest, (3,) m.
         t: the time it starts, s.
         max_horizontal_accel: the largest horizontal acceleration a move may ask for,
-            m/s² (None: no cap). The controller sets it so that the feed-forward sway
-            (x_AB = ±l·a/g) stays inside the sway limit and the feed-forward force
-            inside the force limit. Each move caps x and y at this times the move's
-            direction cosines.
+            m/s² (None: no cap; see :func:`horizontal_accel_cap`). Each move caps x
+            and y at this times the move's direction cosines.
+        smoothing_s: the moving average's width τ, s (0: none).
+        max_horizontal_jerk: the largest x and y jerk a move may ask for, m/s³
+            (None: no cap; see :func:`payload_shaping`).
     """
 
     def __init__(
@@ -57,93 +130,142 @@ class Reference:
         position,
         t: float = 0.0,
         max_horizontal_accel: float | None = None,
+        smoothing_s: float = 0.0,
+        max_horizontal_jerk: float | None = None,
     ):
+        if not smoothing_s >= 0.0:
+            raise ValueError(f"smoothing_s must be >= 0 (got {smoothing_s!r})")
         self._otg = Ruckig(3)
         self._max_horizontal_accel = max_horizontal_accel
+        self._max_horizontal_jerk = max_horizontal_jerk
         self._limits = limits
         self._workspace = workspace
-        self._trajectory: Trajectory | None = None
-        self._t_start = t
-        self._target = np.asarray(position, dtype=float).copy()
-        self._segments: _Segments | None = None
-        #: Increments whenever the trajectory changes (for callers' caches).
+        self._smoothing = float(smoothing_s)
+        #: Increments whenever the path changes (for callers' caches).
         self.version = 0
+        self._restart(t, np.asarray(position, dtype=float).reshape(3), np.zeros(3))
 
     @property
     def target(self) -> np.ndarray:
-        """Where the reference ends, (3,) m."""
+        """Where the path ends, (3,) m."""
         return self._target.copy()
 
+    @property
+    def start_time(self) -> float:
+        """When the current move started (the last target or reset), s."""
+        return self._t_start
+
+    @property
+    def smoothing_s(self) -> float:
+        """The moving average's width τ, s."""
+        return self._smoothing
+
     def end_time(self) -> float:
-        """The time the current trajectory reaches its target at rest, s."""
-        if self._trajectory is None:
-            return self._t_start
-        return self._t_start + self._trajectory.duration
+        """The time the path reaches its target at rest, s (smoothing and a correction
+        included)."""
+        end = self._t_start + self.duration()
+        if self._correction is not None:
+            end = max(end, self._correction.end)
+        return end
 
     def duration(self) -> float:
-        """The current trajectory's duration, s (0 when at rest)."""
-        return 0.0 if self._trajectory is None else self._trajectory.duration
+        """The current move's duration from its start, s (0 when at rest)."""
+        if self._profile_duration == 0.0:
+            return 0.0
+        return self._profile_duration + self._smoothing * (1.0 + SECOND_AVERAGE)
 
     def retune(
-        self, limits: ReferenceLimits, workspace: Limits, max_horizontal_accel: float | None = None
+        self,
+        limits: ReferenceLimits,
+        workspace: Limits,
+        max_horizontal_accel: float | None = None,
+        smoothing_s: float | None = None,
+        max_horizontal_jerk: float | None = None,
     ) -> None:
-        """New default limits for the next target (the running move keeps its own)."""
+        """New default limits and caps for the next target (the running move keeps its
+        own); a new smoothing width applies at once (the path is re-read through it)."""
         self._limits = limits
         self._workspace = workspace
         self._max_horizontal_accel = max_horizontal_accel
+        self._max_horizontal_jerk = max_horizontal_jerk
+        if smoothing_s is not None and smoothing_s != self._smoothing:
+            if not smoothing_s >= 0.0:
+                raise ValueError(f"smoothing_s must be >= 0 (got {smoothing_s!r})")
+            self._smoothing = float(smoothing_s)
+            self._invalidate()
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, velocity, acceleration), each (3,), at time t."""
-        if self._trajectory is None or t >= self.end_time():
-            return self._target.copy(), np.zeros(3), np.zeros(3)
-        p, v, a = self._trajectory.at_time(max(0.0, t - self._t_start))
-        return np.array(p), np.array(v), np.array(a)
+        s = self._evaluate(np.array([float(t)]))
+        return s.position[0], s.velocity[0], s.acceleration[0]
 
     def reset(self, t: float, position, velocity=(0.0, 0.0, 0.0)) -> None:
         """Restart from a measured state, so that resuming control has no jump.
 
-        The reference starts at the measured position and velocity and brakes to
-        rest under its jerk limits; it then holds where it stopped.
+        The path starts at the measured position and velocity (as if it had moved at
+        that velocity before) and brakes to rest under its jerk limits; it then holds
+        where it stopped.
         """
         position = np.asarray(position, dtype=float).reshape(3)
         velocity = np.asarray(velocity, dtype=float).reshape(3)
-        self._trajectory = None
-        self._t_start = t
-        self._target = position.copy()
+        self._restart(t, position, velocity)
         if np.any(velocity != 0.0):
             inp = self._input(position, velocity, np.zeros(3), self._limits)
             inp.control_interface = ControlInterface.Velocity
             inp.target_velocity = [0.0, 0.0, 0.0]
-            self._trajectory = self._run(inp, "a stop from the measured state")
-            self._target = np.array(self._trajectory.at_time(self._trajectory.duration)[0])
+            trajectory = self._run(inp, "a stop from the measured state")
+            self._path.splice(t, trajectory)
+            self._profile_duration = trajectory.duration
+            self._target = np.array(trajectory.at_time(trajectory.duration)[0])
         self._invalidate()
 
     def set_target(self, t: float, position, limits: ReferenceLimits | None = None) -> float:
-        """Replan from the reference's state at ``t`` to ``position`` at rest.
+        """Replan from the path's state at ``t`` to ``position`` at rest.
 
         Args:
-            t: now, s.
+            t: now, s (not before the current move's start).
             position: target (3,) m, inside the workspace.
             limits: optional per-move limits (default: the configured ones).
 
         Returns:
-            The new trajectory's duration, s.
+            The new move's duration, s (smoothing included).
 
         Raises:
             TargetError: the target is not 3 finite numbers, lies outside the
-                workspace, or its trajectory would leave it.
+                workspace, its profile would leave it, or Ruckig cannot plan it.
+                The reference is then exactly as it was.
         """
         target = self.check_target(position)
-        p, v, a = self.at(t)
-        trajectory = self._calculate(
-            p, v, a, target, self._capped(limits or self._limits, target - p)
-        )
+        t = max(float(t), self._t_start)
+        p, v, a = self._path.state(t)
+        limits = self._capped(limits or self._limits, target - p)
+        inp = self._input(p, v, a, limits)
+        inp.target_position = list(target)
+        trajectory = self._run(inp, f"to {list(target)}")
         self._check_extrema(trajectory)
-        self._trajectory = trajectory
+        self._path.splice(t, trajectory, target)
+        self._path.prune(t - self._smoothing * (1.0 + SECOND_AVERAGE))
         self._t_start = t
+        self._profile_duration = trajectory.duration
         self._target = target
         self._invalidate()
-        return trajectory.duration
+        return self.duration()
+
+    def correct(self, t: float, deviation: np.ndarray, min_duration: float) -> None:
+        """Add a smooth correction from ``deviation`` at t to nothing, so that the path
+        starts again from where the payload really is (after the model changed).
+
+        Args:
+            t: when the correction starts, s.
+            deviation: (5, 3) the payload's position, velocity, acceleration, jerk
+                and snap minus the path's at t.
+            min_duration: the correction lasts until the move's end, at least this, s.
+        """
+        if self._correction is not None:  # what is left of the last one joins this one
+            deviation = deviation + self._correction.derivatives(np.array([t]))[:, 0]
+        duration = max(self._t_start + self.duration() - t, min_duration)
+        self._correction = _Correction(t, duration, np.asarray(deviation, dtype=float))
+        self._invalidate()
 
     def check_target(self, position) -> np.ndarray:
         """``position`` as a (3,) array if it is 3 finite numbers inside the workspace.
@@ -151,60 +273,102 @@ class Reference:
         Raises:
             TargetError: otherwise, saying which axis is out and by how much.
         """
-        target = np.asarray(position, dtype=float).reshape(-1)
+        try:
+            target = np.asarray(position, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise TargetError(
+                f"target position must be 3 finite numbers (got {position!r})"
+            ) from exc
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             raise TargetError(f"target position must be 3 finite numbers (got {position!r})")
         self._check_inside(target, "target")
         return target
 
     def sample(self, t0: float, dt: float, n: int) -> ReferenceSamples:
-        """The reference at t0 + k·dt for k = 0..n, exact (jerk is the profile's own).
+        """The path at t0 + k·dt for k = 0..n, exact.
 
-        The first call on a trajectory evaluates it, vectorised, on the whole grid
+        The first call on a move evaluates it, vectorised, on the whole grid
         t_start + j·dt up to its end plus n samples; later calls on that grid (the
         control loop's, one dt apart) are slices of it. Off the grid it evaluates
         the n + 1 samples directly.
         """
-        if self._segments is None or t0 >= self.end_time():
+        if t0 >= self.end_time():
             pos = np.tile(self._target, (n + 1, 1))
             zeros = np.zeros((n + 1, 3))
-            return ReferenceSamples(pos, zeros, zeros, zeros)
+            return ReferenceSamples(pos, zeros, zeros, zeros, zeros)
         j = (t0 - self._t_start) / dt
         k = round(j)
         if abs(j - k) > 1e-6 or k < 0:
-            return self._segments.evaluate(t0 - self._t_start + dt * np.arange(n + 1))
+            return self._evaluate(t0 + dt * np.arange(n + 1))
         grid = self._grid
         if grid is None or grid[0] != dt or k + n + 1 > grid[1].position.shape[0]:
-            count = int(np.ceil(self.duration() / dt)) + n + 2
-            grid = (dt, self._segments.evaluate(dt * np.arange(max(count, k + n + 1))))
+            count = max(int(np.ceil(self.duration() / dt)) + n + 2, k + n + 1)
+            grid = (dt, self._evaluate(self._t_start + dt * np.arange(count)))
             self._grid = grid
         g = grid[1]
         end = k + n + 1
         return ReferenceSamples(
-            g.position[k:end], g.velocity[k:end], g.acceleration[k:end], g.jerk[k:end]
+            g.position[k:end],
+            g.velocity[k:end],
+            g.acceleration[k:end],
+            g.jerk[k:end],
+            g.snap[k:end],
         )
 
     # -- internals ----------------------------------------------------------------
+    def _restart(self, t: float, position: np.ndarray, velocity: np.ndarray) -> None:
+        self._path = _Path(t, position, velocity)
+        self._correction: _Correction | None = None
+        self._t_start = float(t)
+        self._profile_duration = 0.0
+        self._target = position.copy()
+
     def _invalidate(self) -> None:
         self.version += 1
         self._grid: tuple[float, ReferenceSamples] | None = None
-        self._segments = None if self._trajectory is None else _Segments(self._trajectory)
+
+    def _evaluate(self, times: np.ndarray) -> ReferenceSamples:
+        """The (smoothed) path at absolute ``times`` (n,), past the end at rest."""
+        times = np.minimum(times, self.end_time())
+        tau1 = self._smoothing
+        if tau1 == 0.0:
+            _, _, p, v, a, j = self._path.evaluate(times)
+            jerk = np.where((times >= self.end_time())[:, None], 0.0, j)
+            d = [p, v, a, jerk, np.zeros_like(p)]
+        else:
+            d = self._averaged(times, tau1)
+        if self._correction is not None:
+            for k, extra in enumerate(self._correction.derivatives(times)):
+                d[k] = d[k] + extra
+        return ReferenceSamples(*d)
+
+    def _averaged(self, times: np.ndarray, tau1: float) -> list[np.ndarray]:
+        """The path through its two moving averages: (p, v, a, j, snap) at ``times``."""
+        # Two moving averages, of τ₁ and τ₂: the n-th derivative of the result is a
+        # second difference of the path's (n−2)-th (its double integral for n = 0).
+        tau2 = SECOND_AVERAGE * tau1
+        e = [self._path.evaluate(times - lag) for lag in (0.0, tau1, tau2, tau1 + tau2)]
+        d = [(a0 - a1 - a2 + a3) / (tau1 * tau2) for a0, a1, a2, a3 in zip(*e, strict=True)]
+        return d[:5]
 
     def _capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:
-        """``limits`` with x/y accelerations capped so |a_xy| stays below max_horizontal_accel.
+        """``limits`` with x/y jerks capped at max_horizontal_jerk and x/y accelerations
+        capped so |a_xy| stays below max_horizontal_accel.
 
         Per axis the cap is max_horizontal_accel·|d_i| for the move's horizontal direction d
         (floored at 10 % of max_horizontal_accel so a replan can still brake the other axis):
         then |a_xy| <= max_horizontal_accel whatever Ruckig's synchronisation does.
         """
-        if self._max_horizontal_accel is None:
-            return limits
-        horizontal = np.hypot(move[0], move[1])
-        d = np.abs(move[:2]) / horizontal if horizontal > 1e-9 else np.ones(2) / np.sqrt(2)
-        caps = np.maximum(d, 0.1) * self._max_horizontal_accel
+        jerk = list(limits.jerk)
+        if self._max_horizontal_jerk is not None:
+            jerk[0], jerk[1] = (min(jerk[i], self._max_horizontal_jerk) for i in range(2))
         acc = list(limits.acceleration)
-        acc[0], acc[1] = (min(acc[i], caps[i]) for i in range(2))
-        return ReferenceLimits(limits.velocity, tuple(acc), limits.jerk)
+        if self._max_horizontal_accel is not None:
+            horizontal = np.hypot(move[0], move[1])
+            d = np.abs(move[:2]) / horizontal if horizontal > 1e-9 else np.ones(2) / np.sqrt(2)
+            caps = np.maximum(d, 0.1) * self._max_horizontal_accel
+            acc[0], acc[1] = (min(acc[i], caps[i]) for i in range(2))
+        return ReferenceLimits(limits.velocity, tuple(acc), tuple(jerk))
 
     @staticmethod
     def _input(p, v, a, limits: ReferenceLimits) -> InputParameter:
@@ -219,15 +383,13 @@ class Reference:
 
     def _run(self, inp: InputParameter, what: str) -> Trajectory:
         trajectory = Trajectory(3)
-        result = self._otg.calculate(inp, trajectory)
-        if result not in (Result.Working, Result.Finished):
+        try:
+            result = self._otg.calculate(inp, trajectory)
+        except RuntimeError as exc:  # Ruckig throws on inputs it cannot take
+            raise TargetError(f"Ruckig could not plan {what}: {exc}") from exc
+        if result not in (Result.Working, Result.Finished) or not np.isfinite(trajectory.duration):
             raise TargetError(f"Ruckig could not plan {what}: {result}")
         return trajectory
-
-    def _calculate(self, p, v, a, target, limits: ReferenceLimits) -> Trajectory:
-        inp = self._input(p, v, a, limits)
-        inp.target_position = list(target)
-        return self._run(inp, f"to {list(target)}")
 
     def _check_inside(self, point: np.ndarray, what: str) -> None:
         lo = np.asarray(self._workspace.workspace_min)
@@ -251,51 +413,140 @@ class Reference:
                 )
 
 
-class _Segments:
-    """A Ruckig trajectory as constant-jerk segments per axis, for vectorised sampling."""
+class _Correction:
+    """A polynomial of degree 9 per axis from a deviation (value and first four
+    derivatives) at t0 to zero (value and first four derivatives) at t0 + T."""
 
-    def __init__(self, trajectory: Trajectory):
-        starts, p0, v0, a0, jerk = [], [], [], [], []
-        for profile in trajectory.profiles[0]:
-            t, j, a, v, p = [], [], [], [], []
+    ORDER = 10  # coefficients
+
+    def __init__(self, t0: float, duration: float, deviation: np.ndarray):
+        self.t0, self.end = t0, t0 + duration
+        n = self.ORDER
+        lhs = np.zeros((n, n))
+        for k in range(5):
+            lhs[k, k] = _falling(k, k)  # the k-th derivative at 0: a_k·k!
+            for i in range(k, n):  # and at T
+                lhs[5 + k, i] = _falling(i, k) * duration ** (i - k)
+        rhs = np.zeros((n, 3))
+        rhs[:5] = deviation
+        self._coeffs = np.linalg.solve(lhs, rhs)  # (10, 3)
+
+    def derivatives(self, times: np.ndarray) -> np.ndarray:
+        """(5, n, 3): the correction and its first four derivatives at ``times`` (n,)."""
+        tau = times - self.t0
+        inside = ((tau >= 0.0) & (times <= self.end))[:, None]
+        out = np.zeros((5, times.shape[0], 3))
+        for k in range(5):
+            powers = np.stack(
+                [
+                    _falling(i, k) * tau ** (i - k) if i >= k else 0.0 * tau
+                    for i in range(self.ORDER)
+                ],
+                axis=1,
+            )
+            out[k] = np.where(inside, powers @ self._coeffs, 0.0)
+        return out
+
+
+def _falling(i: int, k: int) -> float:
+    """i·(i−1)·…·(i−k+1): the factor the k-th derivative puts on t^i."""
+    return float(np.prod(np.arange(i - k + 1, i + 1)))
+
+
+class _Path:
+    """A path as constant-jerk segments per axis on the global time axis.
+
+    Each axis holds segment start times (S,) and coefficients (S, 6): the path's
+    double and single integral II and I, position p, velocity v, acceleration a at
+    the start, and the jerk j. The integrals' constants are arbitrary (the moving
+    averages difference them away). The first segment also extends backwards in
+    time (a path that was at rest, or moving at its start velocity), and the last
+    one forwards (at rest at the target).
+    """
+
+    def __init__(self, t: float, position: np.ndarray, velocity: np.ndarray):
+        self._starts = [np.array([float(t)]) for _ in range(3)]
+        self._coeffs = [
+            np.array([[0.0, 0.0, position[i], velocity[i], 0.0, 0.0]]) for i in range(3)
+        ]
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p, v, a) at t, each (3,)."""
+        _, _, p, v, a, _ = self.evaluate(np.array([t]))
+        return p[0], v[0], a[0]
+
+    def splice(self, t: float, trajectory: Trajectory, end: np.ndarray | None = None) -> None:
+        """Follow ``trajectory`` (started at the path's state at t) from t on, then rest
+        at ``end`` (3,) m (default: where the trajectory ends; a target removes rounding)."""
+        at_t = self.evaluate(np.array([t]))
+        for axis, profile in enumerate(trajectory.profiles[0]):
+            durations, jerks, acc, vel, pos = [], [], [], [], []
             for pre in (profile.brake, profile.accel):
                 if pre.duration > 0:
-                    t += list(pre.t)
-                    j += list(pre.j)
-                    a += list(pre.a)
-                    v += list(pre.v)
-                    p += list(pre.p)
-            t += list(profile.t)
-            j += list(profile.j)
-            a += list(profile.a[:-1])
-            v += list(profile.v[:-1])
-            p += list(profile.p[:-1])
-            starts.append(np.concatenate(([0.0], np.cumsum(t)[:-1])))
-            p0.append(p)
-            v0.append(v)
-            a0.append(a)
-            jerk.append(j)
-        # One sorted array for all three axes: axis i's times are offset by i·span.
-        span = trajectory.duration + 1.0
-        self._offsets = (np.arange(3) * span)[:, None]
-        self._starts = (np.array(starts) + self._offsets).ravel()
-        self._coeffs = np.stack(
-            [np.ravel(p0), np.ravel(v0), np.ravel(a0), np.ravel(jerk)], axis=1
-        )  # (3·S, 4): p, v, a, j at each segment's start
-        self.duration = trajectory.duration
+                    durations += list(pre.t)
+                    jerks += list(pre.j)
+                    acc += list(pre.a)
+                    vel += list(pre.v)
+                    pos += list(pre.p)
+            durations += list(profile.t)
+            jerks += list(profile.j)
+            acc += list(profile.a)  # one entry more than phases: the end state
+            vel += list(profile.v)
+            pos += list(profile.p)
+            h = np.array(durations)
+            n = h.size
+            starts = t + np.concatenate(([0.0], np.cumsum(h)))  # (n+1,): + the rest
+            c = np.zeros((n + 1, 6))
+            c[:, 2], c[:, 3], c[:, 4] = pos[: n + 1], vel[: n + 1], acc[: n + 1]
+            c[:n, 5] = jerks[:n]
+            c[n, 3:] = 0.0  # at rest after the profile (removes rounding)
+            if end is not None:
+                c[n, 2] = end[axis]
+            c[0, 0], c[0, 1] = at_t[0][0, axis], at_t[1][0, axis]
+            for i in range(n):  # carry the integrals across each segment
+                c[i + 1, 0], c[i + 1, 1] = _polynomial(c[i], h[i])[:2]
+            keep = self._starts[axis] < t  # what the new profile replaces goes
+            keep[0] = True  # the first segment also covers all time before it
+            self._starts[axis] = np.concatenate((self._starts[axis][keep], starts))
+            self._coeffs[axis] = np.concatenate((self._coeffs[axis][keep], c))
 
-    def evaluate(self, tau: np.ndarray) -> ReferenceSamples:
-        """Samples at times ``tau`` (n,) s since the trajectory's start."""
-        n = tau.shape[0]
-        tau_c = np.minimum(np.maximum(tau, 0.0), self.duration)
-        query = (tau_c + self._offsets).ravel()
-        idx = np.searchsorted(self._starts, query, side="right") - 1
-        h = query - self._starts[idx]
-        p0, v0, a0, j = self._coeffs[idx].T
-        acc = a0 + j * h
-        vel = v0 + h * (a0 + 0.5 * j * h)
-        pos = p0 + h * (v0 + h * (0.5 * a0 + j * h / 6.0))
-        jerk = np.where(np.tile(tau, 3) >= self.duration, 0.0, j)
-        return ReferenceSamples(
-            pos.reshape(3, n).T, vel.reshape(3, n).T, acc.reshape(3, n).T, jerk.reshape(3, n).T
-        )
+    def prune(self, t: float) -> None:
+        """Forget segments that end before t (never read again), and restart the first
+        one kept at t, so the integrals stay small however long the path runs."""
+        for axis in range(3):
+            starts = self._starts[axis]
+            first = max(int(np.searchsorted(starts, t, side="right")) - 1, 0)
+            starts, coeffs = starts[first:].copy(), self._coeffs[axis][first:].copy()
+            if starts[0] < t:
+                coeffs[0] = _polynomial(coeffs[0], t - starts[0])
+                starts[0] = t
+            # Subtract the integrals' value and slope at t: constants and linear terms
+            # of II cancel in the averages' second difference.
+            ii0, i0 = coeffs[0, 0], coeffs[0, 1]
+            coeffs[:, 0] -= ii0 + i0 * (starts - t)
+            coeffs[:, 1] -= i0
+            self._starts[axis], self._coeffs[axis] = starts, coeffs
+
+    def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(II, I, p, v, a, j), each (n, 3), at absolute ``times`` (n,)."""
+        out = np.empty((6, times.shape[0], 3))
+        for axis in range(3):
+            starts = self._starts[axis]
+            idx = np.maximum(np.searchsorted(starts, times, side="right") - 1, 0)
+            out[:, :, axis] = _polynomial(self._coeffs[axis][idx].T, times - starts[idx])
+        return tuple(out)
+
+
+def _polynomial(c: np.ndarray, h):
+    """Coefficients [II, I, p, v, a, j] (6, …) carried forward by h s (constant jerk)."""
+    ii, i, p, v, a, j = c
+    return np.array(
+        [
+            ii + h * (i + h * (p / 2 + h * (v / 6 + h * (a / 24 + h * j / 120)))),
+            i + h * (p + h * (v / 2 + h * (a / 6 + h * j / 24))),
+            p + h * (v + h * (a / 2 + h * j / 6)),
+            v + h * (a + h * j / 2),
+            a + h * j,
+            j + 0.0 * h,
+        ]
+    )
