@@ -1,10 +1,12 @@
 """The anti-sway controller: Ruckig reference, OSQP MPC, fallbacks."""
 
-from controller.mpc import AntiSwayController, StepStats, Tuning
-from controller.reference import Reference, ReferenceSamples, TargetError
+from controller.mpc import AntiSwayController, StepStats, Tuning, build_reference
+from controller.reference import Reference, ReferenceSamples, TargetError, horizontal_accel_cap
 from controller.settings import (
     ControllerSettings,
+    EstimatorSettings,
     Limits,
+    PlanSettings,
     ReferenceLimits,
     SolverSettings,
     TelemetrySettings,
@@ -14,7 +16,9 @@ from controller.settings import (
 __all__ = [
     "AntiSwayController",
     "ControllerSettings",
+    "EstimatorSettings",
     "Limits",
+    "PlanSettings",
     "Reference",
     "ReferenceLimits",
     "ReferenceSamples",
@@ -24,4 +28,6 @@ __all__ = [
     "TelemetrySettings",
     "Tuning",
     "Weights",
+    "build_reference",
+    "horizontal_accel_cap",
 ]

@@ -90,13 +90,23 @@ class DisturbanceEstimator:
         """Start from a measured state with no disturbance."""
         self.z = np.r_[x, np.zeros(ND)]
 
-    def update(self, y: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
+    def update(
+        self, y: np.ndarray, u_applied: np.ndarray, drift: np.ndarray | None = None
+    ) -> np.ndarray:
         """One predict-correct step: measurement y (10,) taken after u_applied (3,) N
-        was held for one period. Returns the filtered state (10,)."""
+        was held for one period. Returns the filtered state (10,).
+
+        ``drift`` (10,) is what the nonlinear plant does beyond the linear model over
+        the period along a planned trajectory, ``x*ₖ₊₁ − A x*ₖ − B (u*ₖ − u_op)``: with
+        it the prediction is linear about the plan, not about the equilibrium, so a
+        large planned lean is not booked as a disturbance.
+        """
         if self.z is None:
             self.reset(y)
             return self.z[:NX]
         z_pred = self.A @ self.z + self.B @ u_applied - self._B_u_op
+        if drift is not None:
+            z_pred[:NX] += drift
         innovation = y - z_pred[:NX]
         if (np.abs(innovation) > self.gate).any():  # a push: jump, keep d
             self.z = np.r_[y, z_pred[NX:]]

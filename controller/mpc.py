@@ -2,18 +2,28 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.adaptation import LengthEstimator
 from controller.estimator import ND, DisturbanceEstimator
 from controller.qp import NU, NX, ROW_KINDS, CondensedQP
-from controller.reference import Reference, TargetError
+from controller.reference import (
+    Reference,
+    TargetError,
+    horizontal_accel_cap,
+    payload_shaping,
+)
 from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
 from controller.solver import QPSolver
 from model import PlantParams
+from model.flatness import flat_output, flat_states, path_point
 
+#: The shortest correction of the plan after the model changed, s.
+CORRECTION_MIN_S = 0.5
 #: A constraint is active when its multiplier exceeds this (OSQP's y, unscaled).
 ACTIVE_TOL = 1e-6
 
@@ -91,6 +101,7 @@ class Tuning:
     qp: CondensedQP
     estimator: DisturbanceEstimator | None
     solver: QPSolver | None = field(default=None)  # a new solver when the QP's shape changed
+    plant: PlantParams | None = field(default=None)  # the model it was built for
 
 
 class AntiSwayController:
@@ -112,12 +123,18 @@ class AntiSwayController:
         self.estimator = (
             DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
         )
-        self.reference = Reference(
-            settings.reference,
-            settings.limits,
-            np.zeros(3),
-            max_horizontal_accel=self._horizontal_accel_cap(settings),
+        self.reference = build_reference(plant, settings)
+        self._length = (
+            LengthEstimator(plant, settings.dt)
+            if settings.plan.payload and settings.plan.adapt_length
+            else None
         )
+        self._prior_length = plant.l
+        self._jumps = 0
+        self._plan_grid: tuple | None = None  # (key, X (n, 10), U (n, 3)) on the move's grid
+        self._u_plan_prev: np.ndarray | None = None  # the plan's force one period ago
+        self._drift: np.ndarray | None = None  # the plan's nonlinear drift (estimator)
+        self._x: np.ndarray | None = None  # the last measured state
         self._started = False
         self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
         self._u_prev = self.qp.u_op.copy()
@@ -125,7 +142,6 @@ class AntiSwayController:
         self._solved: tuple[np.ndarray, np.ndarray] | None = None  # last solve's (v_ff, δb)
         self._plan_v: np.ndarray | None = None  # the plan's v when not the solved one
         self._zero_z = np.zeros(self.qp.A.shape[1])
-        self._sway_gain = plant.sign * plant.l / plant.g  # feed-forward sway per m/s², s²
         self._w = np.zeros(NX + ND + NU)
         self._buffers(self.qp)
         self._affine_maps()
@@ -152,19 +168,31 @@ class AntiSwayController:
         if not self._started:
             self._pending = (target, limits)
             return None
-        return self.reference.set_target(self._t if t is None else t, target, limits)
+        duration = self.reference.set_target(self._t if t is None else t, target, limits)
+        self._plan_ahead()
+        return duration
 
     def _buffers(self, qp: CondensedQP) -> None:
         """The reference vector r̄ = [x_ref (N+1, 10), u_ref (N, 3)] and its views."""
         self._ref = np.zeros(qp.n_ref)
         self._ref_x = self._ref[: NX * (qp.N + 1)].reshape(qp.N + 1, NX)
         self._ref_u = self._ref[NX * (qp.N + 1) :].reshape(qp.N, NU)
-        self._ff_cache: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._ff_cache: tuple | None = None
+        self._zero_v = np.zeros(NU * qp.N)
+        self._xi_plan = np.zeros(NX + NU)
 
     def reset(self, t: float, x) -> None:
         """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
         x = np.asarray(x, dtype=float)
-        self.reference.reset(t, x[0:3], x[3:6])
+        if self.settings.plan.payload:
+            self.reference.reset(t, *path_point(self.plant, x))
+        else:
+            self.reference.reset(t, x[0:3], x[3:6])
+        if self._length is not None:
+            self._length.reset()
+        self._u_plan_prev = None
+        self._drift = None
+        self._plan_ahead()
         self._u_prev = self.qp.u_op.copy()  # the last force is stale after a gap
         if self.estimator is not None:
             self.estimator.reset(x)
@@ -184,18 +212,30 @@ class AntiSwayController:
             if self._pending is not None:
                 self.reference.set_target(t, *self._pending)
                 self._pending = None
+                self._plan_ahead()
         self._t = t
+        self._x = x
         # w = [x̂ (10), d̂ (5), u_prev (3)]: the MPC's deviation state about the steady
         # state the disturbance estimate implies, its bound shift and its force are
         # affine in w (see _affine_maps).
         w = self._w
         if self.estimator is not None:
-            self.estimator.update(x, self._u_prev)
+            self.estimator.update(x, self._u_prev, self._drift)
             w[: NX + ND] = self.estimator.z
         else:
             w[:NX] = x
         w[NX + ND :] = self._u_prev
-        v_ff, shift_ff = self._feed_forward(t)
+        if self._length is not None:
+            jumps = self.estimator.jumps if self.estimator is not None else 0
+            if jumps != self._jumps:  # a push: not the pendulum's own motion
+                self._jumps = jumps
+                self._length.reset()
+            self._length.update(x)
+        if self.settings.plan.payload:
+            v_ff, shift_ff, u_ff = self._plan_terms(t)
+        else:
+            v_ff, shift_ff = self._feed_forward(t)
+            u_ff = None
         shift = self._G_w @ w
         shift += shift_ff
         self._solver.update_bounds(qp.l0 - shift, qp.u0 - shift)
@@ -232,6 +272,8 @@ class AntiSwayController:
         u = self._K_w @ w
         u += self._c_u
         u += first
+        if u_ff is not None:
+            u += u_ff
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
         self._u_prev = u
         self.stats = StepStats(
@@ -249,10 +291,86 @@ class AntiSwayController:
         )
         return u.copy()
 
-    def _feed_forward(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The exact unconstrained optimum v_ff (3N,) and its bound shift G_v v_ff (m,).
+    def _plan_terms(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The MPC about the plan: (v_ff = 0 (3N,), the rows' bound shift (m,), u_ff (3,)).
 
-        Both are constant once the reference is at rest, so they are cached then.
+        In deviation coordinates δx = x − x*, δu = u − u* about the planned trajectory
+        (x*, u*) the reference is zero, so the unconstrained optimum is δv = 0 and the
+        force u* − K ξ₀: the plan's own force plus the LQR gain on the deviation. The
+        rows bound absolute values, so they shift by their value on the plan
+        (R_plan r̄) and by the plan's part of ξ₀. Constant once at rest: cached then.
+        """
+        ref = self.reference
+        at_rest = t >= ref.end_time()
+        key = (ref.version, self.plant)
+        if at_rest and self._ff_cache is not None and self._ff_cache[0] == key:
+            self._drift = None  # at rest the plan is an equilibrium
+            return self._ff_cache[1], self._ff_cache[2], self._ff_cache[3]
+        qp = self.qp
+        X, U = self._plan_window(t)
+        self._ref_x[:] = X
+        np.subtract(U[: qp.N], qp.u_op, out=self._ref_u)
+        u_prev = U[0] if self._u_plan_prev is None or at_rest else self._u_plan_prev
+        self._u_plan_prev = U[0]
+        if self.estimator is not None:  # for the next period's prediction
+            est = self.estimator
+            self._drift = X[1] - est.A[:NX, :NX] @ X[0] - est.B[:NX] @ (U[0] - qp.u_op)
+        xi_plan = self._xi_plan
+        xi_plan[:NX] = X[0]
+        xi_plan[NX:] = u_prev - qp.u_op
+        shift = qp.R_plan @ self._ref
+        shift += self._c_shift
+        shift -= qp.G_xi @ xi_plan
+        u_ff = qp.K @ xi_plan
+        u_ff += U[0]
+        u_ff -= qp.u_op
+        v_ff = self._zero_v
+        if at_rest:
+            self._ff_cache = (key, v_ff, shift, u_ff)
+        return v_ff, shift, u_ff
+
+    def _plan_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The plan's states (N+1, 10) and forces (N+1, 3) N on the horizon from t.
+
+        The flat map runs once per move on its whole control grid; each step slices it.
+        """
+        ref, dt, N = self.reference, self.settings.dt, self.qp.N
+        j = (t - ref.start_time) / dt
+        k = round(j)
+        if abs(j - k) > 1e-6 or k < 0:
+            return self._flat(ref.sample(t, dt, N + 1))
+        grid = self._plan_grid
+        if grid is None or grid[0] != self._plan_key() or k + N + 1 > grid[1].shape[0]:
+            grid = self._plan_ahead(k + N + 1)
+        return grid[1][k : k + N + 1], grid[2][k : k + N + 1]
+
+    def _plan_key(self) -> tuple:
+        return (self.reference.version, self.settings.dt, self.plant)
+
+    def _plan_ahead(self, min_count: int = 0) -> tuple | None:
+        """Run the flat map over the move's whole control grid (about a ms), so the
+        steps only slice it: called when a move is planned, not in the step."""
+        if not self.settings.plan.payload:
+            return None
+        ref, dt = self.reference, self.settings.dt
+        count = max(int(np.ceil((ref.end_time() - ref.start_time) / dt)) + self.qp.N + 2, min_count)
+        self._plan_grid = (self._plan_key(), *self._flat(ref.sample(ref.start_time, dt, count)))
+        return self._plan_grid
+
+    def _flat(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """States (n, 10) and held forces (n−1, 3) along n samples of the payload path.
+
+        The force held over a period is the mean of the plan's at its two ends: the
+        plan's force changes within a period, and holding its start value would lag
+        the plan by half a period (second-order accurate instead of first).
+        """
+        X, U = flat_states(self.plant, s.position, s.velocity, s.acceleration, s.jerk, s.snap)
+        return X[:-1], 0.5 * (U[:-1] + U[1:])
+
+    def _feed_forward(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The exact unconstrained optimum v_ff (3N,) and its bound shift G_v v_ff (m,),
+        tracking the end-effector path with the sway feed-forward s·l·a/g (plan.payload
+        off). Both are constant once the reference is at rest, so they are cached then.
         """
         ref = self.reference
         at_rest = t >= ref.end_time()
@@ -263,8 +381,9 @@ class AntiSwayController:
         x_ref, u_ref = self._ref_x, self._ref_u  # views into self._ref
         x_ref[:, 0:3] = samples.position
         x_ref[:, 3:6] = samples.velocity
-        np.multiply(self._sway_gain, samples.acceleration[:, :2], out=x_ref[:, 6:8])
-        np.multiply(self._sway_gain, samples.jerk[:, :2], out=x_ref[:, 8:10])
+        sway_gain = self.plant.sign * self.plant.l / self.plant.g  # sway per m/s², s²
+        np.multiply(sway_gain, samples.acceleration[:, :2], out=x_ref[:, 6:8])
+        np.multiply(sway_gain, samples.jerk[:, :2], out=x_ref[:, 8:10])
         np.multiply(self.plant.total_mass, samples.acceleration[: qp.N], out=u_ref)
         v_ff = qp.FF @ self._ref
         shift_ff = qp.G_v @ v_ff
@@ -289,6 +408,8 @@ class AntiSwayController:
         xi0 = self._T_w @ self._w + self._c_xi
         offset = self._steady[:NX] @ self._w[NX : NX + ND]
         v = self._plan_v if self._plan_v is not None else self._inputs(*self._solved)
+        if self.settings.plan.payload:  # deviations about the plan
+            return self.qp.predict(xi0 - self._xi_plan, v)[:, :NX] + offset + self._ref_x
         return self.qp.predict(xi0, v)[:, :NX] + offset
 
     def _inputs(self, v_ff: np.ndarray, db: np.ndarray) -> np.ndarray:
@@ -320,16 +441,20 @@ class AntiSwayController:
         self._c_u = qp.u_op - qp.K @ c_xi
 
     # -- re-tuning ----------------------------------------------------------------
-    def prepare(self, settings: ControllerSettings) -> Tuning:
+    def prepare(self, settings: ControllerSettings, plant: PlantParams | None = None) -> Tuning:
         """Build everything a re-tune needs; pure and slow (tens of ms), so call it
-        outside the control loop and hand the result to :meth:`apply`."""
-        qp = CondensedQP(self.plant, settings)
+        outside the control loop and hand the result to :meth:`apply`.
+
+        Args:
+            settings: the new settings.
+            plant: a new model (e.g. :meth:`plant_estimate`'s); default: the current one.
+        """
+        plant = self.plant if plant is None else plant
+        qp = CondensedQP(plant, settings)
         same_shape = qp.A.shape == self.qp.A.shape and qp.A.nnz == self.qp.A.nnz
         solver = None if same_shape else self._new_solver(qp, settings)
-        estimator = (
-            DisturbanceEstimator(self.plant, settings) if settings.estimator.enabled else None
-        )
-        return Tuning(settings, qp, estimator, solver)
+        estimator = DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
+        return Tuning(settings, qp, estimator, solver, plant)
 
     def apply(self, tuning: Tuning) -> None:
         """Switch to a prepared re-tune before the next step (cheap: values in place)."""
@@ -350,31 +475,99 @@ class AntiSwayController:
             tuning.estimator.z = self.estimator.z  # keep what has been learnt
         self.estimator = tuning.estimator
         self._affine_maps()
+        settings_changed = tuning.settings != self.settings
         self.settings = tuning.settings
-        self.reference.retune(
-            tuning.settings.reference,
-            tuning.settings.limits,
-            self._horizontal_accel_cap(tuning.settings),
+        if tuning.plant is not None and tuning.plant != self.plant:
+            self.plant = tuning.plant
+            self._restart_plan_from_state()
+        if settings_changed:  # a new model keeps the running move's shaping
+            smoothing, jerk_cap = _shaping(self.plant, tuning.settings)
+            self.reference.retune(
+                tuning.settings.reference,
+                tuning.settings.limits,
+                horizontal_accel_cap(tuning.settings.limits, tuning.settings.reference, self.plant),
+                smoothing,
+                jerk_cap,
+            )
+
+    def _restart_plan_from_state(self) -> None:
+        """After a new model, bend the plan so it starts from where the payload is.
+
+        The flat map of the new model reads the last measured state as a payload
+        point, velocity, acceleration and jerk; the plan gets a smooth correction
+        from that deviation to none by the move's end (reference.correct), so the
+        new model's plan has no jump for the feedback to chase.
+        """
+        if not (self.settings.plan.payload and self._started and self._x is not None):
+            return
+        ref = self.reference
+        now = ref.sample(self._t, self.settings.dt, 0)
+        plan = np.array(
+            [now.position[0], now.velocity[0], now.acceleration[0], now.jerk[0], now.snap[0]]
         )
+        actual = flat_output(self.plant, self._x, self._u_prev, plan[2:, 2])
+        ref.correct(self._t, actual - plan, CORRECTION_MIN_S)
+        self._u_plan_prev = None
+        self._plan_ahead()
+
+    def plant_estimate(self) -> PlantParams | None:
+        """The model with the pole length the sway shows, when it differs from the
+        current model's by more than plan.adapt_threshold (None otherwise, or with
+        plan.adapt_length off). Re-tune with it off the loop:
+        ``ctl.apply(ctl.prepare(ctl.settings, ctl.plant_estimate()))``.
+
+        The estimate is held within [0.5, 2]× the configured length.
+        """
+        if self._length is None:
+            return None
+        length = self._length.length
+        if length is None:
+            return None
+        length = min(max(length, 0.5 * self._prior_length), 2.0 * self._prior_length)
+        if abs(length / self.plant.l - 1.0) < self.settings.plan.adapt_threshold:
+            return None
+        return dataclasses.replace(self.plant, l=length)
 
     def retune(self, settings: ControllerSettings) -> None:
         """:meth:`prepare` then :meth:`apply`, for library use between steps."""
         self.apply(self.prepare(settings))
-
-    def _horizontal_accel_cap(self, settings: ControllerSettings) -> float:
-        """The reference's horizontal acceleration cap, m/s²: the smaller of 90 % of
-        g·sin(sway limit), whose feed-forward sway l·a/g stays inside the limit, and
-        80 % of the horizontal force headroom over the total mass, so the reference
-        never asks for more than the MPC may give (the rest is for feedback)."""
-        lim = settings.limits
-        headroom = min(-lim.force_min[0], lim.force_max[0], -lim.force_min[1], lim.force_max[1])
-        by_force = 0.8 * max(headroom, 0.0) / self.plant.total_mass
-        by_sway = 0.9 * self.plant.g * np.sin(np.radians(lim.sway_deg))
-        return min(by_sway, by_force)
 
     @staticmethod
     def _new_solver(qp: CondensedQP, settings: ControllerSettings) -> QPSolver:
         return QPSolver(qp.P, qp.q, qp.A, qp.l0, qp.u0, osqp_settings(settings.solver, settings.dt))
 
 
-__all__ = ["AntiSwayController", "StepStats", "TargetError", "Tuning", "osqp_settings"]
+def _shaping(plant: PlantParams, settings: ControllerSettings) -> tuple[float, float | None]:
+    """The payload path's moving-average width, s, and horizontal jerk cap, m/s³
+    ((0, None) without the payload plan)."""
+    plan = settings.plan
+    if not plan.payload:
+        return 0.0, None
+    tau, jerk_cap = payload_shaping(settings.limits, settings.reference, plant, settings.dt)
+    if plan.smoothing_s is not None:
+        return plan.smoothing_s, None
+    return tau, jerk_cap
+
+
+def build_reference(plant: PlantParams, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):
+    """The reference a controller of these settings plans with, at rest at ``position``
+    (3,) m: its limits, its caps and its smoothing (no controller needed)."""
+    smoothing, jerk_cap = _shaping(plant, settings)
+    return Reference(
+        settings.reference,
+        settings.limits,
+        np.asarray(position, dtype=float),
+        max_horizontal_accel=horizontal_accel_cap(settings.limits, settings.reference, plant),
+        smoothing_s=smoothing,
+        max_horizontal_jerk=jerk_cap,
+    )
+
+
+__all__ = [
+    "AntiSwayController",
+    "StepStats",
+    "TargetError",
+    "Tuning",
+    "build_reference",
+    "osqp_settings",
+]

@@ -76,7 +76,7 @@ class Limits:
     sway_deg: float = 20.0
     workspace_min: Vec3 = (-1.0, -1.0, -0.5)
     workspace_max: Vec3 = (1.0, 1.0, 1.0)
-    velocity_max: Vec3 = (1.5, 1.5, 1.0)
+    velocity_max: Vec3 = (2.5, 2.5, 1.0)
     soft_stride: int = 4
 
     def __post_init__(self) -> None:
@@ -200,6 +200,34 @@ class EstimatorSettings:
 
 
 @dataclass(frozen=True)
+class PlanSettings:
+    """How each move is planned (controller/reference.py, model/flatness.py).
+
+    Attributes:
+        payload: plan the payload's (sphere's) path with Ruckig and derive the
+            end-effector's motion, force and sway from the pendulum's flat output, so
+            the load arrives at rest; the MPC then works about that plan. Off: plan
+            the end-effector's path and feed forward the sway l·a/g (the first landing's).
+        smoothing_s: the moving average that bounds the payload path's snap, s;
+            None: the shortest that keeps the snap's force inside the force limits.
+        adapt_length: estimate the pole length from the sway (its acceleration and
+            lean) and offer a re-tune with it (:meth:`AntiSwayController.plant_estimate`).
+        adapt_threshold: the relative change of the estimated length that offers a
+            re-tune (dimensionless).
+    """
+
+    payload: bool = True
+    smoothing_s: float | None = None
+    adapt_length: bool = True
+    adapt_threshold: float = 0.03
+
+    def __post_init__(self) -> None:
+        if self.smoothing_s is not None:
+            _check_positive(self, "smoothing_s")
+        _check_positive(self, "adapt_threshold")
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
     """Everything the controller needs besides the plant.
 
@@ -218,6 +246,7 @@ class ControllerSettings:
     weights: Weights = field(default_factory=Weights)
     limits: Limits = field(default_factory=Limits)
     reference: ReferenceLimits = field(default_factory=ReferenceLimits)
+    plan: PlanSettings = field(default_factory=PlanSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)

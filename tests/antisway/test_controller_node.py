@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -24,7 +25,7 @@ from antisway.messages import (
     Status,
     Target,
 )
-from controller import Reference as RuckigReference
+from controller import build_reference
 from tests.antisway.conftest import Collector, wait_alive, wait_until
 
 L = 0.5  # the default pole length, m
@@ -118,12 +119,16 @@ def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig):
     time.sleep(0.3)
     states, cmds = r.states.snapshot(), r.cmds.snapshot()
 
-    # The reference topic's move has the duration Ruckig gives for it.
-    ruckig = RuckigReference(r.cfg.controller.reference, limits, np.zeros(3))
-    duration = ruckig.set_target(0.0, target)
+    # The reference topic's move takes Ruckig's time-optimal duration for it, plus at most
+    # the payload plan's shaping (the move starts from the tilt, so not exactly that).
+    plain = dataclasses.replace(
+        r.cfg.controller, plan=dataclasses.replace(r.cfg.controller.plan, payload=False)
+    )
+    fastest = build_reference(r.cfg.plant, plain).set_target(0.0, target)
+    shaped = build_reference(r.cfg.plant, r.cfg.controller).set_target(0.0, target)
     t_start = next(x.t for x in r.references.snapshot() if x.t >= t_sent and not x.done)
     period = 1.0 / r.cfg.controller.telemetry.reference_hz
-    assert t_end - t_start == pytest.approx(duration, abs=2 * period)
+    assert fastest - 2 * period <= t_end - t_start <= shaped + (shaped - fastest) + 2 * period
 
     # Every state k is answered by exactly one command with seq k.
     seqs = [s.seq for s in states]
@@ -285,7 +290,8 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
         r.wait_sim_time(r.move_done(r.send_target(target)) + 0.3)
         return max(abs(c.u[0]) for c in r.cmds.snapshot()[n:])
 
-    assert peak_force_x([0.5, 0.0, 0.0]) > 25.0  # the default ±40 N
+    before = peak_force_x([0.5, 0.0, 0.0])  # the default ±40 N
+    assert before > 10.0
     ok, text = reload(
         tool_session,
         bus_keys,
@@ -297,7 +303,9 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
     assert ok and text == "ok"
     applied = r.event("config_applied")
     assert "controller.limits.force_max: [40.0, 40.0, 60.0] → [20.0, 20.0, 60.0]" in applied.reason
-    assert peak_force_x([0.0, 0.0, 0.0]) == pytest.approx(20.0, abs=1e-6)  # the new bound binds
+    # The new bound holds, and the planner shapes the next move for it: a gentler one.
+    after = peak_force_x([0.0, 0.0, 0.0])
+    assert after <= 20.0 + 1e-6 and after < 0.9 * before
 
     ok, text = reload(tool_session, bus_keys, {"controller.horizon": 0})
     assert not ok and "controller.horizon" in text and "must be >= 1" in text
@@ -305,7 +313,7 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
     assert "controller.horizon" in rejected.reason and "running config stays" in rejected.reason
     ok, text = reload(tool_session, bus_keys, {"controller.limits.force_max": [20, 20, 10]})
     assert not ok and "weight" in text
-    assert peak_force_x([0.5, 0.0, 0.0]) == pytest.approx(20.0, abs=1e-6)  # still ±20 N
+    assert peak_force_x([0.5, 0.0, 0.0]) <= 20.0 + 1e-6  # still ±20 N
 
     # --watch: an invalid edit is rejected; a plant change is reported as needing a restart.
     n = len(r.events.snapshot())

@@ -25,7 +25,8 @@ TIGHT = dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishi
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_config("config/default.yaml")
+    # The peers pose the end-effector-tracking problem (plan.payload off): the same QP.
+    return load_config("config/default.yaml", ["controller.plan.payload=false"])
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,12 @@ TARGET = [0.5, 0.0, 0.0]
 
 def test_osqp_failing_falls_back_to_the_shifted_plan_then_lqr_and_the_pole_stays_up(inverted):
     ctl = AntiSwayController(inverted.plant, inverted.controller)
+    # One ADMM iteration, never checked, and a sway limit below the planned lean: once the
+    # lean passes 8° the QP's correction is needed, and one iteration cannot give it.
     broken = replace(
         inverted.controller,
         solver=replace(inverted.controller.solver, max_iter=1, check_termination=0),
+        limits=replace(inverted.controller.limits, sway_deg=8.0),
     )
     fail_from = 100
 
@@ -29,9 +32,10 @@ def test_osqp_failing_falls_back_to_the_shifted_plan_then_lqr_and_the_pole_stays
     assert laws[fail_from - 1] == "mpc"
     # Right after the failure: the previous plan, shifted, for at most N−1 steps, then LQR.
     n = inverted.controller.horizon
-    # (A warm start that is already optimal still passes OSQP's one check.)
+    # (A warm start that is already optimal still passes OSQP's one check: nothing binds
+    # about the plan until the predicted lean reaches the new limit.)
     first = laws.index("shifted", fail_from)
-    assert first <= fail_from + 2
+    assert set(laws[fail_from:first]) == {"mpc"}
     assert laws[first : first + n - 1] == ["shifted"] * (n - 1)
     rest = laws[first + n - 1 :]
     # LQR while the move needs it; once at rest one ADMM iteration can be enough again.
@@ -70,8 +74,9 @@ def test_retuning_mid_run_changes_behaviour_with_no_missed_step(inverted):
         if k == switch:
             c.apply(tuning)
 
-    tuned = run_loop(soft, TARGET, duration=2.0, controller=ctl, on_step=on_step)
-    plain = run_loop(soft, TARGET, duration=2.0)
+    # From a tilt: the feedback has a deviation to act on (the plan alone needs none).
+    tuned = run_loop(soft, TARGET, duration=2.0, tilt_deg=3.0, controller=ctl, on_step=on_step)
+    plain = run_loop(soft, TARGET, duration=2.0, tilt_deg=3.0)
     assert steps == list(range(len(tuned.t)))  # every step ran, none skipped
     assert tuned.laws[switch:].count("mpc") > 0.95 * len(tuned.laws[switch:])
     np.testing.assert_array_equal(tuned.u[:switch], plain.u[:switch])

@@ -1,0 +1,103 @@
+"""Online estimate of the pole length from the sway itself.
+
+The rod can only push or pull along itself, so the sphere's acceleration plus
+gravity, ``w = r̈_B + g ẑ``, points along the pole: ``(x_AB, y_AB) = s·l·w_h / |w|``
+(model/flatness.py). Whenever the sphere accelerates sideways, each control period
+gives a measurement of l that needs no mass, no force and no model: a least-squares
+fit of ``y = s·(x_AB, y_AB)·|w|`` on ``φ = w_h``, ``l̂ = Σφ·y / Σφ·φ``.
+
+``r̈_B`` is the difference of the sphere's velocity over a window of about 20 ms
+(at least one period), and the offset is averaged over the same window, so the
+fit is second-order accurate in the window and little moved by sensor noise.
+Samples with little sideways acceleration carry no information and noise only;
+they are skipped, as are jumps (a push changes the velocity in one step and shows
+an acceleration far beyond anything a controlled move makes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+
+import numpy as np
+
+from model import PlantParams
+from model.flatness import path_point
+
+#: Sideways payload accelerations below this carry no length information, m/s².
+MIN_ACCEL = 0.1
+#: Accelerations beyond this many g are jumps (pushes), not motion, dimensionless.
+MAX_ACCEL_G = 2.0
+#: The fit's information Σ|w_h|²·dt, (m/s²)²·s, before it offers an estimate.
+MIN_INFORMATION = 0.005
+#: The window over which the sphere's velocity is differenced, s.
+WINDOW_S = 0.02
+#: The estimate is offered once it moved by less than this fraction over the last
+#: window: early in a move the fit changes by percents from one period to the next,
+#: and every change of the model costs a correction of the plan.
+SETTLED = 0.003
+
+
+class LengthEstimator:
+    """Least-squares estimate of l from consecutive measured states.
+
+    Args:
+        params: the model's plant (sign of the configuration, g, the prior l).
+        dt: the period between updates, s.
+    """
+
+    def __init__(self, params: PlantParams, dt: float):
+        self._params = params
+        self._sign = params.sign
+        self._g = params.g
+        self._dt = dt
+        self._m = max(1, round(WINDOW_S / dt))
+        self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._m + 1)
+        self._phi_y = 0.0
+        self._phi_phi = 0.0
+        self._recent: deque[float] = deque(maxlen=self._m + 1)
+        self.samples = 0
+
+    @property
+    def information(self) -> float:
+        """Σ|w_h|²·dt so far, (m/s²)²·s: how much the fit has seen."""
+        return self._phi_phi * self._dt
+
+    @property
+    def length(self) -> float | None:
+        """The estimated length, m (None until the fit has enough information and has
+        settled: moved by less than SETTLED over the last window)."""
+        if self.information < MIN_INFORMATION or self._phi_y <= 0.0:
+            return None
+        if len(self._recent) <= self._m or max(self._recent) > (1.0 + SETTLED) * min(self._recent):
+            return None
+        return self._phi_y / self._phi_phi
+
+    def reset(self) -> None:
+        """Forget the window (after a gap in the states); keep what was learnt."""
+        self._history.clear()
+
+    def update(self, x: np.ndarray) -> None:
+        """Take the measured state x (10,) of the next period."""
+        # The sphere's vertical velocity needs z_AB, hence l: the best fit so far.
+        length = self._recent[-1] if self._recent else None
+        params = self._params if length is None else dataclasses.replace(self._params, l=length)
+        sphere_v = path_point(params, x)[1]
+        self._history.append((sphere_v, x[6:8].copy()))
+        if len(self._history) <= self._m:
+            return
+        v_old = self._history[0][0]
+        w = (sphere_v - v_old) / (self._m * self._dt)
+        w[2] += self._g
+        w_h = w[:2]
+        size = float(np.hypot(w_h[0], w_h[1]))
+        if size < MIN_ACCEL or size > MAX_ACCEL_G * self._g:
+            return
+        offsets = np.array([h[1] for h in self._history])
+        offset = (offsets[1:-1].sum(axis=0) + 0.5 * (offsets[0] + offsets[-1])) / self._m
+        y = self._sign * offset * float(np.linalg.norm(w))
+        self._phi_y += float(w_h @ y)
+        self._phi_phi += size * size
+        self.samples += 1
+        if self._phi_y > 0.0:
+            self._recent.append(self._phi_y / self._phi_phi)
