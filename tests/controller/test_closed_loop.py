@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from antisway.closed_loop import run_loop, tilted_state
 from controller import Reference
-from tests.controller.conftest import config, run_loop
+from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
 
 
 def test_inverted_move_from_tilt_meets_the_criteria(inverted):
-    trace = run_loop(inverted, TARGET, duration=3.5, tilt_deg=5.0)
+    trace = run_loop(inverted, TARGET, duration=3.5, x0=tilted_state(inverted, 5.0))
     lim = inverted.controller.limits
     assert trace.sway_deg.max() <= lim.sway_deg
     assert np.all(trace.u >= np.array(lim.force_min) - 1e-9)

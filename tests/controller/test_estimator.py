@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
 from controller.estimator import DisturbanceEstimator
-from tests.controller.conftest import config, run_loop
+from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
 CASES = {"inverted": ("default.yaml", 5.0), "hanging": ("hanging.yaml", 8.0)}
@@ -76,7 +77,10 @@ def test_with_sensor_noise_the_move_still_passes_and_the_filter_smooths_the_forc
         cfg = config(
             "default.yaml", [*NOISE, f"controller.estimator.enabled={str(estimator).lower()}"]
         )
-        runs[estimator] = (cfg, run_loop(cfg, TARGET, duration=3.5, tilt_deg=5.0, measured=True))
+        runs[estimator] = (
+            cfg,
+            run_loop(cfg, TARGET, duration=3.5, x0=tilted_state(cfg, 5.0), measured=True),
+        )
     cfg, trace = runs[True]
     lim = cfg.controller.limits
     assert trace.sway_deg.max() <= lim.sway_deg

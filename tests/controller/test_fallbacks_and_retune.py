@@ -6,8 +6,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from antisway.closed_loop import run_loop
 from controller import AntiSwayController
-from tests.controller.conftest import config, run_loop
+from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
 

@@ -1,0 +1,77 @@
+"""Control-quality metrics of a closed-loop run, as pure functions on arrays.
+
+The definitions the control-quality benchmark (bench/quality.py) and the tests use:
+settled means within ``POSITION_TOL_M`` of the target and under ``SWAY_TOL_DEG`` of
+sway from then on (antisway/report.py's ``settle_time_s`` with a scenario's tolerances);
+the residual sway is the peak sway from some time on; the sway angle is
+``model.Plant.sway_angle``'s asin(hypot(x_AB, y_AB) / l), vectorised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Settled: this close to the target, m ...
+POSITION_TOL_M = 0.01
+#: ... and this little sway, degrees, from then on.
+SWAY_TOL_DEG = 0.1
+
+
+def sway_deg(states, l: float) -> np.ndarray:  # noqa: E741 — the physics document's name
+    """The pole's angle from the vertical, degrees, of states (..., 10): shape (...).
+
+    asin(sqrt(x_AB² + y_AB²) / l), the offset clipped at l (a horizontal pole is 90°).
+    """
+    x = np.asarray(states, dtype=float)
+    return np.degrees(np.arcsin(np.minimum(np.hypot(x[..., 6], x[..., 7]) / l, 1.0)))
+
+
+def settle_time(
+    t,
+    position,
+    sway,
+    target,
+    t_from: float = 0.0,
+    position_tol: float = POSITION_TOL_M,
+    sway_tol_deg: float = SWAY_TOL_DEG,
+) -> float | None:
+    """Time from ``t_from`` until the run stays settled to its end, s; None if it is not
+    settled at its last sample.
+
+    Args:
+        t: sample times (n,) s.
+        position: end-effector positions (n, 3) m.
+        sway: sway angles (n,) degrees.
+        target: the target (3,) m.
+        t_from: when the move started, s; samples before it are ignored.
+        position_tol, sway_tol_deg: the settled band, m and degrees.
+    """
+    t = np.asarray(t, dtype=float)
+    after = t >= t_from - 1e-9
+    error = np.linalg.norm(
+        np.asarray(position, dtype=float) - np.asarray(target, dtype=float), axis=1
+    )
+    ok = (error <= position_tol) & (np.asarray(sway, dtype=float) <= sway_tol_deg)
+    ok, t = ok[after], t[after]
+    if not len(ok) or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    first = bad[-1] + 1 if len(bad) else 0
+    return float(t[first] - t_from)
+
+
+def residual_sway(t, sway, t_after: float) -> float:
+    """The peak sway (degrees) over the samples at or after ``t_after`` s; NaN if none.
+
+    An angle's value at one instant says little (it may be a zero crossing), so the
+    residual is the amplitude left from then on: the run must go on for about a sway
+    period after ``t_after`` for this to be the amplitude.
+    """
+    t = np.asarray(t, dtype=float)
+    late = np.asarray(sway, dtype=float)[t >= t_after - 1e-9]
+    return float(late.max()) if len(late) else float("nan")
+
+
+def peak_force(u) -> np.ndarray:
+    """The largest |force| per axis (3,), N, of forces (n, 3)."""
+    return np.abs(np.asarray(u, dtype=float)).max(axis=0)

@@ -1,0 +1,17 @@
+"""Shared test helpers: the shipped configurations, loaded deterministically."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from antisway.config import Config, load_config
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: No wall-clock limit on OSQP: the loop's outcome depends on iterations only, not on load.
+DETERMINISTIC = ["controller.solver.time_limit_fraction=null"]
+
+
+def config(name: str, overrides=()) -> Config:
+    """config/<name> with the deterministic solver and ``overrides`` (KEY.PATH=VALUE)."""
+    return load_config(ROOT / "config" / name, [*DETERMINISTIC, *overrides])
