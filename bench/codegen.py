@@ -28,7 +28,7 @@ import numpy as np
 import osqp
 
 from antisway.config import Config, load_config
-from bench.run import CONFIG, TARGET, run_episode, spread, us
+from bench.run import CONFIG, run_episode, spread, us
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.solver import QPSolver
@@ -74,11 +74,10 @@ def record(cfg: Config, episodes: int):
 
     def make_law():
         ctl = AntiSwayController(cfg.plant, settings)
-        ctl.set_target(TARGET)
         recorder = _Recorder(ctl._solver)
         ctl._solver = recorder
         last.update(recorder=recorder, qp=ctl.qp)
-        return (lambda t, x: (ctl.step(t, x), 0)), {}
+        return ctl, None, {}
 
     for _ in range(episodes):
         run_episode(cfg, make_law)

@@ -26,12 +26,13 @@ from pathlib import Path
 import numpy as np
 from ruckig import InputParameter, Ruckig, Trajectory
 
+from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
+from antisway.metrics import sway_deg
 from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.reference import Reference
-from sim import Simulator
 
 CONFIG = "config/default.yaml"
 TARGET = (0.5, 0.0, 0.0)  # m
@@ -59,119 +60,109 @@ def ints(values) -> str:
 
 # -- the closed loops -------------------------------------------------------------------
 def start_state(cfg: Config) -> np.ndarray:
-    x = np.zeros(10)
-    x[7] = cfg.plant.l * np.sin(np.radians(TILT_DEG))  # y_AB: a tilt about the x axis
-    return x
+    return tilted_state(cfg, TILT_DEG, "y")  # y_AB: a tilt about the x axis
 
 
 @dataclasses.dataclass
 class Episode:
-    """One closed-loop run: per-step times (ns) and the outcome."""
+    """One closed-loop run (antisway.closed_loop): its trace and what the law measured."""
 
-    step_ns: list
-    sim_ns: list
+    trace: Trace
     extra: dict
-    max_sway_deg: float
-    final_error_mm: float
-    final_sway_deg: float
-    saturated_steps: int
 
-
-def sway_deg(x: np.ndarray, length: float) -> float:
-    return float(np.degrees(np.arcsin(min(1.0, np.hypot(x[6], x[7]) / length))))
+    def outcome(self, cfg: Config) -> tuple[float, float, float, int, str | None]:
+        """(max sway °, final error mm, final sway °, steps at a force limit, fault kind)."""
+        tr = self.trace
+        lim = cfg.controller.limits
+        after = np.vstack([tr.x[1:], tr.final])  # the states after each step
+        saturated = np.any(tr.u <= np.asarray(lim.force_min) + 1e-9, axis=1).sum()
+        saturated += np.any(tr.u >= np.asarray(lim.force_max) - 1e-9, axis=1).sum()
+        return (
+            float(sway_deg(after, cfg.plant.l).max()),
+            1e3 * float(np.linalg.norm(tr.final[:3] - np.asarray(TARGET))),
+            float(sway_deg(tr.final, cfg.plant.l)),
+            int(saturated),
+            None if tr.fault is None else tr.fault.kind,
+        )
 
 
 def run_episode(cfg: Config, make_law) -> Episode:
-    """Run the move with the control law ``make_law()`` returns: (t, x) -> (u, timed ns)."""
-    sim = Simulator(
-        cfg.truth, dataclasses.replace(cfg.sim, initial_state=tuple(start_state(cfg))), cfg.sim_dt
+    """Run the move with the law ``make_law()`` returns: (controller, after_step, extra)."""
+    ctl, after_step, extra = make_law()
+    trace = run_loop(
+        cfg,
+        TARGET,
+        EPISODE_S,
+        controller=ctl,
+        x0=start_state(cfg),
+        after_step=after_step,
+        allow_fault=True,
     )
-    law, extra = make_law()
-    lim = cfg.controller.limits
-    step_ns, sim_ns = [], []
-    max_sway, saturated = 0.0, 0
-    for _ in range(round(EPISODE_S / cfg.sim_dt)):
-        x = sim.state
-        u, dt_ns = law(sim.t, x)
-        step_ns.append(dt_ns)
-        saturated += bool(np.any(u <= np.asarray(lim.force_min) + 1e-9))
-        saturated += bool(np.any(u >= np.asarray(lim.force_max) - 1e-9))
-        t0 = time.perf_counter_ns()
-        sim.step(u)
-        sim_ns.append(time.perf_counter_ns() - t0)
-        max_sway = max(max_sway, sway_deg(sim.state, cfg.plant.l))
-        if sim.fault is not None:
-            break
-    x = sim.state
-    extra["fault"] = None if sim.fault is None else sim.fault.kind
-    return Episode(
-        step_ns,
-        sim_ns,
-        extra,
-        max_sway,
-        1e3 * float(np.linalg.norm(x[:3] - np.asarray(TARGET))),
-        sway_deg(x, cfg.plant.l),
-        saturated,
-    )
+    return Episode(trace, extra)
 
 
 def ours(cfg: Config):
-    """Our controller: the time of ctl.step(t, x); the split is measured off the clock."""
+    """Our controller: the runner times ctl.step(t, x); the split is measured off the clock."""
     ctl = AntiSwayController(cfg.plant, cfg.controller)
-    ctl.set_target(TARGET)
-    extra = {"sample_ns": [], "solve_us": [], "iterations": [], "laws": Counter()}
+    extra = {"sample_ns": []}
     N, dt = cfg.controller.horizon, cfg.controller.dt
 
-    def law(t, x):
-        t0 = time.perf_counter_ns()
-        u = ctl.step(t, x)
-        elapsed = time.perf_counter_ns() - t0
+    def after_step(k, t, c):
         sample_ns = 0
-        if t < ctl.reference.end_time():  # the step sampled (it caches the reference at rest)
+        if t < c.reference.end_time():  # the step sampled (it caches the reference at rest)
             t1 = time.perf_counter_ns()  # the same sampling again, to split the step
-            ctl.reference.sample(t, dt, N)
+            c.reference.sample(t, dt, N)
             sample_ns = time.perf_counter_ns() - t1
         extra["sample_ns"].append(sample_ns)
-        extra["solve_us"].append(ctl.stats.solve_time_us)
-        extra["iterations"].append(ctl.stats.iterations)
-        extra["laws"][ctl.stats.law] += 1
-        return u, elapsed
 
-    return law, extra
+    return ctl, after_step, extra
+
+
+class PeerLaw:
+    """A peer on RateProblem as a control law for the runner: the reference, ξ̄, the
+    solver's step (state and reference in, force change out, timed into ``extra``) and
+    the clip; the runner times the whole step."""
+
+    def __init__(self, cfg: Config, problem: RateProblem, solver, iterations, extra: dict):
+        self.reference = Reference(cfg.controller.reference, cfg.controller.limits, np.zeros(3))
+        self._problem, self._solver, self._iterations = problem, solver, iterations
+        self._limits = cfg.controller.limits
+        self._dt = cfg.controller.dt
+        self._pending = None
+        self._started = False
+        self._u_prev = problem.u_op.copy()
+        self.extra = extra
+
+    def set_target(self, position, limits=None, t=None):
+        if not self._started:
+            self._pending = (position, limits)
+        else:
+            self.reference.set_target(t, position, limits)
+
+    def step(self, t, x):
+        problem = self._problem
+        if not self._started:
+            self.reference.reset(t, x[0:3], x[3:6])
+            if self._pending is not None:
+                self.reference.set_target(t, *self._pending)
+            self._started = True
+        xi_ref = problem.xi_ref(self.reference.sample(t, self._dt, problem.N))
+        xi0 = problem.xi0(x, self._u_prev)
+        t0 = time.perf_counter_ns()
+        w = self._solver.step(xi0, xi_ref)
+        self.extra["solver_ns"].append(time.perf_counter_ns() - t0)
+        u = np.clip(self._u_prev + w, self._limits.force_min, self._limits.force_max)
+        self._u_prev = u
+        n, solved = self._iterations(self._solver)
+        self.extra["iterations"].append(n)
+        self.extra["unsolved"] += not solved
+        return u
 
 
 def peer(cfg: Config, problem: RateProblem, make_solver):
-    """A peer on RateProblem: the timed part is the solver's step (state and reference
-    in, force change out); the full step (sampling + ξ̄ + solver + clip) goes in extra."""
     solver, iterations = make_solver()
-    reference = Reference(cfg.controller.reference, cfg.controller.limits, np.zeros(3))
-    started = False
-    u_prev = problem.u_op.copy()
-    lim = cfg.controller.limits
-    extra = {"full_ns": [], "iterations": [], "unsolved": 0}
-    N, dt = problem.N, cfg.controller.dt
-
-    def law(t, x):
-        nonlocal started, u_prev
-        t_full = time.perf_counter_ns()
-        if not started:
-            reference.reset(t, x[0:3], x[3:6])
-            reference.set_target(t, TARGET)
-            started = True
-        xi_ref = problem.xi_ref(reference.sample(t, dt, N))
-        xi0 = problem.xi0(x, u_prev)
-        t0 = time.perf_counter_ns()
-        w = solver.step(xi0, xi_ref)
-        elapsed = time.perf_counter_ns() - t0
-        u = np.clip(u_prev + w, lim.force_min, lim.force_max)
-        u_prev = u
-        extra["full_ns"].append(time.perf_counter_ns() - t_full)
-        n, solved = iterations(solver)
-        extra["iterations"].append(n)
-        extra["unsolved"] += not solved
-        return u, elapsed
-
-    return law, extra
+    extra = {"solver_ns": [], "iterations": [], "unsolved": 0}
+    return PeerLaw(cfg, problem, solver, iterations, extra), None, extra
 
 
 def tinympc_law(cfg, problem):
@@ -371,15 +362,13 @@ def table(rows: list[tuple]) -> list[str]:
     return lines
 
 
-def outcome(eps: list[Episode]) -> str:
-    e = eps[0]
-    same = all(
-        (o.max_sway_deg, o.final_error_mm) == (e.max_sway_deg, e.final_error_mm) for o in eps
-    )
-    fault = e.extra.get("fault")
+def outcome(cfg: Config, eps: list[Episode]) -> str:
+    first = eps[0].outcome(cfg)
+    max_sway, error_mm, final_sway, saturated, fault = first
+    same = all(e.outcome(cfg)[:2] == first[:2] for e in eps)
     return (
-        f"closed loop: max sway {e.max_sway_deg:.2f}°, final error {e.final_error_mm:.2f} mm, "
-        f"final sway {e.final_sway_deg:.3f}°, {e.saturated_steps} steps at a force limit"
+        f"closed loop: max sway {max_sway:.2f}°, final error {error_mm:.2f} mm, "
+        f"final sway {final_sway:.3f}°, {saturated} steps at a force limit"
         + (f", FAULT {fault}" if fault else "")
         + ("" if same else " (episodes differ!)")
     )
@@ -433,22 +422,26 @@ def main(argv: list[str] | None = None) -> int:
             for name, make in loops.items():
                 episodes[name].append(run_episode(cfg, make))
 
-    def pooled(name, key=None):
+    def pooled(name, key="step_ns"):
+        """One value per timed step over the episodes: the law's own record (extra) of
+        ``key`` if it keeps one (the peers' iterations), else the Trace's field."""
         eps = episodes[name]
-        if key is None:
-            return [v for e in eps for v in e.step_ns]
-        return [v for e in eps for v in e.extra[key]]
+        if key in eps[0].extra:
+            return [v for e in eps for v in e.extra[key]]
+        return [v for e in eps for v in getattr(e.trace, key)]
 
     n_steps = len(pooled("ours"))
-    tiny_median = float(np.median(us(pooled("tinympc")))) if "tinympc" in loops else None
+    tiny_median = (
+        float(np.median(us(pooled("tinympc", "solver_ns")))) if "tinympc" in loops else None
+    )
 
     def ratio(values_us):
         return "n/a" if tiny_median is None else f"{np.median(values_us) / tiny_median:.2f}"
 
     rows = []
     step = us(pooled("ours"))
-    sample, solve = us(pooled("ours", "sample_ns")), np.asarray(pooled("ours", "solve_us"))
-    laws = sum((Counter(e.extra["laws"]) for e in episodes["ours"]), Counter())
+    sample, solve = us(pooled("ours", "sample_ns")), np.asarray(pooled("ours", "solve_time_us"))
+    laws = Counter(law for e in episodes["ours"] for law in e.trace.laws)
     law_text = " / ".join(f"{laws.get(k, 0)}" for k in ("mpc", "shifted", "lqr"))
     rows.append(
         (
@@ -456,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
             *spread(step),
             ratio(step),
             f"OSQP iterations median/p99/max {ints(pooled('ours', 'iterations'))}; "
-            f"laws mpc/shifted/lqr {law_text}; {outcome(episodes['ours'])}",
+            f"laws mpc/shifted/lqr {law_text}; {outcome(cfg, episodes['ours'])}",
         )
     )
     bare = us(pooled("ours_no_filter"))
@@ -466,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
             *spread(bare),
             ratio(bare),
             f"OSQP iterations median/p99/max {ints(pooled('ours_no_filter', 'iterations'))}; "
-            f"{outcome(episodes['ours_no_filter'])}",
+            f"{outcome(no_filter, episodes['ours_no_filter'])}",
         )
     )
     rows.append(("  ours: reference sampling (ctl.reference.sample)", *spread(sample), "", ""))
@@ -484,8 +477,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, label in (("tinympc", "TinyMPC 0.0.8"), ("sparse", "sparse OSQP (textbook)")):
         if name not in loops:
             continue
-        s = us(pooled(name))
-        full = us(pooled(name, "full_ns"))
+        s = us(pooled(name, "solver_ns"))
+        full = us(pooled(name))
         unsolved = sum(e.extra["unsolved"] for e in episodes[name])
         what = (
             "set_x0 + set_x_ref + solve + read u0"
@@ -498,7 +491,7 @@ def main(argv: list[str] | None = None) -> int:
                 *spread(s),
                 ratio(s),
                 f"iterations median/p99/max {ints(pooled(name, 'iterations'))}; "
-                f"{unsolved} steps not converged; {outcome(episodes[name])}",
+                f"{unsolved} steps not converged; {outcome(cfg, episodes[name])}",
             )
         )
         rows.append(
@@ -509,7 +502,7 @@ def main(argv: list[str] | None = None) -> int:
                 "comparable to ours' ctl.step",
             )
         )
-    sim_ns = us([v for eps in episodes.values() for e in eps for v in e.sim_ns])
+    sim_ns = us([v for eps in episodes.values() for e in eps for v in e.trace.sim_ns])
     rows.append(
         (
             "Simulator.step (default: RK4, 10 substeps, CasADi)",
