@@ -34,9 +34,10 @@ def settle_time(
     t_from: float = 0.0,
     position_tol: float = POSITION_TOL_M,
     sway_tol_deg: float = SWAY_TOL_DEG,
+    hold_s: float = 0.0,
 ) -> float | None:
     """Time from ``t_from`` until the run stays settled to its end, s; None if it is not
-    settled at its last sample.
+    settled for at least ``hold_s`` before its last sample.
 
     Args:
         t: sample times (n,) s.
@@ -45,6 +46,9 @@ def settle_time(
         target: the target (3,) m.
         t_from: when the move started, s; samples before it are ignored.
         position_tol, sway_tol_deg: the settled band, m and degrees.
+        hold_s: how long the run must stay settled before it ends, s: a swinging load
+            passes under the sway band near each zero crossing, so a run that ends
+            there is not settled; about a sway period rules that out.
     """
     t = np.asarray(t, dtype=float)
     after = t >= t_from - 1e-9
@@ -57,6 +61,8 @@ def settle_time(
         return None
     bad = np.flatnonzero(~ok)
     first = bad[-1] + 1 if len(bad) else 0
+    if t[-1] - t[first] < hold_s - 1e-9:
+        return None
     return float(t[first] - t_from)
 
 

@@ -1,5 +1,8 @@
 """The benchmarks, in one run so ratios are fair: ``python -m bench.run`` (``make bench``).
 
+The speed benchmark below, then the control-quality benchmark (bench/quality.py,
+``--no-quality`` skips it).
+
 Every MPC runs in its own closed loop with the nonlinear simulator, the same move
 (0.5 m along x from a 5° tilt about x), episode after episode, interleaved across
 the MPCs so machine drift hits them alike. Times are wall-clock
@@ -29,6 +32,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
 from antisway.metrics import sway_deg
+from bench import quality
 from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
@@ -381,6 +385,15 @@ def main(argv: list[str] | None = None) -> int:
         "--codegen", action="store_true", help="also run bench/codegen.py (builds C code)"
     )
     parser.add_argument(
+        "--no-quality",
+        action="store_true",
+        help="skip the control-quality benchmark (bench/quality.py; results.md keeps its "
+        "last section)",
+    )
+    parser.add_argument(
+        "--quality-quick", action="store_true", help="the quality benchmark's --quick subset"
+    )
+    parser.add_argument(
         "--zenoh-echo", nargs=2, metavar=("ENDPOINT", "RIG"), help=argparse.SUPPRESS
     )
     args = parser.parse_args(argv)
@@ -539,8 +552,15 @@ def main(argv: list[str] | None = None) -> int:
         *codegen_lines,
     ]
     text = "\n".join(lines) + "\n"
+    kept = quality.SECTION.search(RESULTS.read_text()) if RESULTS.exists() else None
     RESULTS.write_text(text)
     print(text)
+    if not args.no_quality:  # after the timing, which it would disturb
+        section = quality.report(args.quality_quick)
+        quality.write_section(section)
+        print("\n".join(section))
+    elif kept:
+        quality.write_section(kept.group(0).rstrip("\n").split("\n"))
     return 0
 
 
