@@ -140,11 +140,13 @@ class LQRTracker(TargetLaw):
 @dataclass(frozen=True)
 class Controller:
     """A benchmarked law: ``make(cfg)`` builds it on the model's config; ``overrides``
-    are config overrides of our variants."""
+    are config overrides of our variants; ``after_step(k, t, law)`` runs after each step
+    (antisway.closed_loop.run_loop's hook, e.g. to apply a re-tune the law prepared)."""
 
     name: str
     make: Callable[[Config], object]
     overrides: tuple[str, ...] = ()
+    after_step: Callable[[int, float, object], None] | None = None
 
 
 def _ours(cfg: Config) -> AntiSwayController:
