@@ -77,7 +77,7 @@ SETUPS = (
         "crane",
         "config/hanging.yaml",
         (("x 0.3 m", (0.3, 0.0, 0.0)), ("x 0.8 m", (0.8, 0.0, 0.0)), ("3D", (0.4, 0.3, 0.2))),
-        8.0,
+        9.0,
     ),
     Setup(
         "inverted",
