@@ -42,6 +42,7 @@ from bench.shaping import (
     TargetLaw,
     ei,
     plain_reference,
+    plain_settings,
     reference_duration,
     servo_sway_frequency,
     zv,
@@ -113,7 +114,7 @@ class LQRTracker(TargetLaw):
     def __init__(self, cfg: Config):
         super().__init__(plain_reference(cfg))
         plant = cfg.plant
-        self._K = lqr_terms(plant, cfg.controller)[3]
+        self._K = lqr_terms(plant, plain_settings(cfg.controller))[3]  # end-effector weights
         self._dt = cfg.controller.dt
         self._mass = plant.total_mass
         self._sway_gain = plant.sign * plant.l / plant.g
@@ -153,6 +154,14 @@ def _ours(cfg: Config) -> AntiSwayController:
     return AntiSwayController(cfg.plant, cfg.controller)
 
 
+def adapt(k: int, t: float, ctl: AntiSwayController) -> None:
+    """Apply the length the controller estimated, between two steps (a node does the
+    same off its control thread: ``prepare`` is the slow part)."""
+    plant = ctl.plant_estimate()
+    if plant is not None:
+        ctl.apply(ctl.prepare(ctl.settings, plant))
+
+
 def _pd(shaper):
     def make(cfg: Config) -> ServoPD:
         return ServoPD(cfg, None if shaper is None else shaper(servo_sway_frequency(cfg.plant)))
@@ -161,7 +170,7 @@ def _pd(shaper):
 
 
 CONTROLLERS = (
-    *(Controller(name, _ours, overrides) for name, overrides in VARIANTS.items()),
+    *(Controller(name, _ours, overrides, adapt) for name, overrides in VARIANTS.items()),
     Controller("PD + ZV", _pd(zv)),
     Controller("PD + ZVD", _pd(zvd)),
     Controller("PD + EI", _pd(ei)),

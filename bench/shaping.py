@@ -24,13 +24,13 @@ and ζ = 1, clipped to the controller's force limits. It ignores the sway.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from antisway.config import Config
-from controller import ControllerSettings, Reference
+from controller import ControllerSettings, Reference, build_reference
 from model import PlantParams
 
 #: The servo's natural frequency over the pendulum's √(g/l): stiff enough that the
@@ -41,7 +41,7 @@ SERVO_DAMPING = 1.0
 EI_V = 0.05
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Shaper:
     """Impulses: ``amplitudes`` (k,) summing to 1 at ``times`` (k,) s, the first at 0."""
 
@@ -85,32 +85,15 @@ def servo_sway_frequency(plant: PlantParams) -> float:
     return math.sqrt(plant.g / plant.l)
 
 
-def horizontal_accel_cap(plant: PlantParams, settings: ControllerSettings) -> float:
-    """The reference's horizontal acceleration cap, m/s², as AntiSwayController sets it.
-
-    A copy of ``controller.mpc.AntiSwayController._horizontal_accel_cap`` (the smaller of
-    90 % of g·sin(sway limit) and 80 % of the horizontal force headroom over the total
-    mass), so the benchmark's plain reference needs no controller; one home for it is the
-    controller's to give.
-    """
-    lim = settings.limits
-    headroom = min(-lim.force_min[0], lim.force_max[0], -lim.force_min[1], lim.force_max[1])
-    by_force = 0.8 * max(headroom, 0.0) / plant.total_mass
-    by_sway = 0.9 * plant.g * math.sin(math.radians(lim.sway_deg))
-    return min(by_sway, by_force)
+def plain_settings(settings: ControllerSettings) -> ControllerSettings:
+    """``settings`` with the payload plan off: the plain end-effector reference."""
+    return dataclasses.replace(settings, plan=dataclasses.replace(settings.plan, payload=False))
 
 
 def plain_reference(cfg: Config, start=(0.0, 0.0, 0.0)) -> Reference:
-    """The plain Ruckig end-effector reference with the configured limits and cap, at rest
-    at ``start`` (3,) m."""
-    c = cfg.controller
-    return Reference(
-        c.reference,
-        c.limits,
-        np.asarray(start, dtype=float),
-        0.0,
-        horizontal_accel_cap(cfg.plant, c),
-    )
+    """The plain Ruckig end-effector reference with the configured limits and the
+    controller's acceleration cap (no payload shaping), at rest at ``start`` (3,) m."""
+    return build_reference(cfg.plant, plain_settings(cfg.controller), start)
 
 
 def reference_duration(cfg: Config, target, start=(0.0, 0.0, 0.0)) -> float:

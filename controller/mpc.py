@@ -22,6 +22,8 @@ from controller.solver import QPSolver
 from model import PlantParams
 from model.flatness import flat_output, flat_states, path_point
 
+#: Replans at half the acceleration before a move that leaves the workspace is refused.
+WORKSPACE_RETRIES = 4
 #: The shortest correction of the plan after the model changed, s.
 CORRECTION_MIN_S = 0.5
 #: A constraint is active when its multiplier exceeds this (OSQP's y, unscaled).
@@ -135,6 +137,8 @@ class AntiSwayController:
         self._u_plan_prev: np.ndarray | None = None  # the plan's force one period ago
         self._drift: np.ndarray | None = None  # the plan's nonlinear drift (estimator)
         self._x: np.ndarray | None = None  # the last measured state
+        #: Why the target given before the first step was refused there (None: it was not).
+        self.target_error: str | None = None
         self._started = False
         self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
         self._u_prev = self.qp.u_op.copy()
@@ -168,9 +172,49 @@ class AntiSwayController:
         if not self._started:
             self._pending = (target, limits)
             return None
-        duration = self.reference.set_target(self._t if t is None else t, target, limits)
-        self._plan_ahead()
-        return duration
+        return self._plan_move(self._t if t is None else t, target, limits)
+
+    def _plan_move(self, t: float, target: np.ndarray, limits: ReferenceLimits | None) -> float:
+        """Plan a move; with the payload plan, also the end-effector's path, which must
+        stay in the workspace too (the inverted pole's end-effector overshoots its payload
+        by up to l·a/g when braking, and backs off as much when starting). A move that
+        would leave it is replanned with half the acceleration and jerk, up to
+        WORKSPACE_RETRIES times, then refused; a refusal leaves the reference as it was.
+        """
+        ref = self.reference
+        if not self.settings.plan.payload:
+            return ref.set_target(t, target, limits)
+        before = ref.snapshot()
+        move = limits or self.settings.reference
+        for _ in range(WORKSPACE_RETRIES + 1):
+            duration = ref.set_target(t, target, move)
+            outside = self._outside_workspace(self._plan_ahead()[1])
+            if outside is None:
+                return duration
+            ref.restore(before)
+            self._plan_ahead()
+            move = ReferenceLimits(
+                move.velocity,
+                tuple(0.5 * a for a in move.acceleration),
+                tuple(0.5 * j for j in move.jerk),
+            )
+        raise TargetError(
+            f"the end-effector's path to this target would leave the workspace ({outside}), "
+            f"even at 1/{2**WORKSPACE_RETRIES} of the acceleration: the pole's lead needs room"
+        )
+
+    def _outside_workspace(self, states: np.ndarray) -> str | None:
+        """Where the planned end-effector positions (n, 10) leave the workspace, or None."""
+        lim = self.settings.limits
+        lo, hi = states[:, :3].min(axis=0), states[:, :3].max(axis=0)
+        out = [
+            f"{axis} spans [{a:.4g}, {b:.4g}], the workspace [{low}, {high}]"
+            for axis, a, b, low, high in zip(
+                "xyz", lo, hi, lim.workspace_min, lim.workspace_max, strict=True
+            )
+            if a < low - 1e-6 or b > high + 1e-6
+        ]
+        return "; ".join(out) or None
 
     def _buffers(self, qp: CondensedQP) -> None:
         """The reference vector r̄ = [x_ref (N+1, 10), u_ref (N, 3)] and its views."""
@@ -210,9 +254,11 @@ class AntiSwayController:
         if not self._started:
             self.reset(t, x)
             if self._pending is not None:
-                self.reference.set_target(t, *self._pending)
+                try:
+                    self._plan_move(t, *self._pending)
+                except TargetError as exc:  # known only now, from the measured start
+                    self.target_error = str(exc)
                 self._pending = None
-                self._plan_ahead()
         self._t = t
         self._x = x
         # w = [x̂ (10), d̂ (5), u_prev (3)]: the MPC's deviation state about the steady

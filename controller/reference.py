@@ -39,6 +39,10 @@ from model import PlantParams
 SECOND_AVERAGE = 0.1
 
 
+#: The most samples a move's grid is cached for (a finer grid is evaluated per call).
+MAX_GRID = 20_000
+
+
 class TargetError(ValueError):
     """A target the controller refuses (outside the workspace, malformed, unreachable)."""
 
@@ -251,6 +255,27 @@ class Reference:
         self._invalidate()
         return self.duration()
 
+    def snapshot(self) -> tuple:
+        """Everything a move changes, for :meth:`restore` (a trial move that is refused)."""
+        path = ([a.copy() for a in self._path._starts], [c.copy() for c in self._path._coeffs])
+        return (
+            path,
+            self._correction,
+            self._t_start,
+            self._profile_duration,
+            self._target.copy(),
+            self.version,
+        )
+
+    def restore(self, snapshot: tuple) -> None:
+        """Back to a :meth:`snapshot`, exactly (its version too)."""
+        path, self._correction, self._t_start, self._profile_duration, target, version = snapshot
+        self._path._starts = [a.copy() for a in path[0]]
+        self._path._coeffs = [c.copy() for c in path[1]]
+        self._target = target.copy()
+        self._invalidate()
+        self.version = version
+
     def correct(self, t: float, deviation: np.ndarray, min_duration: float) -> None:
         """Add a smooth correction from ``deviation`` at t to nothing, so that the path
         starts again from where the payload really is (after the model changed).
@@ -298,11 +323,11 @@ class Reference:
             return ReferenceSamples(pos, zeros, zeros, zeros, zeros)
         j = (t0 - self._t_start) / dt
         k = round(j)
-        if abs(j - k) > 1e-6 or k < 0:
+        count = max(int(np.ceil(self.duration() / dt)) + n + 2, k + n + 1)
+        if abs(j - k) > 1e-6 or k < 0 or count > MAX_GRID:
             return self._evaluate(t0 + dt * np.arange(n + 1))
         grid = self._grid
         if grid is None or grid[0] != dt or k + n + 1 > grid[1].position.shape[0]:
-            count = max(int(np.ceil(self.duration() / dt)) + n + 2, k + n + 1)
             grid = (dt, self._evaluate(self._t_start + dt * np.arange(count)))
             self._grid = grid
         g = grid[1]
@@ -515,7 +540,7 @@ class _Path:
         one kept at t, so the integrals stay small however long the path runs."""
         for axis in range(3):
             starts = self._starts[axis]
-            first = max(int(np.searchsorted(starts, t, side="right")) - 1, 0)
+            first = max(int(np.searchsorted(starts, t, side="left")) - 1, 0)  # starts before t
             starts, coeffs = starts[first:].copy(), self._coeffs[axis][first:].copy()
             if starts[0] < t:
                 coeffs[0] = _polynomial(coeffs[0], t - starts[0])

@@ -15,8 +15,8 @@ from bench.shaping import (
     ServoPD,
     ShapedReference,
     ei,
-    horizontal_accel_cap,
     plain_reference,
+    plain_settings,
     reference_duration,
     servo_sway_frequency,
     zv,
@@ -92,16 +92,18 @@ def test_a_shaped_reference_starts_a_move_only_at_rest():
 
 
 @pytest.mark.parametrize("name", ["hanging.yaml", "default.yaml"])
-def test_the_plain_reference_is_the_controllers(name):
+def test_the_plain_reference_is_the_controllers_with_the_payload_plan_off(name):
     cfg = config(name)
-    ctl = AntiSwayController(cfg.plant, cfg.controller)
-    assert horizontal_accel_cap(cfg.plant, cfg.controller) == ctl._horizontal_accel_cap(
-        cfg.controller
-    )
+    ctl = AntiSwayController(cfg.plant, plain_settings(cfg.controller))
     target = (0.4, 0.3, 0.2)
     ctl.set_target(target)
     ctl.step(0.0, np.zeros(10))
     assert reference_duration(cfg, target) == pytest.approx(ctl.reference.duration(), abs=1e-12)
+    # the payload plan shapes the same move: never faster than Ruckig's own
+    shaped = AntiSwayController(cfg.plant, cfg.controller)
+    shaped.set_target(target)
+    shaped.step(0.0, np.zeros(10))
+    assert shaped.reference.duration() > reference_duration(cfg, target)
 
 
 def test_servo_pd_with_zvd_moves_the_crane_with_almost_no_residual_sway():
