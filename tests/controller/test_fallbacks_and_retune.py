@@ -76,7 +76,9 @@ def test_retuning_mid_run_changes_behaviour_with_no_missed_step(inverted):
             c.apply(tuning)
 
     # From a tilt: the feedback has a deviation to act on (the plan alone needs none).
-    tuned = run_loop(soft, TARGET, duration=2.0, x0=tilted_state(soft, 3.0), controller=ctl, on_step=on_step)
+    tuned = run_loop(
+        soft, TARGET, duration=2.0, x0=tilted_state(soft, 3.0), controller=ctl, on_step=on_step
+    )
     plain = run_loop(soft, TARGET, duration=2.0, x0=tilted_state(soft, 3.0))
     assert steps == list(range(len(tuned.t)))  # every step ran, none skipped
     assert tuned.laws[switch:].count("mpc") > 0.95 * len(tuned.laws[switch:])

@@ -86,7 +86,9 @@ def test_retargets_at_random_moments_end_at_the_last_accepted_target(name, plan)
     moment=st.floats(0.0, 3.0),
     limits=move_limits,
 )
-def test_a_retarget_follows_ruckigs_own_profile_from_the_state_it_had(first, second, moment, limits):
+def test_a_retarget_follows_ruckigs_own_profile_from_the_state_it_had(
+    first, second, moment, limits
+):
     """Unsmoothed, the path after a retarget is Ruckig's trajectory from the path's state
     at that moment (brake and acceleration pre-phases included), at any time after."""
     ref = Reference(ReferenceLimits(), WORKSPACE, np.zeros(3))
