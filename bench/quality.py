@@ -239,7 +239,14 @@ def run_case(setup: Setup, move, plant, controller: Controller) -> Case:
         [] if factor == 1.0 else [f"sim.plant.{field}={factor * getattr(nominal.plant, field)}"]
     )
     cfg, note = variant_config(setup, plant_overrides, controller)
-    trace = run_loop(cfg, target, setup.duration, controller=controller.make(cfg), allow_fault=True)
+    trace = run_loop(
+        cfg,
+        target,
+        setup.duration,
+        controller=controller.make(cfg),
+        after_step=controller.after_step,
+        allow_fault=True,
+    )
     sway = trace.sway_deg
     period = 2 * math.pi * math.sqrt(cfg.truth.l / cfg.truth.g)  # the simulated sway's
     return Case(

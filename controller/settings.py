@@ -32,8 +32,9 @@ class Weights:
     """Quadratic cost weights of the MPC (per stage; the terminal cost is the DARE's).
 
     Attributes:
-        position: on end-effector position error, 1/m², per axis.
-        velocity: on end-effector velocity error, (s/m)², per axis.
+        position: on position error, 1/m², per axis: of the payload (the pole's flat
+            output, x_A + x_AB) with plan.payload on, of the end-effector with it off.
+        velocity: on the same point's velocity error, (s/m)², per axis.
         sway: on the sphere's horizontal offset x_AB, y_AB from the feed-forward
             sway the reference acceleration calls for, 1/m².
         sway_rate: on the offset's rate error, (s/m)².
@@ -43,8 +44,8 @@ class Weights:
             violation normalised by the limit it breaks, squared (dimensionless).
     """
 
-    position: Vec3 = (30.0, 30.0, 30.0)
-    velocity: Vec3 = (3.0, 3.0, 3.0)
+    position: Vec3 = (100.0, 100.0, 100.0)
+    velocity: Vec3 = (10.0, 10.0, 10.0)
     sway: float = 100.0
     sway_rate: float = 5.0
     force: float = 1e-2

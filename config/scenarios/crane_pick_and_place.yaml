@@ -9,7 +9,7 @@ targets:
   - {t: 7.0, position: [-0.4, 0.5, 0.3]}
   - {t: 12.0, position: [-0.4, 0.5, 0.0]}
 pass:
-  max_sway_deg: 6.0
-  residual_sway_deg: 0.5
-  settle_time_s: 3.0
+  max_sway_deg: 5.0
+  residual_sway_deg: 0.1
+  settle_time_s: 2.0
   position_tolerance_m: 0.01

@@ -8,7 +8,7 @@ targets:
   - {t: 4.0, position: [-0.3, -0.2, 0.2]}
   - {t: 6.2, position: [-0.3, -0.2, 0.0]}
 pass:
-  max_sway_deg: 18.0
-  residual_sway_deg: 0.5
-  settle_time_s: 2.5
+  max_sway_deg: 16.0
+  residual_sway_deg: 0.1
+  settle_time_s: 1.0
   position_tolerance_m: 0.01

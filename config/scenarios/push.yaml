@@ -6,7 +6,7 @@ disturbances:
   - {t: 0.5, kind: push, impulse: [0.05, 0.0, 0.0]}
   - {t: 2.0, kind: push, impulse: [0.0, -0.03, 0.0]}
 pass:
-  max_sway_deg: 8.0
-  residual_sway_deg: 0.5
-  settle_time_s: 2.5
+  max_sway_deg: 7.0
+  residual_sway_deg: 0.1
+  settle_time_s: 2.0
   position_tolerance_m: 0.01

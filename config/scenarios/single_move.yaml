@@ -6,7 +6,7 @@ duration_s: 5.0
 targets:
   - {t: 0.2, position: [0.5, 0.0, 0.0]}
 pass:
-  max_sway_deg: 16.0
-  residual_sway_deg: 0.5
-  settle_time_s: 3.5
+  max_sway_deg: 13.0
+  residual_sway_deg: 0.1
+  settle_time_s: 1.5
   position_tolerance_m: 0.01
