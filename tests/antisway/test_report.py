@@ -91,25 +91,46 @@ def test_metrics_of_a_hand_made_recording(tmp_path):
 
 
 def test_the_scene_channel_draws_the_rig(tmp_path):
+    """The reference MCAP reader opens the recording: the topics' JSON-schema channels
+    as they were, and the typed (protobuf) scene, decoded with its own schema."""
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
 
     path = tmp_path / "hand.mcap"
     hand_made(path)
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {
+            channel.topic: summary.schemas[channel.schema_id]
+            for channel in summary.channels.values()
+        }
         scenes = [
-            (schema, json.loads(msg.data))
-            for schema, channel, msg in reader.iter_messages(topics=["antisway/demo/scene"])
+            (schema, decoded)
+            for schema, _, _, decoded in reader.iter_decoded_messages(
+                topics=["antisway/demo/scene"]
+            )
         ]
+    state_schema = schemas["antisway/demo/state"]
+    assert (state_schema.name, state_schema.encoding) == ("antisway.state", "jsonschema")
+    assert json.loads(state_schema.data)["properties"]["x"]["maxItems"] == 10
     assert scenes[0][0].name == "foxglove.SceneUpdate"
-    assert scenes[0][0].encoding == "jsonschema"
+    assert scenes[0][0].encoding == "protobuf"
     assert 55 <= len(scenes) <= 65  # ~30 Hz over 2 s of sim time
-    entity = scenes[-1][1]["entities"][0]
-    cube = entity["cubes"][0]["pose"]["position"]
-    sphere = entity["spheres"][0]["pose"]["position"]
-    assert cube == {"x": 0.2, "y": 0.0, "z": 0.0}
-    assert sphere == pytest.approx({"x": 0.2, "y": 0.0, "z": L})  # upright at the end
-    assert [p for p in entity["lines"][0]["points"]] == [cube, sphere]
+    entities = {e.id: e for e in scenes[-1][1].entities}
+    assert set(entities) == {"rig", "reference"}  # no plan in this recording
+    rig = entities["rig"]
+    assert rig.frame_id == "world"
+
+    def xyz(p) -> list[float]:
+        return [p.x, p.y, p.z]
+
+    cube = xyz(rig.cubes[0].pose.position)
+    sphere = xyz(rig.spheres[0].pose.position)
+    assert cube == [0.2, 0.0, 0.0]
+    assert sphere == pytest.approx([0.2, 0.0, L])  # upright at the end
+    assert [xyz(p) for p in rig.lines[0].points] == [cube, sphere]
+    assert xyz(entities["reference"].cubes[0].pose.position) == [0.2, 0.0, 0.0]
 
 
 def test_report_of_a_file_that_is_not_a_recording(tmp_path, capsys):
