@@ -15,6 +15,12 @@ from pathlib import Path
 
 from antisway.config import Config, ConfigError, config_keys_markdown, dump_yaml, load_config
 
+_REPO = Path(__file__).resolve().parents[1]
+#: ``antisway run`` without ``--config``: make demo's config, paced in lockstep.
+RUN_CONFIG = _REPO / "config" / "default.yaml"
+#: ``antisway run`` without ``--scenario``: the single move.
+RUN_SCENARIO = _REPO / "config" / "scenarios" / "single_move.yaml"
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command ``argv`` (default: sys.argv[1:]) and returns its exit code."""
@@ -63,10 +69,28 @@ def _controller(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.config is None:  # the main job: make demo's, with no flags
+        args.config = RUN_CONFIG
+        args.mode = args.mode or "lockstep"
     cfg = _config(args)
     from antisway import runner
 
-    return runner.main(cfg, args.config, tuple(args.overrides), args.scenario, args.out, args.mode)
+    return runner.main(
+        cfg,
+        args.config,
+        tuple(args.overrides),
+        args.scenario or RUN_SCENARIO,
+        args.out,
+        args.mode,
+        args.view,
+    )
+
+
+def _view(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    from antisway import view
+
+    return view.main(cfg, args.host, args.port)
 
 
 def _echo(args: argparse.Namespace) -> int:
@@ -140,8 +164,27 @@ def _parser() -> argparse.ArgumentParser:
     command("sim", _sim, "run the simulator node", configured)
     controller = command("controller", _controller, "run the controller node", configured)
     controller.add_argument("--watch", action="store_true", help="reload the config file on change")
-    run = command("run", _run, "run sim and controller together through a scenario", configured)
-    run.add_argument("--scenario", type=Path, metavar="FILE", help="scenario YAML")
+    run = command(
+        "run",
+        _run,
+        "run sim and controller together through a scenario; with no flags, make demo's "
+        "single move on config/default.yaml in lockstep",
+        configured,
+    )
+    run.add_argument(
+        "--scenario",
+        type=Path,
+        metavar="FILE",
+        help="scenario YAML (default: config/scenarios/single_move.yaml)",
+    )
+    run.add_argument(
+        "--view",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="also serve the run live to Foxglove (antisway view) on 127.0.0.1:PORT (default 8765)",
+    )
     run.add_argument("--out", type=Path, metavar="DIR", help="directory for the recording")
     pacing = run.add_mutually_exclusive_group()
     for mode, text in (("lockstep", "as fast as the nodes go"), ("realtime", "wall-clock paced")):
@@ -150,8 +193,15 @@ def _parser() -> argparse.ArgumentParser:
             dest="mode",
             action="store_const",
             const=mode,
-            help=f"{text} (default: sim.mode)",
+            help=f"{text} (default: sim.mode; lockstep without --config)",
         )
+    view = command(
+        "view", _view, "serve the rig live to Foxglove, its controller tunable", configured
+    )
+    view.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+    view.add_argument(
+        "--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)"
+    )
     echo = command("echo", _echo, "print the rig's messages (all topics by default)", configured)
     echo.add_argument("topics", nargs="*", metavar="TOPIC")
     target = command("target", _target, "send the controller a position target, m", configured)

@@ -322,6 +322,19 @@ def _pair(stats: dict) -> str:
     return f"{stats['median']:.0f}/{stats['p99']:.0f}"
 
 
+#: The smallest y span of each plot's axes (its unit): a flat series (a move along x
+#: leaves y at 0 ± 1e-15 m) is drawn at this scale, not at its rounding noise's.
+MIN_SPAN = {"position": 0.01, "sway": 1.0, "forces": 1.0, "disturbance": 0.1}
+
+
+def keep_span(ax, span: float) -> None:
+    """Widen ``ax``'s y limits to at least ``span`` about their middle."""
+    low, high = ax.get_ylim()
+    if high - low < span:
+        middle = (low + high) / 2
+        ax.set_ylim(middle - span / 2, middle + span / 2)
+
+
 def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     """PNG plots of ``rec`` into ``out_dir``; returns their paths."""
     import matplotlib
@@ -349,6 +362,7 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
         ax.plot(ref_t, ref_p[:, i], "--", label="reference")
         ax.set_ylabel(f"{axis}, m")
         ax.grid(True, alpha=0.3)
+        keep_span(ax, MIN_SPAN["position"])
     axes[0].legend(loc="best")
     axes[-1].set_xlabel("t, s")
     axes[0].set_title("End-effector position vs reference")
@@ -362,6 +376,7 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
         ax.axhline(criteria["max_sway_deg"], color="orange", ls=":", label="pass: max_sway_deg")
     ax.set_xlabel("t, s")
     ax.set_ylabel("sway, °")
+    keep_span(ax, MIN_SPAN["sway"])
     ax.set_title("Sway angle")
     ax.legend(loc="best")
     ax.grid(True, alpha=0.3)
@@ -374,6 +389,7 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
         ax.axhline(limits.force_max[i], color="r", ls="--")
         ax.set_ylabel(f"u_{axis}, N")
         ax.grid(True, alpha=0.3)
+        keep_span(ax, MIN_SPAN["forces"])
     axes[0].legend(loc="best")
     axes[-1].set_xlabel("t, s")
     axes[0].set_title("Commanded force")
@@ -404,9 +420,10 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     d = np.array([m.disturbance for m in s.status]).reshape(-1, 5)
     names = ("d_u x (end-effector)", "d_u y", "d_u z", "d_s x (sphere)", "d_s y")
     for i, name in enumerate(names):
-        ax.plot(d_t, d[:, i], ".-", ms=3, ls="-" if i < 3 else "--", label=name)
+        ax.plot(d_t, d[:, i], marker=".", ms=3, ls="-" if i < 3 else "--", label=name)
     ax.set_xlabel("t, s")
     ax.set_ylabel("N")
+    keep_span(ax, MIN_SPAN["disturbance"])
     ax.set_title("Estimated disturbances (controller status)")
     ax.legend(loc="best", fontsize=8)
     ax.grid(True, alpha=0.3)

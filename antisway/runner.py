@@ -4,17 +4,20 @@
    the config, the scenario's config changes, disturbances and initial state, the pacing
    mode); a problem exits 2 before anything starts.
 2. Write it to ``DIR/config.yaml`` and start ``antisway sim`` and ``antisway controller``
-   with it, each in its own process group, stderr to ``DIR/sim.log``/``DIR/controller.log``.
+   with it (and ``antisway view`` with ``--view``), each in its own process group, stderr
+   to ``DIR/<node>.log``.
 3. Open a Zenoh *client* session on the sim (the sim routes for its clients, so this
    session gets every message from the first one on), record ``antisway/<rig>/**`` into
-   ``DIR/recording.mcap`` and wait for both nodes' liveliness tokens.
+   ``DIR/recording.mcap`` and wait for the nodes' liveliness tokens.
 4. Play: publish each target :data:`TARGET_LEAD_S` of sim time before its ``t``,
    stamped with that time (the controller starts the move at the state that reaches
    it); stop at ``duration_s`` or at a simulator fault. In lockstep the scenario clock is
    the sim's; in realtime the sim runs (holding the pendulum with its safe action) before
    the controller is up, so the scenario starts at ``t0``, the state the controller first
    answered, and scenarios with disturbances or an initial state need lockstep.
-5. Stop both nodes (SIGTERM to the group, SIGKILL after :data:`STOP_TIMEOUT_S`) — also on
+   Progress goes to stderr: on a terminal a bar (the scenario's elapsed sim time, sway,
+   solve time, law) redrawn in place; otherwise (a log) one line per second.
+5. Stop the nodes (SIGTERM to the group, SIGKILL after :data:`STOP_TIMEOUT_S`) — also on
    SIGINT/SIGTERM to the run or any error — then write ``metrics.json`` and the plots
    (:mod:`antisway.report`) and print the summary and the run directory.
 
@@ -28,6 +31,7 @@ import dataclasses
 import math
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -53,6 +57,8 @@ STATE_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 5.0
 #: How far ahead of its time, in sim seconds, a scenario target is sent.
 TARGET_LEAD_S = 0.2
+#: Progress lines in a log (stderr not a terminal): one per this many seconds, wall clock.
+LOG_PROGRESS_PERIOD_S = 1.0
 
 
 class RunError(Exception):
@@ -67,14 +73,14 @@ def main(
     cfg: Config,
     config_path: Path | None,
     overrides: tuple[str, ...],
-    scenario_path: Path | None,
+    scenario_path: Path,
     out_dir: Path | None,
     mode: str | None,
+    view_port: int | None = None,
 ) -> int:
-    """``antisway run``; returns the exit code (see the module docstring)."""
+    """``antisway run``; returns the exit code (see the module docstring). ``view_port``:
+    also run ``antisway view`` on 127.0.0.1 at that port."""
     del config_path  # cfg is already loaded from it; a scenario's own file replaces it
-    if scenario_path is None:
-        raise ConfigError(["antisway run: --scenario FILE is required"])
     scenario = load_scenario(scenario_path)
     eff = effective_config(scenario, cfg, overrides, mode)
     if eff.sim.mode == "realtime":
@@ -98,7 +104,7 @@ def main(
     run_dir = Path(out_dir) if out_dir is not None else Path("runs") / f"{stamp}-{scenario.name}"
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(dump_yaml(eff), encoding="utf-8")
-    run = Run(eff, scenario, run_dir)
+    run = Run(eff, scenario, run_dir, view_port)
     try:
         run.execute()
     except _Interrupted:
@@ -120,10 +126,14 @@ class Run:
         cfg: the effective config (written to ``run_dir/config.yaml`` already).
         scenario: what to play.
         run_dir: where the logs and the recording go.
+        view_port: also run ``antisway view`` on this port (None: no view).
     """
 
-    def __init__(self, cfg: Config, scenario: Scenario, run_dir: Path) -> None:
+    def __init__(
+        self, cfg: Config, scenario: Scenario, run_dir: Path, view_port: int | None = None
+    ) -> None:
         self.cfg = cfg
+        self.view_port = view_port
         self.scenario = scenario
         self.run_dir = run_dir
         self.recording_path = run_dir / "recording.mcap"
@@ -141,6 +151,8 @@ class Run:
         self.law = "-"
         self.solve_us: float | None = None
         self.recorder: Recorder | None = None
+        self.tty = sys.stderr.isatty()
+        self.next_progress = 0.0  # monotonic time of the next progress output
         # Targets go out from their own thread: a put inside a Zenoh callback can block
         # on the session's queues while the callback holds up their draining (a deadlock
         # observed on a loaded machine).
@@ -173,11 +185,16 @@ class Run:
             sender.start()
             started = time.monotonic()
             self._wait_alive(session, self.keys.alive_sim, "sim")
+            if self.view_port is not None:
+                self._start("view", "--port", str(self.view_port))
             self._start("controller")
             self._wait_alive(session, self.keys.alive_controller, "controller")
+            if self.view_port is not None:  # up before the play, so it shows the start
+                self._wait_alive(session, self.keys.topic("alive/view"), "view")
+            view = f", live on ws://127.0.0.1:{self.view_port}" if self.view_port else ""
             print(
                 f"antisway run: {self.scenario.name}, {self.cfg.sim.mode}, rig "
-                f"{self.keys.rig!r}: nodes up in {time.monotonic() - started:.1f} s",
+                f"{self.keys.rig!r}: nodes up in {time.monotonic() - started:.1f} s{view}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -212,7 +229,7 @@ class Run:
         return f"; {path} ends:\n  " + "\n  ".join(tail) if tail else f" ({path} is empty)"
 
     # -- processes --------------------------------------------------------------------
-    def _start(self, name: str) -> None:
+    def _start(self, name: str, *args: str) -> None:
         self._check()
         with open(self.run_dir / f"{name}.log", "wb") as log:
             self.procs[name] = subprocess.Popen(
@@ -223,6 +240,7 @@ class Run:
                     name,
                     "--config",
                     str(self.run_dir / "config.yaml"),
+                    *args,
                 ],
                 stdin=subprocess.DEVNULL,
                 stdout=log,
@@ -327,7 +345,7 @@ class Run:
 
     # -- playback ---------------------------------------------------------------------
     def _play(self) -> None:
-        """Wait for the end, updating the progress line; watch the nodes and the states."""
+        """Wait for the end, showing the progress; watch the nodes and the states."""
         started = time.monotonic()
         while not self.done.wait(0.1):
             self._check()
@@ -340,21 +358,38 @@ class Run:
             if state is not None:
                 self._progress(state, t0)
         if self.last_state is not None:
-            self._progress(self.last_state, self.t0)
-        print(file=sys.stderr)
+            self._progress(self.last_state, self.t0, final=True)
+        if self.tty:
+            print(file=sys.stderr)
         if self.last_state is not None and self.last_state.fault:
             print(f"antisway run: the sim stopped: {self.last_state.fault}", file=sys.stderr)
 
-    def _progress(self, state: State, t0: float | None) -> None:
+    def _progress(self, state: State, t0: float | None, final: bool = False) -> None:
+        """On a terminal, the progress bar redrawn in place; in a log, a line per
+        :data:`LOG_PROGRESS_PERIOD_S` (and the last one)."""
+        now = time.monotonic()
+        if not (self.tty or final or now >= self.next_progress):
+            return
+        self.next_progress = max(self.next_progress + LOG_PROGRESS_PERIOD_S, now)
+        print(self._progress_text(state, t0), end="", file=sys.stderr, flush=True)
+
+    def _progress_text(self, state: State, t0: float | None) -> str:
         l = self.cfg.truth.l  # noqa: E741
         sway = math.degrees(math.asin(min(math.hypot(state.x[6], state.x[7]) / l, 1.0)))
-        t = "waiting for the controller" if t0 is None else f"t {state.t - t0:6.2f}"
+        duration = self.scenario.duration_s
         solve = "-" if self.solve_us is None else f"{self.solve_us:.0f}"
-        line = (
-            f"\r{t}/{self.scenario.duration_s:g} s  sway {sway:5.2f}°  "
-            f"solve {solve:>5} µs  law {self.law:<8}"
-        )
-        print(line, end="", file=sys.stderr, flush=True)
+        facts = f"sway {sway:5.2f}°  solve {solve:>5} µs  law {self.law:<8}"
+        if t0 is None:
+            t, when = 0.0, "waiting for the controller"
+        else:
+            t = min(max(state.t - t0, 0.0), duration)
+            when = f"t {t:6.2f}/{duration:g} s"
+        if not self.tty:
+            return f"{when}  {facts}\n"
+        width = max(10, min(40, shutil.get_terminal_size().columns - len(when) - len(facts) - 12))
+        filled = round(width * t / duration) if duration > 0 else width
+        bar = "█" * filled + "░" * (width - filled)
+        return f"\r{bar} {100 * t / duration if duration > 0 else 100:3.0f}%  {when}  {facts}"
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
