@@ -15,7 +15,7 @@ import pytest
 from antisway.config import Config, load_config
 from antisway.messages import Command, Reference, State, encode
 from antisway.recording import Recorder, read_recording
-from antisway.report import DETERMINISTIC, compute_metrics, main
+from antisway.report import DETERMINISTIC, MIN_SPAN, compute_metrics, keep_span, main, make_plots
 from tests.antisway.conftest import ANTISWAY
 
 REPO = Path(__file__).resolve().parents[2]
@@ -131,6 +131,32 @@ def test_the_scene_channel_draws_the_rig(tmp_path):
     assert sphere == pytest.approx([0.2, 0.0, L])  # upright at the end
     assert [xyz(p) for p in rig.lines[0].points] == [cube, sphere]
     assert xyz(entities["reference"].cubes[0].pose.position) == [0.2, 0.0, 0.0]
+
+
+def test_plots_warn_of_nothing_and_keep_a_minimum_span_on_flat_axes(tmp_path):
+    import warnings
+
+    import matplotlib.pyplot as plt
+
+    path = tmp_path / "hand.mcap"
+    hand_made(path)
+    rec = read_recording(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any library warning fails the test
+        paths = make_plots(rec, compute_metrics(rec), tmp_path)
+    assert {p.stem for p in paths} >= {"position", "sway", "forces", "disturbance"}
+
+    fig, ax = plt.subplots()
+    ax.plot([0.0, 1.0, 2.0], [0.0, 1e-15, -1e-15])  # a move along x leaves y at this
+    keep_span(ax, MIN_SPAN["position"])
+    low, high = ax.get_ylim()
+    assert high - low == pytest.approx(0.01) and low < 0 < high
+    ax.plot([0.0, 1.0], [0.0, 0.5])  # a real excursion: untouched
+    ax.relim()
+    ax.autoscale()
+    keep_span(ax, MIN_SPAN["position"])
+    assert ax.get_ylim()[1] >= 0.5
+    plt.close(fig)
 
 
 def test_report_of_a_file_that_is_not_a_recording(tmp_path, capsys):

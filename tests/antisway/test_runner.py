@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
+import socket
 import subprocess
 from pathlib import Path
 
@@ -14,7 +16,7 @@ import yaml
 from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
-from tests.antisway.conftest import ANTISWAY, wait_until
+from tests.antisway.conftest import ANTISWAY, free_port, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "config" / "scenarios"
@@ -103,7 +105,7 @@ def test_an_interrupted_run_stops_its_nodes_and_keeps_the_recording(tmp_path, wr
         ["run", "--config", write_config(), "--scenario", scenario, "--realtime", "--out", out]
     )
     run.wait_for_output("nodes up", timeout=90)
-    wait_until(lambda: "t   1." in run.output(), 60, "the run to reach t = 1 s")
+    wait_until(lambda: max(progress_times(run.output()), default=0) >= 1.0, 60, "t = 1 s")
     nodes = " ".join(processes_mentioning(str(out)))
     assert "sim --config" in nodes and "controller --config" in nodes
     assert run.stop(signal.SIGINT, timeout=30) == 130, run.output()
@@ -112,6 +114,64 @@ def test_an_interrupted_run_stops_its_nodes_and_keeps_the_recording(tmp_path, wr
     states = read_recording(out / "recording.mcap").messages["state"]
     assert len(states) > 100
     assert not (out / "metrics.json").exists()
+
+
+def progress_times(output: str) -> list[float]:
+    """The scenario times of the progress lines (``t   1.23/5 s  sway ...``)."""
+    return [float(t) for t in re.findall(r"^t +([0-9.]+)/", output, re.MULTILINE)]
+
+
+def port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        return s.connect_ex(("127.0.0.1", port)) != 0
+
+
+@pytest.mark.slow
+def test_run_with_no_arguments_is_the_demo(tmp_path):
+    """make demo's job, no flags: config/default.yaml (rig demo on the default endpoint,
+    so it waits for a demo running elsewhere to end), the single move, lockstep."""
+    wait_until(lambda: port_free(7447), 120, "the default endpoint 127.0.0.1:7447 to be free")
+    run = subprocess.run(
+        [ANTISWAY, "run"], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "scenario single_move (lockstep): PASSED" in run.stdout
+    (out,) = (tmp_path / "runs").glob("*-single_move")
+    assert f"report: {out.relative_to(tmp_path)}" in run.stdout
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["passed"] is True and metrics["mode"] == "lockstep"
+    for plot in PLOTS:
+        assert (out / f"{plot}.png").stat().st_size > 10_000
+    # Not a terminal: one progress line per second, no carriage returns; no library warning.
+    assert "\r" not in run.stderr
+    times = progress_times(run.stderr)
+    assert times and times[-1] == 5.0 and times == sorted(times), run.stderr
+    assert "warn" not in (run.stdout + run.stderr).lower()
+    no_processes_left(str(out))
+
+
+@pytest.mark.slow
+def test_run_with_view_serves_it_live(tmp_path, write_config, spawn):
+    scenario = tmp_path / "hold.yaml"
+    hold = {
+        "name": "hold",
+        "duration_s": 1.0,
+        "targets": [],
+        "pass": {
+            "max_sway_deg": 1.0,
+            "residual_sway_deg": 0.5,
+            "settle_time_s": 1.0,
+            "position_tolerance_m": 0.01,
+        },
+    }
+    scenario.write_text(yaml.safe_dump(hold), encoding="utf-8")
+    out, port = tmp_path / "run", free_port()
+    args = ["run", "--config", write_config(), "--scenario", scenario, "--lockstep"]
+    run = spawn([*args, "--view", str(port), "--out", out])
+    assert run.popen.wait(150) == 0, diagnosis(run, out)
+    assert f"live on ws://127.0.0.1:{port}" in run.output()
+    assert f"serving ws://127.0.0.1:{port}" in (out / "view.log").read_text(encoding="utf-8")
+    no_processes_left(str(out))
 
 
 def bad_run(tmp_path: Path, write_config, data: dict, *flags: str) -> subprocess.CompletedProcess:
