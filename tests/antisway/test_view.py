@@ -204,6 +204,16 @@ async def watch_and_tune(url: str, rig: str) -> None:
         )
         assert "must be >= 0" in rejected[0]["reason"]
 
+        await client.send(op="setParameters", parameters=[{"name": "controller.dt", "value": 0.01}])
+        unknown = await client.until(
+            lambda: next(
+                (o for o in client.ops if o["op"] == "status" and "controller.dt" in o["message"]),
+                None,
+            ),
+            "the refusal of a setting that is not tunable",
+        )
+        assert "not a tunable setting" in unknown["message"]
+
 
 @pytest.mark.slow
 def test_a_foxglove_client_watches_the_rig_live_and_tunes_the_controller(write_config, spawn, rig):
