@@ -66,7 +66,8 @@ class Telemetry:
     Attributes:
         reference: the reference's current position, m (3,), or None before one arrived.
         target: where the reference ends (the controller's status), m (3,), or None.
-        plan: the MPC's predicted end-effector and sphere positions, m, each (N+1, 3).
+        plan: the last ``plan`` message (the MPC's predicted end-effector and sphere
+            positions, m, N+1 of each), or None.
     """
 
     reference: tuple[float, ...] | None = None
