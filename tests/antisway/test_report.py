@@ -15,7 +15,7 @@ import pytest
 from antisway.config import Config, load_config
 from antisway.messages import Command, Reference, State, encode
 from antisway.recording import Recorder, read_recording
-from antisway.report import DETERMINISTIC, compute_metrics, main
+from antisway.report import DETERMINISTIC, MIN_SPAN, compute_metrics, keep_span, main, make_plots
 from tests.antisway.conftest import ANTISWAY
 
 REPO = Path(__file__).resolve().parents[2]
@@ -91,25 +91,72 @@ def test_metrics_of_a_hand_made_recording(tmp_path):
 
 
 def test_the_scene_channel_draws_the_rig(tmp_path):
+    """The reference MCAP reader opens the recording: the topics' JSON-schema channels
+    as they were, and the typed (protobuf) scene, decoded with its own schema."""
     from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
 
     path = tmp_path / "hand.mcap"
     hand_made(path)
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {
+            channel.topic: summary.schemas[channel.schema_id]
+            for channel in summary.channels.values()
+        }
         scenes = [
-            (schema, json.loads(msg.data))
-            for schema, channel, msg in reader.iter_messages(topics=["antisway/demo/scene"])
+            (schema, decoded)
+            for schema, _, _, decoded in reader.iter_decoded_messages(
+                topics=["antisway/demo/scene"]
+            )
         ]
+    state_schema = schemas["antisway/demo/state"]
+    assert (state_schema.name, state_schema.encoding) == ("antisway.state", "jsonschema")
+    assert json.loads(state_schema.data)["properties"]["x"]["maxItems"] == 10
     assert scenes[0][0].name == "foxglove.SceneUpdate"
-    assert scenes[0][0].encoding == "jsonschema"
+    assert scenes[0][0].encoding == "protobuf"
     assert 55 <= len(scenes) <= 65  # ~30 Hz over 2 s of sim time
-    entity = scenes[-1][1]["entities"][0]
-    cube = entity["cubes"][0]["pose"]["position"]
-    sphere = entity["spheres"][0]["pose"]["position"]
-    assert cube == {"x": 0.2, "y": 0.0, "z": 0.0}
-    assert sphere == pytest.approx({"x": 0.2, "y": 0.0, "z": L})  # upright at the end
-    assert [p for p in entity["lines"][0]["points"]] == [cube, sphere]
+    entities = {e.id: e for e in scenes[-1][1].entities}
+    assert set(entities) == {"rig", "reference"}  # no plan in this recording
+    rig = entities["rig"]
+    assert rig.frame_id == "world"
+
+    def xyz(p) -> list[float]:
+        return [p.x, p.y, p.z]
+
+    cube = xyz(rig.cubes[0].pose.position)
+    sphere = xyz(rig.spheres[0].pose.position)
+    assert cube == [0.2, 0.0, 0.0]
+    assert sphere == pytest.approx([0.2, 0.0, L])  # upright at the end
+    assert [xyz(p) for p in rig.lines[0].points] == [cube, sphere]
+    assert xyz(entities["reference"].cubes[0].pose.position) == [0.2, 0.0, 0.0]
+
+
+def test_plots_warn_of_nothing_and_keep_a_minimum_span_on_flat_axes(tmp_path):
+    import warnings
+
+    import matplotlib.pyplot as plt
+
+    path = tmp_path / "hand.mcap"
+    hand_made(path)
+    rec = read_recording(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any library warning fails the test
+        paths = make_plots(rec, compute_metrics(rec), tmp_path)
+    assert {p.stem for p in paths} >= {"position", "sway", "forces", "disturbance"}
+
+    fig, ax = plt.subplots()
+    ax.plot([0.0, 1.0, 2.0], [0.0, 1e-15, -1e-15])  # a move along x leaves y at this
+    keep_span(ax, MIN_SPAN["position"])
+    low, high = ax.get_ylim()
+    assert high - low == pytest.approx(0.01) and low < 0 < high
+    ax.plot([0.0, 1.0], [0.0, 0.5])  # a real excursion: untouched
+    ax.relim()
+    ax.autoscale()
+    keep_span(ax, MIN_SPAN["position"])
+    assert ax.get_ylim()[1] >= 0.5
+    plt.close(fig)
 
 
 def test_report_of_a_file_that_is_not_a_recording(tmp_path, capsys):
