@@ -16,6 +16,12 @@ the tools open sessions in ``bus.mode`` that **connect** to ``bus.connect``.
   Use it where the extra listening ports of the mesh are unwanted; each message
   then takes one more hop through the sim's process.
 
+- ``topology: router`` (a site): an ``antisway router`` (:mod:`antisway.router`)
+  listens on ``bus.listen``, and every session, the sim's included, is a client
+  connecting to ``bus.connect``; each logs in with its role's ``bus.credentials``
+  (Zenoh ``usrpwd``), and the router's access-control rules decide what each user
+  may put, subscribe to and query. See README, "Security and deployment".
+
 Start order does not matter in peer mode (a peer keeps retrying its connect
 endpoints); a client fails to open while nothing listens at ``bus.connect``.
 A router session is not needed for either.
@@ -34,6 +40,12 @@ On loopback a put blocks for microseconds.
 
 Key expressions are ``antisway/<rig>/<topic>``; payloads are the compact JSON of
 :mod:`antisway.messages`, sent with Zenoh encoding ``application/json``.
+
+One writer per rig: the controller's liveliness token is
+``antisway/<rig>/alive/controller/<zid>`` (:func:`declare_controller_token`, ``<zid>`` =
+``str(session.info.zid())``), and every ``cmd`` carries the same id in ``source``
+(:func:`publish` fills it in). The sim applies only the commands whose ``source`` is
+the zid of the oldest live controller token.
 """
 
 from __future__ import annotations
@@ -43,12 +55,16 @@ import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
 import zenoh
 
-from antisway.config import BusSettings
-from antisway.messages import MessageError, decode, encode
+from antisway.config import BusSettings, Credential
+from antisway.messages import Command, MessageError, decode, encode
+
+#: Who a session is, for its login (``bus.credentials``): the sim, the controller, a tool.
+Role = Literal["sim", "controller", "tools"]
 
 #: Topics whose publishers skip batching and get real-time priority: the control loop.
 REALTIME_TOPICS = frozenset({"state", "cmd"})
@@ -69,6 +85,7 @@ class Keys:
     status: str
     events: str
     alive_sim: str
+    #: Liveliness wildcard matching every controller's token (``.../controller/<zid>``).
     alive_controller: str
     #: Liveliness wildcard matching every node's token.
     alive: str
@@ -93,21 +110,49 @@ def keys(rig: str) -> Keys:
         status=f"{base}/status",
         events=f"{base}/events",
         alive_sim=f"{base}/alive/sim",
-        alive_controller=f"{base}/alive/controller",
-        alive=f"{base}/alive/*",
+        alive_controller=f"{base}/alive/controller/*",
+        alive=f"{base}/alive/**",
         config_reload=f"{base}/config/reload",
     )
 
 
-def session_config(bus: BusSettings, *, listen: bool) -> zenoh.Config:
+def controller_token_key(keys: Keys, session: zenoh.Session) -> str:
+    """The liveliness token of a controller on ``session``: ``.../alive/controller/<zid>``."""
+    return f"antisway/{keys.rig}/alive/controller/{session.info.zid()}"
+
+
+def declare_controller_token(session: zenoh.Session, keys: Keys) -> zenoh.LivelinessToken:
+    """Declare the controller's liveliness token (:func:`controller_token_key`): from
+    now on the sim may bind to this session's commands."""
+    return session.liveliness().declare_token(controller_token_key(keys, session))
+
+
+def token_zid(key: str) -> str:
+    """The session id at the end of a controller token's key (:func:`controller_token_key`)."""
+    return key.rsplit("/", 1)[-1]
+
+
+def session_config(bus: BusSettings, *, listen: bool, role: Role | None = None) -> zenoh.Config:
     """The Zenoh config of a node: ``bus.zenoh_config`` (if any) with ours merged over it.
 
     ``listen=True`` is the sim's meeting point (peer, listening on ``bus.listen``);
-    otherwise ``bus.mode``, connecting to ``bus.connect``. Raises ``zenoh.ZError`` for
-    a raw config file Zenoh cannot read.
+    otherwise ``bus.mode``, connecting to ``bus.connect``. With ``topology: router``
+    every session connects as a client (the router is the meeting point). ``role``
+    (default: ``sim`` if ``listen``, else ``controller``) picks the login from
+    ``bus.credentials``. Raises ``zenoh.ZError`` for a raw config file Zenoh cannot
+    read, ValueError for a password file that cannot be read.
     """
     config = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
     settings: dict[str, Any] = {"scouting/multicast/enabled": False}
+    role = role or ("sim" if listen else "controller")
+    credential = getattr(bus.credentials, role)
+    if credential is not None:
+        settings |= {
+            "transport/auth/usrpwd/user": credential.user,
+            "transport/auth/usrpwd/password": read_password(credential),
+        }
+    if bus.topology == "router":
+        listen = False
     if listen:
         settings |= {
             "mode": "peer",
@@ -143,9 +188,21 @@ def _ephemeral_endpoint(connect: tuple[str, ...]) -> str:
     return f"tcp/{match.group(1)}:0" if match else "tcp/[::]:0"
 
 
-def open_session(bus: BusSettings, *, listen: bool) -> zenoh.Session:
+def read_password(credential: Credential) -> str:
+    """The first line of ``credential.password_file``; ValueError naming the file."""
+    try:
+        lines = Path(credential.password_file).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        where = credential.password_file
+        raise ValueError(f"cannot read the password file {where}: {exc}") from None
+    if not lines or not lines[0]:
+        raise ValueError(f"the password file {credential.password_file} is empty")
+    return lines[0]
+
+
+def open_session(bus: BusSettings, *, listen: bool, role: Role | None = None) -> zenoh.Session:
     """Open a Zenoh session per :func:`session_config`."""
-    return zenoh.open(session_config(bus, listen=listen))
+    return zenoh.open(session_config(bus, listen=listen, role=role))
 
 
 def declare_publisher(session: zenoh.Session, key: str, topic: str) -> zenoh.Publisher:
@@ -163,7 +220,10 @@ def declare_publisher(session: zenoh.Session, key: str, topic: str) -> zenoh.Pub
 
 
 def publish(publisher: zenoh.Publisher, msg: Any) -> None:
-    """Encode ``msg`` (a :mod:`antisway.messages` model) and put it."""
+    """Encode ``msg`` (a :mod:`antisway.messages` model) and put it; a :class:`Command`
+    without a ``source`` gets the publisher's session id (the one-writer binding)."""
+    if isinstance(msg, Command) and not msg.source:
+        msg = msg.model_copy(update={"source": str(publisher.id.zid)})
     publisher.put(encode(msg))
 
 

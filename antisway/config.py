@@ -33,6 +33,53 @@ _ENDPOINT = re.compile(r"[a-z0-9]+/\S+")
 
 
 @dataclass(frozen=True)
+class Credential:
+    """A Zenoh ``usrpwd`` login.
+
+    Attributes:
+        user: the user name, as in the router's users file.
+        password_file: a file whose first line is the password; relative to the YAML file.
+    """
+
+    user: str
+    password_file: str
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", self.user):
+            raise ValueError(f"user must match [A-Za-z0-9_.-]+ (got {self.user!r})")
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """Who each process is to an authenticating router (None = no login).
+
+    Attributes:
+        sim: the sim node's login.
+        controller: the controller node's login.
+        tools: the login of ``echo``, ``target``, ``record`` and ``run``'s own session.
+    """
+
+    sim: Credential | None = None
+    controller: Credential | None = None
+    tools: Credential | None = None
+
+
+@dataclass(frozen=True)
+class RouterSettings:
+    """``antisway router``: the site's Zenoh router (``bus.topology = router``).
+
+    Attributes:
+        users_file: the ``usrpwd`` dictionary, one ``user:password`` a line; relative to
+            the YAML file; null = no authentication.
+        zenoh_config: a raw Zenoh JSON5 config for the router only (access control,
+            TLS), merged under ours; relative to the YAML file; null = none.
+    """
+
+    users_file: str | None = None
+    zenoh_config: str | None = None
+
+
+@dataclass(frozen=True)
 class BusSettings:
     """Where and how the nodes meet on Zenoh.
 
@@ -40,10 +87,17 @@ class BusSettings:
         rig: the rig's name, the middle of every key expression ``antisway/<rig>/<topic>``
             (letters, digits, ``_`` and ``-``).
         mode: the Zenoh session mode of the nodes and tools, ``peer`` or ``client``.
-        listen: Zenoh endpoints the sim node listens on: the rig's meeting point.
-        connect: Zenoh endpoints the controller node and the tools connect to.
+        listen: Zenoh endpoints the meeting point listens on: the sim node, or
+            ``antisway router`` with ``topology: router``.
+        connect: Zenoh endpoints the controller node and the tools connect to (and,
+            with ``topology: router``, the sim too).
         zenoh_config: path to a raw Zenoh JSON5 config (TLS, access control) that the
             settings above are merged over; relative to the YAML file; null = none.
+        topology: ``sim``: the sim node is the rig's meeting point (a peer listening on
+            ``listen``); ``router``: an ``antisway router`` is, and every node and tool,
+            the sim included, is a client of it (``mode`` must be ``client``).
+        credentials: the logins of the nodes and tools for a router with authentication.
+        router: the router's own settings (users, access control).
     """
 
     rig: str = "demo"
@@ -51,16 +105,45 @@ class BusSettings:
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     zenoh_config: str | None = None
+    topology: Literal["sim", "router"] = "sim"
+    credentials: Credentials = field(default_factory=Credentials)
+    router: RouterSettings = field(default_factory=RouterSettings)
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[A-Za-z0-9_-]+", self.rig):
             raise ValueError(f"rig must match [A-Za-z0-9_-]+ (got {self.rig!r})")
         if self.mode not in ("peer", "client"):
             raise ValueError(f"mode must be 'peer' or 'client' (got {self.mode!r})")
+        if self.topology == "router" and self.mode != "client":
+            raise ValueError(
+                f"mode must be 'client' with topology 'router' (got {self.mode!r}): the "
+                "router enforces access control only on its clients' links"
+            )
         for name in ("listen", "connect"):
             for endpoint in getattr(self, name):
                 if not _ENDPOINT.fullmatch(endpoint):
                     raise ValueError(f"{name} endpoint {endpoint!r} is not like 'tcp/HOST:PORT'")
+
+
+#: The bus keys that hold file paths, resolved against the YAML file's folder on load.
+_BUS_PATHS = (
+    ("credentials", "sim", "password_file"),
+    ("credentials", "controller", "password_file"),
+    ("credentials", "tools", "password_file"),
+    ("router", "users_file"),
+    ("router", "zenoh_config"),
+)
+
+
+def _resolve_bus_paths(bus: dict, folder: Path) -> None:
+    """Make the file paths under ``bus`` (:data:`_BUS_PATHS`) absolute, relative to
+    ``folder``, in place; a written-out config (``antisway run``) then still finds them."""
+    for *parents, name in _BUS_PATHS:
+        node: Any = bus
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and isinstance(node.get(name), str):
+            node[name] = str((folder / node[name]).resolve())
 
 
 @dataclass(frozen=True)
@@ -94,6 +177,15 @@ class Config:
     def truth(self) -> PlantParams:
         """The simulated plant: ``plant`` with ``sim.plant``'s overrides (model mismatch)."""
         return self.sim.plant.apply(self.plant)
+
+    @property
+    def sim_travel(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The sim's end stops (min, max), m per axis: ``sim.travel_min``/``travel_max``,
+        or the controller's workspace widened by ``sim.travel_margin``."""
+        limits, margin = self.controller.limits, self.sim.travel_margin
+        low = self.sim.travel_min or tuple(v - margin for v in limits.workspace_min)
+        high = self.sim.travel_max or tuple(v + margin for v in limits.workspace_max)
+        return low, high
 
     @property
     def sim_dt(self) -> float:
@@ -152,6 +244,8 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
         bus = data.get("bus") if isinstance(data, dict) else None
         if isinstance(bus, dict) and isinstance(bus.get("zenoh_config"), str):
             bus["zenoh_config"] = str(Path(path).parent / bus["zenoh_config"])
+        if isinstance(bus, dict):
+            _resolve_bus_paths(bus, Path(path).parent)
     return Builder(source, overrides).config(data)
 
 
@@ -229,8 +323,14 @@ class Builder:
         for text in self.overrides:
             self._override(data, text)
         cfg = self._build(Config, data, "")
-        if cfg is not _BAD and cfg.bus.zenoh_config and not Path(cfg.bus.zenoh_config).is_file():
-            self._error("bus.zenoh_config", cfg.bus.zenoh_config, "no such file")
+        if cfg is not _BAD:
+            for *parents, name in (("zenoh_config",), *_BUS_PATHS):
+                node: Any = cfg.bus
+                for part in parents:
+                    node = getattr(node, part)
+                value = getattr(node, name) if node is not None else None
+                if value is not None and not Path(value).is_file():
+                    self._error(".".join(("bus", *parents, name)), value, "no such file")
         if self.errors:
             raise ConfigError(self.errors)
         return cfg

@@ -234,7 +234,7 @@ class ControllerNode:
         self.sub_state = bus.subscribe(
             self.session, self.keys.state, State, self.on_state, self._on_bad_state
         )
-        self.token = self.session.liveliness().declare_token(self.keys.alive_controller)
+        self.token = bus.declare_controller_token(self.session, self.keys)
         self._threads = [
             threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True),
             threading.Thread(target=self._reload_loop, name="reload", daemon=True),

@@ -68,12 +68,17 @@ class Command(Message):
         law: which control law produced it, e.g. ``"mpc"``, ``"shifted"``, ``"lqr"``.
         solve_time_us: OSQP's own solve time for this step, µs (optional).
         iterations: OSQP's ADMM iterations for this step (optional).
+        source: the sending controller's Zenoh session id, ``str(session.info.zid())``;
+            the sim applies only the commands of the controller whose liveliness token
+            ``alive/controller/<zid>`` holds the rig (:func:`antisway.bus.publish` fills
+            it in from the publisher when empty).
     """
 
     u: Vec3
     law: Annotated[str, Field(min_length=1)]
     solve_time_us: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
     iterations: Annotated[int, Field(ge=0)] | None = None
+    source: str = ""
 
 
 class Target(Message):
@@ -145,6 +150,12 @@ class SimStatus(Message):
         fault: the simulator's fault, None while it integrates.
         safe_action: the safe action (gravity compensation + braking) is applied
             because commands timed out or have not started yet.
+        controller: the Zenoh session id of the controller the rig is bound to (the
+            oldest live ``alive/controller/<zid>`` token), None while there is none.
+        commands_foreign: well-formed commands from any other source, refused.
+        commands_dropped: commands the simulated link dropped (``sim.link.drop``).
+        link_drop: ``sim.link.drop``, the share of commands dropped on purpose.
+        link_delay_s: ``sim.link.delay_s``, the delay added to every command, s.
     """
 
     node: Literal["sim"] = "sim"
@@ -155,6 +166,11 @@ class SimStatus(Message):
     commands_late: Annotated[int, Field(ge=0)]
     fault: FaultInfo | None
     safe_action: bool
+    controller: str | None = None
+    commands_foreign: Annotated[int, Field(ge=0)] = 0
+    commands_dropped: Annotated[int, Field(ge=0)] = 0
+    link_drop: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
+    link_delay_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
 
 
 class Percentiles(BaseModel):
@@ -221,6 +237,8 @@ EventKind = Literal[
     "restart_required",
     "state_timeout",
     "state_resumed",
+    "foreign_command",
+    "controller_bound",
 ]
 
 

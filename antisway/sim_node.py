@@ -8,8 +8,17 @@ with a command:
 - ``lockstep``: after publishing state k it waits for the command answering it
   (``seq`` = k), then steps at once: deterministic, and as fast as the loop allows.
   It publishes state 0 only once a controller is there (its liveliness token
-  ``alive/controller`` is up and a subscriber matches ``state``), so a run does not
-  depend on which process started first.
+  ``alive/controller/<zid>`` is up and a subscriber matches ``state``), so a run does
+  not depend on which process started first.
+
+One writer per rig: the sim binds to the controller whose token
+``alive/controller/<zid>`` appeared first among the live ones (``status.controller``,
+a ``controller_bound`` event at each change), and applies only the commands whose
+``source`` is that zid. Every other command is *foreign*: counted
+(``status.commands_foreign``), never applied, and each foreign source is reported
+once on ``events`` (``foreign_command``). When the bound token goes, the next oldest
+live one takes the rig. ``sim.link`` drops (seeded) and delays the accepted commands
+on purpose (``status.commands_dropped``).
 
 A command answers state ``seq``; it is *late* (counted, reported on ``events``, not
 applied) when it answers a state other than the one awaited in lockstep, or, in
@@ -28,9 +37,11 @@ liveliness token is dropped, a final status published, the session closed, exit 
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
+from collections import deque
 
 import numpy as np
 import zenoh
@@ -40,6 +51,7 @@ from antisway.config import Config
 from antisway.daemon import serve
 from antisway.messages import Command, Event, FaultInfo, SimStatus, State
 from sim import Simulator
+from sim.settings import LinkSettings
 
 #: At most this many bad-command events (and stderr lines) per second; the rest are
 #: only counted in the status, so a flood of garbage cannot flood the bus.
@@ -52,45 +64,106 @@ _WAIT_SLICE_S = 0.02
 class _Commands:
     """The command inbox, filled from the Zenoh thread and read by the step loop.
 
+    It holds the one-writer binding: ``controllers`` are the session ids of the live
+    controller tokens in the order they appeared, and the rig is bound to the first;
+    a command whose ``source`` is another is *foreign* (counted, each source reported
+    once). It also plays the link faults (``sim.link``): a share of the accepted
+    commands is dropped (seeded), and each is delayed (realtime: by ``delay_s`` of wall
+    time; lockstep: by ``round(delay_s / dt)`` whole steps, holding the safe action
+    at first).
+
     Attributes (guarded by ``lock``):
         published: seq of the last published state.
-        applied_seq: seq of the last command taken by the loop (-1 = none yet).
-        latest, latest_seq, latest_at: the newest acceptable command's force (3,) N,
-            the state seq it answers, and its arrival (perf_counter, s); None = none.
+        latest_seq: seq of the newest command accepted (-1 = none yet).
+        current, current_seq, current_at: the newest command delivered to the plant's
+            side of the link: force (3,) N, the state seq it answers, and when it was
+            delivered (perf_counter, s); None = none yet.
     """
 
-    def __init__(self, lockstep: bool, max_age_steps: int) -> None:
+    def __init__(
+        self, lockstep: bool, max_age_steps: int, link: LinkSettings, dt: float, seed: int
+    ) -> None:
         self.lockstep = lockstep
         self.max_age_steps = max_age_steps
         self.lock = threading.Lock()
         self.arrived = threading.Event()
         self.published = -1
-        self.applied_seq = -1
-        self.latest: np.ndarray | None = None
         self.latest_seq = -1
-        self.latest_at = 0.0
+        self.current: np.ndarray | None = None
+        self.current_seq = -1
+        self.current_at = 0.0
         self.received = 0
         self.rejected = 0
         self.late = 0
+        self.foreign = 0
+        self.dropped = 0
+        self.controllers: list[str] = []
+        self._foreign_sources: set[str] = set()
+        self._drop = link.drop
+        self._delay_s = 0.0 if lockstep else link.delay_s
+        self._in_flight: deque[tuple[float, int, np.ndarray]] = deque()
+        self._fifo: deque[np.ndarray | None] = deque(
+            [None] * (round(link.delay_s / dt) if lockstep else 0)
+        )
+        # The fourth stream of the sim's seed: the Simulator spawns the first three.
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[3])
 
-    def offer(self, cmd: Command) -> str | None:
-        """Keep ``cmd`` if it answers an acceptable state; else the reason it is late."""
+    @property
+    def bound(self) -> str | None:
+        """The session id of the controller the rig is bound to (call under ``lock``)."""
+        return self.controllers[0] if self.controllers else None
+
+    def token(self, zid: str, alive: bool) -> tuple[str | None, str | None]:
+        """A controller token appeared or went; returns the binding (before, after)."""
         with self.lock:
+            before = self.bound
+            if alive and zid not in self.controllers:
+                self.controllers.append(zid)
+            elif not alive and zid in self.controllers:
+                self.controllers.remove(zid)
+            return before, self.bound
+
+    def offer(self, cmd: Command) -> tuple[str, str | None] | None:
+        """Take ``cmd`` if it is the bound controller's and answers an acceptable state.
+
+        Returns None if taken (or dropped by the link), else ``(kind, reason)``: kind
+        ``foreign`` or ``late``; a None reason is not worth reporting again.
+        """
+        with self.lock:
+            bound = self.bound
+            if cmd.source != bound:
+                self.foreign += 1
+                if cmd.source in self._foreign_sources or len(self._foreign_sources) >= 256:
+                    return "foreign", None
+                self._foreign_sources.add(cmd.source)
+                holder = (
+                    "a controller token, but not the oldest"
+                    if cmd.source in self.controllers
+                    else "no controller token"
+                )
+                return "foreign", (
+                    f"refused the commands of session {cmd.source or '(no source)'} "
+                    f"(law {cmd.law!r}, first for state {cmd.seq}; it holds {holder}): "
+                    f"the rig is bound to controller {bound or '(none: no controller token)'}"
+                )
             if self.lockstep:
                 ok = cmd.seq == self.published and self.latest_seq != cmd.seq
                 why = f"awaiting the answer to state {self.published}"
             else:
-                newest = max(self.latest_seq, self.applied_seq)
-                ok = newest < cmd.seq <= self.published
+                ok = self.latest_seq < cmd.seq <= self.published
                 ok = ok and self.published - cmd.seq <= self.max_age_steps
-                why = f"last published state {self.published}, last command {newest}"
+                why = f"last published state {self.published}, last command {self.latest_seq}"
             if not ok:
                 self.late += 1
-                return f"command answers state {cmd.seq}, {why}"
-            self.latest = np.array(cmd.u, dtype=float)
+                return "late", f"command answers state {cmd.seq}, {why}"
             self.latest_seq = cmd.seq
-            self.latest_at = time.perf_counter()
-            self.received += 1
+            if self._drop and self._rng.random() < self._drop:
+                self.dropped += 1
+            else:
+                self.received += 1
+                self._in_flight.append(
+                    (time.perf_counter() + self._delay_s, cmd.seq, np.array(cmd.u, dtype=float))
+                )
         self.arrived.set()
         return None
 
@@ -101,12 +174,17 @@ class _Commands:
     def take(self, max_age_s: float) -> np.ndarray | None:
         """The command to hold for the next step, or None if there is no fresh one."""
         with self.lock:
-            if self.latest is None or time.perf_counter() - self.latest_at > max_age_s:
+            now = time.perf_counter()
+            while self._in_flight and self._in_flight[0][0] <= now:
+                self.current_at, self.current_seq, self.current = self._in_flight.popleft()
+            if self.lockstep:
+                if self.latest_seq != self.published:
+                    return None  # no answer to this state: the caller timed out
+                self._fifo.append(self.current)  # a dropped answer holds the last one
+                return self._fifo.popleft()
+            if self.current is None or now - self.current_at > max_age_s:
                 return None
-            if self.lockstep and self.latest_seq != self.published:
-                return None
-            self.applied_seq = self.latest_seq
-            return self.latest
+            return self.current
 
 
 class SimNode:
@@ -117,10 +195,18 @@ class SimNode:
         self.settings = cfg.sim
         self.dt = cfg.sim_dt
         self.lockstep = cfg.sim.mode == "lockstep"
-        self.sim = Simulator(cfg.truth, cfg.sim, self.dt)
+        low, high = cfg.sim_travel
+        travel = dataclasses.replace(cfg.sim, travel_min=low, travel_max=high)
+        self.sim = Simulator(cfg.truth, travel, self.dt)
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
-        self.inbox = _Commands(self.lockstep, max(1, round(cfg.sim.command_timeout_s / self.dt)))
+        self.inbox = _Commands(
+            self.lockstep,
+            max(1, round(cfg.sim.command_timeout_s / self.dt)),
+            cfg.sim.link,
+            self.dt,
+            cfg.sim.seed,
+        )
         self.safe_action = True
         self._commands_started = False
         self._fault_reported = False
@@ -147,14 +233,30 @@ class SimNode:
 
     # -- commands (Zenoh thread) ------------------------------------------------------
     def _on_controller_token(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.controller_alive.set()
-        else:
+        zid = bus.token_zid(str(sample.key_expr))
+        before, after = self.inbox.token(zid, sample.kind == zenoh.SampleKind.PUT)
+        if after is None:
             self.controller_alive.clear()
+        else:
+            self.controller_alive.set()
+        if after != before:
+            self._event(
+                "controller_bound",
+                f"the rig is bound to controller {after}"
+                if after
+                else f"controller {before} is gone: no controller holds the rig",
+                topic="cmd",
+            )
 
     def _on_command(self, cmd: Command) -> None:
-        reason = self.inbox.offer(cmd)
-        if reason is not None:
+        verdict = self.inbox.offer(cmd)
+        if verdict is None:
+            return
+        kind, reason = verdict
+        if kind == "foreign":
+            if reason is not None:
+                self._event("foreign_command", reason, topic="cmd")
+        elif reason is not None:
             self._report_bad(f"late command: {reason}")
 
     def _on_bad_command(self, reason: str, payload: bytes) -> None:
@@ -196,8 +298,10 @@ class SimNode:
     def status(self) -> SimStatus:
         """The node's status now."""
         fault = self.sim.fault
-        with self.inbox.lock:
-            counts = self.inbox.received, self.inbox.rejected, self.inbox.late
+        inbox, link = self.inbox, self.settings.link
+        with inbox.lock:
+            counts = inbox.received, inbox.rejected, inbox.late, inbox.foreign, inbox.dropped
+            bound = inbox.bound
         return SimStatus(
             seq=self._status_seq,
             t=self.sim.t,
@@ -208,6 +312,11 @@ class SimNode:
             commands_late=counts[2],
             fault=fault and FaultInfo(kind=fault.kind, reason=fault.reason, t=fault.t),
             safe_action=self.safe_action,
+            controller=bound,
+            commands_foreign=counts[3],
+            commands_dropped=counts[4],
+            link_drop=link.drop,
+            link_delay_s=link.delay_s,
         )
 
     def _publish_status(self) -> None:

@@ -93,6 +93,26 @@ class NoiseSettings:
 
 
 @dataclass(frozen=True)
+class LinkSettings:
+    """Faults of the command link, on purpose (seeded by ``seed``).
+
+    Attributes:
+        drop: share of the commands dropped on arrival, in [0, 1).
+        delay_s: delay added to every command before the plant sees it, s (realtime:
+            wall clock; lockstep: rounded to whole steps).
+    """
+
+    drop: float = 0.0
+    delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.drop < 1:
+            raise ValueError(f"drop must be in [0, 1) (got {self.drop!r})")
+        if not self.delay_s >= 0:
+            raise ValueError(f"delay_s must be >= 0 (got {self.delay_s!r})")
+
+
+@dataclass(frozen=True)
 class SimSettings:
     """Everything the simulator needs besides the plant.
 
@@ -109,6 +129,13 @@ class SimSettings:
             gravity compensation and brakes the end-effector).
         status_hz: how often the sim node publishes its status, Hz.
         seed: seeds every random process; the same seed gives the same run.
+        travel_min, travel_max: the end stops of the end-effector's rails, m per axis:
+            reaching one is a ``travel_limit`` fault; None = the controller's workspace
+            widened by ``travel_margin`` (set by the shell; the bare Simulator then
+            has no end stops).
+        travel_margin: how far beyond the controller's workspace the default end
+            stops sit, m.
+        link: faults of the command link (drops, delay).
     """
 
     mode: Literal["realtime", "lockstep"] = "realtime"
@@ -125,6 +152,10 @@ class SimSettings:
     brake_gain: float = 20.0
     status_hz: float = 5.0
     seed: int = 0
+    travel_min: Vec3 | None = None
+    travel_max: Vec3 | None = None
+    travel_margin: float = 0.25
+    link: LinkSettings = field(default_factory=LinkSettings)
 
     def __post_init__(self) -> None:
         if self.rate_hz is not None and not self.rate_hz > 0:
@@ -142,3 +173,11 @@ class SimSettings:
                 raise ValueError(f"{name} must be > 0 (got {getattr(self, name)!r})")
         if not self.brake_gain >= 0:
             raise ValueError(f"brake_gain must be >= 0 (got {self.brake_gain!r})")
+        if not self.travel_margin >= 0:
+            raise ValueError(f"travel_margin must be >= 0 (got {self.travel_margin!r})")
+        if self.travel_min is not None and self.travel_max is not None:
+            for axis, lo, hi in zip("xyz", self.travel_min, self.travel_max, strict=True):
+                if not lo < hi:
+                    raise ValueError(
+                        f"travel_min[{axis}] = {lo} must be below travel_max[{axis}] = {hi}"
+                    )

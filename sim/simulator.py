@@ -10,7 +10,10 @@ The sphere feels the wind (constant force plus an Ornstein-Uhlenbeck gust) over
 each step and the scheduled impulses at the start of the step they fall in.
 After each step the state is checked; a fall, a state outside the coordinates'
 domain or a non-finite state is a :class:`Fault`, after which the plant stays
-frozen at its last good state while time goes on.
+frozen at its last good state while time goes on. The rails have end stops
+(``travel_min``/``travel_max``): an end-effector that reaches one stops there, like
+a carriage at a rail's end (its position clamped to the stop, its velocity zero),
+with a ``travel_limit`` fault, whoever commanded it.
 
 Randomness: ``SeedSequence(settings.seed)`` spawns three independent streams
 (force noise, gust, sensor noise), so the same seed gives a bit-identical run and
@@ -43,7 +46,8 @@ class Fault:
     Attributes:
         t: sim time of detection (the end of the bad step), s.
         kind: ``"fall"`` (sway beyond fault_angle_deg), ``"domain"`` (pole at or
-            beyond horizontal) or ``"non_finite"`` (a NaN or inf in the state).
+            beyond horizontal), ``"non_finite"`` (a NaN or inf in the state) or
+            ``"travel_limit"`` (the end-effector reached an end stop of its rails).
         reason: human-readable, with the numbers.
     """
 
@@ -158,6 +162,16 @@ class Simulator:
             raise ValueError(f"initial_state is not a good start ({bad.kind}): {bad.reason}")
         self._k = 0
         self._fault: Fault | None = None
+        inf = np.full(3, np.inf)
+        self._travel_min = -inf if settings.travel_min is None else np.array(settings.travel_min)
+        self._travel_max = inf if settings.travel_max is None else np.array(settings.travel_max)
+        if np.any(self._x[model.POS] < self._travel_min) or np.any(
+            self._x[model.POS] > self._travel_max
+        ):
+            raise ValueError(
+                f"initial_state's position {self._x[model.POS].tolist()} is outside the "
+                f"travel {self._travel_min.tolist()} .. {self._travel_max.tolist()} m"
+            )
 
         # Zero-copy evaluation of the step: the buffer reads and writes these arrays.
         self._step_fn = _step_function(truth, settings.substeps, self._dt)
@@ -294,6 +308,8 @@ class Simulator:
 
         self._k += 1
         self._fault = fault_of(x_next, t_next, self._truth.l, self._fault_angle)
+        if self._fault is None:
+            self._fault = self._end_stop(x_next, t_next)
         if self._fault is not None:
             return
         self._x = x_next
@@ -307,6 +323,27 @@ class Simulator:
             self._advance_gust()
 
     # -- internals ------------------------------------------------------------------
+    def _end_stop(self, x_next: np.ndarray, t: float) -> Fault | None:
+        """A ``travel_limit`` fault if ``x_next`` is beyond an end stop; the plant then
+        rests at the stop (position clamped, end-effector velocity zero)."""
+        position = x_next[model.POS]
+        beyond = (position < self._travel_min) | (position > self._travel_max)
+        if not beyond.any():
+            return None
+        axis = int(np.flatnonzero(beyond)[0])
+        x = x_next.copy()
+        x[model.POS] = np.clip(position, self._travel_min, self._travel_max)
+        x[model.VEL] = 0.0
+        self._x = x
+        return Fault(
+            t,
+            "travel_limit",
+            f"the end-effector reached the {'xyz'[axis]} end stop at "
+            f"{x[model.POS][axis]:.4g} m (travel {self._travel_min[axis]:.4g} .. "
+            f"{self._travel_max[axis]:.4g} m) at t = {t:.4f} s, moving at "
+            f"{x_next[model.VEL][axis]:.3g} m/s",
+        )
+
     def _kick(self, x: np.ndarray, impulse: np.ndarray) -> np.ndarray:
         return np.array(self._impulse_fn(x, impulse)).reshape(-1)
 

@@ -25,14 +25,20 @@ pytestmark = pytest.mark.slow
 WEIGHT = (2.0 + 0.2) * 9.81  # (m_e+m_s) g of the default plant, N
 
 
-def command(seq: int, u, law: str = "test") -> bytes:
-    return encode(Command(seq=seq, t=0.0, u=u, law=law))
+def command(seq: int, u, source: str, law: str = "test") -> bytes:
+    """A command payload from session ``source`` (the zid the sim binds to)."""
+    return encode(Command(seq=seq, t=0.0, u=u, law=law, source=source))
+
+
+def zid(session: zenoh.Session) -> str:
+    return str(session.info.zid())
 
 
 class LockstepController:
     """Answers every state the sim publishes with ``answer(state) -> [payload, ...]``
     (sent in order on ``cmd``) and stops answering after ``steps`` states. Declares
-    the controller's liveliness token, which lets a lockstep sim start."""
+    the controller's liveliness token, which binds the sim to this session and lets a
+    lockstep sim start."""
 
     def __init__(
         self,
@@ -55,7 +61,7 @@ class LockstepController:
                 self.done.set()
 
         self._sub = bus.subscribe(session, keys.state, State, on_state, lambda *_: None)
-        self._token = session.liveliness().declare_token(keys.alive_controller)
+        self._token = bus.declare_controller_token(session, keys)
 
     def wait(self, timeout: float) -> list[State]:
         assert self.done.wait(timeout), f"only {len(self.states)} states arrived in {timeout} s"
@@ -99,12 +105,13 @@ def test_realtime_timeout_applies_the_safe_action_and_reports_it_once(
     events = Collector(tool_session, bus_keys.events, Event)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
     pub = bus.declare_publisher(tool_session, bus_keys.cmd, "cmd")
+    _token = bus.declare_controller_token(tool_session, bus_keys)
     answering = threading.Event()
     answering.set()
 
     def on_state(state: State) -> None:
         if answering.is_set():
-            pub.put(command(state.seq, [0.0, 0.0, WEIGHT]))
+            pub.put(command(state.seq, [0.0, 0.0, WEIGHT], zid(tool_session)))
 
     _sub = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
     statuses.wait_for(lambda s: not s.safe_action, 10.0, "commands taking over")
@@ -133,7 +140,10 @@ def lockstep_states(spawn, write_config, tool_session, bus_keys, forces) -> list
         },
     )
     controller = LockstepController(
-        tool_session, bus_keys, lambda s: [command(s.seq, forces[s.seq])], len(forces)
+        tool_session,
+        bus_keys,
+        lambda s: [command(s.seq, forces[s.seq], zid(tool_session))],
+        len(forces),
     )
     states = controller.wait(30.0)
     sim.stop()
@@ -154,22 +164,23 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
     spawn, write_config, tool_session, bus_keys
 ):
     good = [0.0, 0.0, WEIGHT]
+    me = zid(tool_session)
     bad = {  # state seq -> (payload sent before the good answer, text the reason names)
         3: (b"not json", "Invalid JSON"),
         5: (b'{"v":1,"seq":5,"t":0,"u":[1,"2",3],"law":"x"}', "u.1"),
         7: (b'{"v":1,"seq":7,"t":0,"u":[1,NaN,3],"law":"x"}', "finite"),
         9: (b'{"v":1,"seq":9,"t":0,"u":[1,2],"law":"x"}', "at least 3"),
         11: (b'{"v":1,"seq":11,"t":0,"u":[1,2,3],"law":"x","gain":2}', "gain"),
-        13: (command(12, [30.0, 0.0, WEIGHT]), "answers state 12"),  # stale
-        15: (command(40, [30.0, 0.0, WEIGHT]), "answers state 40"),  # future
+        13: (command(12, [30.0, 0.0, WEIGHT], me), "answers state 12"),  # stale
+        15: (command(40, [30.0, 0.0, WEIGHT], me), "answers state 40"),  # future
     }
     huge = 20  # answered with 1e308 N on x: valid, saturated at force_max[x]
 
     def answer(state: State) -> list[bytes]:
         if state.seq == huge:
-            return [command(state.seq, [1e308, 0.0, WEIGHT])]
+            return [command(state.seq, [1e308, 0.0, WEIGHT], me)]
         first = [bad[state.seq][0]] if state.seq in bad else []
-        return [*first, command(state.seq, good)]
+        return [*first, command(state.seq, good, me)]
 
     path = write_config(sim={"mode": "lockstep", "command_timeout_s": 2.0, "status_hz": 20.0})
     sim = spawn(["sim", "--config", path])
@@ -224,7 +235,10 @@ def test_a_fall_is_detected_and_reported(spawn, write_config, tool_session, bus_
     events = Collector(tool_session, bus_keys.events, Event)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
     controller = LockstepController(
-        tool_session, bus_keys, lambda s: [command(s.seq, [0.0, 0.0, WEIGHT])], 1000
+        tool_session,
+        bus_keys,
+        lambda s: [command(s.seq, [0.0, 0.0, WEIGHT], zid(tool_session))],
+        1000,
     )
     fault = events.wait_for(lambda e: e.kind == "fault", 30.0, "the fault event")
     assert fault.source == "sim" and "fall" in fault.reason
@@ -289,3 +303,28 @@ def test_a_tool_hears_the_controller_through_the_sims_meeting_point(
     finally:
         tool.close()
         controller.close()
+
+
+def test_a_command_beyond_travel_max_ends_at_the_end_stop(
+    spawn, write_config, tool_session, bus_keys
+):
+    """Full force along +x from the bound controller: the sim stops at its end stop with
+    a travel_limit fault instead of running away."""
+    path = write_config(
+        plant={"configuration": "hanging"},
+        sim={"mode": "lockstep", "command_timeout_s": 2.0, "travel_max": [0.4, 1.0, 1.0]},
+    )
+    sim = spawn(["sim", "--config", path])
+    sim.wait_for_output("listening on")
+    events = Collector(tool_session, bus_keys.events, Event)
+    controller = LockstepController(
+        tool_session,
+        bus_keys,
+        lambda s: [command(s.seq, [60.0, 0.0, WEIGHT], zid(tool_session))],
+        400,
+    )
+    states = controller.wait(30.0)
+    fault = events.wait_for(lambda e: e.kind == "fault", 5.0, "the fault event")
+    assert "travel_limit" in fault.reason and "x end stop" in fault.reason
+    assert max(s.x[0] for s in states) == pytest.approx(0.4)
+    assert states[-1].fault == "travel_limit" and states[-1].x[3] == 0.0

@@ -1,0 +1,70 @@
+"""One writer per rig, on the default open config: a session that answers every state
+before the controller does, and with a harsher force, does not move the rig."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from antisway import bus
+from antisway.messages import Command, Event, SimStatus, State, encode
+from tests.antisway.conftest import Collector, wait_alive, wait_until
+
+pytestmark = pytest.mark.slow
+
+WEIGHT = (2.0 + 0.2) * 9.81  # (m_e+m_s) g of the default plant, N
+
+
+def test_a_third_session_answering_first_is_refused_and_reported(
+    spawn, write_config, tool_session, bus_keys
+):
+    path = write_config(sim={"status_hz": 20.0})
+    sim = spawn(["sim", "--config", path])
+    sim.wait_for_output("listening on")
+    controller = spawn(["controller", "--config", path])
+    wait_alive(tool_session, bus_keys.alive_controller)
+    events = Collector(tool_session, bus_keys.events, Event)
+    statuses = Collector(tool_session, bus_keys.status, SimStatus)
+    bound = statuses.wait_for(
+        lambda s: s.controller is not None and s.commands_received > 50, 30.0, "the binding"
+    ).controller
+    tokens = [str(r.ok.key_expr) for r in tool_session.liveliness().get(bus_keys.alive_controller)]
+    assert [bus.token_zid(k) for k in tokens if k] == [bound]
+
+    # The attacker: a plain session answering each state at once with full force along
+    # +x, twice: without a source and with its own session id (a forged one is the same).
+    me = str(tool_session.info.zid())
+    pub = bus.declare_publisher(tool_session, bus_keys.cmd, "cmd")
+    answered = []
+
+    def on_state(state: State) -> None:
+        for source in ("", me):
+            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0.0, WEIGHT), law="x", source=source)
+            pub.put(encode(cmd))
+        answered.append(state)
+
+    states = Collector(tool_session, bus_keys.state, State)
+    _attacker = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
+    wait_until(lambda: len(answered) > 400, 30.0, "2 s of attacking answers")  # 200 Hz
+    x = np.array([s.x for s in states.snapshot()])
+    assert np.abs(x[:, :3]).max() < 0.01, "the rig moved by more than 1 cm"
+    sway = np.degrees(np.arcsin(np.hypot(x[:, 6], x[:, 7]) / 0.5))
+    assert sway.max() < 1.0
+
+    foreign = wait_until(
+        lambda: [e for e in events.snapshot() if e.kind == "foreign_command"][:2] or None,
+        5.0,
+        "the foreign_command events",
+    )
+    time.sleep(0.3)
+    foreign = [e for e in events.snapshot() if e.kind == "foreign_command"]
+    assert len(foreign) == 2, [e.reason for e in foreign]  # once per source
+    assert "(no source)" in foreign[0].reason and me in foreign[1].reason
+    assert all(bound in e.reason and e.source == "sim" and e.topic == "cmd" for e in foreign)
+    last = statuses.wait_for(lambda s: s.commands_foreign >= 2 * 400, 5.0, "the foreign count")
+    assert last.controller == bound and not last.safe_action and last.fault is None
+    assert controller.popen.poll() is None and sim.popen.poll() is None
+    assert math.isfinite(last.rate_hz)

@@ -1,0 +1,97 @@
+"""The sim node's command inbox in-process: the one-writer binding and the link faults."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from antisway.messages import Command
+from antisway.sim_node import _Commands
+from sim.settings import LinkSettings
+
+
+def cmd(seq: int, source: str, ux: float = 0.0) -> Command:
+    return Command(seq=seq, t=0.0, u=(ux, 0.0, 21.0), law="t", source=source)
+
+
+def inbox(lockstep: bool = False, link: LinkSettings | None = None) -> _Commands:
+    return _Commands(lockstep, 20, link or LinkSettings(), dt=0.005, seed=3)
+
+
+def test_the_oldest_live_token_holds_the_rig_and_hands_it_on():
+    box = inbox()
+    assert box.token("a", True) == (None, "a")
+    assert box.token("b", True) == ("a", "a")  # a second controller does not take it
+    box.published = 1
+    assert box.offer(cmd(1, "b"))[0] == "foreign"
+    assert box.offer(cmd(1, "a")) is None
+    assert box.token("a", False) == ("a", "b")
+    box.published = 2
+    assert box.offer(cmd(2, "b")) is None
+    assert box.token("b", False) == ("b", None)
+    box.published = 3
+    assert box.offer(cmd(3, "b"))[0] == "foreign"  # no token: nobody holds the rig
+
+
+def test_each_foreign_source_is_reported_once_and_every_command_counted():
+    box = inbox()
+    box.token("ctl", True)
+    reasons = []
+    for k in range(10):
+        box.published = k
+        for source in ("", "evil", "ctl"):
+            verdict = box.offer(cmd(k, source, ux=0.0 if source == "ctl" else 60.0))
+            if verdict is not None:
+                assert verdict[0] == "foreign"
+                reasons.append(verdict[1])
+    said = [r for r in reasons if r is not None]
+    assert len(said) == 2 and "(no source)" in said[0] and "evil" in said[1]
+    assert all("bound to controller ctl" in r and "no controller token" in r for r in said)
+    assert box.foreign == 20 and box.received == 10
+    assert box.take(1.0)[0] == 0.0  # the controller's force, never the 60 N
+
+
+def test_a_seeded_share_of_commands_is_dropped_and_the_last_one_held():
+    def run() -> list[int]:
+        box = inbox(link=LinkSettings(drop=0.1))
+        box.token("ctl", True)
+        dropped = []
+        for k in range(2000):
+            box.published = k
+            box.offer(cmd(k, "ctl", ux=float(k)))
+            u = box.take(1.0)
+            if u is not None and u[0] != k:
+                dropped.append(k)
+                assert u[0] < k  # held: the newest command that got through
+        assert box.dropped == len(dropped) and box.received == 2000 - len(dropped)
+        return dropped
+
+    first = run()
+    assert 150 < len(first) < 250  # 10 % of 2000, binomial sd 13
+    assert run() == first  # seeded
+
+
+def test_lockstep_delay_is_whole_steps_holding_the_safe_action_first():
+    box = inbox(lockstep=True, link=LinkSettings(delay_s=0.012))  # 2.4 → 2 steps at 5 ms
+    box.token("ctl", True)
+    applied = []
+    for k in range(6):
+        box.published = k
+        assert box.offer(cmd(k, "ctl", ux=float(k))) is None
+        u = box.take(1.0)
+        applied.append(None if u is None else u[0])
+    assert applied == [None, None, 0.0, 1.0, 2.0, 3.0]
+
+
+def test_realtime_delay_holds_a_command_back_for_its_wall_time():
+    box = inbox(link=LinkSettings(delay_s=0.05))
+    box.token("ctl", True)
+    box.published = 0
+    box.offer(cmd(0, "ctl", ux=5.0))
+    assert box.take(1.0) is None  # still on the wire
+
+    deadline = time.perf_counter() + 5.0
+    while (u := box.take(1.0)) is None and time.perf_counter() < deadline:
+        time.sleep(0.005)
+    assert u is not None and np.isclose(u[0], 5.0)
