@@ -182,6 +182,26 @@ def session_config(bus: BusSettings, *, listen: bool, role: Role | None = None) 
     return config
 
 
+def router_config(bus: BusSettings) -> zenoh.Config:
+    """The Zenoh config of ``antisway router``: ``bus.router.zenoh_config`` (access
+    control, TLS) with ours merged over it: router mode listening on ``bus.listen``,
+    no scouting, ``usrpwd`` authentication against ``bus.router.users_file`` if set."""
+    router = bus.router
+    config = zenoh.Config.from_file(router.zenoh_config) if router.zenoh_config else zenoh.Config()
+    settings: dict[str, Any] = {
+        "mode": "router",
+        "listen/endpoints": list(bus.listen),
+        "connect/endpoints": [],
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+    }
+    if router.users_file:
+        settings["transport/auth/usrpwd/dictionary_file"] = router.users_file
+    for key, value in settings.items():
+        config.insert_json5(key, json.dumps(value))
+    return config
+
+
 def _ephemeral_endpoint(connect: tuple[str, ...]) -> str:
     """A port-0 endpoint on the (loopback) host of the first connect endpoint."""
     match = _LOOPBACK.match(connect[0]) if connect else None

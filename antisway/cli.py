@@ -62,6 +62,13 @@ def _controller(args: argparse.Namespace) -> int:
     return controller_node.main(cfg, args.config, tuple(args.overrides), args.watch)
 
 
+def _router(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    from antisway import router
+
+    return router.main(cfg)
+
+
 def _run(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from antisway import runner
@@ -140,6 +147,7 @@ def _parser() -> argparse.ArgumentParser:
     command("sim", _sim, "run the simulator node", configured)
     controller = command("controller", _controller, "run the controller node", configured)
     controller.add_argument("--watch", action="store_true", help="reload the config file on change")
+    command("router", _router, "run a Zenoh router for a site's rigs (bus.listen)", configured)
     run = command("run", _run, "run sim and controller together through a scenario", configured)
     run.add_argument("--scenario", type=Path, metavar="FILE", help="scenario YAML")
     run.add_argument("--out", type=Path, metavar="DIR", help="directory for the recording")

@@ -250,7 +250,7 @@ class Run:
         while True:
             self._check()
             try:
-                return bus.open_session(settings, listen=False)
+                return bus.open_session(settings, listen=False, role="tools")
             except zenoh.ZError as exc:
                 if time.monotonic() > give_up:
                     raise RunError(

@@ -50,7 +50,7 @@ def _until_signal(work: Callable[[threading.Event], None]) -> None:
 
 def _open(cfg: Config, tool: str) -> zenoh.Session | None:
     try:
-        return bus.open_session(cfg.bus, listen=False)
+        return bus.open_session(cfg.bus, listen=False, role="tools")
     except zenoh.ZError as exc:
         print(f"antisway {tool}: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return None

@@ -1,0 +1,49 @@
+"""``antisway router``: a site's Zenoh router, the meeting point of many rigs and tools.
+
+A Python Zenoh session in router mode (no ``zenohd`` binary needed) listening on
+``bus.listen``, with the authentication (``usrpwd`` against ``bus.router.users_file``)
+and access-control rules (``bus.router.zenoh_config``) of :func:`antisway.bus.router_config`.
+Every node and tool of a ``topology: router`` config is a client of it; it enforces the
+rules on their links. It holds no rig state: it can be restarted, and the clients
+reconnect. SIGINT or SIGTERM stops it (exit 0).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import zenoh
+
+from antisway import bus
+from antisway.config import Config
+from antisway.daemon import serve
+
+
+class RouterNode:
+    """The router's session; :meth:`run` until ``stop`` is set."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.stop = threading.Event()
+        self.session = zenoh.open(bus.router_config(cfg.bus))
+
+    def run(self) -> None:
+        while not self.stop.wait(0.2):
+            pass
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def main(cfg: Config) -> int:
+    """Run the router until SIGINT or SIGTERM; 0 after a stop, 1 if it cannot open."""
+
+    def describe(node: RouterNode) -> str:
+        auth = cfg.bus.router.users_file
+        rules = cfg.bus.router.zenoh_config
+        return (
+            f"zid {node.session.info.zid()}, listening on {', '.join(cfg.bus.listen)}; "
+            f"authentication: {'usrpwd, ' + auth if auth else 'none'}; "
+            f"Zenoh config: {rules or 'none'}"
+        )
+
+    return serve("router", lambda: RouterNode(cfg), describe)

@@ -1,0 +1,142 @@
+"""``config/secure.yaml`` end to end: an authenticating, access-controlled router with
+the sim, the controller and the tools as its clients, each with its own login."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from antisway import bus
+from antisway.config import Config, Credential, Credentials, load_config
+from antisway.messages import Command, SimStatus, State, encode
+from tests.antisway.conftest import Collector, wait_alive, wait_until
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
+SECURE = REPO / "config" / "secure.yaml"
+WEIGHT = (2.0 + 0.2) * 9.81
+
+
+@pytest.fixture
+def site(rig, endpoint) -> list[str]:
+    """The args that put config/secure.yaml on the test's rig and port."""
+    return [
+        "--config",
+        str(SECURE),
+        "--set",
+        f"bus.rig={rig}",
+        "--set",
+        f"bus.listen=[{endpoint}]",
+        "--set",
+        f"bus.connect=[{endpoint}]",
+    ]
+
+
+def site_config(site: list[str]) -> Config:
+    return load_config(site[1], [site[i + 1] for i in range(2, len(site), 2)])
+
+
+def login(cfg: Config, user: str | None) -> zenoh.Session:
+    """A client session of the router as ``user`` (its password file under config/secure/),
+    or without credentials."""
+    tools = Credential(user, str(REPO / "config" / "secure" / f"{user}.password")) if user else None
+    settings = dataclasses.replace(cfg.bus, credentials=Credentials(tools=tools))
+    return bus.open_session(settings, listen=False, role="tools")
+
+
+@pytest.fixture
+def rig_up(spawn, site):
+    """The router, the sim and the controller of the secure site, running."""
+    router = spawn(["router", *site])
+    router.wait_for_output("listening on")
+    sim = spawn(["sim", *site])
+    sim.wait_for_output("listening on")
+    controller = spawn(["controller", *site])
+    controller.wait_for_output("antisway controller:")
+    return router, sim, controller
+
+
+def test_a_session_without_credentials_or_with_a_wrong_password_cannot_open(spawn, site, tmp_path):
+    router = spawn(["router", *site])
+    router.wait_for_output("listening on")
+    cfg = site_config(site)
+    with pytest.raises(zenoh.ZError):
+        login(cfg, None).close()
+    wrong = tmp_path / "wrong.password"
+    wrong.write_text("not-the-password\n")
+    settings = dataclasses.replace(
+        cfg.bus, credentials=Credentials(tools=Credential("viewer", str(wrong)))
+    )
+    with pytest.raises(zenoh.ZError):
+        bus.open_session(settings, listen=False, role="tools").close()
+    login(cfg, "viewer").close()  # the right one opens
+
+
+def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, site, bus_keys):
+    cfg = site_config(site)
+    viewer = login(cfg, "viewer")
+    try:
+        wait_alive(viewer, bus_keys.alive_controller)
+        statuses = Collector(viewer, bus_keys.status, SimStatus)
+        bound = statuses.wait_for(
+            lambda s: s.controller is not None and s.commands_received > 20, 30.0, "the binding"
+        ).controller
+        # A viewer that answers each state first, claiming to be the bound controller.
+        pub = bus.declare_publisher(viewer, bus_keys.cmd, "cmd")
+        answered: list[State] = []
+
+        def on_state(state: State) -> None:
+            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0, WEIGHT), law="x", source=bound)
+            pub.put(encode(cmd))
+            answered.append(state)
+
+        _sub = bus.subscribe(viewer, bus_keys.state, State, on_state, lambda *_: None)
+        wait_until(lambda: len(answered) > 300, 30.0, "the viewer receiving states")
+        x = np.array([s.x for s in answered])
+        assert np.abs(x[:, :3]).max() < 0.01, "the viewer's commands moved the rig"
+        n = len(statuses.snapshot())
+        last = wait_until(lambda: statuses.snapshot()[n + 1 :], 5.0, "a later status")[-1]
+        assert last.commands_foreign == 0 and last.commands_late == 0  # they never arrived
+        assert last.controller == bound and not last.safe_action
+    finally:
+        viewer.close()
+
+
+def test_antisway_target_moves_the_rig_and_only_the_operator_may_reload(
+    rig_up, spawn, site, bus_keys
+):
+    cfg = site_config(site)
+    viewer = login(cfg, "viewer")
+    operator = login(cfg, "operator")
+    try:
+        wait_alive(viewer, bus_keys.alive_controller)
+        states = Collector(viewer, bus_keys.state, State)
+        target = spawn(["target", *site, "0.3", "0", "0"])
+        assert target.popen.wait(30) == 0, target.output()
+        states.wait_for(lambda s: abs(s.x[0] - 0.3) < 0.01 and abs(s.x[3]) < 0.01, 30.0, "arrival")
+
+        change = json.dumps({"controller.weights.position": [40, 40, 40]})
+        refused = list(viewer.get(bus_keys.config_reload, payload=change, timeout=3.0))
+        assert refused == [], "a viewer's reload query reached the controller"
+        replies = list(operator.get(bus_keys.config_reload, payload=change, timeout=10.0))
+        assert [r.ok.payload.to_string() for r in replies if r.ok] == ["ok"]
+    finally:
+        operator.close()
+        viewer.close()
+
+
+def test_the_single_move_passes_through_the_router(spawn, site, tmp_path):
+    router = spawn(["router", *site])
+    router.wait_for_output("listening on")
+    out = tmp_path / "run"
+    scenario = REPO / "config" / "scenarios" / "single_move.yaml"
+    run = spawn(["run", *site, "--scenario", scenario, "--lockstep", "--out", out])
+    assert run.popen.wait(150) == 0, run.output() + (out / "sim.log").read_text()
+    assert "scenario single_move (lockstep): PASSED" in run.output()
+    assert load_config(out / "config.yaml").bus.topology == "router"
