@@ -1,0 +1,44 @@
+"""Link faults on purpose (``sim.link``): the single move in realtime with a tenth of
+the commands dropped still meets the scenario's own pass criteria.
+
+Why the scenario's bounds need no relaxation: a dropped command makes the sim hold the
+previous force one more 5 ms period (zero-order hold, as for a late one). At 10 % drops,
+runs of k drops come with probability 0.1^k per step: over the 1000 steps of the move
+about 100 single holds, 10 double and 1 triple are expected, i.e. force updates 10–15 ms
+late at worst, against the 0.21 s time constant of the sway mode. The MPC's force-rate
+cost keeps consecutive forces within a few newtons, so a held force is a small, short
+error that the next command corrects; the sway bound (16°) has 4.5° of margin over the
+reference's own 11.5°.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from antisway.recording import read_recording
+from tests.antisway.test_runner import diagnosis, no_processes_left
+
+pytestmark = pytest.mark.slow
+
+SCENARIO = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "single_move.yaml"
+
+
+def test_the_single_move_passes_in_realtime_with_a_tenth_of_the_commands_dropped(
+    tmp_path, write_config, spawn
+):
+    out = tmp_path / "run"
+    config = write_config(sim={"link": {"drop": 0.1}, "status_hz": 10.0})
+    run = spawn(["run", "--config", config, "--scenario", SCENARIO, "--realtime", "--out", out])
+    assert run.popen.wait(150) == 0, diagnosis(run, out)
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["passed"] is True, metrics["failed"]
+
+    statuses = [m for _, m in read_recording(out / "recording.mcap").messages["status"]]
+    sim = [s for s in statuses if s.node == "sim"][-1]
+    assert sim.link_drop == 0.1
+    share = sim.commands_dropped / (sim.commands_dropped + sim.commands_received)
+    assert 0.06 < share < 0.14, share  # 10 % of about 1000 commands (binomial sd ≈ 1 %)
+    no_processes_left(str(out))
