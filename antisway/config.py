@@ -289,9 +289,20 @@ def config_keys_markdown() -> str:
     return "\n".join(lines) + "\n"
 
 
+#: A config or scenario deeper or larger than this is refused (a recursive YAML alias
+#: is infinitely deep; an alias bomb is huge).
+MAX_DEPTH, MAX_VALUES = 64, 100_000
+
+
 def parse_yaml(text: str, source: str) -> Any:
+    """The data of YAML ``text``; ConfigError naming ``source`` for malformed YAML and
+    for data nested deeper than :data:`MAX_DEPTH` or with more than :data:`MAX_VALUES`."""
     try:
         data = yaml.load(text, _Loader)
+    except RecursionError:
+        raise ConfigError([f"{source}: malformed YAML: nested too deeply"]) from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        raise ConfigError([f"{source}: malformed YAML: {e}"]) from None
     except yaml.YAMLError as e:
         mark, problem = getattr(e, "problem_mark", None), getattr(e, "problem", None) or str(e)
         where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
@@ -299,7 +310,24 @@ def parse_yaml(text: str, source: str) -> Any:
         if context and e.context_mark:
             problem += f" ({context} at line {e.context_mark.line + 1})"
         raise ConfigError([f"{source}{where}: malformed YAML: {problem}"]) from None
+    _check_shape(data, source)
     return {} if data is None else data
+
+
+def _check_shape(data: Any, source: str) -> None:
+    """ConfigError if ``data`` nests deeper than MAX_DEPTH or holds over MAX_VALUES values."""
+    stack, count = [(data, 0)], 0
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        if depth > MAX_DEPTH:
+            raise ConfigError([f"{source}: nested more than {MAX_DEPTH} levels deep"])
+        if count > MAX_VALUES:
+            raise ConfigError([f"{source}: more than {MAX_VALUES} values"])
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in [*node.keys(), *node.values()])
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1) for v in node)
 
 
 _BAD = object()  # a value that failed validation (its error is already recorded)
