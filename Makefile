@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-quick bench lint format readme clean
+.PHONY: install demo test test-quick bench soak lint format readme clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,12 @@ bench: install
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	$(BIN)/python -m bench.run
+
+# 10 minutes realtime, pushed and retargeted; RSS growth, deadline misses, latency.
+# A shorter try: make soak SOAK_ARGS="--duration-s 60 --warmup-s 20"
+SOAK_ARGS ?=
+soak: install
+	$(BIN)/python -m bench.soak $(SOAK_ARGS)
 
 lint: install
 	$(BIN)/ruff check .
