@@ -75,9 +75,9 @@ class _Commands:
     Attributes (guarded by ``lock``):
         published: seq of the last published state.
         latest_seq: seq of the newest command accepted (-1 = none yet).
-        current, current_seq, current_at: the newest command delivered to the plant's
-            side of the link: force (3,) N, the state seq it answers, and when it was
-            delivered (perf_counter, s); None = none yet.
+        current, current_at: the newest command delivered to the plant's side of the
+            link, force (3,) N (None = none yet), and when it was delivered
+            (perf_counter, s).
     """
 
     def __init__(
@@ -90,7 +90,6 @@ class _Commands:
         self.published = -1
         self.latest_seq = -1
         self.current: np.ndarray | None = None
-        self.current_seq = -1
         self.current_at = 0.0
         self.received = 0
         self.rejected = 0
@@ -101,7 +100,7 @@ class _Commands:
         self._foreign_sources: set[str] = set()
         self._drop = link.drop
         self._delay_s = 0.0 if lockstep else link.delay_s
-        self._in_flight: deque[tuple[float, int, np.ndarray]] = deque()
+        self._in_flight: deque[tuple[float, np.ndarray]] = deque()  # (due, force)
         self._fifo: deque[np.ndarray | None] = deque(
             [None] * (round(link.delay_s / dt) if lockstep else 0)
         )
@@ -161,9 +160,8 @@ class _Commands:
                 self.dropped += 1
             else:
                 self.received += 1
-                self._in_flight.append(
-                    (time.perf_counter() + self._delay_s, cmd.seq, np.array(cmd.u, dtype=float))
-                )
+                due = time.perf_counter() + self._delay_s
+                self._in_flight.append((due, np.array(cmd.u, dtype=float)))
         self.arrived.set()
         return None
 
@@ -176,7 +174,7 @@ class _Commands:
         with self.lock:
             now = time.perf_counter()
             while self._in_flight and self._in_flight[0][0] <= now:
-                self.current_at, self.current_seq, self.current = self._in_flight.popleft()
+                self.current_at, self.current = self._in_flight.popleft()
             if self.lockstep:
                 if self.latest_seq != self.published:
                     return None  # no answer to this state: the caller timed out

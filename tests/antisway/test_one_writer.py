@@ -31,8 +31,8 @@ def test_a_third_session_answering_first_is_refused_and_reported(
     bound = statuses.wait_for(
         lambda s: s.controller is not None and s.commands_received > 50, 30.0, "the binding"
     ).controller
-    tokens = [str(r.ok.key_expr) for r in tool_session.liveliness().get(bus_keys.alive_controller)]
-    assert [bus.token_zid(k) for k in tokens if k] == [bound]
+    replies = tool_session.liveliness().get(bus_keys.alive_controller, timeout=2.0)
+    assert [bus.token_zid(str(r.ok.key_expr)) for r in replies if r.ok] == [bound]
 
     # The attacker: a plain session answering each state at once with full force along
     # +x, twice: without a source and with its own session id (a forged one is the same).
