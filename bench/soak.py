@@ -163,6 +163,11 @@ def main(argv: list[str] | None = None) -> int:
         while (now := time.monotonic()) < started + args.duration_s:
             if any(p.poll() is not None for p in procs.values()):
                 raise RuntimeError(f"a node died; logs in {folder}")
+            if watch.sim is not None and watch.sim.fault is not None:
+                print(
+                    f"soak: the plant faulted, stopping: {watch.sim.fault.reason}", file=sys.stderr
+                )
+                break
             if now >= next_target:
                 target = Target(seq=k, t=0.0, position=tuple(TARGETS[k % len(TARGETS)]))
                 target_pub.put(encode(target))
@@ -197,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
 def _summary(args, rss: dict, watch: Watch) -> dict:
     growth = {}
     for name, samples in rss.items():
-        after = [mb for t, mb in samples if t >= args.warmup_s]
+        after = [mb for t, mb in samples if t >= args.warmup_s] or [samples[-1][1]]
         base = [mb for t, mb in samples if t <= args.warmup_s][-1]
         growth[name] = {
             "rss_at_warmup_mb": round(base, 2),

@@ -59,7 +59,7 @@ def test_the_single_move_passes_through_a_tls_router(spawn, tmp_path, rig):
                 "transport": {
                     "link": {
                         "tls": {
-                            "listen_private_key_file": str(certs["router.key"]),
+                            "listen_private_key": str(certs["router.key"]),
                             "listen_certificate": str(certs["router.pem"]),
                         }
                     }
