@@ -132,17 +132,18 @@ class _Commands:
             bound = self.bound
             if cmd.source != bound:
                 self.foreign += 1
-                if cmd.source in self._foreign_sources or len(self._foreign_sources) >= 256:
+                source = cmd.source[:64]  # what is remembered and shown of it
+                if source in self._foreign_sources or len(self._foreign_sources) >= 256:
                     return "foreign", None
-                self._foreign_sources.add(cmd.source)
+                self._foreign_sources.add(source)
                 holder = (
                     "a controller token, but not the oldest"
                     if cmd.source in self.controllers
                     else "no controller token"
                 )
                 return "foreign", (
-                    f"refused the commands of session {cmd.source or '(no source)'} "
-                    f"(law {cmd.law!r}, first for state {cmd.seq}; it holds {holder}): "
+                    f"refused the commands of session {source or '(no source)'} "
+                    f"(law {cmd.law[:40]!r}, first for state {cmd.seq}; it holds {holder}): "
                     f"the rig is bound to controller {bound or '(none: no controller token)'}"
                 )
             if self.lockstep:
