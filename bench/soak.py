@@ -13,7 +13,12 @@ percentiles from the controller's status, late and foreign commands, and faults.
 
     python -m bench.soak                       # 10 minutes (make soak)
     python -m bench.soak --duration-s 60 --warmup-s 20   # a one-minute try
-    python -m bench.soak --config config/hanging.yaml    # another rig (default: the demo's)
+    python -m bench.soak --config config/default.yaml    # another rig (default: the crane)
+
+The default rig is the crane (config/hanging.yaml): its safe action is safe, so a stall
+of the loaded machine costs a ``command_timeout``, not the run. The inverted demo rig
+falls when commands stall for 0.1 s (measured: it fell within 5 s of the start in both
+tries at a load of 5 on 2 cores), after which the plant is frozen and the soak stops.
 
 Exit code 0 if every node's growth is within the bound and nothing faulted, else 1.
 """
@@ -110,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup-s", type=float, default=60.0, help="RSS growth counts after this")
     parser.add_argument("--out", type=Path, help="write the result as JSON here")
     parser.add_argument(
-        "--config", type=Path, default=REPO / "config" / "default.yaml", help="the rig's config"
+        "--config", type=Path, default=REPO / "config" / "hanging.yaml", help="the rig's config"
     )
     args = parser.parse_args(argv)
     if not 0 < args.warmup_s < args.duration_s:
