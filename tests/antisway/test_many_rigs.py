@@ -89,6 +89,10 @@ def test_eight_rigs_through_one_router_pass_without_crosstalk(spawn, tmp_path, e
         f"bus.listen=[{endpoint}]",
         "--set",
         f"bus.connect=[{endpoint}]",
+        # Eight rigs on two cores: OSQP's wall-clock limit would cut solves short and
+        # make the lockstep runs depend on the load (seen: a residual sway of 0.59°).
+        "--set",
+        "controller.solver.time_limit_fraction=null",
     ]
     router = spawn(["router", *common])
     router.wait_for_output("listening on")
