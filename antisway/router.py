@@ -10,6 +10,7 @@ reconnect. SIGINT or SIGTERM stops it (exit 0).
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import zenoh
@@ -35,7 +36,16 @@ class RouterNode:
 
 
 def main(cfg: Config) -> int:
-    """Run the router until SIGINT or SIGTERM; 0 after a stop, 1 if it cannot open."""
+    """Run the router until SIGINT or SIGTERM; 0 after a stop, 1 if it cannot open, 2
+    for a config whose sim is the meeting point itself (``bus.topology: sim``)."""
+    if cfg.bus.topology != "router":
+        print(
+            "antisway router: bad configuration: bus.topology is 'sim', so the sim itself "
+            f"listens on {', '.join(cfg.bus.listen)}; set bus.topology: router (and "
+            "bus.mode: client) to put a router there",
+            file=sys.stderr,
+        )
+        return 2
 
     def describe(node: RouterNode) -> str:
         auth = cfg.bus.router.users_file

@@ -140,3 +140,9 @@ def test_the_single_move_passes_through_the_router(spawn, site, tmp_path):
     assert run.popen.wait(150) == 0, run.output() + (out / "sim.log").read_text()
     assert "scenario single_move (lockstep): PASSED" in run.output()
     assert load_config(out / "config.yaml").bus.topology == "router"
+
+
+def test_the_router_refuses_a_config_whose_sim_is_the_meeting_point(spawn, write_config):
+    router = spawn(["router", "--config", write_config()])
+    assert router.popen.wait(30) == 2
+    assert "bus.topology is 'sim'" in router.output()
