@@ -68,3 +68,69 @@ def test_a_third_session_answering_first_is_refused_and_reported(
     assert last.controller == bound and not last.safe_action and last.fault is None
     assert controller.popen.poll() is None and sim.popen.poll() is None
     assert math.isfinite(last.rate_hz)
+
+
+FAKE_CONTROLLER = """
+import sys, threading
+from antisway import bus
+from antisway.config import load_config
+from antisway.messages import Command, State
+cfg = load_config(sys.argv[1])
+keys = bus.keys(cfg.bus.rig)
+session = bus.open_session(cfg.bus, listen=False)
+pub = bus.declare_publisher(session, keys.cmd, "cmd")
+def on_state(s):
+    bus.publish(pub, Command(seq=s.seq, t=s.t, u=(0.0, 0.0, %r), law="a"))
+sub = bus.subscribe(session, keys.state, State, on_state, lambda *_: None)
+token = bus.declare_controller_token(session, keys)
+print("zid", session.info.zid(), flush=True)
+threading.Event().wait()
+"""
+
+
+def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
+    spawn, write_config, tool_session, bus_keys, tmp_path
+):
+    """Two controller-like sessions answer every state; the sim applies only the older
+    one's. SIGKILL it: its token goes, and the rig is handed to the other at once."""
+    import signal
+    import subprocess
+    import sys
+
+    path = write_config(plant={"configuration": "hanging"}, sim={"status_hz": 20.0})
+    sim = spawn(["sim", "--config", path])
+    sim.wait_for_output("listening on")
+    events = Collector(tool_session, bus_keys.events, Event)
+    statuses = Collector(tool_session, bus_keys.status, SimStatus)
+    log = (tmp_path / "a.log").open("w")
+    first = subprocess.Popen(
+        [sys.executable, "-c", FAKE_CONTROLLER % WEIGHT, str(path)], stdout=log, stderr=log
+    )
+    try:
+        a = statuses.wait_for(
+            lambda s: s.controller and s.commands_received > 20, 30, "A"
+        ).controller
+        me = str(tool_session.info.zid())
+        pub = bus.declare_publisher(tool_session, bus_keys.cmd, "cmd")
+
+        def on_state(state: State) -> None:
+            bus.publish(pub, Command(seq=state.seq, t=state.t, u=(0.0, 0.0, WEIGHT), law="b"))
+
+        _sub = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
+        _token = bus.declare_controller_token(tool_session, bus_keys)
+        refused = events.wait_for(lambda e: e.kind == "foreign_command", 10, "B refused")
+        assert me in refused.reason and "not the oldest" in refused.reason
+        first.send_signal(signal.SIGKILL)
+        killed = time.perf_counter()
+        handed = events.wait_for(lambda e: e.kind == "controller_bound" and me in e.reason, 10, "B")
+        handover_ms = (events.arrival[events.snapshot().index(handed)] - killed) * 1e3
+        after = statuses.wait_for(lambda s: s.controller == me, 5, "the status naming B")
+        n = after.commands_received
+        statuses.wait_for(lambda s: s.commands_received > n + 50, 5, "B's commands applied")
+        assert a != me
+        print(f"\nhandover after SIGKILL of the bound controller: {handover_ms:.1f} ms")
+        assert handover_ms < 2000  # generous: a loaded machine; typically a few ms
+    finally:
+        first.kill()
+        first.wait()
+        log.close()
