@@ -68,6 +68,13 @@ def _controller(args: argparse.Namespace) -> int:
     return controller_node.main(cfg, args.config, tuple(args.overrides), args.watch)
 
 
+def _router(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    from antisway import router
+
+    return router.main(cfg)
+
+
 def _run(args: argparse.Namespace) -> int:
     if args.config is None:  # the main job: make demo's, with no flags
         args.config = RUN_CONFIG
@@ -164,6 +171,7 @@ def _parser() -> argparse.ArgumentParser:
     command("sim", _sim, "run the simulator node", configured)
     controller = command("controller", _controller, "run the controller node", configured)
     controller.add_argument("--watch", action="store_true", help="reload the config file on change")
+    command("router", _router, "run a Zenoh router for a site's rigs (bus.listen)", configured)
     run = command(
         "run",
         _run,
