@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from antisway.config import Config
-from antisway.metrics import sway_deg
 from controller import AntiSwayController, ReferenceLimits
+from model import sway_deg
 from sim import Fault, Simulator
 
 

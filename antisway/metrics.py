@@ -3,8 +3,8 @@
 The definitions the control-quality benchmark (bench/quality.py) and the tests use:
 settled means within ``POSITION_TOL_M`` of the target and under ``SWAY_TOL_DEG`` of
 sway from then on (antisway/report.py's ``settle_time_s`` with a scenario's tolerances);
-the residual sway is the peak sway from some time on; the sway angle is
-``model.Plant.sway_angle``'s asin(hypot(x_AB, y_AB) / l), vectorised.
+the residual sway is the peak sway from some time on; the sway angle is model's
+(``model.sway_deg``, re-exported here for the metrics' users).
 """
 
 from __future__ import annotations
@@ -15,15 +15,6 @@ import numpy as np
 POSITION_TOL_M = 0.01
 #: ... and this little sway, degrees, from then on.
 SWAY_TOL_DEG = 0.1
-
-
-def sway_deg(states, l: float) -> np.ndarray:  # noqa: E741 — the physics document's name
-    """The pole's angle from the vertical, degrees, of states (..., 10): shape (...).
-
-    asin(sqrt(x_AB² + y_AB²) / l), the offset clipped at l (a horizontal pole is 90°).
-    """
-    x = np.asarray(states, dtype=float)
-    return np.degrees(np.arcsin(np.minimum(np.hypot(x[..., 6], x[..., 7]) / l, 1.0)))
 
 
 def settle_time(

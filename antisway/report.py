@@ -35,6 +35,7 @@ import numpy as np
 
 from antisway.recording import Recording, read_recording
 from controller import AntiSwayController, ReferenceLimits, TargetError
+from model import sphere_position, sway_deg
 
 #: Metrics that depend only on the plant's and controller's computations: equal for
 #: equal lockstep runs and between a run's metrics.json and its report.
@@ -96,11 +97,8 @@ class _Series:
         self.t = np.array([m.t - self.t0 for _, m in ordered])
         self.x = np.array([m.x for _, m in ordered]).reshape(-1, 10)
         self.faults = [m.fault for _, m in ordered if m.fault]
-        l = cfg.truth.l  # noqa: E741
-        radius = np.hypot(self.x[:, 6], self.x[:, 7])
-        self.sway_deg = np.degrees(np.arcsin(np.minimum(radius / l, 1.0)))
-        z_ab = cfg.truth.sign * np.sqrt(np.maximum(l**2 - radius**2, 0.0))
-        self.sphere = self.x[:, 0:3] + np.column_stack([self.x[:, 6:8], z_ab])
+        self.sway_deg = sway_deg(self.x, cfg.truth.l)
+        self.sphere = sphere_position(self.x, cfg.truth.l, cfg.truth.sign)
         seqs = set(self.state_log)
         cmds = {}
         for log, m in rec.messages.get("cmd", []):

@@ -28,7 +28,6 @@ Exit codes: 0 every pass criterion holds, 1 one fails or the run could not compl
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import queue
 import shutil
@@ -48,6 +47,7 @@ from antisway.messages import Command, ControllerStatus, MessageError, State, Ta
 from antisway.recording import Recorder, read_recording
 from antisway.report import summary, write_report
 from antisway.scenario import Scenario, effective_config, load_scenario
+from model import sway_deg
 
 #: How long a node may take to start (its liveliness token visible), s.
 START_TIMEOUT_S = 60.0
@@ -375,7 +375,7 @@ class Run:
 
     def _progress_text(self, state: State, t0: float | None) -> str:
         l = self.cfg.truth.l  # noqa: E741
-        sway = math.degrees(math.asin(min(math.hypot(state.x[6], state.x[7]) / l, 1.0)))
+        sway = float(sway_deg(state.x, l))
         duration = self.scenario.duration_s
         solve = "-" if self.solve_us is None else f"{self.solve_us:.0f}"
         facts = f"sway {sway:5.2f}°  solve {solve:>5} µs  law {self.law:<8}"

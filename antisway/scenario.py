@@ -306,7 +306,7 @@ def effective_config(
 #: In lockstep, the sim's command timeout and the controller's state watchdog (both wall
 #: clock) are raised to at least this, s: on a loaded machine a late answer would
 #: otherwise bring in the safe action or a reference reset, and the run would no longer
-#: be deterministic.
+#: be deterministic. For the same reason OSQP gets no wall-clock limit in lockstep.
 LOCKSTEP_TIMEOUT_S = 2.0
 
 
@@ -315,7 +315,9 @@ def _patient(cfg: Config) -> Config:
         cfg.sim, command_timeout_s=max(cfg.sim.command_timeout_s, LOCKSTEP_TIMEOUT_S)
     )
     ctl = dataclasses.replace(
-        cfg.controller, state_timeout_s=max(cfg.controller.state_timeout_s, LOCKSTEP_TIMEOUT_S)
+        cfg.controller,
+        state_timeout_s=max(cfg.controller.state_timeout_s, LOCKSTEP_TIMEOUT_S),
+        solver=dataclasses.replace(cfg.controller.solver, time_limit_fraction=None),
     )
     return dataclasses.replace(cfg, sim=sim, controller=ctl)
 

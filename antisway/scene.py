@@ -42,9 +42,8 @@ from foxglove.messages import (
 from pydantic import TypeAdapter
 
 from antisway.config import Config
-from antisway.controller_node import sphere_positions
 from antisway.messages import TOPICS, ControllerStatus, MessageError, Plan, Reference, State, decode
-from model import PlantParams
+from model import PlantParams, sphere_position
 
 #: Scene updates per second of sim time.
 SCENE_HZ = 30.0
@@ -122,7 +121,7 @@ def scene_update(
     stamp = Timestamp(sec=stamp_ns // 10**9, nsec=stamp_ns % 10**9)
     size = 0.16 * plant.l
     state = np.asarray(x, dtype=float).reshape(1, 10)
-    a, b = state[0, 0:3], sphere_positions(state, plant.l, plant.sign)[0]
+    a, b = state[0, 0:3], sphere_position(state, plant.l, plant.sign)[0]
 
     def entity(name: str, **primitives) -> SceneEntity:
         return SceneEntity(timestamp=stamp, frame_id=FRAME, id=name, **primitives)

@@ -31,12 +31,12 @@ from ruckig import InputParameter, Ruckig, Trajectory
 
 from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
-from antisway.metrics import sway_deg
 from bench import quality
 from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.reference import Reference
+from model import sway_deg
 
 CONFIG = "config/default.yaml"
 TARGET = (0.5, 0.0, 0.0)  # m
@@ -403,7 +403,16 @@ def main(argv: list[str] | None = None) -> int:
 
     started = time.monotonic()
     cfg = load_config(CONFIG)
-    problem = RateProblem.build(cfg.plant, cfg.controller)
+    # The first landing's controller (issue 11's new parts off), for the before/after; the
+    # peers pose its end-effector-tracking problem, the same QP.
+    before = dataclasses.replace(
+        cfg,
+        controller=dataclasses.replace(
+            cfg.controller,
+            plan=dataclasses.replace(cfg.controller.plan, payload=False, adapt_length=False),
+        ),
+    )
+    problem = RateProblem.build(before.plant, before.controller)
     # Without the Kalman filter, as TinyMPC and the sparse peer run: the like-for-like row.
     no_filter = dataclasses.replace(
         cfg,
@@ -415,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     loops = {
         "ours": lambda: ours(cfg),
         "ours_no_filter": lambda: ours(no_filter),
+        "ours_before": lambda: ours(before),
         "sparse": lambda: sparse_law(cfg, problem),
     }
     notes = []
@@ -473,6 +483,17 @@ def main(argv: list[str] | None = None) -> int:
             ratio(bare),
             f"OSQP iterations median/p99/max {ints(pooled('ours_no_filter', 'iterations'))}; "
             f"{outcome(no_filter, episodes['ours_no_filter'])}",
+        )
+    )
+    first = us(pooled("ours_before"))
+    rows.append(
+        (
+            "  ours, new parts off (the first landing's: end-effector reference, no plan)",
+            *spread(first),
+            ratio(first),
+            f"ours / this: median {np.median(step) / np.median(first):.2f}, p99 "
+            f"{np.percentile(step, 99) / np.percentile(first, 99):.2f}; "
+            f"{outcome(before, episodes['ours_before'])}",
         )
     )
     rows.append(("  ours: reference sampling (ctl.reference.sample)", *spread(sample), "", ""))

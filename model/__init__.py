@@ -1,14 +1,21 @@
 """The plant: parameters, Lagrangian derivation, linearisation, discretisation."""
 
+from model.geometry import (
+    NU,
+    NX,
+    POS,
+    SWAY,
+    SWAY_RATE,
+    VEL,
+    sphere_position,
+    sway_angle,
+    sway_deg,
+)
 from model.linear import expm, zoh
 from model.params import Configuration, PlantParams
 from model.plant import (
     N_INPUTS,
     N_STATES,
-    POS,
-    SWAY,
-    SWAY_RATE,
-    VEL,
     CasadiFunctions,
     DomainError,
     Plant,
@@ -16,6 +23,8 @@ from model.plant import (
 )
 
 __all__ = [
+    "NU",
+    "NX",
     "N_INPUTS",
     "N_STATES",
     "POS",
@@ -29,5 +38,8 @@ __all__ = [
     "PlantParams",
     "casadi_functions",
     "expm",
+    "sphere_position",
+    "sway_angle",
+    "sway_deg",
     "zoh",
 ]

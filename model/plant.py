@@ -25,16 +25,11 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from model.geometry import NU as N_INPUTS
+from model.geometry import NX as N_STATES
+from model.geometry import sway_angle
 from model.linear import zoh
 from model.params import Configuration, PlantParams
-
-N_STATES = 10
-N_INPUTS = 3
-#: Indices into the state vector.
-POS = slice(0, 3)
-VEL = slice(3, 6)
-SWAY = slice(6, 8)
-SWAY_RATE = slice(8, 10)
 
 #: Largest horizontal offset, as a fraction of l, that the coordinates accept:
 #: at x_AB² + y_AB² = l² the pole is horizontal and z_AB's derivative is singular.
@@ -200,8 +195,7 @@ class Plant:
 
     def sway_angle(self, x) -> float:
         """The pole's angle from the vertical, rad: asin(sqrt(x_AB² + y_AB²) / l)."""
-        x = self._state(x)
-        return float(np.arcsin(np.hypot(x[6], x[7]) / self.params.l))
+        return float(sway_angle(self._state(x), self.params.l))
 
     # -- linear models ----------------------------------------------------------
     def equilibrium(self) -> tuple[np.ndarray, np.ndarray]:

@@ -73,7 +73,7 @@ def fault_of(x: np.ndarray, t: float, length: float, fault_angle: float) -> Faul
             f"sphere offset sqrt(x_AB²+y_AB²) = {offset:.6g} m reached the pole length "
             f"l = {length} m at t = {t:.4f} s: the pole is horizontal or beyond",
         )
-    angle = np.arcsin(offset / length)
+    angle = float(model.sway_angle(x, length))
     if angle > fault_angle:
         return Fault(
             t,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from antisway.closed_loop import ClosedLoopFault, Target, run_loop, tilted_state
-from antisway.metrics import peak_force, residual_sway, settle_time, sway_deg
-from model import Plant
+from antisway.metrics import peak_force, residual_sway, settle_time
+from model import Plant, sway_deg
 from tests.helpers import config
 
 CASES = {"inverted": ("default.yaml", 3.0), "crane": ("hanging.yaml", 6.0)}

@@ -11,6 +11,7 @@ import pytest
 
 from antisway import bus
 from antisway.messages import Command, Event, SimStatus, State, encode
+from model import sway_deg
 from tests.antisway.conftest import Collector, wait_alive, wait_until
 
 pytestmark = pytest.mark.slow
@@ -51,7 +52,7 @@ def test_a_third_session_answering_first_is_refused_and_reported(
     wait_until(lambda: len(answered) > 400, 30.0, "2 s of attacking answers")  # 200 Hz
     x = np.array([s.x for s in states.snapshot()])
     assert np.abs(x[:, :3]).max() < 0.01, "the rig moved by more than 1 cm"
-    sway = np.degrees(np.arcsin(np.hypot(x[:, 6], x[:, 7]) / 0.5))
+    sway = sway_deg(x, 0.5)
     assert sway.max() < 1.0
 
     foreign = wait_until(

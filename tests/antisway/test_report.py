@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 from pathlib import Path
@@ -173,7 +174,9 @@ def test_record_then_report_reproduces_the_runs_metrics(tmp_path, write_config, 
     records the same states."""
     scenario = tmp_path / "strict.yaml"
     text = (REPO / "config/scenarios/single_move.yaml").read_text(encoding="utf-8")
-    scenario.write_text(text.replace("max_sway_deg: 16.0", "max_sway_deg: 1.0"), "utf-8")
+    strict = re.sub(r"max_sway_deg: [0-9.]+", "max_sway_deg: 1.0", text)
+    assert strict != text
+    scenario.write_text(strict, "utf-8")
     config = write_config(sim={"mode": "lockstep"})
     recorded = tmp_path / "tool.mcap"
     rec = spawn(["record", "--config", config, recorded])

@@ -17,6 +17,7 @@ import zenoh
 from antisway import bus
 from antisway.config import load_config
 from antisway.messages import Command, Event, SimStatus, State, encode
+from model import sway_deg
 from sim import Simulator
 from tests.antisway.conftest import Collector, wait_alive, wait_until
 
@@ -244,7 +245,7 @@ def test_a_fall_is_detected_and_reported(spawn, write_config, tool_session, bus_
     assert fault.source == "sim" and "fall" in fault.reason
 
     def angle(state: State) -> float:
-        return math.degrees(math.asin(math.hypot(state.x[6], state.x[7]) / 0.5))
+        return float(sway_deg(state.x, 0.5))
 
     frozen = wait_until(
         lambda: [s for s in list(controller.states) if s.fault == "fall"][:3], 5.0, "frozen states"

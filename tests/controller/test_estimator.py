@@ -8,6 +8,7 @@ import pytest
 from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
 from controller.estimator import DisturbanceEstimator
+from model import sway_deg
 from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
@@ -42,7 +43,7 @@ def test_estimator_removes_the_offset_and_holds_the_true_lean(case):
     # The pole lines up with gravity plus wind: atan(F / (m_s g)) from the vertical,
     # the inverted one leaning into the wind (x_AB < 0), the load hanging off it.
     lean = np.degrees(np.arctan(wind / (m_s_true * cfg.plant.g)))
-    signed = np.degrees(np.arcsin(trace.x[after, 6] / cfg.truth.l))
+    signed = np.sign(trace.x[after, 6]) * sway_deg(trace.x[after], cfg.truth.l)  # y_AB is 0
     expected = -lean if case == "inverted" else lean
     assert np.abs(signed - expected).max() < 0.2, (signed.min(), signed.max(), expected)
 

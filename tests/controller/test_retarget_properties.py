@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from ruckig import InputParameter, Ruckig, Trajectory
 
 from antisway.closed_loop import run_loop
-from antisway.metrics import sway_deg
 from controller import AntiSwayController, Limits, Reference, ReferenceLimits, TargetError
+from model import sway_deg
 from tests.helpers import config
 
 WORKSPACE = Limits()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import model
 from model import PlantParams
 from sim import Fault, SimSettings, Simulator, fault_of
 
@@ -19,7 +20,7 @@ def tilted(p: PlantParams, deg: float) -> tuple[float, ...]:
 
 
 def sway_deg(p: PlantParams, x: np.ndarray) -> float:
-    return float(np.degrees(np.arcsin(np.hypot(x[6], x[7]) / p.l)))
+    return float(model.sway_deg(x, p.l))
 
 
 def test_the_inverted_pole_falls_from_2_degrees_and_the_sim_freezes():

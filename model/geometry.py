@@ -1,0 +1,47 @@
+"""The state layout and the geometry read off a state: the one home of both.
+
+State ``x = [x_A, y_A, z_A, ẋ_A, ẏ_A, ż_A, x_AB, y_AB, ẋ_AB, ẏ_AB]`` (DESIGN.md's
+order); force ``u = [u_x, u_y, u_z]``. Every function takes one state (10,) or many
+(..., 10) and returns the matching leading shape.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: State and input sizes.
+NX = 10
+NU = 3
+#: Slices into the state vector: end-effector position and velocity, the sphere's
+#: horizontal offset from the pivot (x_AB, y_AB) and its rate.
+POS = slice(0, 3)
+VEL = slice(3, 6)
+SWAY = slice(6, 8)
+SWAY_RATE = slice(8, 10)
+
+
+def sway_angle(x, length: float) -> np.ndarray:
+    """The pole's angle from the vertical, rad: asin(√(x_AB² + y_AB²) / l), shape (...).
+
+    The offset is clipped at l (a horizontal pole is 90°), so a measured state just past
+    the domain still has an angle.
+    """
+    x = np.asarray(x, dtype=float)
+    return np.arcsin(np.minimum(np.hypot(x[..., 6], x[..., 7]) / length, 1.0))
+
+
+def sway_deg(x, length: float) -> np.ndarray:
+    """:func:`sway_angle` in degrees, shape (...)."""
+    return np.degrees(sway_angle(x, length))
+
+
+def sphere_position(x, length: float, sign: float) -> np.ndarray:
+    """The sphere's centre B, m, shape (..., 3): A + (x_AB, y_AB, s·√(l² − x_AB² − y_AB²)),
+    s = +1 inverted, −1 hanging (``PlantParams.sign``)."""
+    x = np.asarray(x, dtype=float)
+    r2 = np.minimum(x[..., 6] ** 2 + x[..., 7] ** 2, length**2)
+    out = np.array(x[..., POS], dtype=float, copy=True)
+    out[..., 0] += x[..., 6]
+    out[..., 1] += x[..., 7]
+    out[..., 2] += sign * np.sqrt(length**2 - r2)
+    return out
