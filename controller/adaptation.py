@@ -16,13 +16,13 @@ an acceleration far beyond anything a controlled move makes).
 
 from __future__ import annotations
 
-import dataclasses
+import math
 from collections import deque
 
 import numpy as np
 
 from model import PlantParams
-from model.flatness import path_point
+from model.geometry import payload_point
 
 #: Sideways payload accelerations below this carry no length information, m/s².
 MIN_ACCEL = 0.1
@@ -47,11 +47,12 @@ class LengthEstimator:
     """
 
     def __init__(self, params: PlantParams, dt: float):
-        self._params = params
+        self._prior = params.l
         self._sign = params.sign
         self._g = params.g
         self._dt = dt
         self._m = max(1, round(WINDOW_S / dt))
+        self._inv_window = 1.0 / (self._m * dt)
         self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._m + 1)
         self._phi_y = 0.0
         self._phi_phi = 0.0
@@ -80,23 +81,23 @@ class LengthEstimator:
     def update(self, x: np.ndarray) -> None:
         """Take the measured state x (10,) of the next period."""
         # The sphere's vertical velocity needs z_AB, hence l: the best fit so far.
-        length = self._recent[-1] if self._recent else None
-        params = self._params if length is None else dataclasses.replace(self._params, l=length)
-        sphere_v = path_point(params, x)[1]
-        self._history.append((sphere_v, x[6:8].copy()))
-        if len(self._history) <= self._m:
+        length = self._recent[-1] if self._recent else self._prior
+        sphere_v = payload_point(x, length, self._sign)[1]
+        history = self._history
+        history.append((sphere_v, float(x[6]), float(x[7])))
+        if len(history) <= self._m:
             return
-        v_old = self._history[0][0]
-        w = (sphere_v - v_old) / (self._m * self._dt)
-        w[2] += self._g
-        w_h = w[:2]
-        size = float(np.hypot(w_h[0], w_h[1]))
+        w = (sphere_v - history[0][0]) * self._inv_window
+        w_x, w_y, w_z = float(w[0]), float(w[1]), float(w[2]) + self._g
+        size = math.hypot(w_x, w_y)
         if size < MIN_ACCEL or size > MAX_ACCEL_G * self._g:
             return
-        offsets = np.array([h[1] for h in self._history])
-        offset = (offsets[1:-1].sum(axis=0) + 0.5 * (offsets[0] + offsets[-1])) / self._m
-        y = self._sign * offset * float(np.linalg.norm(w))
-        self._phi_y += float(w_h @ y)
+        # the offset over the window, by the trapezoid rule (the velocity difference is
+        # the acceleration's integral over the same window)
+        o_x = sum(h[1] for h in history) - 0.5 * (history[0][1] + history[-1][1])
+        o_y = sum(h[2] for h in history) - 0.5 * (history[0][2] + history[-1][2])
+        scale = self._sign * math.sqrt(w_x * w_x + w_y * w_y + w_z * w_z) / self._m
+        self._phi_y += (w_x * o_x + w_y * o_y) * scale
         self._phi_phi += size * size
         self.samples += 1
         if self._phi_y > 0.0:

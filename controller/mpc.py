@@ -95,6 +95,27 @@ def osqp_settings(solver: SolverSettings, dt: float) -> dict:
     )
 
 
+@dataclass(frozen=True)
+class _PlanRows:
+    """The MPC's plan terms per step of a move (k = row; the last row: at rest).
+
+    Attributes:
+        key: what they were computed for (reference version, dt, plant, QP).
+        states: the plan's states on the grid, (n, 10); rows: each row's first stage.
+        shift (rows, m), u_ff (rows, 3): the bound shift and force feed-forward.
+        drift (rows, 10) or None: the plan's nonlinear drift, for the estimator.
+        xi (rows, 13): the plan's part of ξ₀, [x*_k; u*_{k−1} − u_op].
+    """
+
+    key: tuple
+    states: np.ndarray
+    rows: np.ndarray
+    shift: np.ndarray
+    u_ff: np.ndarray
+    drift: np.ndarray | None
+    xi: np.ndarray
+
+
 @dataclass
 class Tuning:
     """A re-tune prepared off the control loop (see :meth:`AntiSwayController.prepare`)."""
@@ -133,8 +154,9 @@ class AntiSwayController:
         )
         self._prior_length = plant.l
         self._jumps = 0
-        self._plan_grid: tuple | None = None  # (key, X (n, 10), U (n, 3)) on the move's grid
-        self._u_plan_prev: np.ndarray | None = None  # the plan's force one period ago
+        self._plan: _PlanRows | None = None  # the MPC's plan terms on the move's grid
+        self._plan_k = 0  # the row of the last step
+        self._qp_generation = 0  # counts QPs applied (the plan terms depend on the QP)
         self._drift: np.ndarray | None = None  # the plan's nonlinear drift (estimator)
         self._x: np.ndarray | None = None  # the last measured state
         #: Why the target given before the first step was refused there (None: it was not).
@@ -188,7 +210,7 @@ class AntiSwayController:
         move = limits or self.settings.reference
         for _ in range(WORKSPACE_RETRIES + 1):
             duration = ref.set_target(t, target, move)
-            outside = self._outside_workspace(self._plan_ahead()[1])
+            outside = self._outside_workspace(self._plan_ahead().states)
             if outside is None:
                 return duration
             ref.restore(before)
@@ -223,7 +245,6 @@ class AntiSwayController:
         self._ref_u = self._ref[NX * (qp.N + 1) :].reshape(qp.N, NU)
         self._ff_cache: tuple | None = None
         self._zero_v = np.zeros(NU * qp.N)
-        self._xi_plan = np.zeros(NX + NU)
 
     def reset(self, t: float, x) -> None:
         """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
@@ -234,7 +255,6 @@ class AntiSwayController:
             self.reference.reset(t, x[0:3], x[3:6])
         if self._length is not None:
             self._length.reset()
-        self._u_plan_prev = None
         self._drift = None
         self._plan_ahead()
         self._u_prev = self.qp.u_op.copy()  # the last force is stale after a gap
@@ -344,64 +364,64 @@ class AntiSwayController:
         (x*, u*) the reference is zero, so the unconstrained optimum is δv = 0 and the
         force u* − K ξ₀: the plan's own force plus the LQR gain on the deviation. The
         rows bound absolute values, so they shift by their value on the plan
-        (R_plan r̄) and by the plan's part of ξ₀. Constant once at rest: cached then.
+        (R_plan r̄) and by the plan's part of ξ₀. All of it is computed per move on the
+        control grid (:meth:`_plan_ahead`); a step on the grid reads one row of it.
         """
-        ref = self.reference
-        at_rest = t >= ref.end_time()
-        key = (ref.version, self.plant)
-        if at_rest and self._ff_cache is not None and self._ff_cache[0] == key:
-            self._drift = None  # at rest the plan is an equilibrium
-            return self._ff_cache[1], self._ff_cache[2], self._ff_cache[3]
-        qp = self.qp
-        X, U = self._plan_window(t)
-        self._ref_x[:] = X
-        np.subtract(U[: qp.N], qp.u_op, out=self._ref_u)
-        u_prev = U[0] if self._u_plan_prev is None or at_rest else self._u_plan_prev
-        self._u_plan_prev = U[0]
-        if self.estimator is not None:  # for the next period's prediction
-            est = self.estimator
-            self._drift = X[1] - est.A[:NX, :NX] @ X[0] - est.B[:NX] @ (U[0] - qp.u_op)
-        xi_plan = self._xi_plan
-        xi_plan[:NX] = X[0]
-        xi_plan[NX:] = u_prev - qp.u_op
-        shift = qp.R_plan @ self._ref
-        shift += self._c_shift
-        shift -= qp.G_xi @ xi_plan
-        u_ff = qp.K @ xi_plan
-        u_ff += U[0]
-        u_ff -= qp.u_op
-        v_ff = self._zero_v
-        if at_rest:
-            self._ff_cache = (key, v_ff, shift, u_ff)
-        return v_ff, shift, u_ff
-
-    def _plan_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The plan's states (N+1, 10) and forces (N+1, 3) N on the horizon from t.
-
-        The flat map runs once per move on its whole control grid; each step slices it.
-        """
-        ref, dt, N = self.reference, self.settings.dt, self.qp.N
-        j = (t - ref.start_time) / dt
-        k = round(j)
-        if abs(j - k) > 1e-6 or k < 0:
-            return self._flat(ref.sample(t, dt, N + 1))
-        grid = self._plan_grid
-        if grid is None or grid[0] != self._plan_key() or k + N + 1 > grid[1].shape[0]:
-            grid = self._plan_ahead(k + N + 1)
-        return grid[1][k : k + N + 1], grid[2][k : k + N + 1]
+        ref, dt = self.reference, self.settings.dt
+        if t >= ref.end_time():
+            k = -1  # at rest: the last row, the target's equilibrium
+        else:
+            j = (t - ref.start_time) / dt
+            k = round(j)
+            if abs(j - k) > 1e-6 or k < 0:  # off the grid: this step's own window
+                plan = self._plan_rows(*self._flat(ref.sample(t, dt, self.qp.N + 1)), 1)
+                self._plan, self._plan_k = plan, 0
+                self._drift = None if self.estimator is None else plan.drift[0]
+                return self._zero_v, plan.shift[0], plan.u_ff[0]
+        plan = self._plan
+        if plan is None or plan.key != self._plan_key() or k >= plan.shift.shape[0]:
+            plan = self._plan_ahead(k + 1)
+        self._plan_k = k
+        self._drift = None if self.estimator is None or k < 0 else plan.drift[k]
+        return self._zero_v, plan.shift[k], plan.u_ff[k]
 
     def _plan_key(self) -> tuple:
-        return (self.reference.version, self.settings.dt, self.plant)
+        return (self.reference.version, self.settings.dt, self.plant, self._qp_generation)
 
-    def _plan_ahead(self, min_count: int = 0) -> tuple | None:
-        """Run the flat map over the move's whole control grid (about a ms), so the
-        steps only slice it: called when a move is planned, not in the step."""
+    def _plan_ahead(self, min_steps: int = 0) -> _PlanRows | None:
+        """Run the flat map over the move's whole control grid (about a ms) and the MPC's
+        plan terms for every step on it, so the steps only read them: called when a move
+        is planned or the model changes, not in the step."""
         if not self.settings.plan.payload:
             return None
-        ref, dt = self.reference, self.settings.dt
-        count = max(int(np.ceil((ref.end_time() - ref.start_time) / dt)) + self.qp.N + 2, min_count)
-        self._plan_grid = (self._plan_key(), *self._flat(ref.sample(ref.start_time, dt, count)))
-        return self._plan_grid
+        ref, dt, N = self.reference, self.settings.dt, self.qp.N
+        steps = max(int(np.ceil((ref.end_time() - ref.start_time) / dt)) + 2, min_steps)
+        X, U = self._flat(ref.sample(ref.start_time, dt, steps + N + 1))
+        self._plan = self._plan_rows(X, U, steps)
+        self._plan_k = 0
+        return self._plan
+
+    def _plan_rows(self, X: np.ndarray, U: np.ndarray, steps: int) -> _PlanRows:
+        """The plan terms of ``steps`` steps from states X (steps+N, 10) and held forces
+        U (steps+N, 3), plus a last row for rest at the path's end (k = −1)."""
+        qp, N = self.qp, self.qp.N
+        target = np.r_[self.reference.target, np.zeros(NX - 3)]
+        X = np.vstack([X[: steps + N], np.tile(target, (N + 1, 1))])
+        U = np.vstack([U[: steps + N], np.tile(qp.u_op, (N + 1, 1))])
+        rows = np.r_[np.arange(steps), X.shape[0] - N - 1]  # window starts, the rest one
+        du = U - qp.u_op
+        windows_x = np.lib.stride_tricks.sliding_window_view(X, (N + 1, NX))[rows, 0]
+        windows_u = np.lib.stride_tricks.sliding_window_view(du, (N, NU))[rows, 0]
+        r_bar = np.hstack([windows_x.reshape(rows.size, -1), windows_u.reshape(rows.size, -1)])
+        xi = np.hstack([X[rows], du[np.maximum(rows - 1, 0)]])  # [x*_k; u*_{k−1} − u_op]
+        xi[-1, NX:] = 0.0
+        shift = (qp.R_plan @ r_bar.T).T - xi @ qp.G_xi.T + self._c_shift
+        u_ff = xi @ qp.K.T + du[rows]
+        drift = None
+        if self.estimator is not None:
+            A, B = self.estimator.A[:NX, :NX], self.estimator.B[:NX]
+            drift = X[rows + 1] - X[rows] @ A.T - du[rows] @ B.T
+        return _PlanRows(self._plan_key(), X, rows, shift, u_ff, drift, xi)
 
     def _flat(self, s) -> tuple[np.ndarray, np.ndarray]:
         """States (n, 10) and held forces (n−1, 3) along n samples of the payload path.
@@ -455,7 +475,10 @@ class AntiSwayController:
         offset = self._steady[:NX] @ self._w[NX : NX + ND]
         v = self._plan_v if self._plan_v is not None else self._inputs(*self._solved)
         if self.settings.plan.payload:  # deviations about the plan
-            return self.qp.predict(xi0 - self._xi_plan, v)[:, :NX] + offset + self._ref_x
+            plan, k = self._plan, self._plan_k
+            start = plan.rows[k]
+            x_plan = plan.states[start : start + self.qp.N + 1]
+            return self.qp.predict(xi0 - plan.xi[k], v)[:, :NX] + offset + x_plan
         return self.qp.predict(xi0, v)[:, :NX] + offset
 
     def _inputs(self, v_ff: np.ndarray, db: np.ndarray) -> np.ndarray:
@@ -521,11 +544,14 @@ class AntiSwayController:
             tuning.estimator.z = self.estimator.z  # keep what has been learnt
         self.estimator = tuning.estimator
         self._affine_maps()
+        self._qp_generation += 1  # the plan terms are the QP's: recomputed below
         settings_changed = tuning.settings != self.settings
         self.settings = tuning.settings
         if tuning.plant is not None and tuning.plant != self.plant:
             self.plant = tuning.plant
             self._restart_plan_from_state()
+        elif self._started:
+            self._plan_ahead()
         if settings_changed:  # a new model keeps the running move's shaping
             smoothing, jerk_cap = _shaping(self.plant, tuning.settings)
             self.reference.retune(
@@ -553,7 +579,6 @@ class AntiSwayController:
         )
         actual = flat_output(self.plant, self._x, self._u_prev, plan[2:, 2])
         ref.correct(self._t, actual - plan, CORRECTION_MIN_S)
-        self._u_plan_prev = None
         self._plan_ahead()
 
     def plant_estimate(self) -> PlantParams | None:

@@ -26,6 +26,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from model.geometry import payload_point
 from model.params import Configuration, PlantParams
 
 
@@ -97,16 +98,9 @@ def flat_states(params: PlantParams, c, v, a, j, snap) -> tuple[np.ndarray, np.n
 
 
 def path_point(params: PlantParams, x) -> tuple[np.ndarray, np.ndarray]:
-    """The payload path's point c = r_B − s·l·ẑ (3,) m and its velocity (3,) m/s for a
-    state x (10,): where a plan starting from this state starts."""
-    x = np.asarray(x, dtype=float)
-    sign = params.sign
-    r2 = x[6] ** 2 + x[7] ** 2
-    z_ab = sign * np.sqrt(max(params.l**2 - r2, 0.0))
-    z_ab_dot = -(x[6] * x[8] + x[7] * x[9]) / z_ab if z_ab != 0.0 else 0.0
-    c = np.array([x[0] + x[6], x[1] + x[7], x[2] + z_ab - sign * params.l])
-    v = np.array([x[3] + x[8], x[4] + x[9], x[5] + z_ab_dot])
-    return c, v
+    """The payload path's point (3,) m and velocity (3,) m/s of a state x (10,): where a
+    plan starting from this state starts (model.geometry.payload_point)."""
+    return payload_point(x, params.l, params.sign)
 
 
 def flat_output(params: PlantParams, x, force, vertical=(0.0, 0.0, 0.0)) -> np.ndarray:

@@ -7,6 +7,8 @@ order); force ``u = [u_x, u_y, u_z]``. Every function takes one state (10,) or m
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: State and input sizes.
@@ -45,3 +47,15 @@ def sphere_position(x, length: float, sign: float) -> np.ndarray:
     out[..., 1] += x[..., 7]
     out[..., 2] += sign * np.sqrt(length**2 - r2)
     return out
+
+
+def payload_point(x, length: float, sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """The payload path's point c = r_B − s·l·ẑ (3,) m and its velocity (3,) m/s for one
+    state x (10,): the sphere's position and velocity less its rest offset, so at rest
+    c is the end-effector's position (model/flatness.py plans in these coordinates)."""
+    p_x, p_y, p_z, v_x, v_y, v_z, o_x, o_y, r_x, r_y = np.asarray(x, dtype=float).tolist()
+    h = math.sqrt(max(length * length - o_x * o_x - o_y * o_y, 0.0))
+    h_dot = -(o_x * r_x + o_y * r_y) / h if h > 0.0 else 0.0
+    c = np.array([p_x + o_x, p_y + o_y, p_z + sign * (h - length)])
+    v = np.array([v_x + r_x, v_y + r_y, v_z + sign * h_dot])
+    return c, v
