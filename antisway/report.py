@@ -35,7 +35,7 @@ import numpy as np
 
 from antisway.recording import Recording, read_recording
 from controller import AntiSwayController, ReferenceLimits, TargetError
-from model import sphere_position, sway_deg
+from model import POS, sphere_position, sway_deg
 
 #: Metrics that depend only on the plant's and controller's computations: equal for
 #: equal lockstep runs and between a run's metrics.json and its report.
@@ -199,7 +199,7 @@ def _settle_time(s: _Series, target, t_from, criteria: dict | None) -> float | N
     if criteria is None or target is None:
         return None
     after = s.t >= t_from - 1e-9
-    ok = (np.linalg.norm(s.x[:, 0:3] - target, axis=1) <= criteria["position_tolerance_m"]) & (
+    ok = (np.linalg.norm(s.x[:, POS] - target, axis=1) <= criteria["position_tolerance_m"]) & (
         s.sway_deg <= criteria["residual_sway_deg"]
     )
     ok, t = ok[after], s.t[after]

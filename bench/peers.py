@@ -34,12 +34,10 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
-from controller.qp import lqr_terms
+from controller.qp import NXI, lqr_terms
 from controller.reference import ReferenceSamples
 from controller.settings import ControllerSettings
-from model import Plant, PlantParams
-
-NX, NU, NXI = 10, 3, 13
+from model import NU, NX, Plant, PlantParams
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ from bench.shaping import (
 )
 from controller import AntiSwayController
 from controller.qp import lqr_terms
+from model import POS
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).with_name("results.md")
@@ -255,7 +256,7 @@ def run_case(setup: Setup, move, plant, controller: Controller) -> Case:
         plant=plant_name,
         controller=controller.name,
         reference_s=reference_duration(nominal, target),
-        settle_s=settle_time(trace.t, trace.x[:, 0:3], sway, target, hold_s=period),
+        settle_s=settle_time(trace.t, trace.x[:, POS], sway, target, hold_s=period),
         residual_deg=residual_sway(trace.t, sway, trace.reference_end + RESIDUAL_AFTER_S),
         peak_sway_deg=float(sway.max()),
         peak_force_n=float(peak_force(trace.u)[:2].max()),

@@ -36,7 +36,7 @@ from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.reference import Reference
-from model import sway_deg
+from model import POS, VEL, sway_deg
 
 CONFIG = "config/default.yaml"
 TARGET = (0.5, 0.0, 0.0)  # m
@@ -146,7 +146,7 @@ class PeerLaw:
     def step(self, t, x):
         problem = self._problem
         if not self._started:
-            self.reference.reset(t, x[0:3], x[3:6])
+            self.reference.reset(t, x[POS], x[VEL])
             if self._pending is not None:
                 self.reference.set_target(t, *self._pending)
             self._started = True

@@ -31,7 +31,7 @@ import numpy as np
 
 from antisway.config import Config
 from controller import ControllerSettings, Reference, build_reference
-from model import PlantParams
+from model import POS, VEL, PlantParams
 
 #: The servo's natural frequency over the pendulum's √(g/l): stiff enough that the
 #: load's reaction (m_s·g·θ) moves the end-effector by well under a millimetre.
@@ -184,5 +184,5 @@ class ServoPD(TargetLaw):
         """The force (3,) N for the state x (10,) at t s."""
         self._start(t)
         p, v, a = self.reference.at(t)
-        u = self.mass * a + self.kp * (p - x[0:3]) + self.kd * (v - x[3:6]) + self._weight
+        u = self.mass * a + self.kp * (p - x[POS]) + self.kd * (v - x[VEL]) + self._weight
         return np.clip(u, self._force_min, self._force_max)

@@ -21,7 +21,7 @@ from collections import deque
 
 import numpy as np
 
-from model import PlantParams
+from model import SWAY, PlantParams
 from model.geometry import payload_point
 
 #: Sideways payload accelerations below this carry no length information, m/s².
@@ -84,7 +84,8 @@ class LengthEstimator:
         length = self._recent[-1] if self._recent else self._prior
         sphere_v = payload_point(x, length, self._sign)[1]
         history = self._history
-        history.append((sphere_v, float(x[6]), float(x[7])))
+        offset_x, offset_y = x[SWAY].tolist()
+        history.append((sphere_v, offset_x, offset_y))
         if len(history) <= self._m:
             return
         w = (sphere_v - history[0][0]) * self._inv_window

@@ -24,9 +24,9 @@ import numpy as np
 import scipy.linalg
 
 from controller.settings import ControllerSettings
-from model import Plant, PlantParams, zoh
+from model import NU, NX, Plant, PlantParams, zoh
 
-NX, NU, ND = 10, 3, 5
+ND = 5  # disturbances: d_u (3), d_s (2)
 
 
 class DisturbanceEstimator:

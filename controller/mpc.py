@@ -19,7 +19,7 @@ from controller.reference import (
 )
 from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
 from controller.solver import QPSolver
-from model import PlantParams
+from model import POS, SWAY, SWAY_RATE, VEL, PlantParams
 from model.flatness import flat_output, flat_states, path_point
 
 #: Replans at half the acceleration before a move that leaves the workspace is refused.
@@ -252,7 +252,7 @@ class AntiSwayController:
         if self.settings.plan.payload:
             self.reference.reset(t, *path_point(self.plant, x))
         else:
-            self.reference.reset(t, x[0:3], x[3:6])
+            self.reference.reset(t, x[POS], x[VEL])
         if self._length is not None:
             self._length.reset()
         self._drift = None
@@ -445,11 +445,11 @@ class AntiSwayController:
         qp = self.qp
         samples = ref.sample(t, self.settings.dt, qp.N)
         x_ref, u_ref = self._ref_x, self._ref_u  # views into self._ref
-        x_ref[:, 0:3] = samples.position
-        x_ref[:, 3:6] = samples.velocity
+        x_ref[:, POS] = samples.position
+        x_ref[:, VEL] = samples.velocity
         sway_gain = self.plant.sign * self.plant.l / self.plant.g  # sway per m/s², s²
-        np.multiply(sway_gain, samples.acceleration[:, :2], out=x_ref[:, 6:8])
-        np.multiply(sway_gain, samples.jerk[:, :2], out=x_ref[:, 8:10])
+        np.multiply(sway_gain, samples.acceleration[:, :2], out=x_ref[:, SWAY])
+        np.multiply(sway_gain, samples.jerk[:, :2], out=x_ref[:, SWAY_RATE])
         np.multiply(self.plant.total_mass, samples.acceleration[: qp.N], out=u_ref)
         v_ff = qp.FF @ self._ref
         shift_ff = qp.G_v @ v_ff

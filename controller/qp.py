@@ -40,11 +40,11 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from controller.settings import ControllerSettings
-from model import Plant, PlantParams
+from model import NU, NX, SWAY, Plant, PlantParams
 from model.flatness import payload_coordinates
 
 INF = 1e30  # OSQP's infinity
-NX, NU, NXI = 10, 3, 13
+NXI = NX + NU  # the augmented state ξ = [x; u_prev − u_op]
 #: What each constraint row bounds; ``CondensedQP.row_kind`` indexes this.
 ROW_KINDS = ("force", "sway", "workspace", "velocity")
 OCTAGON = np.array([[np.cos(i * np.pi / 4), np.sin(i * np.pi / 4)] for i in range(8)])
@@ -198,7 +198,7 @@ class CondensedQP:
         soft_rows = []  # (kind, coefficients on ξ_k (13,), axes touched, upper bound)
         for d in OCTAGON:
             c = np.zeros(NXI)
-            c[6:8] = d / sway_bound
+            c[SWAY] = d / sway_bound
             soft_rows.append(("sway", c, [a for a in range(2) if abs(d[a]) > 1e-12], 1.0))
         for a in range(3):
             for sign in (1.0, -1.0):

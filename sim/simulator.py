@@ -65,7 +65,7 @@ def fault_of(x: np.ndarray, t: float, length: float, fault_angle: float) -> Faul
     if not np.all(np.isfinite(x)):
         bad = np.flatnonzero(~np.isfinite(x)).tolist()
         return Fault(t, "non_finite", f"state entries {bad} became non-finite at t = {t:.4f} s")
-    offset = float(np.hypot(x[6], x[7]))
+    offset = float(np.hypot(*x[model.SWAY]))
     if not offset < length:
         return Fault(
             t,
