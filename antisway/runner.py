@@ -45,7 +45,8 @@ from antisway import bus
 from antisway.config import Config, ConfigError, dump_yaml
 from antisway.messages import Command, ControllerStatus, MessageError, State, Target, decode
 from antisway.recording import Recorder, read_recording
-from antisway.report import summary, write_report
+from antisway.report import write_report
+from antisway.run_metrics import summary
 from antisway.scenario import Scenario, effective_config, load_scenario
 from model import sway_deg
 

@@ -1,6 +1,6 @@
 """The anti-sway controller: Ruckig reference, OSQP MPC, fallbacks."""
 
-from controller.mpc import AntiSwayController, StepStats, Tuning, build_reference
+from controller.mpc import AntiSwayController, StepStats, Tuning, build_reference, plan_start
 from controller.reference import Reference, ReferenceSamples, TargetError, horizontal_accel_cap
 from controller.settings import (
     ControllerSettings,
@@ -30,4 +30,5 @@ __all__ = [
     "Weights",
     "build_reference",
     "horizontal_accel_cap",
+    "plan_start",
 ]

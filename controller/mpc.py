@@ -249,10 +249,7 @@ class AntiSwayController:
     def reset(self, t: float, x) -> None:
         """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
         x = np.asarray(x, dtype=float)
-        if self.settings.plan.payload:
-            self.reference.reset(t, *path_point(self.plant, x))
-        else:
-            self.reference.reset(t, x[POS], x[VEL])
+        self.reference.reset(t, *plan_start(self.plant, self.settings, x))
         if self._length is not None:
             self._length.reset()
         self._drift = None
@@ -620,6 +617,17 @@ def _shaping(plant: PlantParams, settings: ControllerSettings) -> tuple[float, f
     return tau, jerk_cap
 
 
+def plan_start(
+    plant: PlantParams, settings: ControllerSettings, x
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where a reference restarted from the state x (10,) starts: position and velocity
+    (3,) each, of the payload path's point (plan.payload) or of the end-effector."""
+    x = np.asarray(x, dtype=float)
+    if settings.plan.payload:
+        return path_point(plant, x)
+    return x[POS].copy(), x[VEL].copy()
+
+
 def build_reference(plant: PlantParams, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):
     """The reference a controller of these settings plans with, at rest at ``position``
     (3,) m: its limits, its caps and its smoothing (no controller needed)."""
@@ -641,4 +649,5 @@ __all__ = [
     "Tuning",
     "build_reference",
     "osqp_settings",
+    "plan_start",
 ]

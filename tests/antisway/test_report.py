@@ -15,8 +15,10 @@ import pytest
 
 from antisway.config import Config, load_config
 from antisway.messages import Command, Reference, State, encode
+from antisway.plots import MIN_SPAN, keep_span, make_plots
 from antisway.recording import Recorder, read_recording
-from antisway.report import DETERMINISTIC, MIN_SPAN, compute_metrics, keep_span, main, make_plots
+from antisway.report import main
+from antisway.run_metrics import DETERMINISTIC, compute_metrics
 from tests.antisway.conftest import ANTISWAY
 
 REPO = Path(__file__).resolve().parents[2]
