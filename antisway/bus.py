@@ -69,11 +69,22 @@ class Keys:
     status: str
     events: str
     alive_sim: str
+    #: Liveliness wildcard matching every controller's token (see :meth:`controller_token`).
     alive_controller: str
     #: Liveliness wildcard matching every node's token.
     alive: str
     #: Queryable: ask the controller to reload its config.
     config_reload: str
+
+    def controller_token(self, zid: str) -> str:
+        """The liveliness token of the controller whose Zenoh session id is ``zid``:
+        ``antisway/<rig>/alive/controller/<zid>``, the ``source`` its commands carry."""
+        return f"antisway/{self.rig}/alive/controller/{zid}"
+
+    def token_zid(self, key: str) -> str:
+        """The session id in a controller token's key (empty if the key has none)."""
+        prefix = f"antisway/{self.rig}/alive/controller/"
+        return key[len(prefix) :] if key.startswith(prefix) else ""
 
     def topic(self, name: str) -> str:
         """The key of topic ``name`` (one of :data:`antisway.messages.TOPICS`)."""
@@ -93,8 +104,8 @@ def keys(rig: str) -> Keys:
         status=f"{base}/status",
         events=f"{base}/events",
         alive_sim=f"{base}/alive/sim",
-        alive_controller=f"{base}/alive/controller",
-        alive=f"{base}/alive/*",
+        alive_controller=f"{base}/alive/controller/**",
+        alive=f"{base}/alive/**",
         config_reload=f"{base}/config/reload",
     )
 

@@ -59,7 +59,9 @@ def _controller(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from antisway import controller_node
 
-    return controller_node.main(cfg, args.config, tuple(args.overrides), args.watch)
+    return controller_node.main(
+        cfg, args.config, tuple(args.overrides), args.watch, args.standby, args.delay_steps
+    )
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -140,6 +142,18 @@ def _parser() -> argparse.ArgumentParser:
     command("sim", _sim, "run the simulator node", configured)
     controller = command("controller", _controller, "run the controller node", configured)
     controller.add_argument("--watch", action="store_true", help="reload the config file on change")
+    controller.add_argument(
+        "--standby",
+        action="store_true",
+        help="if the rig has a controller, wait as a hot standby and take over when it goes",
+    )
+    controller.add_argument(
+        "--delay-steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="compensate a command delay of N control periods (predict the state forward)",
+    )
     run = command("run", _run, "run sim and controller together through a scenario", configured)
     run.add_argument("--scenario", type=Path, metavar="FILE", help="scenario YAML")
     run.add_argument("--out", type=Path, metavar="DIR", help="directory for the recording")

@@ -1,54 +1,45 @@
 """The controller node, ``antisway controller``: the anti-sway MPC on the bus.
 
-It answers every ``state`` (``seq`` = k) with one ``cmd`` carrying the same ``seq``,
-the force and the law that produced it, and publishes its telemetry
-(``reference``, ``plan``, ``status``, ``events``) without ever delaying a command.
+A thin adapter around :class:`antisway.control_loop.ControlLoop`, which holds the
+logic (timed targets, resume after a gap, watchdog, re-tune apply, telemetry
+decimation, standby, delay compensation). It answers each ``state`` (``seq`` = k) with
+one ``cmd`` carrying the same ``seq`` and its ``source`` (this session's Zenoh id).
 
 Threads:
 
-- **control** — the ``state`` subscriber's callback, on Zenoh's thread: decode,
-  ``ctl.step``, send the ``cmd``; only then, when due, it copies the reference
-  sample and the predicted states (≈ 30 µs) and queues them. Measured in lockstep
-  on 2 cores against handing each state to a dedicated control thread through a
-  Zenoh FIFO channel: the medians did not differ beyond the machine's noise
-  (step 300–510 µs, loop 220–690 µs either way), the hand-off's tails were worse
-  (worst p99 per status period 1.2–5.3 ms against 1.0–4.0 ms), so the callback it is.
-- **telemetry** — builds and publishes the queued ``reference``/``plan``, every
-  ``events`` message, and ``status`` at controller.telemetry.status_hz (wall
-  clock); it is also the watchdog.
-- **reload** — answers queries on ``config/reload`` and, with ``--watch``, polls
-  the YAML file's mtime at 2 Hz; it prepares a re-tune (slow, tens of ms) and
-  applies it under the controller's lock, i.e. between two steps.
+- **Zenoh's** — the ``state`` callback stamps the arrival, decodes, and drops the
+  state into a one-place slot (a newer state replaces an unanswered one: counted in
+  ``status.skipped_states``); targets, the standby's liveliness news and prepared
+  re-tunes go into an inbox. Neither takes a lock the control thread waits on for long.
+- **control** — the only thread that touches the loop: takes the inbox, then the
+  newest state, steps, puts the ``cmd`` — first, holding no lock — and
+  only then hands the telemetry due to the telemetry thread. It also runs the
+  loop's watchdog and status ticks when states stop.
+- **telemetry** — builds and publishes ``reference``, ``plan``, ``status`` and
+  ``events`` (printing events to stderr).
+- **reload** — answers ``config/reload`` queries and, with ``--watch``, polls the YAML
+  file's mtime at 2 Hz; it prepares a re-tune (slow, tens of ms) and hands it to the
+  control thread, which applies it between two steps.
 
 The threads share the GIL: :func:`main` shortens Python's switch interval to
 :data:`GIL_SWITCH_INTERVAL_S`, so a state arriving while another thread runs
-Python (a re-tune is ~50 ms of it) waits that long at most, not 5 ms, the default
-and a whole control period.
+Python (a re-tune is ~50 ms of it) waits that long at most, not 5 ms.
 
-Rates of ``reference`` and ``plan`` are in sim time (they follow the states, so a
-lockstep run that is faster than real time gets them as often per simulated
-second); ``status`` is in wall time, so it keeps coming when states stop.
-
-A ``target`` (its ``t`` is informational) replans at the current sim time, the
-last state's ``t``; its optional ``velocity``/``acceleration``/``jerk`` replace
-the configured reference limits for that move. A target outside the workspace,
-with bad limits, or malformed is rejected on ``events`` and the running move
-continues. A malformed state is counted in the status, reported on ``events``
-(at most :data:`BAD_MESSAGE_EVENTS_PER_S` per second) and not answered.
-
-Watchdog: once states have flowed, none for controller.state_timeout_s (wall
-clock) sets the status fault ``"state_timeout"`` and sends one ``state_timeout``
-event. The next state — or one whose ``t`` runs backwards, a restarted sim —
-restarts the reference from the measured state (``ctl.reset``, no jump) and
-sends ``state_resumed``.
+One writer per rig: the node declares the liveliness token
+``antisway/<rig>/alive/controller/<zid>``. Started where another controller's token
+exists, it refuses (exit 2), or with ``--standby`` it waits as a hot standby (token
+``alive/standby/<zid>``): it steps every state, sends no ``cmd``, and when the active
+controller's token goes away the standby with the smallest id takes over.
 
 Reload: the file (``--config``) with the command line's ``--set`` overrides, plus
 those of every accepted reload query (they stay, so a later file edit does not
-silently undo them). A query's payload, if any, is a YAML/JSON mapping of
-overrides, dotted (``{"controller.limits.force_max": [30, 30, 60]}``) or nested;
-the reply is ``ok`` or an error reply with the reason. Only the controller
-section is applied live; a change elsewhere is reported as ``restart_required``.
-An invalid config is rejected (``config_rejected``) and the running one stays.
+silently undo them, unless that edit makes one of them a loosening: then the file
+wins and the dropped overrides are reported). A query's payload, if any, is a
+YAML/JSON mapping of overrides, dotted (``{"controller.limits.force_max": [30, 30,
+60]}``) or nested; the reply is ``ok`` or an error reply with the reason. A query may
+only tighten limits and tune weights (:func:`~antisway.control_loop.remote_reload_refusals`);
+the file may change any controller setting. A change elsewhere is reported as
+``restart_required``; an invalid config is rejected (``config_rejected``).
 
 SIGINT or SIGTERM stops the node: the subscriptions and the liveliness token are
 dropped, a final status is published, the session closed, exit 0.
@@ -56,6 +47,7 @@ dropped, a final status is published, the session closed, exit 0.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -67,28 +59,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 import zenoh
 
 from antisway import bus
 from antisway.config import Config, ConfigError, config_to_dict, load_config
-from antisway.daemon import serve
-from antisway.messages import (
-    Command,
-    ControllerStatus,
-    Event,
-    Percentiles,
-    Plan,
-    Reference,
-    State,
-    Target,
+from antisway.control_loop import (
+    ControlLoop,
+    remote_reload_refusals,
+    sphere_positions,
+    telemetry_message,
 )
-from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
+from antisway.daemon import Refused, serve
+from antisway.messages import MessageError, State, Target, decode, encode
 
-#: At most this many bad-message events (and stderr lines) per second; the rest
-#: are only counted in the status.
-BAD_MESSAGE_EVENTS_PER_S = 20.0
+__all__ = ["ControllerNode", "RigTaken", "main", "overrides_from_payload", "sphere_positions"]
 
 #: How often the reload thread polls the config file with ``--watch``, s.
 WATCH_PERIOD_S = 0.5
@@ -96,27 +81,15 @@ WATCH_PERIOD_S = 0.5
 #: Python's GIL switch interval in the node, s (default 5 ms; see the module doc).
 GIL_SWITCH_INTERVAL_S = 2e-4
 
+#: How long a starting controller listens for another one's token, s.
+PRESENCE_WAIT_S = 1.0
+
 #: The reload thread's poll of the query channel, s.
 _QUERY_POLL_S = 0.05
 
 
-def percentiles(values: Sequence[float]) -> Percentiles | None:
-    """Median and p99 of ``values`` (µs), None for no values."""
-    if not values:
-        return None
-    median, p99 = np.percentile(values, [50, 99])
-    return Percentiles(median=float(median), p99=float(p99))
-
-
-def sphere_positions(states: np.ndarray, length: float, sign: float) -> np.ndarray:
-    """World positions of the sphere, (n, 3) m, for states (n, 10).
-
-    sphere = end-effector + [x_AB, y_AB, sign·sqrt(l² − x_AB² − y_AB²)], sign = +1
-    inverted, −1 hanging.
-    """
-    xy = states[:, 6:8]
-    z = sign * np.sqrt(np.maximum(length**2 - np.sum(xy**2, axis=1), 0.0))
-    return states[:, 0:3] + np.column_stack([xy, z])
+class RigTaken(Refused):
+    """Another controller holds the rig (its liveliness token is up)."""
 
 
 def overrides_from_payload(payload: bytes) -> list[str]:
@@ -152,351 +125,225 @@ def _changes(old: Any, new: Any, prefix: str) -> list[str]:
     return [] if old == new else [f"{prefix}: {json.dumps(old)} → {json.dumps(new)}"]
 
 
-class _RateLimit:
-    """A token bucket: :meth:`allow` is true at most ``rate`` times per second."""
-
-    def __init__(self, rate: float) -> None:
-        self.rate = rate
-        self.tokens = rate
-        self.at = time.perf_counter()
-
-    def allow(self) -> bool:
-        now = time.perf_counter()
-        self.tokens = min(self.rate, self.tokens + (now - self.at) * self.rate)
-        self.at = now
-        if self.tokens < 1:
-            return False
-        self.tokens -= 1
-        return True
-
-
-@dataclasses.dataclass
-class _Counters:
-    """What the control path counts; guarded by the node's lock.
-
-    Attributes:
-        solve_us, step_us: this status period's OSQP solve times and step times, µs.
-    """
-
-    steps: int = 0
-    missed: int = 0
-    states_rejected: int = 0
-    targets_rejected: int = 0
-    solve_us: list[float] = dataclasses.field(default_factory=list)
-    step_us: list[float] = dataclasses.field(default_factory=list)
-
-
 class ControllerNode:
-    """The controller node's state and threads; build it, :meth:`start`, then :meth:`close`.
+    """The controller node's session and threads; build it, :meth:`start`, :meth:`close`.
 
     Args:
         cfg: the running config.
         config_path: the YAML file it came from (None = defaults), re-read on reload.
         overrides: the command line's ``--set`` overrides.
         watch: poll ``config_path`` and reload when it changes.
+        standby: wait as a hot standby if another controller holds the rig (without
+            it, such a rig is refused with :class:`RigTaken`).
+        delay_steps: command delay to compensate, control periods (0 = off).
     """
 
     def __init__(
-        self, cfg: Config, config_path: Path | None, overrides: Sequence[str], watch: bool
+        self,
+        cfg: Config,
+        config_path: Path | None,
+        overrides: Sequence[str],
+        watch: bool,
+        standby: bool = False,
+        delay_steps: int = 0,
     ) -> None:
-        self.cfg = cfg
         self.config_path = config_path
-        self.overrides = list(overrides)
+        self.overrides = list(overrides)  # the command line's, then accepted queries'
+        self._cli_overrides = len(self.overrides)
         self.watch = watch and config_path is not None
-        self.ctl = AntiSwayController(cfg.plant, cfg.controller)
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
-        #: Guards ``ctl``, ``cfg``, the counters and the fields below it.
-        self.lock = threading.Lock()
-        self.counts = _Counters()
-        self.fault: str | None = None
-        self.stats: StepStats | None = None
-        self.last_t: float | None = None  # the last answered state's sim time, s
-        self._timed_targets: list[Target] = []  # accepted, waiting for their sim time
-        self.last_state_at: float | None = None  # its arrival, perf_counter s
-        self._next_reference_t = -np.inf
-        self._next_plan_t = -np.inf
-        self._outbox: queue.SimpleQueue = queue.SimpleQueue()  # telemetry to publish
-        self._bad_events = _RateLimit(BAD_MESSAGE_EVENTS_PER_S)
-        self._event_seq = self._status_seq = self._reference_seq = self._plan_seq = 0
+        self._wake = threading.Event()
+        self._slot_lock = threading.Lock()
+        self._slot: tuple[bytes, float] | None = None  # the newest unanswered state
+        self._overwritten = 0
+        self._inbox: collections.deque = collections.deque()
+        self._outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._seqs: dict[str, int] = collections.defaultdict(int)
 
         self.session = bus.open_session(cfg.bus, listen=False)
+        self.zid = str(self.session.info.zid())
+        self._controllers: set[str] = set()  # other controllers' tokens seen
+        self._standbys: set[str] = set()
+        self._presence_lock = threading.Lock()
+        self.sub_alive = self.session.liveliness().declare_subscriber(
+            f"antisway/{cfg.bus.rig}/alive/**", self._on_token, history=True
+        )
+        holders = self._wait_for_presence()
+        if holders and not standby:
+            self.session.close()
+            raise RigTaken(
+                f"rig {cfg.bus.rig!r} already has a controller (session {', '.join(holders)}); "
+                "stop it first, or start this one with --standby"
+            )
+        self.loop = ControlLoop(cfg, self.zid, standby=bool(holders), delay_steps=delay_steps)
         publisher = bus.declare_publisher
         self.pub_cmd = publisher(self.session, self.keys.cmd, "cmd")
-        self.pub_reference = publisher(self.session, self.keys.reference, "reference")
-        self.pub_plan = publisher(self.session, self.keys.plan, "plan")
-        self.pub_status = publisher(self.session, self.keys.status, "status")
-        self.pub_events = publisher(self.session, self.keys.events, "events")
+        self.pubs = {
+            name: publisher(self.session, self.keys.topic(name), name)
+            for name in ("reference", "plan", "status", "events")
+        }
         self.queryable = self.session.declare_queryable(self.keys.config_reload)
         self.sub_target = bus.subscribe(
             self.session, self.keys.target, Target, self._on_target, self._on_bad_target
         )
-        self.sub_state = bus.subscribe(
-            self.session, self.keys.state, State, self.on_state, self._on_bad_state
+        self.sub_state = self.session.declare_subscriber(self.keys.state, self._on_state)
+        self.token = self.session.liveliness().declare_token(
+            f"antisway/{cfg.bus.rig}/alive/standby/{self.zid}"
+            if holders
+            else self.keys.controller_token(self.zid)
         )
-        self.token = self.session.liveliness().declare_token(self.keys.alive_controller)
         self._threads = [
+            threading.Thread(target=self._control_loop, name="control", daemon=True),
             threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True),
             threading.Thread(target=self._reload_loop, name="reload", daemon=True),
         ]
 
-    def start(self) -> None:
-        """Start the telemetry and reload threads (control runs on Zenoh's callbacks)."""
-        for thread in self._threads:
-            thread.start()
+    @property
+    def cfg(self) -> Config:
+        return self.loop.cfg
 
-    def run(self) -> None:
-        """:meth:`start`, then wait until :attr:`stop` is set."""
-        self.start()
-        while not self.stop.wait(0.2):
-            pass
-
-    # -- control (Zenoh thread) ---------------------------------------------------------
-    def on_state(self, state: State) -> None:
-        """Answer ``state`` with a command; then queue the telemetry that is due."""
-        with self.lock:
-            self.last_state_at = time.perf_counter()
-            resumed = self.fault is not None or (self.last_t is not None and state.t < self.last_t)
-            if resumed:
-                self.ctl.reset(state.t, state.x)
-                if self.last_t is not None and state.t < self.last_t:
-                    self._timed_targets.clear()  # they were for the old sim's clock
-            while self._timed_targets and self._timed_targets[0].t <= state.t + 1e-9:
-                self._start_move(self._timed_targets.pop(0), state.t)
-            started = time.perf_counter()
-            try:
-                u = self.ctl.step(state.t, state.x)
-            except ValueError as exc:
-                self.counts.states_rejected += 1
-                self._bad("state", f"state {state.seq} refused by the controller: {exc}")
-                return
-            stats = self.ctl.stats
-            bus.publish(
-                self.pub_cmd,
-                Command(
-                    seq=state.seq,
-                    t=state.t,
-                    u=u,
-                    law=stats.law,
-                    solve_time_us=stats.solve_time_us,
-                    iterations=stats.iterations,
-                ),
-            )
-            step_us = (time.perf_counter() - started) * 1e6
-            settings = self.cfg.controller
-            self.stats, self.last_t = stats, state.t
-            counts = self.counts
-            counts.steps += 1
-            counts.missed += step_us > settings.dt * 1e6
-            counts.solve_us.append(stats.solve_time_us)
-            counts.step_us.append(step_us)
-            if resumed:
-                was, self.fault = self.fault, None
-                self._event("state_resumed", self._resumed_reason(was, state), topic="state")
-            rates = settings.telemetry
-            if rates.reference_hz > 0 and state.t >= self._next_reference_t:
-                self._next_reference_t = max(self._next_reference_t, state.t - settings.dt)
-                self._next_reference_t += 1.0 / rates.reference_hz
-                p, v, a = self.ctl.reference.at(state.t)
-                self._outbox.put(("reference", state.t, p, v, a, stats.reference_done))
-            if rates.plan_hz > 0 and state.t >= self._next_plan_t:
-                self._next_plan_t = max(self._next_plan_t, state.t - settings.dt)
-                self._next_plan_t += 1.0 / rates.plan_hz
-                self._outbox.put(("plan", state.t, settings.dt, self.ctl.plan()))
-
-    @staticmethod
-    def _resumed_reason(fault: str | None, state: State) -> str:
-        why = f"after {fault}" if fault else "sim time ran backwards (a restarted sim)"
-        return f"states resumed {why}: reference restarted from the measured state at t = {state.t}"
-
-    def _on_bad_state(self, reason: str, payload: bytes) -> None:
-        shown = payload[:80].decode("utf-8", "replace")
-        with self.lock:
-            self.counts.states_rejected += 1
-            self._bad("state", f"rejected state {shown!r}: {reason}")
-
-    # -- targets (Zenoh thread) ---------------------------------------------------------
-    def _on_target(self, target: Target) -> None:
-        """Check a target now; start its move now, or at the first state at its ``t``."""
-        with self.lock:
-            try:
-                self.ctl.reference.check_target(target.position)
-                self._move_limits(target)
-            except (TargetError, ValueError) as exc:
-                self._reject_target(target, exc)
-                return
-            if self.last_t is not None and target.t > self.last_t:
-                self._timed_targets.append(target)
-                self._timed_targets.sort(key=lambda m: m.t)
-                return
-            self._start_move(target, self.last_t)
-
-    def _start_move(self, target: Target, t: float | None) -> None:
-        """Plan the move to ``target`` from the reference's state at ``t`` (holding the lock)."""
-        try:
-            duration = self.ctl.set_target(target.position, self._move_limits(target), t=t)
-        except (TargetError, ValueError) as exc:
-            self._reject_target(target, exc)
+    # -- presence (Zenoh thread) --------------------------------------------------------
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        zid = self.keys.token_zid(key)
+        standby_prefix = f"antisway/{self.keys.rig}/alive/standby/"
+        kind = self._standbys if key.startswith(standby_prefix) else self._controllers
+        zid = key[len(standby_prefix) :] if kind is self._standbys else zid
+        if not zid or zid == self.zid:
             return
-        when = "planned at the first state" if duration is None else f"{duration:.3f} s move"
-        print(
-            f"antisway controller: target {list(target.position)}: {when}",
-            file=sys.stderr,
-            flush=True,
-        )
+        with self._presence_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                kind.add(zid)
+                return
+            kind.discard(zid)
+            last_gone = kind is self._controllers and not self._controllers
+            first = min([self.zid, *self._standbys])
+        if last_gone and first == self.zid:
+            self._inbox.append(("take_over", f"the active controller {zid}'s token went away"))
+            self._wake.set()
 
-    def _reject_target(self, target: Target, exc: Exception) -> None:
-        self.counts.targets_rejected += 1
-        self._event("target_rejected", f"target {target.seq}: {exc}", topic="target")
+    def _wait_for_presence(self) -> list[str]:
+        """Other controllers' ids, after listening up to :data:`PRESENCE_WAIT_S` (the
+        peers link up through the sim; its token is the sign that they have)."""
+        until = time.perf_counter() + PRESENCE_WAIT_S
+        sim_key = self.keys.alive_sim
+        seen_sim = None
+        while time.perf_counter() < until:
+            with self._presence_lock:
+                if self._controllers:
+                    return sorted(self._controllers)
+            if seen_sim is None and any(
+                str(r.ok.key_expr) == sim_key
+                for r in self.session.liveliness().get(sim_key, timeout=0.05)
+                if r.ok is not None
+            ):
+                seen_sim = time.perf_counter()
+            if seen_sim is not None and time.perf_counter() - seen_sim > 0.2:
+                break  # linked to the sim, and the gossip had time to link its peers
+            time.sleep(0.02)
+        with self._presence_lock:
+            return sorted(self._controllers)
 
-    def _move_limits(self, target: Target) -> ReferenceLimits | None:
-        """The per-move reference limits a target asks for (None = the configured ones)."""
-        given = {
-            name: getattr(target, name)
-            for name in ("velocity", "acceleration", "jerk")
-            if getattr(target, name) is not None
-        }
-        if not given:
-            return None
+    # -- inputs (Zenoh threads) ---------------------------------------------------------
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        now = time.perf_counter()
+        payload = sample.payload.to_bytes()
         try:
-            return dataclasses.replace(self.cfg.controller.reference, **given)
-        except ValueError as exc:
-            raise TargetError(f"bad per-move limits: {exc}") from None
+            state = decode(State, payload)
+        except MessageError as exc:
+            self._inbox.append(("bad_state", str(exc), payload, now))
+        else:
+            with self._slot_lock:
+                self._overwritten += self._slot is not None
+                self._slot = (state, now)
+        self._wake.set()
+
+    def _on_target(self, target: Target) -> None:
+        self._inbox.append(("target", target))
+        self._wake.set()
 
     def _on_bad_target(self, reason: str, payload: bytes) -> None:
-        shown = payload[:80].decode("utf-8", "replace")
-        with self.lock:
-            self.counts.targets_rejected += 1
-            self._bad("target", f"rejected target {shown!r}: {reason}")
+        self._inbox.append(("bad_target", reason, payload, time.perf_counter()))
+        self._wake.set()
 
-    # -- events -------------------------------------------------------------------------
-    def _bad(self, topic: str, reason: str) -> None:
-        """A rate-limited ``bad_message`` event; call it holding the lock."""
-        if self._bad_events.allow():
-            self._event("bad_message", reason, topic=topic)
+    # -- control thread -----------------------------------------------------------------
+    def _control_loop(self) -> None:
+        loop, outbox = self.loop, self._outbox
+        next_tick = time.perf_counter()
+        while not self.stop.is_set():
+            self._wake.wait(max(0.0, next_tick - time.perf_counter()))
+            self._wake.clear()
+            while self._inbox:
+                self._handle(self._inbox.popleft())
+            with self._slot_lock:
+                item, self._slot = self._slot, None
+                skipped, self._overwritten = self._overwritten, 0
+            if item is not None:
+                state, arrived = item
+                cmd, telemetry = loop.state(state, arrived, skipped)
+                if cmd is not None:
+                    self.pub_cmd.put(encode(cmd))
+                    loop.sent((time.perf_counter() - arrived) * 1e6)
+                for t in telemetry:
+                    outbox.put(t)
+            now = time.perf_counter()
+            if now >= next_tick:
+                for t in loop.tick(now):
+                    outbox.put(t)
+                next_tick = loop.next_tick(now)
 
-    def _event(self, kind: str, reason: str, topic: str | None = None) -> None:
-        """Queue an ``events`` message (published, and printed, by the telemetry thread)."""
-        self._outbox.put(("event", kind, reason, topic))
+    def _handle(self, item: tuple) -> None:
+        """One inbox item, on the control thread."""
+        kind, *rest = item
+        if kind == "target":
+            out = self.loop.target(*rest)
+        elif kind == "bad_target":
+            out = self.loop.bad_target(*rest)
+        elif kind == "bad_state":
+            out = self.loop.bad_state(*rest)
+        elif kind == "take_over":
+            if self.loop.active:
+                return
+            self.token.undeclare()
+            self.token = self.session.liveliness().declare_token(
+                self.keys.controller_token(self.zid)
+            )
+            out = self.loop.take_over(*rest)
+        else:  # "apply"
+            cfg, tuning, reason, done = rest
+            out = self.loop.apply(cfg, tuning, reason)
+            done.set()
+        for t in out:
+            self._outbox.put(t)
 
     # -- telemetry thread ---------------------------------------------------------------
     def _telemetry_loop(self) -> None:
-        next_status = time.perf_counter()
         while not self.stop.is_set():
-            settings = self.cfg.controller
-            check = min(settings.state_timeout_s / 4, 0.05)
-            now = time.perf_counter()
-            wait = min(check, next_status - now) if settings.telemetry.status_hz > 0 else check
             try:
-                self._publish(self._outbox.get(timeout=max(wait, 0.0)))
-                while True:  # drain what is queued before the periodic work
-                    self._publish(self._outbox.get_nowait())
+                self._publish(self._outbox.get(timeout=0.1))
             except queue.Empty:
                 pass
-            self._watchdog(settings.state_timeout_s)
-            now = time.perf_counter()
-            if settings.telemetry.status_hz > 0 and now >= next_status:
-                self.publish_status()
-                next_status = max(next_status + 1.0 / settings.telemetry.status_hz, now)
-        while True:  # what the last steps queued
+        self._drain()
+
+    def _drain(self) -> None:
+        while True:
             try:
                 self._publish(self._outbox.get_nowait())
             except queue.Empty:
                 return
 
-    def _watchdog(self, timeout_s: float) -> None:
-        with self.lock:
-            if self.fault is not None or self.last_state_at is None:
-                return
-            silent = time.perf_counter() - self.last_state_at
-            if silent <= timeout_s:
-                return
-            self.fault = "state_timeout"
-        self._publish(
-            (
-                "event",
-                "state_timeout",
-                f"no state for {silent:.3f} s (> controller.state_timeout_s = {timeout_s} s)",
-                "state",
-            )
-        )
-
     def _publish(self, item: tuple) -> None:
-        kind, *rest = item
+        kind = item[0]
+        topic = {"event": "events"}.get(kind, kind)
+        msg = telemetry_message(item, self._seqs[topic], self.loop.last_t or 0.0, self.cfg)
+        self._seqs[topic] += 1
         if kind == "event":
-            name, reason, topic = rest
-            print(f"antisway controller: {name}: {reason}", file=sys.stderr, flush=True)
-            msg = Event(
-                seq=self._event_seq,
-                t=self.last_t or 0.0,
-                source="controller",
-                kind=name,
-                topic=topic,
-                reason=reason,
-            )
-            self._event_seq += 1
-            bus.publish(self.pub_events, msg)
-        elif kind == "reference":
-            t, p, v, a, done = rest
-            msg = Reference(
-                seq=self._reference_seq,
-                t=t,
-                position=p.tolist(),
-                velocity=v.tolist(),
-                acceleration=a.tolist(),
-                done=done,
-            )
-            self._reference_seq += 1
-            bus.publish(self.pub_reference, msg)
-        else:  # "plan"
-            t, dt, states = rest
-            plant = self.cfg.plant
-            msg = Plan(
-                seq=self._plan_seq,
-                t=t,
-                t0=t,
-                dt=dt,
-                end_effector=states[:, 0:3].tolist(),
-                sphere=sphere_positions(states, plant.l, plant.sign).tolist(),
-            )
-            self._plan_seq += 1
-            bus.publish(self.pub_plan, msg)
+            print(f"antisway controller: {msg.kind}: {msg.reason}", file=sys.stderr, flush=True)
+        self.pubs[topic].put(encode(msg))
 
-    def status(self) -> ControllerStatus:
-        """The node's status now; starts a new period for the percentiles."""
-        with self.lock:
-            counts, stats = self.counts, self.stats
-            solve_us, step_us = counts.solve_us, counts.step_us
-            counts.solve_us, counts.step_us = [], []
-            target = self.ctl.reference.target
-            done = self.last_t is None or self.last_t >= self.ctl.reference.end_time()
-            fields = dict(
-                steps=counts.steps,
-                missed_deadlines=counts.missed,
-                states_rejected=counts.states_rejected,
-                targets_rejected=counts.targets_rejected,
-                fault=self.fault,
-            )
-            t = self.last_t or 0.0
-        return ControllerStatus(
-            seq=self._status_seq,
-            t=t,
-            law=stats and stats.law,
-            osqp_status=stats and stats.status,
-            iterations=stats and stats.iterations,
-            solve_time_us=percentiles(solve_us),
-            step_time_us=percentiles(step_us),
-            target=target.tolist(),
-            reference_done=done,
-            active=stats.active if stats else (),
-            slack=stats.slack if stats else 0.0,
-            disturbance=stats.disturbance if stats else (0.0,) * 5,
-            **fields,
-        )
-
-    def publish_status(self) -> None:
-        bus.publish(self.pub_status, self.status())
-        self._status_seq += 1
+    def _event(self, kind: str, reason: str, topic: str | None = None) -> None:
+        self._outbox.put(("event", kind, reason, topic))
 
     # -- reload thread ------------------------------------------------------------------
     def _reload_loop(self) -> None:
@@ -512,7 +359,7 @@ class ControllerNode:
                 now_stamp = self._file_stamp()
                 if now_stamp != stamp:
                     stamp = now_stamp
-                    self.reload([], f"{self.config_path} changed")
+                    self.reload([], f"{self.config_path} changed", remote=False)
             self.stop.wait(_QUERY_POLL_S)
 
     def _file_stamp(self) -> tuple[int, int] | None:
@@ -530,24 +377,43 @@ class ControllerNode:
             self._event("config_rejected", str(exc), topic="config/reload")
             query.reply_err(str(exc))
             return
-        error = self.reload(extra, "reload query")
+        error = self.reload(extra, "reload query", remote=True)
         if error is None:
             query.reply(self.keys.config_reload, "ok")
         else:
             query.reply_err(error)
 
-    def reload(self, extra: list[str], why: str) -> str | None:
+    def reload(self, extra: list[str], why: str, remote: bool) -> str | None:
         """Reload the config with ``extra`` overrides; apply its controller section.
 
-        Returns None when accepted, else the error (also sent as ``config_rejected``).
+        A ``remote`` reload (a query) must pass :func:`remote_reload_refusals` against
+        the file. Returns None when accepted, else the error (also on ``events``).
         """
+        cli = self.overrides[: self._cli_overrides]
+        queried = self.overrides[self._cli_overrides :]
         try:
+            file = load_config(self.config_path, cli)
             new = load_config(self.config_path, [*self.overrides, *extra])
             merged = dataclasses.replace(self.cfg, controller=new.controller)  # revalidates
         except (ConfigError, ValueError) as exc:
             self._event("config_rejected", f"{why}: {exc} (the running config stays)")
             return str(exc)
-        self.overrides += extra
+        refusals = remote_reload_refusals(file, new)
+        if refusals and remote:
+            reason = f"{why} refused: {'; '.join(refusals)} (the running config stays)"
+            self._event("config_rejected", reason, topic="config/reload")
+            return reason
+        if refusals:  # the file changed under earlier queries' overrides: the file wins
+            self._event(
+                "config_rejected",
+                f"{why}: dropped the reload queries' overrides {queried}: with the new file "
+                f"they would be {'; '.join(refusals)}",
+            )
+            del self.overrides[self._cli_overrides :]
+            new = file
+            merged = dataclasses.replace(self.cfg, controller=new.controller)
+        else:
+            self.overrides += extra
         old = self.cfg
         stale = [
             name for name in ("plant", "sim", "bus") if getattr(new, name) != getattr(old, name)
@@ -564,33 +430,53 @@ class ControllerNode:
             config_to_dict(old)["controller"], config_to_dict(new)["controller"], "controller"
         )
         if changes:
-            tuning = self.ctl.prepare(new.controller)  # slow, off the control path
-            with self.lock:  # between two steps
-                self.ctl.apply(tuning)
-                self.cfg = merged
-            self._event("config_applied", f"{why}: {'; '.join(changes)}")
+            tuning = self.loop.ctl.prepare(new.controller)  # slow, off the control path
+            done = threading.Event()
+            self._inbox.append(("apply", merged, tuning, f"{why}: {'; '.join(changes)}", done))
+            self._wake.set()
+            done.wait(5.0)
         return None
 
-    # -- shutdown -----------------------------------------------------------------------
+    # -- lifecycle ----------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the control, telemetry and reload threads."""
+        for thread in self._threads:
+            thread.start()
+
+    def run(self) -> None:
+        """:meth:`start`, then wait until :attr:`stop` is set."""
+        self.start()
+        while not self.stop.wait(0.2):
+            pass
+
     def close(self) -> None:
         """Stop the threads, drop the liveliness token, publish a final status, close."""
         self.sub_state.undeclare()
         self.sub_target.undeclare()
+        self.sub_alive.undeclare()
         self.stop.set()
+        self._wake.set()
         for thread in self._threads:
             if thread.is_alive():
                 thread.join()
         self.queryable.undeclare()
         self.token.undeclare()
-        self.publish_status()
+        self._outbox.put(("status", self.loop.status()))
+        self._drain()
         self.session.close()
 
 
 def main(
-    cfg: Config, config_path: Path | None, overrides: Sequence[str] = (), watch: bool = False
+    cfg: Config,
+    config_path: Path | None,
+    overrides: Sequence[str] = (),
+    watch: bool = False,
+    standby: bool = False,
+    delay_steps: int = 0,
 ) -> int:
     """Run the controller node until SIGINT or SIGTERM; returns the exit code: 0 after a
-    stop, 2 for a config the controller refuses, 1 if the Zenoh session cannot open."""
+    stop, 2 for a config the controller refuses or a rig another controller holds, 1 if
+    the Zenoh session cannot open."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
     def describe(node: ControllerNode) -> str:
@@ -598,10 +484,16 @@ def main(
         watching = f", watching {config_path}" if node.watch else ""
         if watch and not node.watch:
             watching = ", --watch ignored (no --config file)"
+        role = ", hot standby" if not node.loop.active else ""
+        delay = f", compensating {delay_steps} periods of delay" if delay_steps else ""
         return (
             f"rig {cfg.bus.rig!r}, {cfg.plant.configuration}, dt {settings.dt} s, horizon "
             f"{settings.horizon}, {cfg.bus.mode} connecting to {', '.join(cfg.bus.connect)}"
-            f"{watching}"
+            f"{watching}{role}{delay}, session {node.zid}"
         )
 
-    return serve("controller", lambda: ControllerNode(cfg, config_path, overrides, watch), describe)
+    return serve(
+        "controller",
+        lambda: ControllerNode(cfg, config_path, overrides, watch, standby, delay_steps),
+        describe,
+    )

@@ -11,6 +11,10 @@ from typing import Protocol
 import zenoh
 
 
+class Refused(Exception):
+    """The node will not start here; the text says why (exit 2)."""
+
+
 class Node(Protocol):
     stop: threading.Event
 
@@ -22,11 +26,14 @@ class Node(Protocol):
 def serve(name: str, make_node: Callable[[], Node], describe: Callable[[Node], str]) -> int:
     """Build the node, say what it is on stderr, run it until SIGINT or SIGTERM, close it.
 
-    Returns the exit code: 0 after a stop, 2 for a config the node refuses (ValueError),
-    1 if its Zenoh session cannot open.
+    Returns the exit code: 0 after a stop, 2 for a config the node refuses (ValueError)
+    or a :class:`Refused` start, 1 if its Zenoh session cannot open.
     """
     try:
         node = make_node()
+    except Refused as exc:
+        print(f"antisway {name}: refusing to start: {exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         print(f"antisway {name}: bad configuration: {exc}", file=sys.stderr)
         return 2

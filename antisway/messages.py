@@ -68,12 +68,15 @@ class Command(Message):
         law: which control law produced it, e.g. ``"mpc"``, ``"shifted"``, ``"lqr"``.
         solve_time_us: OSQP's own solve time for this step, µs (optional).
         iterations: OSQP's ADMM iterations for this step (optional).
+        source: the sending controller's identity, its Zenoh session id
+            (``str(session.info.zid())``); empty if unknown.
     """
 
     u: Vec3
     law: Annotated[str, Field(min_length=1)]
     solve_time_us: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
     iterations: Annotated[int, Field(ge=0)] | None = None
+    source: str = ""
 
 
 class Target(Message):
@@ -133,6 +136,15 @@ class FaultInfo(BaseModel):
     t: Finite
 
 
+class Percentiles(BaseModel):
+    """The ``median`` and ``p99`` of a duration over one status period, µs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    median: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    p99: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
 class SimStatus(Message):
     """``status`` from the sim node (``node = "sim"``).
 
@@ -145,6 +157,9 @@ class SimStatus(Message):
         fault: the simulator's fault, None while it integrates.
         safe_action: the safe action (gravity compensation + braking) is applied
             because commands timed out or have not started yet.
+        jitter_us: realtime only: how late the steps started after their absolute
+            deadlines since the previous status, µs (None in lockstep or before a step).
+        overruns: realtime only: steps that started more than a whole period late, so far.
     """
 
     node: Literal["sim"] = "sim"
@@ -155,15 +170,8 @@ class SimStatus(Message):
     commands_late: Annotated[int, Field(ge=0)]
     fault: FaultInfo | None
     safe_action: bool
-
-
-class Percentiles(BaseModel):
-    """The ``median`` and ``p99`` of a duration over one status period, µs."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    median: Annotated[float, Field(ge=0, allow_inf_nan=False)]
-    p99: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    jitter_us: Percentiles | None = None
+    overruns: Annotated[int, Field(ge=0)] = 0
 
 
 class ControllerStatus(Message):
@@ -189,6 +197,11 @@ class ControllerStatus(Message):
         slack: the last step's largest soft-constraint violation, fraction of its limit.
         disturbance: the estimator's [d_u x, y, z (end-effector force offsets), d_s x, y
             (horizontal force on the sphere)], N; zeros with the estimator off.
+        skipped_states: states left unanswered because a newer one had arrived before
+            the node was free (it answers the newest), so far.
+        standby: a hot standby (``antisway controller --standby``): it follows the
+            states but sends no command until the active controller's token goes away.
+        delay_steps: the command delay compensated, control periods (0 = off).
     """
 
     node: Literal["controller"] = "controller"
@@ -207,6 +220,9 @@ class ControllerStatus(Message):
     active: tuple[str, ...]
     slack: Annotated[float, Field(ge=0, allow_inf_nan=False)]
     disturbance: Annotated[tuple[Finite, ...], Field(min_length=5, max_length=5)]
+    skipped_states: Annotated[int, Field(ge=0)] = 0
+    standby: bool = False
+    delay_steps: Annotated[int, Field(ge=0)] = 0
 
 
 Status = Annotated[SimStatus | ControllerStatus, Field(discriminator="node")]
@@ -221,6 +237,7 @@ EventKind = Literal[
     "restart_required",
     "state_timeout",
     "state_resumed",
+    "took_over",
 ]
 
 

@@ -1,0 +1,489 @@
+"""The controller node's logic, without Zenoh, threads or a clock of its own.
+
+:class:`ControlLoop` is fed with decoded messages and the times they arrived (any
+monotonic clock, s) and returns what to publish: the ``cmd`` answering a state, and
+the telemetry that is due (events, reference samples, plans, statuses) as plain
+:data:`Telemetry` items, which :func:`telemetry_message` turns into messages off the
+control path. It holds the timed targets, the resume after a gap, the watchdog, the
+apply of a prepared re-tune, the telemetry decimation, the hot-standby role and the
+delay compensation. :mod:`antisway.controller_node` is the adapter that feeds it.
+
+:func:`remote_reload_refusals` is the policy for re-tunes asked for over the bus: they
+may tighten the limits the config file sets and tune weights, never loosen a limit
+beyond the file's value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from antisway.config import Config
+from antisway.messages import (
+    Command,
+    ControllerStatus,
+    Event,
+    Percentiles,
+    Plan,
+    Reference,
+    State,
+    Target,
+)
+from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
+from controller.mpc import Tuning
+from model import Plant
+
+#: A telemetry item: ``("event", kind, reason, topic)``, ``("reference", t, p, v, a,
+#: done)``, ``("plan", t, dt, states (N+1, 10))`` or ``("status", ControllerStatus)``.
+Telemetry = tuple
+
+#: At most this many bad-message events per second; the rest are only counted.
+BAD_MESSAGE_EVENTS_PER_S = 20.0
+
+#: Sim time slack when comparing a timed target's ``t`` with a state's, s.
+_T_EPS = 1e-9
+
+
+def percentiles(values: Sequence[float]) -> Percentiles | None:
+    """Median and p99 of ``values`` (µs), None for no values."""
+    if not values:
+        return None
+    median, p99 = np.percentile(values, [50, 99])
+    return Percentiles(median=float(median), p99=float(p99))
+
+
+def sphere_positions(states: np.ndarray, length: float, sign: float) -> np.ndarray:
+    """World positions of the sphere, (n, 3) m, for states (n, 10).
+
+    sphere = end-effector + [x_AB, y_AB, sign·sqrt(l² − x_AB² − y_AB²)], sign = +1
+    inverted, −1 hanging.
+    """
+    xy = states[:, 6:8]
+    z = sign * np.sqrt(np.maximum(length**2 - np.sum(xy**2, axis=1), 0.0))
+    return states[:, 0:3] + np.column_stack([xy, z])
+
+
+# -- the remote reload policy ---------------------------------------------------------
+#: Controller sections a remote reload may change freely.
+REMOTE_FREE = ("weights", "telemetry")
+#: Per limit: +1 = a tighter value is smaller (a maximum), −1 = larger (a minimum).
+REMOTE_TIGHTEN = {
+    "limits.force_min": -1,
+    "limits.force_max": +1,
+    "limits.sway_deg": +1,
+    "limits.workspace_min": -1,
+    "limits.workspace_max": +1,
+    "limits.velocity_max": +1,
+    "reference.velocity": +1,
+    "reference.acceleration": +1,
+    "reference.jerk": +1,
+}
+
+
+def _leaves(node: Any, prefix: str) -> dict[str, Any]:
+    if dataclasses.is_dataclass(node):
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(node):
+            out |= _leaves(getattr(node, f.name), f"{prefix}{f.name}.")
+        return out
+    return {prefix[:-1]: node}
+
+
+def remote_reload_refusals(file: Config, new: Config) -> list[str]:
+    """Why a remote reload (a ``config/reload`` query) may not turn ``file`` into ``new``.
+
+    ``file`` is the config file with the command line's overrides, ``new`` the config
+    the query asks for. Allowed: any change of ``controller.weights`` and
+    ``controller.telemetry``; a limit of :data:`REMOTE_TIGHTEN` at or inside the
+    file's value (per axis). Everything else must stay the file's; only the file
+    (``--watch``) can change it. Returns one reason per refused key (empty = allowed).
+    """
+    old, want = _leaves(file.controller, ""), _leaves(new.controller, "")
+    refusals = []
+    for key, value in want.items():
+        was = old[key]
+        if value == was or key.split(".")[0] in REMOTE_FREE:
+            continue
+        direction = REMOTE_TIGHTEN.get(key)
+        if direction is None:
+            refusals.append(
+                f"controller.{key}: {was} → {value}: only the config file (--watch) may change it"
+            )
+            continue
+        loose = np.any(direction * (np.asarray(value, float) - np.asarray(was, float)) > 0)
+        if loose:
+            refusals.append(
+                f"controller.{key}: {value} is looser than the config file's {was}: a "
+                "remote reload may only tighten it"
+            )
+    for name in ("plant", "sim", "bus"):
+        if getattr(new, name) != getattr(file, name):
+            refusals.append(f"{name}: a remote reload may change only controller settings")
+    return refusals
+
+
+# -- delay compensation ---------------------------------------------------------------
+class DelayPredictor:
+    """Predicts the measured state forward over the command delay with the linear model.
+
+    A force computed for state k acts ``steps`` control periods later; until then the
+    forces already sent act. So the controller is given
+    x̂_{k+n} = Aⁿ(x_k − x_op) + Σ A^{n−1−i} B (u_{k−n+i} − u_op) + x_op, with (A, B) the
+    model's exact discretisation at dt about the upright (or hanging) rest, and the
+    sent forces' history (a dropped command is assumed applied: its force is what the
+    sim held anyway, to a period).
+
+    Args:
+        cfg: the config (plant and controller.dt).
+        steps: the delay in control periods n >= 0 (0: no prediction).
+    """
+
+    def __init__(self, cfg: Config, steps: int) -> None:
+        plant = Plant(cfg.plant)
+        self.A, self.B = plant.discretize(cfg.controller.dt)
+        self.x_op, self.u_op = (np.asarray(v, dtype=float) for v in plant.equilibrium())
+        self.steps = steps
+        self._sent: list[np.ndarray] = []
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """The state (10,) ``steps`` periods after measured x (10,) under the sent forces."""
+        if self.steps == 0:
+            return x
+        past = self._sent[-self.steps :]
+        dx = x - self.x_op
+        # The oldest force not yet acting first; missing history = the rest force.
+        for i in range(self.steps):
+            j = len(past) - self.steps + i
+            du = past[j] - self.u_op if j >= 0 else np.zeros_like(self.u_op)
+            dx = self.A @ dx + self.B @ du
+        return dx + self.x_op
+
+    def sent(self, u: np.ndarray) -> None:
+        self._sent.append(np.asarray(u, dtype=float))
+        del self._sent[: -max(self.steps, 1)]
+
+
+# -- the loop -------------------------------------------------------------------------
+@dataclasses.dataclass
+class _Counters:
+    """What the control path counts.
+
+    Attributes:
+        solve_us, step_us: this status period's OSQP solve times and step times, µs.
+    """
+
+    steps: int = 0
+    missed: int = 0
+    skipped: int = 0
+    states_rejected: int = 0
+    targets_rejected: int = 0
+    solve_us: list[float] = dataclasses.field(default_factory=list)
+    step_us: list[float] = dataclasses.field(default_factory=list)
+
+
+class _RateLimit:
+    """A token bucket on the loop's clock: :meth:`allow` is true ``rate`` times per s."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.tokens = rate
+        self.at: float | None = None
+
+    def allow(self, now: float) -> bool:
+        if self.at is not None:
+            self.tokens = min(self.rate, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+        if self.tokens < 1:
+            return False
+        self.tokens -= 1
+        return True
+
+
+class ControlLoop:
+    """The controller node's logic; call it from one thread only.
+
+    Args:
+        cfg: the running config.
+        source: the sending controller's identity, carried by every ``cmd``.
+        standby: start as a hot standby: step every state (estimator and reference
+            stay current) but return no command until :meth:`take_over`.
+        delay_steps: predict the state this many control periods forward before the
+            step, the command delay to compensate (0: off).
+
+    Each ``now`` is the arrival time of what is handed in, on the adapter's monotonic
+    clock, s. Rates of ``reference`` and ``plan`` are in sim time; the status and the
+    watchdog in ``now`` time, so they keep going when states stop.
+    """
+
+    def __init__(
+        self, cfg: Config, source: str = "", standby: bool = False, delay_steps: int = 0
+    ) -> None:
+        if delay_steps < 0:
+            raise ValueError(f"delay_steps must be >= 0 (got {delay_steps})")
+        self.cfg = cfg
+        self.source = source
+        self.active = not standby
+        self.ctl = AntiSwayController(cfg.plant, cfg.controller)
+        self.predictor = DelayPredictor(cfg, delay_steps) if delay_steps else None
+        self.counts = _Counters()
+        self.fault: str | None = None
+        self.stats: StepStats | None = None
+        self.last_t: float | None = None  # the last answered state's sim time, s
+        self.last_seq: int | None = None
+        self.last_state_at: float | None = None  # its arrival (now), s
+        self._timed: list[Target] = []  # accepted, waiting for their sim time
+        self._next_reference_t = -np.inf
+        self._next_plan_t = -np.inf
+        self._next_status_at: float | None = None
+        self._bad_events = _RateLimit(BAD_MESSAGE_EVENTS_PER_S)
+
+    # -- states -----------------------------------------------------------------------
+    def state(
+        self, state: State, now: float, skipped: int = 0
+    ) -> tuple[Command | None, list[Telemetry]]:
+        """Answer ``state`` (arrived at ``now``; ``skipped`` older states were dropped
+        unanswered to get to it). Returns the command (None in standby, or if the
+        controller refuses the state) and the telemetry due."""
+        out: list[Telemetry] = []
+        self.counts.skipped += skipped
+        backwards = self.last_t is not None and state.t < self.last_t
+        if not backwards and self.last_seq is not None and state.seq <= self.last_seq:
+            self.counts.skipped += 1  # out of order: a newer state was answered
+            return None, out
+        self.last_state_at = now
+        resumed = self.fault is not None or backwards
+        if resumed:
+            self.ctl.reset(state.t, state.x)
+            if backwards:
+                self._timed.clear()  # they were for the old sim's clock
+        while self._timed and self._timed[0].t <= state.t + _T_EPS:
+            self._start_move(self._timed.pop(0), state.t, out)
+        x = np.asarray(state.x, dtype=float)
+        try:
+            if self.predictor is not None and np.isfinite(x).all():
+                x = self.predictor.predict(x)
+            t = state.t
+            if self.predictor is not None and self.predictor.steps:
+                t += self.predictor.steps * self.cfg.controller.dt  # when the force acts
+            u = self.ctl.step(t, x)
+        except ValueError as exc:
+            self.counts.states_rejected += 1
+            self._bad("state", f"state {state.seq} refused by the controller: {exc}", now, out)
+            return None, out
+        if self.predictor is not None:
+            self.predictor.sent(u)
+        stats = self.ctl.stats
+        cmd = None
+        if self.active:
+            cmd = Command(
+                seq=state.seq,
+                t=state.t,
+                u=u,
+                law=stats.law,
+                solve_time_us=stats.solve_time_us,
+                iterations=stats.iterations,
+                source=self.source,
+            )
+        self.stats, self.last_t, self.last_seq = stats, state.t, state.seq
+        self.counts.steps += 1
+        self.counts.solve_us.append(stats.solve_time_us)
+        if resumed:
+            was, self.fault = self.fault, None
+            why = f"after {was}" if was else "sim time ran backwards (a restarted sim)"
+            out.append(
+                (
+                    "event",
+                    "state_resumed",
+                    f"states resumed {why}: reference restarted from the measured state at "
+                    f"t = {state.t}",
+                    "state",
+                )
+            )
+        settings = self.cfg.controller
+        rates = settings.telemetry
+        if rates.reference_hz > 0 and state.t >= self._next_reference_t:
+            self._next_reference_t = max(self._next_reference_t, state.t - settings.dt)
+            self._next_reference_t += 1.0 / rates.reference_hz
+            p, v, a = self.ctl.reference.at(state.t)
+            out.append(("reference", state.t, p, v, a, stats.reference_done))
+        if rates.plan_hz > 0 and state.t >= self._next_plan_t:
+            self._next_plan_t = max(self._next_plan_t, state.t - settings.dt)
+            self._next_plan_t += 1.0 / rates.plan_hz
+            out.append(("plan", state.t, settings.dt, self.ctl.plan()))
+        return cmd, out
+
+    def sent(self, step_us: float) -> None:
+        """Record the time from a state's arrival to its command's put, µs."""
+        self.counts.step_us.append(step_us)
+        self.counts.missed += step_us > self.cfg.controller.dt * 1e6
+
+    def bad_state(self, reason: str, payload: bytes, now: float) -> list[Telemetry]:
+        """A payload on ``state`` that is not a state: counted, reported (rate-limited)."""
+        out: list[Telemetry] = []
+        self.counts.states_rejected += 1
+        shown = payload[:80].decode("utf-8", "replace")
+        self._bad("state", f"rejected state {shown!r}: {reason}", now, out)
+        return out
+
+    # -- targets ----------------------------------------------------------------------
+    def target(self, target: Target) -> list[Telemetry]:
+        """Check a target; start its move now, or at the first state at its ``t``."""
+        out: list[Telemetry] = []
+        try:
+            self.ctl.reference.check_target(target.position)
+            self._move_limits(target)
+        except (TargetError, ValueError) as exc:
+            self._reject_target(target, exc, out)
+            return out
+        if self.last_t is not None and target.t > self.last_t:
+            self._timed.append(target)
+            self._timed.sort(key=lambda m: m.t)
+        else:
+            self._start_move(target, self.last_t, out)
+        return out
+
+    def bad_target(self, reason: str, payload: bytes, now: float) -> list[Telemetry]:
+        out: list[Telemetry] = []
+        self.counts.targets_rejected += 1
+        shown = payload[:80].decode("utf-8", "replace")
+        self._bad("target", f"rejected target {shown!r}: {reason}", now, out)
+        return out
+
+    def _start_move(self, target: Target, t: float | None, out: list[Telemetry]) -> None:
+        try:
+            self.ctl.set_target(target.position, self._move_limits(target), t=t)
+        except (TargetError, ValueError) as exc:
+            self._reject_target(target, exc, out)
+
+    def _reject_target(self, target: Target, exc: Exception, out: list[Telemetry]) -> None:
+        self.counts.targets_rejected += 1
+        out.append(("event", "target_rejected", f"target {target.seq}: {exc}", "target"))
+
+    def _move_limits(self, target: Target) -> ReferenceLimits | None:
+        """The per-move reference limits a target asks for (None = the configured ones)."""
+        given = {
+            name: getattr(target, name)
+            for name in ("velocity", "acceleration", "jerk")
+            if getattr(target, name) is not None
+        }
+        if not given:
+            return None
+        try:
+            return dataclasses.replace(self.cfg.controller.reference, **given)
+        except ValueError as exc:
+            raise TargetError(f"bad per-move limits: {exc}") from None
+
+    def _bad(self, topic: str, reason: str, now: float, out: list[Telemetry]) -> None:
+        if self._bad_events.allow(now):
+            out.append(("event", "bad_message", reason, topic))
+
+    # -- time -------------------------------------------------------------------------
+    def tick(self, now: float) -> list[Telemetry]:
+        """The watchdog and the periodic status at ``now``; call it at :meth:`next_tick`."""
+        out: list[Telemetry] = []
+        settings = self.cfg.controller
+        timeout = settings.state_timeout_s
+        if self.fault is None and self.last_state_at is not None:
+            silent = now - self.last_state_at
+            if silent > timeout:
+                self.fault = "state_timeout"
+                reason = f"no state for {silent:.3f} s (> controller.state_timeout_s = {timeout} s)"
+                out.append(("event", "state_timeout", reason, "state"))
+        hz = settings.telemetry.status_hz
+        if hz > 0:
+            if self._next_status_at is None:
+                self._next_status_at = now
+            if now >= self._next_status_at:
+                out.append(("status", self.status()))
+                self._next_status_at = max(self._next_status_at + 1.0 / hz, now)
+        return out
+
+    def next_tick(self, now: float) -> float:
+        """When :meth:`tick` has something to do next (at the latest), on ``now``'s clock."""
+        settings = self.cfg.controller
+        at = now + min(settings.state_timeout_s / 4, 0.05)
+        if self.fault is None and self.last_state_at is not None:
+            at = min(at, self.last_state_at + settings.state_timeout_s + 1e-6)
+        if settings.telemetry.status_hz > 0 and self._next_status_at is not None:
+            at = min(at, self._next_status_at)
+        return at
+
+    def status(self) -> ControllerStatus:
+        """The status now; starts a new period for the percentiles."""
+        counts, stats = self.counts, self.stats
+        solve_us, step_us = counts.solve_us, counts.step_us
+        counts.solve_us, counts.step_us = [], []
+        done = self.last_t is None or self.last_t >= self.ctl.reference.end_time()
+        return ControllerStatus(
+            seq=0,  # the adapter numbers the statuses it publishes
+            t=self.last_t or 0.0,
+            law=stats and stats.law,
+            osqp_status=stats and stats.status,
+            iterations=stats and stats.iterations,
+            solve_time_us=percentiles(solve_us),
+            step_time_us=percentiles(step_us),
+            steps=counts.steps,
+            missed_deadlines=counts.missed,
+            skipped_states=counts.skipped,
+            states_rejected=counts.states_rejected,
+            targets_rejected=counts.targets_rejected,
+            fault=self.fault,
+            target=self.ctl.reference.target.tolist(),
+            reference_done=done,
+            active=stats.active if stats else (),
+            slack=stats.slack if stats else 0.0,
+            disturbance=stats.disturbance if stats else (0.0,) * 5,
+            standby=not self.active,
+            delay_steps=self.predictor.steps if self.predictor else 0,
+        )
+
+    # -- roles and re-tunes -------------------------------------------------------------
+    def take_over(self, why: str) -> list[Telemetry]:
+        """A standby becomes the active controller: the next state gets a command."""
+        if self.active:
+            return []
+        self.active = True
+        return [("event", "took_over", f"standby controller takes over: {why}", None)]
+
+    def apply(self, cfg: Config, tuning: Tuning, reason: str) -> list[Telemetry]:
+        """Switch to ``cfg`` and its prepared re-tune (from ``ctl.prepare``) between steps."""
+        self.ctl.apply(tuning)
+        self.cfg = cfg
+        if self.predictor is not None:  # dt may have changed
+            self.predictor = DelayPredictor(cfg, self.predictor.steps)
+        return [("event", "config_applied", reason, None)]
+
+
+def telemetry_message(item: Telemetry, seq: int, t_now: float, cfg: Config) -> Any:
+    """The bus message of a telemetry item, numbered ``seq``; ``t_now`` (the last sim
+    time, s) stamps events."""
+    kind, *rest = item
+    if kind == "event":
+        name, reason, topic = rest
+        return Event(seq=seq, t=t_now, source="controller", kind=name, topic=topic, reason=reason)
+    if kind == "reference":
+        t, p, v, a, done = rest
+        return Reference(
+            seq=seq,
+            t=t,
+            position=p.tolist(),
+            velocity=v.tolist(),
+            acceleration=a.tolist(),
+            done=done,
+        )
+    if kind == "plan":
+        t, dt, states = rest
+        plant = cfg.plant
+        return Plan(
+            seq=seq,
+            t=t,
+            t0=t,
+            dt=dt,
+            end_effector=states[:, 0:3].tolist(),
+            sphere=sphere_positions(states, plant.l, plant.sign).tolist(),
+        )
+    (status,) = rest
+    return status.model_copy(update={"seq": seq})
