@@ -16,7 +16,7 @@ beyond the file's value.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import json
 from typing import Any
 
 import numpy as np
@@ -45,14 +45,6 @@ BAD_MESSAGE_EVENTS_PER_S = 20.0
 
 #: Sim time slack when comparing a timed target's ``t`` with a state's, s.
 _T_EPS = 1e-9
-
-
-def percentiles(values: Sequence[float]) -> Percentiles | None:
-    """Median and p99 of ``values`` (µs), None for no values."""
-    if not values:
-        return None
-    median, p99 = np.percentile(values, [50, 99])
-    return Percentiles(median=float(median), p99=float(p99))
 
 
 def sphere_positions(states: np.ndarray, length: float, sign: float) -> np.ndarray:
@@ -92,6 +84,10 @@ def _leaves(node: Any, prefix: str) -> dict[str, Any]:
     return {prefix[:-1]: node}
 
 
+def _show(value: Any) -> str:
+    return json.dumps(list(value) if isinstance(value, tuple) else value)
+
+
 def remote_reload_refusals(file: Config, new: Config) -> list[str]:
     """Why a remote reload (a ``config/reload`` query) may not turn ``file`` into ``new``.
 
@@ -116,8 +112,8 @@ def remote_reload_refusals(file: Config, new: Config) -> list[str]:
         loose = np.any(direction * (np.asarray(value, float) - np.asarray(was, float)) > 0)
         if loose:
             refusals.append(
-                f"controller.{key}: {value} is looser than the config file's {was}: a "
-                "remote reload may only tighten it"
+                f"controller.{key}: {_show(value)} is looser than the config file's "
+                f"{_show(was)}: a remote reload may only tighten it"
             )
     for name in ("plant", "sim", "bus"):
         if getattr(new, name) != getattr(file, name):
@@ -232,7 +228,6 @@ class ControlLoop:
         self.fault: str | None = None
         self.stats: StepStats | None = None
         self.last_t: float | None = None  # the last answered state's sim time, s
-        self.last_seq: int | None = None
         self.last_state_at: float | None = None  # its arrival (now), s
         self._timed: list[Target] = []  # accepted, waiting for their sim time
         self._next_reference_t = -np.inf
@@ -250,9 +245,6 @@ class ControlLoop:
         out: list[Telemetry] = []
         self.counts.skipped += skipped
         backwards = self.last_t is not None and state.t < self.last_t
-        if not backwards and self.last_seq is not None and state.seq <= self.last_seq:
-            self.counts.skipped += 1  # out of order: a newer state was answered
-            return None, out
         self.last_state_at = now
         resumed = self.fault is not None or backwards
         if resumed:
@@ -287,7 +279,7 @@ class ControlLoop:
                 iterations=stats.iterations,
                 source=self.source,
             )
-        self.stats, self.last_t, self.last_seq = stats, state.t, state.seq
+        self.stats, self.last_t = stats, state.t
         self.counts.steps += 1
         self.counts.solve_us.append(stats.solve_time_us)
         if resumed:
@@ -423,8 +415,8 @@ class ControlLoop:
             law=stats and stats.law,
             osqp_status=stats and stats.status,
             iterations=stats and stats.iterations,
-            solve_time_us=percentiles(solve_us),
-            step_time_us=percentiles(step_us),
+            solve_time_us=Percentiles.of(solve_us),
+            step_time_us=Percentiles.of(step_us),
             steps=counts.steps,
             missed_deadlines=counts.missed,
             skipped_states=counts.skipped,

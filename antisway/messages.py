@@ -18,9 +18,11 @@ all work) but still validated.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cache
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 #: The schema version every message carries.
@@ -143,6 +145,14 @@ class Percentiles(BaseModel):
 
     median: Annotated[float, Field(ge=0, allow_inf_nan=False)]
     p99: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+    @classmethod
+    def of(cls, values_us: Sequence[float]) -> Percentiles | None:
+        """Median and p99 of ``values_us`` (negative ones count as 0), None for none."""
+        if not len(values_us):
+            return None
+        median, p99 = np.maximum(np.percentile(values_us, [50, 99]), 0.0)
+        return cls(median=float(median), p99=float(p99))
 
 
 class SimStatus(Message):

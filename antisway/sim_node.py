@@ -4,7 +4,10 @@ Each step k it publishes the measured state (``seq`` = k) and then steps the pla
 with a command:
 
 - ``realtime``: steps at 1/sim_dt, paced by the wall clock on absolute deadlines
-  (``time.perf_counter``), holding the latest valid command (zero-order hold).
+  (``time.perf_counter``; deadline k = start + k·dt, so sleeps do not add up to a
+  drift), holding the latest valid command (zero-order hold). How late each step
+  starts after its deadline is ``status.jitter_us``; a step more than a period late
+  re-anchors the schedule (no burst to catch up) and counts in ``status.overruns``.
 - ``lockstep``: after publishing state k it waits for the command answering it
   (``seq`` = k), then steps at once: deterministic, and as fast as the loop allows.
   It publishes state 0 only once a controller is there (its liveliness token
@@ -38,7 +41,7 @@ import zenoh
 from antisway import bus
 from antisway.config import Config
 from antisway.daemon import serve
-from antisway.messages import Command, Event, FaultInfo, SimStatus, State
+from antisway.messages import Command, Event, FaultInfo, Percentiles, SimStatus, State
 from sim import Simulator
 
 #: At most this many bad-command events (and stderr lines) per second; the rest are
@@ -131,6 +134,8 @@ class SimNode:
         self._events_lock = threading.Lock()
         self._rate_k, self._rate_at = 0, time.perf_counter()
         self._rate_hz = 0.0
+        self._late_us: list[float] = []  # realtime: each step's start after its deadline, µs
+        self._overruns = 0
 
         self.session = bus.open_session(cfg.bus, listen=True)
         self.pub_state = bus.declare_publisher(self.session, self.keys.state, "state")
@@ -208,6 +213,8 @@ class SimNode:
             commands_late=counts[2],
             fault=fault and FaultInfo(kind=fault.kind, reason=fault.reason, t=fault.t),
             safe_action=self.safe_action,
+            jitter_us=Percentiles.of(self._late_us),
+            overruns=self._overruns,
         )
 
     def _publish_status(self) -> None:
@@ -216,6 +223,7 @@ class SimNode:
             self._rate_hz = (self.sim.k - self._rate_k) / (now - self._rate_at)
         self._rate_k, self._rate_at = self.sim.k, now
         bus.publish(self.pub_status, self.status())
+        self._late_us = []
         self._status_seq += 1
 
     # -- the loop ---------------------------------------------------------------------
@@ -284,9 +292,11 @@ class SimNode:
                 now = time.perf_counter()
                 if deadline > now:
                     time.sleep(deadline - now)
-                elif now - deadline > self.dt:  # overrun: re-anchor, do not burst
+                    now = time.perf_counter()
+                self._late_us.append((now - deadline) * 1e6)
+                if now - deadline > self.dt:  # overrun: re-anchor, do not burst
+                    self._overruns += 1
                     deadline = now
-                now = time.perf_counter()
                 if now >= next_status:
                     self._publish_status()
                     next_status = max(next_status + status_period, now)

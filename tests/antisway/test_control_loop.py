@@ -1,0 +1,266 @@
+"""The controller node's logic in-process: the real controller and plant, no Zenoh, no sleeps."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from antisway.config import load_config
+from antisway.control_loop import ControlLoop, DelayPredictor, remote_reload_refusals
+from antisway.messages import ControllerStatus, State, Target
+from sim import Simulator
+
+DT = 0.005
+L = 0.5
+
+
+def cfg_with(*overrides: str):
+    return load_config(None, list(overrides))
+
+
+def state(k: int, x=None, dt: float = DT) -> State:
+    return State(seq=k, t=k * dt, x=x if x is not None else [0.0] * 10)
+
+
+def events(out, kind=None):
+    return [item for item in out if item[0] == "event" and (kind is None or item[1] == kind)]
+
+
+def sway_deg(x) -> float:
+    return math.degrees(math.asin(min(1.0, math.hypot(x[6], x[7]) / L)))
+
+
+def test_each_state_gets_a_command_with_its_seq_and_the_senders_identity():
+    loop = ControlLoop(cfg_with(), source="abc123")
+    cmd, out = loop.state(state(0), now=0.0)
+    assert cmd.seq == 0 and cmd.t == 0.0 and cmd.source == "abc123" and cmd.law
+    loop.sent(120.0)
+    status = loop.status()
+    assert status.steps == 1 and status.step_time_us.median == 120.0
+    assert status.missed_deadlines == 0 and status.skipped_states == 0
+    assert [item[0] for item in out] == ["reference", "plan"]  # both due at the first state
+
+
+def test_telemetry_is_decimated_in_sim_time():
+    loop = ControlLoop(
+        cfg_with("controller.telemetry.reference_hz=50", "controller.telemetry.plan_hz=10")
+    )
+    sent = [item for k in range(400) for item in loop.state(state(k), now=k * 1e-4)[1]]
+    for kind, period in (("reference", 0.02), ("plan", 0.1)):  # 2 s at 5 ms
+        t = np.array([item[1] for item in sent if item[0] == kind])
+        assert len(t) == pytest.approx(2.0 / period, abs=1)
+        assert np.all(np.abs(np.diff(t) - period) <= DT + 1e-9)
+
+
+def test_a_timed_target_starts_at_the_first_state_at_its_time():
+    loop = ControlLoop(cfg_with())
+    loop.state(state(0), now=0.0)
+    assert loop.target(Target(seq=0, t=0.1, position=[0.3, 0.0, 0.0])) == []
+    for k in range(1, 20):
+        loop.state(state(k), now=k * DT)
+        assert loop.ctl.reference.target[0] == 0.0
+    loop.state(state(20), now=20 * DT)  # t = 0.1
+    assert loop.ctl.reference.target[0] == pytest.approx(0.3)
+
+
+def test_a_bad_target_is_rejected_and_counted():
+    loop = ControlLoop(cfg_with())
+    out = loop.target(Target(seq=3, t=0.0, position=[5.0, 0.0, 0.0]))
+    assert "outside the workspace" in events(out, "target_rejected")[0][2]
+    out = loop.bad_target("position.1: bad", b"{junk", now=0.0)
+    assert "position.1" in events(out, "bad_message")[0][2]
+    assert loop.status().targets_rejected == 2
+
+
+def test_bad_state_events_are_rate_limited_on_the_callers_clock():
+    loop = ControlLoop(cfg_with())
+    reported = sum(len(loop.bad_state("x: bad", b"junk", now=0.0)) for _ in range(100))
+    assert reported == 20  # BAD_MESSAGE_EVENTS_PER_S, the rest only counted
+    assert len(loop.bad_state("x: bad", b"junk", now=1.0)) == 1  # tokens come back
+    assert loop.status().states_rejected == 101
+
+
+def test_the_watchdog_faults_after_the_timeout_and_the_next_state_resumes():
+    loop = ControlLoop(cfg_with("controller.state_timeout_s=0.25"))
+    for k in range(10):
+        loop.state(state(k), now=k * DT)
+    last = 9 * DT
+    assert events(loop.tick(last + 0.2)) == []
+    assert loop.next_tick(last + 0.2) <= last + 0.25 + 1e-3
+    out = loop.tick(last + 0.3)
+    assert "no state for 0.300 s" in events(out, "state_timeout")[0][2]
+    assert events(loop.tick(last + 0.4), "state_timeout") == []  # once per episode
+    assert loop.status().fault == "state_timeout"
+    x = [0.2, 0, 0, 0, 0, 0, 0, 0, 0, 0]  # it moved meanwhile: restart from there
+    cmd, out = loop.state(state(100, x), now=last + 0.5)
+    assert cmd is not None and "after state_timeout" in events(out, "state_resumed")[0][2]
+    assert loop.status().fault is None
+    assert loop.ctl.reference.at(100 * DT)[0][0] == pytest.approx(0.2)
+
+
+def test_sim_time_running_backwards_restarts_and_drops_the_timed_targets():
+    loop = ControlLoop(cfg_with())
+    for k in range(10):
+        loop.state(state(k), now=k * DT)
+    loop.target(Target(seq=0, t=1.0, position=[0.3, 0.0, 0.0]))
+    cmd, out = loop.state(state(0), now=0.1)  # a restarted sim
+    assert cmd is not None and "restarted sim" in events(out, "state_resumed")[0][2]
+    for k in range(1, 300):
+        loop.state(state(k), now=0.1 + k * DT)
+    assert loop.ctl.reference.target[0] == 0.0
+
+
+def test_skipped_states_are_counted():
+    loop = ControlLoop(cfg_with())
+    loop.state(state(0), now=0.0)
+    cmd, _ = loop.state(state(4), now=0.02, skipped=3)
+    assert cmd.seq == 4 and loop.status().skipped_states == 3
+
+
+def test_a_status_is_due_at_the_status_rate_on_the_callers_clock():
+    loop = ControlLoop(cfg_with("controller.telemetry.status_hz=5"))
+    times = np.arange(0.0, 1.0, 0.01)
+    statuses = [item for now in times for item in loop.tick(float(now)) if item[0] == "status"]
+    assert len(statuses) == 5 and isinstance(statuses[0][1], ControllerStatus)
+
+
+def test_a_standby_steps_every_state_without_commanding_until_it_takes_over():
+    active, standby = ControlLoop(cfg_with(), "a"), ControlLoop(cfg_with(), "b", standby=True)
+    target = Target(seq=0, t=0.05, position=[0.4, 0.0, 0.0])
+    sim = Simulator(active.cfg.truth, active.cfg.sim, DT)
+    u_active = u_standby = None
+    for loop in (active, standby):
+        assert loop.target(target) == []
+    for k in range(200):
+        s = State(seq=k, t=sim.t, x=sim.measure().tolist())
+        cmd, _ = active.state(s, now=k * DT)
+        shadow, _ = standby.state(s, now=k * DT)
+        assert shadow is None
+        u_active, u_standby = np.array(cmd.u), standby.ctl.stats.u
+        sim.step(cmd.u)
+    assert standby.status().standby and standby.status().steps == 200
+    # The shadow's force is the active's (same states, same targets): no jump on take-over.
+    assert np.abs(np.subtract(u_standby, u_active)).max() < 0.05
+    assert "takes over" in events(standby.take_over("test"), "took_over")[0][2]
+    cmd, _ = standby.state(State(seq=200, t=sim.t, x=sim.measure().tolist()), now=1.0)
+    assert cmd.source == "b" and np.abs(np.subtract(cmd.u, u_active)).max() < 2.0
+
+
+def test_a_prepared_retune_applies_between_steps():
+    loop = ControlLoop(cfg_with())
+    loop.state(state(0), now=0.0)
+    new = cfg_with(
+        "controller.limits.force_max=[10,10,60]", "controller.limits.force_min=[-10,-10,0]"
+    )
+    out = loop.apply(new, loop.ctl.prepare(new.controller), "test")
+    assert events(out, "config_applied") and loop.cfg is new
+    loop.target(Target(seq=0, t=0.0, position=[0.5, 0.0, 0.0]))
+    peak = max(abs(loop.state(state(k), now=k * DT)[0].u[0]) for k in range(1, 100))
+    assert peak == pytest.approx(10.0, abs=1e-6)
+
+
+# -- the remote reload policy -----------------------------------------------------------
+def test_a_remote_reload_may_tighten_limits_and_tune_weights():
+    file = cfg_with()
+    new = cfg_with(
+        "controller.limits.force_max=[20,20,60]",
+        "controller.limits.force_min=[-20,-20,0]",
+        "controller.limits.sway_deg=10",
+        "controller.limits.workspace_max=[0.5,0.5,0.5]",
+        "controller.limits.velocity_max=[1,1,1]",
+        "controller.weights.sway=300",
+    )
+    assert remote_reload_refusals(file, new) == []
+
+
+@pytest.mark.parametrize(
+    "override, why",
+    [
+        (
+            "controller.limits.force_max=[60,40,60]",
+            "limits.force_max: [60.0, 40.0, 60.0] is looser",
+        ),
+        ("controller.limits.force_min=[-40,-50,0]", "limits.force_min"),
+        (
+            "controller.limits.sway_deg=30",
+            "limits.sway_deg: 30.0 is looser than the config file's 20.0",
+        ),
+        ("controller.limits.workspace_min=[-2,-1,-0.5]", "limits.workspace_min"),
+        ("controller.reference.velocity=[2,0.8,0.5]", "reference.velocity"),
+        ("controller.horizon=20", "controller.horizon: 40 → 20: only the config file"),
+        ("sim.seed=3", "sim: a remote reload may change only controller settings"),
+    ],
+)
+def test_a_remote_reload_never_loosens_a_limit_beyond_the_files(override, why):
+    refusals = remote_reload_refusals(cfg_with(), cfg_with(override))
+    assert len(refusals) == 1 and why in refusals[0]
+
+
+def test_a_tightened_file_limit_still_binds_a_remote_reload():
+    file = cfg_with("controller.limits.sway_deg=12")
+    assert remote_reload_refusals(file, cfg_with("controller.limits.sway_deg=15"))
+    assert not remote_reload_refusals(file, cfg_with("controller.limits.sway_deg=11"))
+
+
+# -- delay compensation -----------------------------------------------------------------
+def test_the_predictor_is_the_linear_model_over_the_sent_forces():
+    cfg = cfg_with()
+    p = DelayPredictor(cfg, steps=3)
+    x0 = np.array([0.1, 0, 0, 0.2, 0, 0, 0.01, 0, 0, 0])
+    forces = [p.u_op + np.array(du) for du in ([1.0, 0, 0], [2.0, 0, 0], [-1.0, 0.5, 0])]
+    for u in forces:
+        p.sent(u)
+    want = x0 - p.x_op
+    for u in forces:
+        want = p.A @ want + p.B @ (u - p.u_op)
+    assert p.predict(x0) == pytest.approx(want + p.x_op)
+    assert DelayPredictor(cfg, steps=0).predict(x0) is x0
+
+
+def single_move_with_delay(delay_steps: int, compensate: bool, drop: float = 0.0):
+    """The single move (0.5 m along x) in-process with the real plant, the command
+    reaching it ``delay_steps`` periods late and a share ``drop`` of commands lost
+    (the plant then holds the previous force). Returns (max sway °, final error m)."""
+    cfg = cfg_with()
+    loop = ControlLoop(cfg, delay_steps=delay_steps if compensate else 0)
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt)
+    rng = np.random.default_rng(1)
+    loop.target(Target(seq=0, t=0.2, position=[0.5, 0.0, 0.0]))
+    line = [sim.safe_force()] * delay_steps
+    held = sim.safe_force()
+    peak = 0.0
+    for k in range(int(5.0 / cfg.controller.dt)):
+        cmd, _ = loop.state(State(seq=k, t=sim.t, x=sim.measure().tolist()), now=sim.t)
+        line.append(np.array(cmd.u))
+        arriving = line.pop(0)
+        if rng.random() >= drop:
+            held = arriving
+        sim.step(held)
+        assert sim.fault is None
+        peak = max(peak, sway_deg(sim.state))
+    return peak, abs(sim.state[0] - 0.5)
+
+
+@pytest.mark.slow
+def test_delay_compensation_keeps_the_single_move_within_bounds():
+    # The single move's bounds: sway < 16°, final error < 1 cm. 20 ms of command delay
+    # (4 periods of 5 ms) costs about 1.4° of sway and leaves a few mm of oscillation
+    # uncompensated; compensated, the move is as without delay, also with 10 % of the
+    # commands lost. At 40 ms the uncompensated loop fails (about 19°, oscillating).
+    sway_free, _ = single_move_with_delay(0, compensate=False)
+    sway_off, error_off = single_move_with_delay(4, compensate=False)
+    sway_on, error_on = single_move_with_delay(4, compensate=True)
+    assert sway_on < 16.0 and error_on < 0.001
+    assert sway_on < sway_free + 0.1 < sway_off and error_on < error_off
+    sway_drop, error_drop = single_move_with_delay(4, compensate=True, drop=0.1)
+    assert sway_drop < 16.0 and error_drop < 0.001
+    assert single_move_with_delay(8, compensate=False)[0] > 16.0
+    sway_40, error_40 = single_move_with_delay(8, compensate=True)
+    assert sway_40 < 16.0 and error_40 < 0.001
+
+
+def test_settings_stay_frozen_dataclasses():  # the policy walks them with dataclasses.fields
+    assert dataclasses.is_dataclass(cfg_with().controller.limits)
