@@ -234,6 +234,7 @@ class ControlLoop:
         self._next_plan_t = -np.inf
         self._next_status_at: float | None = None
         self._bad_events = _RateLimit(BAD_MESSAGE_EVENTS_PER_S)
+        self._shadow: Command | None = None  # a standby's answer to the last state
 
     # -- states -----------------------------------------------------------------------
     def state(
@@ -268,17 +269,17 @@ class ControlLoop:
         if self.predictor is not None:
             self.predictor.sent(u)
         stats = self.ctl.stats
-        cmd = None
-        if self.active:
-            cmd = Command(
-                seq=state.seq,
-                t=state.t,
-                u=u,
-                law=stats.law,
-                solve_time_us=stats.solve_time_us,
-                iterations=stats.iterations,
-                source=self.source,
-            )
+        cmd = Command(
+            seq=state.seq,
+            t=state.t,
+            u=u,
+            law=stats.law,
+            solve_time_us=stats.solve_time_us,
+            iterations=stats.iterations,
+            source=self.source,
+        )
+        if not self.active:  # kept: the answer a take-over sends at once
+            self._shadow, cmd = cmd, None
         self.stats, self.last_t = stats, state.t
         self.counts.steps += 1
         self.counts.solve_us.append(stats.solve_time_us)
@@ -433,12 +434,15 @@ class ControlLoop:
         )
 
     # -- roles and re-tunes -------------------------------------------------------------
-    def take_over(self, why: str) -> list[Telemetry]:
-        """A standby becomes the active controller: the next state gets a command."""
+    def take_over(self, why: str) -> tuple[Command | None, list[Telemetry]]:
+        """A standby becomes the active controller. Returns its answer to the last
+        state (the active one may have died before answering it: a lockstep sim waits
+        for it; a late duplicate is only counted by the sim) and the event."""
         if self.active:
-            return []
+            return None, []
         self.active = True
-        return [("event", "took_over", f"standby controller takes over: {why}", None)]
+        cmd, self._shadow = self._shadow, None
+        return cmd, [("event", "took_over", f"standby controller takes over: {why}", None)]
 
     def apply(self, cfg: Config, tuning: Tuning, reason: str) -> list[Telemetry]:
         """Switch to ``cfg`` and its prepared re-tune (from ``ctl.prepare``) between steps."""

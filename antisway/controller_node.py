@@ -309,7 +309,9 @@ class ControllerNode:
             self.token = self.session.liveliness().declare_token(
                 self.keys.controller_token(self.zid)
             )
-            out = self.loop.take_over(*rest)
+            cmd, out = self.loop.take_over(*rest)
+            if cmd is not None:
+                self.pub_cmd.put(encode(cmd))
         else:  # "apply"
             cfg, tuning, reason, done = rest
             out = self.loop.apply(cfg, tuning, reason)

@@ -144,7 +144,9 @@ def test_a_standby_steps_every_state_without_commanding_until_it_takes_over():
     assert standby.status().standby and standby.status().steps == 200
     # The shadow's force is the active's (same states, same targets): no jump on take-over.
     assert np.abs(np.subtract(u_standby, u_active)).max() < 0.05
-    assert "takes over" in events(standby.take_over("test"), "took_over")[0][2]
+    pending, out = standby.take_over("test")
+    assert "takes over" in events(out, "took_over")[0][2]
+    assert pending.seq == 199 and pending.source == "b"  # the last state, answered at once
     cmd, _ = standby.state(State(seq=200, t=sim.t, x=sim.measure().tolist()), now=1.0)
     assert cmd.source == "b" and np.abs(np.subtract(cmd.u, u_active)).max() < 2.0
 

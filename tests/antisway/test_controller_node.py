@@ -349,3 +349,42 @@ def test_sphere_positions_are_a_pole_length_from_the_end_effector():
     up = sphere_positions(states, 0.5, 1.0)
     assert up == pytest.approx(np.array([[0.0, 0.0, 0.5], [1.3, 0.0, 0.4]]))
     assert sphere_positions(states, 0.5, -1.0)[:, 2] == pytest.approx([-0.5, -0.4])
+
+
+@pytest.mark.slow
+def test_one_controller_per_rig_and_a_hot_standby_takes_over_a_killed_one(rig, spawn, bus_keys):
+    r = rig()
+    second = spawn(["controller", "--config", r.path])
+    assert second.popen.wait(30) == 2
+    assert "already has a controller" in second.output() and "--standby" in second.output()
+    standby = spawn(["controller", "--config", r.path, "--standby"])
+    standby.wait_for_output("hot standby")
+    wait_until(
+        lambda: any(s.standby and s.steps > 0 for s in r.controller_statuses()),
+        30.0,
+        "the standby following the states",
+    )
+    # A target ahead in sim time: both controllers start the move at the same state.
+    t0 = r.states.snapshot()[-1].t + 0.2
+    bus.publish(r.target_pub, Target(seq=0, t=t0, position=[0.5, 0.0, 0.0]))
+    r.wait_sim_time(t0 + 0.6)  # mid-move, the pendulum swinging
+    r.controller.stop(signal.SIGKILL)
+    r.wait_sim_time(t0 + 4.5, timeout=60.0)
+    cmds = sorted(r.cmds.snapshot(), key=lambda c: c.seq)
+    first = cmds[0].source
+    assert first and all(c.source for c in cmds)
+    mine = [c for c in cmds if c.source == first]
+    theirs = [c for c in cmds if c.source != first]
+    assert len({c.source for c in theirs}) == 1 and theirs, "one standby took over"
+    gap = theirs[0].seq - mine[-1].seq
+    assert gap <= 3, f"hand-over took {gap} control periods"
+    # No force jump beyond what a step calls for: the hand-over's change of force is
+    # within the largest change between two of the active controller's commands.
+    steps = np.abs(np.diff([c.u for c in mine[-200:]], axis=0)).max()
+    assert np.abs(np.subtract(theirs[0].u, mine[-1].u)).max() <= steps + 1e-6
+    assert r.event("took_over").source == "controller"
+    # The move still meets the single-move criteria.
+    states = r.states.snapshot()
+    assert max(sway_deg(s.x) for s in states) < 16.0
+    final = states[-1].x
+    assert abs(final[0] - 0.5) < 0.01 and sway_deg(final) < 0.5

@@ -1,0 +1,101 @@
+"""The controller node under overload: a real process fed states faster than it answers."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from antisway import bus
+from antisway.messages import Command, State, Status
+from tests.antisway.conftest import Collector, wait_until
+
+
+@pytest.mark.slow
+def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
+    spawn, write_config, bus_settings, bus_keys
+):
+    """States at twice the rate the node answers them: latency stays bounded."""
+    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
+    session = bus.open_session(bus_settings, listen=True)  # the test plays the sim
+    try:
+        controller = spawn(["controller", "--config", path])
+        controller.wait_for_output("antisway controller: rig")
+        cmds = Collector(session, bus_keys.cmd, Command)
+        statuses = Collector(session, bus_keys.status, Status)
+        pub = bus.declare_publisher(session, bus_keys.state, "state")
+        sent: dict[int, float] = {}
+
+        def put(k: int) -> None:
+            sent[k] = time.perf_counter()
+            bus.publish(pub, State(seq=k, t=k * 0.005, x=[0.0] * 10))
+
+        k = 0
+        give_up = time.monotonic() + 30.0
+        while not cmds.snapshot():  # until the route is up
+            assert time.monotonic() < give_up, "no command within 30 s"
+            k += 1
+            put(k)
+            time.sleep(0.01)
+        unrouted = k  # states that may have found no subscriber yet
+        for _ in range(200):  # warm-up, one state at a time
+            k += 1
+            n = len(cmds.snapshot())
+            put(k)
+            wait_until(lambda n=n: len(cmds.snapshot()) > n, 5.0, "an answer")
+        # The node's own time per state (arrival → command put), hot: the flood's pace is
+        # half of it, twice the rate the node can answer.
+        busy = wait_until(
+            lambda: next(
+                (
+                    s.step_time_us
+                    for s in reversed(statuses.snapshot())
+                    if s.node == "controller" and s.step_time_us
+                ),
+                None,
+            ),
+            5.0,
+            "a status with step times",
+        )
+        period = busy.median * 1e-6 / 2
+        first = k + 1
+        deadline = time.perf_counter()
+        for _ in range(2000):
+            k += 1
+            deadline += period
+            while time.perf_counter() < deadline:
+                pass
+            put(k)
+        last = k
+        wait_until(
+            lambda: any(c.seq == last for c in cmds.snapshot()), 5.0, "the last state's answer"
+        )
+        flood = [
+            (c, a) for c, a in zip(cmds.snapshot(), cmds.arrival, strict=False) if c.seq >= first
+        ]
+        assert len(flood) < 2000 * 0.9, f"{len(flood)} of 2000 answered at twice the rate"
+        latency = np.array([a - sent[c.seq] for c, a in flood])
+        # Bounded: the last state's answer comes a few service times after it was sent,
+        # not after the backlog a FIFO would build (1000 states × the service time).
+        bound = max(100 * 2 * period, 0.02)
+        assert latency[-1] < bound and np.percentile(latency, 99) < 5 * bound, (
+            f"last {latency[-1] * 1e3:.1f} ms, p99 {np.percentile(latency, 99) * 1e3:.1f} ms, "
+            f"service {2e3 * period:.2f} ms"
+        )
+        status = wait_until(
+            lambda: next(
+                (
+                    s
+                    for s in reversed(statuses.snapshot())
+                    if s.node == "controller" and s.steps + s.skipped_states >= last - unrouted
+                ),
+                None,
+            ),
+            5.0,
+            "a status counting every state",
+        )
+        assert status.skipped_states >= 2000 - len(flood) - 5  # the flood's unanswered
+        assert status.steps + status.skipped_states <= last  # answered or counted, each once
+    finally:
+        session.close()
