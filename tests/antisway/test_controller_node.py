@@ -299,9 +299,17 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
     assert "controller.limits.force_max: [40.0, 40.0, 60.0] → [20.0, 20.0, 60.0]" in applied.reason
     assert peak_force_x([0.0, 0.0, 0.0]) == pytest.approx(20.0, abs=1e-6)  # the new bound binds
 
+    # A remote reload never loosens a limit beyond the file's (±40 N, 20°).
+    n = len(r.events.snapshot())
+    ok, text = reload(tool_session, bus_keys, {"controller.limits.force_max": [60, 60, 60]})
+    assert not ok and "force_max: [60.0, 60.0, 60.0] is looser than the config file's" in text
+    assert "may only tighten" in r.event("config_rejected", after=n).reason
+    ok, text = reload(tool_session, bus_keys, {"controller.limits.sway_deg": 60})
+    assert not ok and "sway_deg" in text
+    n = len(r.events.snapshot())
     ok, text = reload(tool_session, bus_keys, {"controller.horizon": 0})
     assert not ok and "controller.horizon" in text and "must be >= 1" in text
-    rejected = r.event("config_rejected")
+    rejected = r.event("config_rejected", after=n)
     assert "controller.horizon" in rejected.reason and "running config stays" in rejected.reason
     ok, text = reload(tool_session, bus_keys, {"controller.limits.force_max": [20, 20, 10]})
     assert not ok and "weight" in text
