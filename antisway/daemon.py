@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -9,6 +10,24 @@ from collections.abc import Callable
 from typing import Protocol
 
 import zenoh
+
+#: Environment variable: a SCHED_FIFO priority (1..99) for the node's process, set
+#: before its Zenoh session opens so that every thread inherits it (needs the
+#: privilege; without it a warning and normal scheduling). Measured in bench/README.md.
+RT_PRIORITY_ENV = "ANTISWAY_RT_PRIORITY"
+
+
+def _realtime_priority(name: str) -> None:
+    value = os.environ.get(RT_PRIORITY_ENV)
+    if not value:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(value)))
+    except (ValueError, OSError) as exc:
+        print(
+            f"antisway {name}: {RT_PRIORITY_ENV}={value!r} not applied ({exc}); normal scheduling",
+            file=sys.stderr,
+        )
 
 
 class Refused(Exception):
@@ -29,6 +48,7 @@ def serve(name: str, make_node: Callable[[], Node], describe: Callable[[Node], s
     Returns the exit code: 0 after a stop, 2 for a config the node refuses (ValueError)
     or a :class:`Refused` start, 1 if its Zenoh session cannot open.
     """
+    _realtime_priority(name)
     try:
         node = make_node()
     except Refused as exc:

@@ -394,6 +394,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--zenoh-echo", nargs=2, metavar=("ENDPOINT", "RIG"), help=argparse.SUPPRESS
     )
+    parser.add_argument(
+        "--no-latency", action="store_true", help="skip the loop-latency table (bench/latency.py)"
+    )
+    parser.add_argument(
+        "--latency-duration", type=float, default=60.0, metavar="S", help="seconds per latency row"
+    )
     args = parser.parse_args(argv)
     if args.zenoh_echo:
         zenoh_echo(*args.zenoh_echo)
@@ -523,6 +529,11 @@ def main(argv: list[str] | None = None) -> int:
         rows += zenoh_rows(2000)
     except Exception as exc:
         notes.append(f"**Zenoh round trip failed**: {type(exc).__name__}: {exc}")
+    latency_lines: list[str] = []
+    if not args.no_latency:
+        from bench import latency
+
+        latency_lines = ["", *latency.table(args.latency_duration)]
     codegen_lines: list[str] = []
     if args.codegen:
         from bench import codegen
@@ -542,6 +553,7 @@ def main(argv: list[str] | None = None) -> int:
         *(f"- {n}" for n in notes),
         "",
         *table(rows),
+        *latency_lines,
         "",
         *codegen_lines,
     ]

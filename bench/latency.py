@@ -1,0 +1,328 @@
+"""Loop latency at 200, 500 and 1000 Hz: the realtime single move beside a bare ping-pong floor.
+
+``python -m bench.latency [--duration S] [--rates 200 500 1000] [--variants ...]`` (also
+from ``python -m bench.run``, which appends the table to bench/results.md).
+
+- **floor**: two bare Python processes with the bus's Zenoh settings (peer sessions,
+  explicit endpoints, express, real-time priority, blocking congestion control): the
+  pinger (like the sim: it listens, publishes a ``state``-sized JSON on an absolute
+  schedule at the rate) and the answerer (like the controller: it connects, parses the
+  JSON, does 60 µs of busy work and puts a ``cmd``-sized JSON). Latency: the pinger's
+  put → the answer's arrival, in the pinger. Variants of the answerer: ``callback``
+  (answers in Zenoh's callback), ``thread`` (the callback hands the sample to its own
+  thread, as the node does), ``spin`` (a thread busy-polls a FIFO channel: the path
+  stays hot, a core burns); ``+fifo``: both processes under SCHED_FIFO.
+- **node**: ``antisway run --realtime`` on the single move (``config/scenarios/
+  single_move.yaml``, its duration stretched to ``--duration``) with controller.dt =
+  1/rate: loop latency (a state's arrival → its command's arrival, in the recording
+  process), deadline misses (latency > dt), the controller's skipped states, passed.
+  ``+fifo``: the nodes under SCHED_FIFO (:data:`antisway.daemon.RT_PRIORITY_ENV`).
+
+Each node row's ratio divides by the same run's naive floor (``callback``) at that rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+RATES = (200, 500, 1000)
+FLOOR_VARIANTS = ("callback", "thread", "spin", "callback+fifo", "thread+fifo")
+NODE_VARIANTS = ("node", "node+fifo")
+#: The answerer's dummy work per answer, s (about a controller step).
+WORK_S = 60e-6
+#: SCHED_FIFO priority of the "+fifo" variants (1..99; moderate, below the kernel's own).
+FIFO_PRIORITY = 10
+
+
+def _fifo(enabled: bool) -> None:
+    if enabled:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+
+
+def _payloads() -> tuple[bytes, bytes]:
+    from antisway.messages import Command, State, encode
+
+    state = encode(State(seq=123456, t=123.456789, x=[0.1234567891234] * 10))
+    cmd = encode(
+        Command(
+            seq=123456,
+            t=123.456789,
+            u=[1.23456789, -2.3456789, 21.582],
+            law="mpc",
+            solve_time_us=31.5,
+            iterations=12,
+            source="0123456789abcdef0123456789abcdef",
+        )
+    )
+    return state, cmd
+
+
+def answerer(endpoint: str, rig: str, variant: str) -> None:
+    """The answering process: parse, 60 µs of work, answer; until stdin closes."""
+    import zenoh
+
+    from antisway.bus import declare_publisher, keys, open_session
+    from antisway.config import BusSettings
+
+    _fifo(variant.endswith("+fifo"))
+    mode = variant.removesuffix("+fifo")
+    bus = BusSettings(rig=rig, listen=(endpoint,), connect=(endpoint,))
+    session = open_session(bus, listen=False)
+    k = keys(rig)
+    pub = declare_publisher(session, k.cmd, "cmd")
+    _, answer = _payloads()
+
+    def work(payload: bytes) -> None:
+        seq = json.loads(payload)["seq"]
+        until = time.perf_counter() + WORK_S
+        while time.perf_counter() < until:
+            pass
+        pub.put(answer.replace(b'"seq":123456', b'"seq":%d' % seq))
+
+    stop = threading.Event()
+    if mode == "callback":
+        session.declare_subscriber(k.state, lambda s: work(s.payload.to_bytes()))
+    elif mode == "thread":
+        slot: list = []
+        wake = threading.Event()
+
+        def hand_over(sample) -> None:
+            slot.append(sample.payload.to_bytes())
+            wake.set()
+
+        def run() -> None:
+            while not stop.is_set():
+                wake.wait(0.1)
+                wake.clear()
+                while slot:
+                    work(slot.pop())
+                    slot.clear()
+
+        session.declare_subscriber(k.state, hand_over)
+        threading.Thread(target=run, daemon=True).start()
+    else:  # spin
+        sub = session.declare_subscriber(k.state, zenoh.handlers.FifoChannel(64))
+
+        def spin() -> None:
+            while not stop.is_set():
+                sample = sub.try_recv()
+                if sample is not None:
+                    work(sample.payload.to_bytes())
+
+        threading.Thread(target=spin, daemon=True).start()
+    print("ready", flush=True)
+    sys.stdin.read()
+    stop.set()
+    session.close()
+
+
+def floor(rate: float, duration: float, variant: str) -> dict:
+    """The ping-pong floor at ``rate`` Hz for ``duration`` s; latencies in µs."""
+    from antisway.bus import declare_publisher, keys, open_session
+    from antisway.config import BusSettings
+    from bench.run import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    rig = f"floor{os.getpid()}"
+    fifo = variant.endswith("+fifo")
+    child = subprocess.Popen(
+        [sys.executable, "-m", "bench.latency", "--answerer", endpoint, rig, variant],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    session = None
+    policy = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        _fifo(fifo)
+        bus = BusSettings(rig=rig, listen=(endpoint,), connect=(endpoint,))
+        session = open_session(bus, listen=True)
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError("the answering process did not start")
+        k = keys(rig)
+        arrived: list[tuple[int, int]] = []
+
+        def on_answer(sample) -> None:
+            at = time.perf_counter_ns()
+            arrived.append((json.loads(sample.payload.to_bytes())["seq"], at))
+
+        session.declare_subscriber(k.cmd, on_answer)
+        pub = declare_publisher(session, k.state, "state")
+        payload, _ = _payloads()
+        deadline = time.monotonic() + 10.0
+        while not arrived:  # until the route is up
+            if time.monotonic() > deadline:
+                raise RuntimeError("no answer within 10 s")
+            pub.put(payload)
+            time.sleep(0.05)
+        time.sleep(0.2)
+        arrived.clear()
+        period_ns = round(1e9 / rate)
+        n = int(duration * rate)
+        sent = np.zeros(n, dtype=np.int64)
+        start = time.perf_counter_ns() + period_ns
+        for i in range(n):
+            due = start + i * period_ns
+            wait = (due - time.perf_counter_ns()) / 1e9
+            if wait > 0:
+                time.sleep(wait)
+            msg = payload.replace(b'"seq":123456', b'"seq":%d' % i)
+            sent[i] = time.perf_counter_ns()
+            pub.put(msg)
+        time.sleep(0.2)
+    finally:
+        if session is not None:
+            session.close()
+        os.sched_setscheduler(0, *policy)
+        child.stdin.close()
+        try:
+            child.wait(5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    got = {i: at for i, at in arrived if 0 <= i < n}
+    latency = np.array([(got[i] - sent[i]) / 1e3 for i in sorted(got)])
+    return {
+        "median": float(np.median(latency)),
+        "p99": float(np.percentile(latency, 99)),
+        "max": float(latency.max()),
+        "misses": int((latency > 1e6 / rate).sum()) + (n - len(latency)),
+        "steps": n,
+    }
+
+
+def node(rate: float, duration: float, fifo: bool) -> dict:
+    """``antisway run --realtime`` on the single move at controller.dt = 1/rate."""
+    from antisway.recording import read_recording
+
+    scenario = yaml.safe_load((ROOT / "config/scenarios/single_move.yaml").read_text())
+    scenario["duration_s"] = max(duration, scenario["duration_s"])
+    env = dict(os.environ)
+    if fifo:
+        from antisway.daemon import RT_PRIORITY_ENV
+
+        env[RT_PRIORITY_ENV] = str(FIFO_PRIORITY)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "single_move.yaml"
+        path.write_text(yaml.safe_dump(scenario), encoding="utf-8")
+        out = Path(tmp) / "run"
+        proc = subprocess.run(
+            [
+                str(Path(sys.executable).with_name("antisway")),
+                "run",
+                "--config",
+                str(ROOT / "config/default.yaml"),
+                "--scenario",
+                str(path),
+                "--realtime",
+                "--set",
+                f"controller.dt={1.0 / rate}",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+            timeout=duration + 120,
+        )
+        metrics_path = out / "metrics.json"
+        if not metrics_path.exists():
+            raise RuntimeError(f"antisway run failed ({proc.returncode}): {proc.stderr[-800:]}")
+        metrics = json.loads(metrics_path.read_text())
+        rec = read_recording(out / "recording.mcap")
+        statuses = [m for _, m in rec.messages.get("status", []) if m.node == "controller"]
+        sims = [m for _, m in rec.messages.get("status", []) if m.node == "sim"]
+    lat = metrics["loop_latency_us"]
+    jitter = [s.jitter_us.p99 for s in sims if s.jitter_us is not None]
+    return {
+        "median": lat["median"],
+        "p99": lat["p99"],
+        "max": lat["max"],
+        "misses": metrics["deadline_misses"],
+        "steps": metrics["steps"],
+        "skipped": statuses[-1].skipped_states if statuses else None,
+        "passed": metrics["passed"],
+        "failed": metrics.get("failed", []),
+        "max_sway_deg": metrics["max_sway_deg"],
+        "sim_jitter_p99": max(jitter) if jitter else None,
+    }
+
+
+def table(duration: float, rates=RATES, variants=FLOOR_VARIANTS + NODE_VARIANTS) -> list[str]:
+    """Measure every variant at every rate, interleaved per rate; the markdown table."""
+    lines = [
+        f"## Loop latency, realtime, {duration:g} s per row",
+        "",
+        "| rate | what | median µs | p99 µs | max µs | misses | skipped | passed | "
+        "median / p99 vs floor | notes |",
+        "|---:|---|---:|---:|---:|---:|---:|---|---:|---|",
+    ]
+    for rate in rates:
+        base = None
+        for variant in variants:
+            try:
+                if variant.startswith("node"):
+                    r = node(rate, duration, variant.endswith("+fifo"))
+                else:
+                    r = floor(rate, duration, variant)
+            except Exception as exc:  # one failed row must not lose the table
+                lines.append(f"| {rate} | {variant} | | | | | | | | failed: {exc} |")
+                continue
+            if variant == "callback":
+                base = r
+            ratio = (
+                f"{r['median'] / base['median']:.2f} / {r['p99'] / base['p99']:.2f}"
+                if base and variant != "callback"
+                else ""
+            )
+            if variant.startswith("node"):
+                what = f"**{variant}**: antisway run --realtime, single move"
+                notes = (
+                    f"{r['steps']} steps, max sway {r['max_sway_deg']:.2f}°, sim jitter p99 "
+                    f"{r['sim_jitter_p99'] or 0:.0f} µs"
+                    + (f"; failed {', '.join(r['failed'])}" if r["failed"] else "")
+                )
+                skipped, passed = r["skipped"], "yes" if r["passed"] else "**no**"
+            else:
+                what = f"floor: ping-pong, {variant}"
+                notes, skipped, passed = f"{r['steps']} round trips", "", ""
+            lines.append(
+                f"| {rate} | {what} | {r['median']:.0f} | {r['p99']:.0f} | {r['max']:.0f} | "
+                f"{r['misses']} | {skipped} | {passed} | {ratio} | {notes} |"
+            )
+            print(lines[-1], file=sys.stderr, flush=True)
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds per row")
+    parser.add_argument("--rates", type=float, nargs="+", default=list(RATES))
+    parser.add_argument(
+        "--variants", nargs="+", default=list(FLOOR_VARIANTS + NODE_VARIANTS), metavar="V"
+    )
+    parser.add_argument("--answerer", nargs=3, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.answerer:
+        answerer(*args.answerer)
+        return 0
+    print("\n".join(table(args.duration, [int(r) for r in args.rates], args.variants)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
