@@ -315,13 +315,142 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--variants", nargs="+", default=list(FLOOR_VARIANTS + NODE_VARIANTS), metavar="V"
     )
+    parser.add_argument(
+        "--profile", action="store_true", help="time each stage of the hot path in-process"
+    )
     parser.add_argument("--answerer", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.answerer:
         answerer(*args.answerer)
         return 0
+    if args.profile:
+        print("\n".join(profile()))
+        return 0
     print("\n".join(table(args.duration, [int(r) for r in args.rates], args.variants)))
     return 0
+
+
+# -- the hot path, stage by stage (in-process) -------------------------------------------
+def _timed(fn, n: int, idle_s: float) -> np.ndarray:
+    """Times of ``fn()`` over ``n`` calls, µs, each after ``idle_s`` of sleep (0 = hot)."""
+    out = np.empty(n)
+    for i in range(n):
+        if idle_s:
+            time.sleep(idle_s)
+        t0 = time.perf_counter_ns()
+        fn()
+        out[i] = (time.perf_counter_ns() - t0) / 1e3
+    return out
+
+
+def _handoff(n: int, idle_s: float, busy: bool) -> np.ndarray:
+    """Event.set in one thread → the waiting thread runs, µs; ``busy``: a third thread
+    builds ``plan`` messages meanwhile (the telemetry thread's GIL use)."""
+    from antisway.config import load_config
+    from antisway.control_loop import telemetry_message
+
+    cfg = load_config(None)
+    plan = ("plan", 0.0, 0.005, np.zeros((41, 10)))
+    wake, done, stop = threading.Event(), threading.Event(), threading.Event()
+    stamp = [0]
+    out = np.empty(n)
+
+    def waiter() -> None:
+        for i in range(n):
+            wake.wait()
+            out[i] = (time.perf_counter_ns() - stamp[0]) / 1e3
+            wake.clear()
+            done.set()
+
+    def telemetry() -> None:
+        while not stop.is_set():
+            telemetry_message(plan, 0, 0.0, cfg).model_dump_json()
+
+    threads = [threading.Thread(target=waiter)]
+    if busy:
+        threads.append(threading.Thread(target=telemetry, daemon=True))
+    for t in threads:
+        t.start()
+    for _ in range(n):
+        time.sleep(idle_s)
+        done.clear()
+        stamp[0] = time.perf_counter_ns()
+        wake.set()
+        done.wait()
+    stop.set()
+    threads[0].join()
+    return out
+
+
+def profile(n: int = 2000) -> list[str]:
+    """Each stage of the node's hot path, hot (back to back) and after a 1 ms idle."""
+    import zenoh
+
+    from antisway.config import load_config
+    from antisway.control_loop import ControlLoop
+    from antisway.messages import State, decode, encode
+
+    sys.setswitchinterval(2e-4)  # as the node
+    cfg = load_config(ROOT / "config/default.yaml")
+    loop = ControlLoop(cfg, source="0123456789abcdef0123456789abcdef")
+    state_payload, _ = _payloads()
+    msg = decode(State, state_payload)
+    k = [0]
+
+    def step() -> None:
+        k[0] += 1
+        loop.state(msg.model_copy(update={"seq": k[0], "t": k[0] * 0.005}), k[0] * 0.005)
+
+    cmd, _ = loop.state(msg.model_copy(update={"seq": 0, "t": 0.0}), 0.0)
+    conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    from antisway.bus import declare_publisher
+
+    pub = declare_publisher(session, "bench/profile/cmd", "cmd")
+    session.declare_subscriber("bench/profile/cmd", lambda s: None)
+    payload = encode(cmd)
+    stages = [
+        ("decode the state (pydantic, strict JSON)", lambda: decode(State, state_payload)),
+        ("ControlLoop.state: step + telemetry decisions + Command", step),
+        ("encode the cmd", lambda: encode(cmd)),
+        ("put on the express cmd publisher (local subscriber)", lambda: pub.put(payload)),
+        ("uncontended threading.Lock acquire + release", _lock_cycle()),
+    ]
+    lines = [
+        "| stage | hot median µs | hot p99 µs | after 1 ms idle median µs | idle p99 µs |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    try:
+        for what, fn in stages:
+            hot, idle = _timed(fn, n, 0.0), _timed(fn, n // 4, 1e-3)
+            lines.append(_row(what, hot, idle))
+        for busy in (False, True):
+            hot, idle = _handoff(n // 4, 1e-4, busy), _handoff(n // 4, 1e-3, busy)
+            what = "thread hand-off (Event.set → waiter runs)" + (
+                ", telemetry thread busy building plans" if busy else ""
+            )
+            lines.append(_row(what + " (hot = 0.1 ms idle)", hot, idle))
+    finally:
+        session.close()
+    return lines
+
+
+def _lock_cycle():
+    lock = threading.Lock()
+
+    def cycle() -> None:
+        with lock:
+            pass
+
+    return cycle
+
+
+def _row(what: str, hot: np.ndarray, idle: np.ndarray) -> str:
+    return (
+        f"| {what} | {np.median(hot):.1f} | {np.percentile(hot, 99):.1f} | "
+        f"{np.median(idle):.1f} | {np.percentile(idle, 99):.1f} |"
+    )
 
 
 if __name__ == "__main__":
