@@ -169,7 +169,10 @@ class SimStatus(Message):
             because commands timed out or have not started yet.
         jitter_us: realtime only: how late the steps started after their absolute
             deadlines since the previous status, µs (None in lockstep or before a step).
-        overruns: realtime only: steps that started more than a whole period late, so far.
+        overruns: realtime only: steps that started more than a whole period late, so far;
+            each re-anchors the schedule (no burst to catch up).
+        overrun_s: the schedule time those re-anchors gave up, so far, s (sim time lags
+            the wall clock by this much since the start, plus the current lateness).
     """
 
     node: Literal["sim"] = "sim"
@@ -182,6 +185,7 @@ class SimStatus(Message):
     safe_action: bool
     jitter_us: Percentiles | None = None
     overruns: Annotated[int, Field(ge=0)] = 0
+    overrun_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
 
 
 class ControllerStatus(Message):

@@ -7,7 +7,8 @@ with a command:
   (``time.perf_counter``; deadline k = start + k·dt, so sleeps do not add up to a
   drift), holding the latest valid command (zero-order hold). How late each step
   starts after its deadline is ``status.jitter_us``; a step more than a period late
-  re-anchors the schedule (no burst to catch up) and counts in ``status.overruns``.
+  re-anchors the schedule (no burst to catch up) and counts in ``status.overruns``
+  (the schedule time so given up: ``status.overrun_s``).
 - ``lockstep``: after publishing state k it waits for the command answering it
   (``seq`` = k), then steps at once: deterministic, and as fast as the loop allows.
   It publishes state 0 only once a controller is there (its liveliness token
@@ -136,6 +137,7 @@ class SimNode:
         self._rate_hz = 0.0
         self._late_us: list[float] = []  # realtime: each step's start after its deadline, µs
         self._overruns = 0
+        self._overrun_s = 0.0  # schedule time given up by the re-anchors, s
 
         self.session = bus.open_session(cfg.bus, listen=True)
         self.pub_state = bus.declare_publisher(self.session, self.keys.state, "state")
@@ -215,6 +217,7 @@ class SimNode:
             safe_action=self.safe_action,
             jitter_us=Percentiles.of(self._late_us),
             overruns=self._overruns,
+            overrun_s=self._overrun_s,
         )
 
     def _publish_status(self) -> None:
@@ -296,6 +299,7 @@ class SimNode:
                 self._late_us.append((now - deadline) * 1e6)
                 if now - deadline > self.dt:  # overrun: re-anchor, do not burst
                     self._overruns += 1
+                    self._overrun_s += now - deadline
                     deadline = now
                 if now >= next_status:
                     self._publish_status()

@@ -14,8 +14,9 @@ from ``python -m bench.run``, which appends the table to bench/results.md).
   stays hot, a core burns); ``+fifo``: both processes under SCHED_FIFO.
 - **node**: ``antisway run --realtime`` on the single move (``config/scenarios/
   single_move.yaml``, its duration stretched to ``--duration``) with controller.dt =
-  1/rate: loop latency (a state's arrival → its command's arrival, in the recording
-  process), deadline misses (latency > dt), the controller's skipped states, passed.
+  1/rate and controller.horizon = :data:`HORIZON_S` · rate: loop latency (a state's
+  arrival → its command's arrival, in the recording process), deadline misses
+  (latency > dt), the controller's skipped states, passed.
   ``+fifo``: the nodes under SCHED_FIFO (:data:`antisway.daemon.RT_PRIORITY_ENV`).
 
 Each node row's ratio divides by the same run's naive floor (``callback``) at that rate.
@@ -42,6 +43,9 @@ FLOOR_VARIANTS = ("callback", "thread", "spin", "callback+fifo", "thread+fifo")
 NODE_VARIANTS = ("node", "node+fifo")
 #: The answerer's dummy work per answer, s (about a controller step).
 WORK_S = 60e-6
+#: The MPC's horizon, s, at every rate: config/default.yaml's 40 stages of 5 ms. With
+#: 40 stages at 1 ms (0.04 s) the single move fails even in lockstep (16.2° of sway).
+HORIZON_S = 0.2
 #: SCHED_FIFO priority of the "+fifo" variants (1..99; moderate, below the kernel's own).
 FIFO_PRIORITY = 10
 
@@ -230,6 +234,8 @@ def node(rate: float, duration: float, fifo: bool) -> dict:
                 "--realtime",
                 "--set",
                 f"controller.dt={1.0 / rate}",
+                "--set",  # the same horizon in seconds as the config's (40 × 5 ms)
+                f"controller.horizon={round(HORIZON_S * rate)}",
                 "--out",
                 str(out),
             ],
