@@ -7,14 +7,18 @@ one ``cmd`` carrying the same ``seq`` and its ``source`` (this session's Zenoh i
 
 Threads:
 
-- **Zenoh's** — the ``state`` callback stamps the arrival, decodes, and drops the
-  state into a one-place slot (a newer state replaces an unanswered one: counted in
-  ``status.skipped_states``); targets, the standby's liveliness news and prepared
-  re-tunes go into an inbox. Neither takes a lock the control thread waits on for long.
-- **control** — the only thread that touches the loop: takes the inbox, then the
-  newest state, steps, puts the ``cmd`` — first, holding no lock — and
-  only then hands the telemetry due to the telemetry thread. It also runs the
-  loop's watchdog and status ticks when states stop.
+- **control path** — the ``state`` callback (on Zenoh's thread) stamps the arrival,
+  decodes and drops the state into a one-place slot; then, if the control path is
+  free, it answers it right there: the inbox (targets, a standby's take-over,
+  prepared re-tunes), the newest state, ``ctl.step``, the ``cmd`` put — first — and
+  only then the telemetry handed to the telemetry thread. If the path is busy, or the
+  state came right behind the previous answer (it waited in Zenoh's queue: the node
+  is behind), the callback only wakes the **control** thread and returns, so the
+  newer states come in and replace it in the slot (``status.skipped_states``): the
+  newest is answered, latency stays bounded. The control thread also runs the
+  watchdog and the status ticks when states stop. The lock between the two
+  (``_busy``) is the control path's own; telemetry and reload never take it.
+  Answering in the callback saves the thread hand-off (measured in bench/README.md).
 - **telemetry** — builds and publishes ``reference``, ``plan``, ``status`` and
   ``events`` (printing events to stderr).
 - **reload** — answers ``config/reload`` queries and, with ``--watch``, polls the YAML
@@ -83,6 +87,11 @@ GIL_SWITCH_INTERVAL_S = 2e-4
 
 #: How long a starting controller listens for another one's token, s.
 PRESENCE_WAIT_S = 1.0
+
+#: A state arriving this soon after the previous one was answered in the callback
+#: had waited in Zenoh's queue: the node is behind, so it hands it to the control
+#: thread instead (and so skips to the newest), s.
+QUEUED_S = 50e-6
 
 #: The reload thread's poll of the query channel, s.
 _QUERY_POLL_S = 0.05
@@ -154,8 +163,11 @@ class ControllerNode:
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
         self._wake = threading.Event()
+        self._busy = threading.Lock()  # the control path: Zenoh's callback or the thread
+        self._inline_end = 0.0  # when the last cycle run in the callback ended
+        self._next_tick = time.perf_counter()
         self._slot_lock = threading.Lock()
-        self._slot: tuple[bytes, float] | None = None  # the newest unanswered state
+        self._slot: tuple[State, float] | None = None  # the newest unanswered state
         self._overwritten = 0
         self._inbox: collections.deque = collections.deque()
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -253,11 +265,22 @@ class ControllerNode:
             state = decode(State, payload)
         except MessageError as exc:
             self._inbox.append(("bad_state", str(exc), payload, now))
+            self._wake.set()
+            return
+        with self._slot_lock:
+            self._overwritten += self._slot is not None
+            self._slot = (state, now)
+        # Right behind the previous inline cycle, the sample waited in Zenoh's queue (the
+        # node is behind): hand it over and return, so that the newer ones come in.
+        queued = now - self._inline_end < QUEUED_S
+        if not queued and self._busy.acquire(blocking=False):
+            try:
+                self._cycle()
+            finally:
+                self._busy.release()
+            self._inline_end = time.perf_counter()
         else:
-            with self._slot_lock:
-                self._overwritten += self._slot is not None
-                self._slot = (state, now)
-        self._wake.set()
+            self._wake.set()
 
     def _on_target(self, target: Target) -> None:
         self._inbox.append(("target", target))
@@ -269,29 +292,34 @@ class ControllerNode:
 
     # -- control thread -----------------------------------------------------------------
     def _control_loop(self) -> None:
-        loop, outbox = self.loop, self._outbox
-        next_tick = time.perf_counter()
         while not self.stop.is_set():
-            self._wake.wait(max(0.0, next_tick - time.perf_counter()))
+            self._wake.wait(max(0.0, self._next_tick - time.perf_counter()))
             self._wake.clear()
-            while self._inbox:
-                self._handle(self._inbox.popleft())
-            with self._slot_lock:
-                item, self._slot = self._slot, None
-                skipped, self._overwritten = self._overwritten, 0
-            if item is not None:
-                state, arrived = item
-                cmd, telemetry = loop.state(state, arrived, skipped)
-                if cmd is not None:
-                    self.pub_cmd.put(encode(cmd))
-                    loop.sent((time.perf_counter() - arrived) * 1e6)
-                for t in telemetry:
-                    outbox.put(t)
-            now = time.perf_counter()
-            if now >= next_tick:
-                for t in loop.tick(now):
-                    outbox.put(t)
-                next_tick = loop.next_tick(now)
+            with self._busy:
+                self._cycle()
+
+    def _cycle(self) -> None:
+        """The inbox, then the newest state, then the loop's ticks when due; holding
+        ``_busy`` (the control path's own lock: no other thread takes it)."""
+        loop, outbox = self.loop, self._outbox
+        while self._inbox:
+            self._handle(self._inbox.popleft())
+        with self._slot_lock:
+            item, self._slot = self._slot, None
+            skipped, self._overwritten = self._overwritten, 0
+        if item is not None:
+            state, arrived = item
+            cmd, telemetry = loop.state(state, arrived, skipped)
+            if cmd is not None:
+                self.pub_cmd.put(encode(cmd))
+                loop.sent((time.perf_counter() - arrived) * 1e6)
+            for t in telemetry:
+                outbox.put(t)
+        now = time.perf_counter()
+        if now >= self._next_tick:
+            for t in loop.tick(now):
+                outbox.put(t)
+            self._next_tick = loop.next_tick(now)
 
     def _handle(self, item: tuple) -> None:
         """One inbox item, on the control thread."""

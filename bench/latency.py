@@ -10,7 +10,8 @@ from ``python -m bench.run``, which appends the table to bench/results.md).
   JSON, does 60 µs of busy work and puts a ``cmd``-sized JSON). Latency: the pinger's
   put → the answer's arrival, in the pinger. Variants of the answerer: ``callback``
   (answers in Zenoh's callback), ``thread`` (the callback hands the sample to its own
-  thread, as the node does), ``spin`` (a thread busy-polls a FIFO channel: the path
+  thread, as the node does), ``channel`` (no Python callback: Zenoh's ring channel
+  of one, read by a thread blocked in ``recv``), ``spin`` (a thread busy-polls a FIFO channel: the path
   stays hot, a core burns); ``+fifo``: both processes under SCHED_FIFO.
 - **node**: ``antisway run --realtime`` on the single move (``config/scenarios/
   single_move.yaml``, its duration stretched to ``--duration``) with controller.dt =
@@ -39,7 +40,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 RATES = (200, 500, 1000)
-FLOOR_VARIANTS = ("callback", "thread", "spin", "callback+fifo", "thread+fifo")
+FLOOR_VARIANTS = ("callback", "thread", "channel", "spin", "callback+fifo", "thread+fifo")
 NODE_VARIANTS = ("node", "node+fifo")
 #: The answerer's dummy work per answer, s (about a controller step).
 WORK_S = 60e-6
@@ -116,6 +117,18 @@ def answerer(endpoint: str, rig: str, variant: str) -> None:
 
         session.declare_subscriber(k.state, hand_over)
         threading.Thread(target=run, daemon=True).start()
+    elif mode == "channel":
+        ring = session.declare_subscriber(k.state, zenoh.handlers.RingChannel(1))
+
+        def receive() -> None:
+            while not stop.is_set():
+                try:
+                    sample = ring.recv()
+                except zenoh.ZError:
+                    return  # undeclared
+                work(sample.payload.to_bytes())
+
+        threading.Thread(target=receive, daemon=True).start()
     else:  # spin
         sub = session.declare_subscriber(k.state, zenoh.handlers.FifoChannel(64))
 
