@@ -64,6 +64,18 @@ def _controller(args: argparse.Namespace) -> int:
     )
 
 
+def _delay_steps(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        steps = int(text)
+    except ValueError:
+        steps = -1
+    if steps < 0:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 0, got {text!r}")
+    return steps
+
+
 def _run(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from antisway import runner
@@ -149,10 +161,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     controller.add_argument(
         "--delay-steps",
-        type=int,
+        type=_delay_steps,
         default=0,
-        metavar="N",
-        help="compensate a command delay of N control periods (predict the state forward)",
+        metavar="N|auto",
+        help="compensate a command delay of N control periods (predict the state forward); "
+        "auto: the delay the sim reports in its status (sim.link.delay_s)",
     )
     run = command("run", _run, "run sim and controller together through a scenario", configured)
     run.add_argument("--scenario", type=Path, metavar="FILE", help="scenario YAML")

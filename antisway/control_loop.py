@@ -444,6 +444,16 @@ class ControlLoop:
         cmd, self._shadow = self._shadow, None
         return cmd, [("event", "took_over", f"standby controller takes over: {why}", None)]
 
+    def set_delay(self, steps: int, why: str) -> list[Telemetry]:
+        """Compensate a command delay of ``steps`` control periods from now on (0 = off)."""
+        if steps < 0:
+            raise ValueError(f"delay steps must be >= 0 (got {steps})")
+        if steps == (self.predictor.steps if self.predictor else 0):
+            return []
+        self.predictor = DelayPredictor(self.cfg, steps) if steps else None
+        reason = f"delay compensation: {steps} control periods ({why})"
+        return [("event", "config_applied", reason, None)]
+
     def apply(self, cfg: Config, tuning: Tuning, reason: str) -> list[Telemetry]:
         """Switch to ``cfg`` and its prepared re-tune (from ``ctl.prepare``) between steps."""
         self.ctl.apply(tuning)

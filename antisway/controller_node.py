@@ -144,7 +144,9 @@ class ControllerNode:
         watch: poll ``config_path`` and reload when it changes.
         standby: wait as a hot standby if another controller holds the rig (without
             it, such a rig is refused with :class:`RigTaken`).
-        delay_steps: command delay to compensate, control periods (0 = off).
+        delay_steps: command delay to compensate, control periods (0 = off), or
+            ``"auto"``: the delay the sim reports (``link_delay_s`` in its status), in
+            whole control periods.
     """
 
     def __init__(
@@ -154,7 +156,7 @@ class ControllerNode:
         overrides: Sequence[str],
         watch: bool,
         standby: bool = False,
-        delay_steps: int = 0,
+        delay_steps: int | str = 0,
     ) -> None:
         self.config_path = config_path
         self.overrides = list(overrides)  # the command line's, then accepted queries'
@@ -166,6 +168,7 @@ class ControllerNode:
         self._busy = threading.Lock()  # the control path: Zenoh's callback or the thread
         self._inline_end = 0.0  # when the last cycle run in the callback ended
         self._next_tick = time.perf_counter()
+        self._auto_steps = 0
         self._slot_lock = threading.Lock()
         self._slot: tuple[State, float] | None = None  # the newest unanswered state
         self._overwritten = 0
@@ -188,7 +191,8 @@ class ControllerNode:
                 f"rig {cfg.bus.rig!r} already has a controller (session {', '.join(holders)}); "
                 "stop it first, or start this one with --standby"
             )
-        self.loop = ControlLoop(cfg, self.zid, standby=bool(holders), delay_steps=delay_steps)
+        fixed = 0 if delay_steps == "auto" else int(delay_steps)
+        self.loop = ControlLoop(cfg, self.zid, standby=bool(holders), delay_steps=fixed)
         publisher = bus.declare_publisher
         self.pub_cmd = publisher(self.session, self.keys.cmd, "cmd")
         self.pubs = {
@@ -200,6 +204,11 @@ class ControllerNode:
             self.session, self.keys.target, Target, self._on_target, self._on_bad_target
         )
         self.sub_state = self.session.declare_subscriber(self.keys.state, self._on_state)
+        self.sub_status = (
+            self.session.declare_subscriber(self.keys.status, self._on_status)
+            if delay_steps == "auto"
+            else None
+        )
         self.token = self.session.liveliness().declare_token(
             f"antisway/{cfg.bus.rig}/alive/standby/{self.zid}"
             if holders
@@ -282,6 +291,21 @@ class ControllerNode:
         else:
             self._wake.set()
 
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        """``--delay-steps auto``: follow the command delay the sim reports."""
+        try:
+            status = json.loads(sample.payload.to_bytes())
+            delay = float(status["link_delay_s"]) if status.get("node") == "sim" else None
+        except (ValueError, TypeError, KeyError, AttributeError):
+            return  # not a sim status that reports its link (or malformed: the sim's)
+        if delay is None or not 0 <= delay < 60:
+            return
+        steps = round(delay / self.cfg.controller.dt)
+        if steps != self._auto_steps:
+            self._auto_steps = steps
+            self._inbox.append(("delay", steps, f"the sim reports sim.link.delay_s = {delay} s"))
+            self._wake.set()
+
     def _on_target(self, target: Target) -> None:
         self._inbox.append(("target", target))
         self._wake.set()
@@ -330,6 +354,8 @@ class ControllerNode:
             out = self.loop.bad_target(*rest)
         elif kind == "bad_state":
             out = self.loop.bad_state(*rest)
+        elif kind == "delay":
+            out = self.loop.set_delay(*rest)
         elif kind == "take_over":
             if self.loop.active:
                 return
@@ -484,6 +510,8 @@ class ControllerNode:
         self.sub_state.undeclare()
         self.sub_target.undeclare()
         self.sub_alive.undeclare()
+        if self.sub_status is not None:
+            self.sub_status.undeclare()
         self.stop.set()
         self._wake.set()
         for thread in self._threads:
@@ -502,7 +530,7 @@ def main(
     overrides: Sequence[str] = (),
     watch: bool = False,
     standby: bool = False,
-    delay_steps: int = 0,
+    delay_steps: int | str = 0,
 ) -> int:
     """Run the controller node until SIGINT or SIGTERM; returns the exit code: 0 after a
     stop, 2 for a config the controller refuses or a rig another controller holds, 1 if
@@ -515,7 +543,7 @@ def main(
         if watch and not node.watch:
             watching = ", --watch ignored (no --config file)"
         role = ", hot standby" if not node.loop.active else ""
-        delay = f", compensating {delay_steps} periods of delay" if delay_steps else ""
+        delay = f", delay compensation {delay_steps}" if delay_steps else ""
         return (
             f"rig {cfg.bus.rig!r}, {cfg.plant.configuration}, dt {settings.dt} s, horizon "
             f"{settings.horizon}, {cfg.bus.mode} connecting to {', '.join(cfg.bus.connect)}"

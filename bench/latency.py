@@ -10,9 +10,9 @@ from ``python -m bench.run``, which appends the table to bench/results.md).
   JSON, does 60 µs of busy work and puts a ``cmd``-sized JSON). Latency: the pinger's
   put → the answer's arrival, in the pinger. Variants of the answerer: ``callback``
   (answers in Zenoh's callback), ``thread`` (the callback hands the sample to its own
-  thread, as the node does), ``channel`` (no Python callback: Zenoh's ring channel
-  of one, read by a thread blocked in ``recv``), ``spin`` (a thread busy-polls a FIFO channel: the path
-  stays hot, a core burns); ``+fifo``: both processes under SCHED_FIFO.
+  thread), ``channel`` (no Python callback: Zenoh's ring channel of one, read by a
+  thread blocked in ``recv``), ``spin`` (a thread busy-polls a FIFO channel: the
+  path stays hot, a core burns); ``+fifo``: both processes under SCHED_FIFO.
 - **node**: ``antisway run --realtime`` on the single move (``config/scenarios/
   single_move.yaml``, its duration stretched to ``--duration``) with controller.dt =
   1/rate and controller.horizon = :data:`HORIZON_S` · rate: loop latency (a state's

@@ -266,3 +266,13 @@ def test_delay_compensation_keeps_the_single_move_within_bounds():
 
 def test_settings_stay_frozen_dataclasses():  # the policy walks them with dataclasses.fields
     assert dataclasses.is_dataclass(cfg_with().controller.limits)
+
+
+def test_the_compensated_delay_can_change_on_the_fly():
+    loop = ControlLoop(cfg_with())
+    assert "4 control periods" in events(loop.set_delay(4, "test"), "config_applied")[0][2]
+    assert loop.set_delay(4, "again") == [] and loop.status().delay_steps == 4
+    loop.set_delay(0, "off")
+    assert loop.predictor is None and loop.status().delay_steps == 0
+    with pytest.raises(ValueError, match=">= 0"):
+        loop.set_delay(-1, "bad")

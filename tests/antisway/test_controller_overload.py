@@ -1,14 +1,15 @@
-"""The controller node under overload: a real process fed states faster than it answers."""
+"""The controller node against a test session playing the sim: overload, the delay it reports."""
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
 import pytest
 
 from antisway import bus
-from antisway.messages import Command, State, Status
+from antisway.messages import Command, Event, State, Status
 from tests.antisway.conftest import Collector, wait_until
 
 
@@ -97,5 +98,35 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
         )
         assert status.skipped_states >= 2000 - len(flood) - 5  # the flood's unanswered
         assert status.steps + status.skipped_states <= last  # answered or counted, each once
+    finally:
+        session.close()
+
+
+@pytest.mark.slow
+def test_auto_delay_compensation_follows_the_delay_the_sim_reports(
+    spawn, write_config, bus_settings, bus_keys
+):
+    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
+    session = bus.open_session(bus_settings, listen=True)  # the test plays the sim
+    try:
+        controller = spawn(["controller", "--config", path, "--delay-steps", "auto"])
+        controller.wait_for_output("delay compensation auto")
+        statuses = Collector(session, bus_keys.status, Status)
+        events = Collector(session, bus_keys.events, Event)
+        pub = session.declare_publisher(bus_keys.status)
+        # The sim's status as the link-fault options report it (parsed loosely: only
+        # ``node`` and ``link_delay_s`` matter).
+        sim_status = {"v": 1, "seq": 0, "t": 0.0, "node": "sim", "link_delay_s": 0.02}
+
+        def compensating(steps: int) -> bool:
+            pub.put(json.dumps(sim_status))
+            return any(
+                s.node == "controller" and s.delay_steps == steps for s in statuses.snapshot()
+            )
+
+        wait_until(lambda: compensating(4), 20.0, "4 periods (20 ms at 5 ms) compensated")
+        applied = events.wait_for(lambda e: e.kind == "config_applied", 5.0, "the event")
+        assert "delay compensation: 4 control periods" in applied.reason
+        assert "sim.link.delay_s = 0.02 s" in applied.reason
     finally:
         session.close()
