@@ -42,6 +42,8 @@ ROOT = Path(__file__).resolve().parent.parent
 RATES = (200, 500, 1000)
 FLOOR_VARIANTS = ("callback", "thread", "channel", "spin", "callback+fifo", "thread+fifo")
 NODE_VARIANTS = ("node", "node+fifo")
+#: What ``make bench`` measures at each rate: the naive floor and the node both ways.
+DEFAULT_VARIANTS = ("callback", "node", "node+fifo")
 #: The answerer's dummy work per answer, s (about a controller step).
 WORK_S = 60e-6
 #: The MPC's horizon, s, at every rate: config/default.yaml's 40 stages of 5 ms. With
@@ -281,7 +283,7 @@ def node(rate: float, duration: float, fifo: bool) -> dict:
     }
 
 
-def table(duration: float, rates=RATES, variants=FLOOR_VARIANTS + NODE_VARIANTS) -> list[str]:
+def table(duration: float, rates=RATES, variants=DEFAULT_VARIANTS) -> list[str]:
     """Measure every variant at every rate, interleaved per rate; the markdown table."""
     lines = [
         f"## Loop latency, realtime, {duration:g} s per row",
@@ -332,7 +334,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per row")
     parser.add_argument("--rates", type=float, nargs="+", default=list(RATES))
     parser.add_argument(
-        "--variants", nargs="+", default=list(FLOOR_VARIANTS + NODE_VARIANTS), metavar="V"
+        "--variants",
+        nargs="+",
+        default=list(DEFAULT_VARIANTS),
+        choices=FLOOR_VARIANTS + NODE_VARIANTS,
+        metavar="V",
+        help=f"of {', '.join(FLOOR_VARIANTS + NODE_VARIANTS)}",
     )
     parser.add_argument(
         "--profile", action="store_true", help="time each stage of the hot path in-process"
