@@ -226,7 +226,9 @@ def floor(rate: float, duration: float, variant: str) -> dict:
 def node(rate: float, duration: float, fifo: bool) -> dict:
     """``antisway run --realtime`` on the single move at controller.dt = 1/rate."""
     from antisway.recording import read_recording
+    from bench.run import free_port
 
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     scenario = yaml.safe_load((ROOT / "config/scenarios/single_move.yaml").read_text())
     scenario["duration_s"] = max(duration, scenario["duration_s"])
     env = dict(os.environ)
@@ -251,6 +253,12 @@ def node(rate: float, duration: float, fifo: bool) -> dict:
                 f"controller.dt={1.0 / rate}",
                 "--set",  # the same horizon in seconds as the config's (40 × 5 ms)
                 f"controller.horizon={round(HORIZON_S * rate)}",
+                "--set",  # a rig and a port of its own, away from any demo on the machine
+                f"bus.rig=latency{os.getpid()}",
+                "--set",
+                f"bus.listen=[{endpoint}]",
+                "--set",
+                f"bus.connect=[{endpoint}]",
                 "--out",
                 str(out),
             ],
