@@ -9,9 +9,15 @@ starts and ``antisway config ...`` stays quick.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+# One BLAS thread, set before numpy loads: the nodes' matrix products are small, and
+# with OpenBLAS's default (a thread per core) one waits for a descheduled helper thread
+# on a loaded machine (bench/README.md: the 1 kHz step's p99 16 → 2 ms).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from antisway.config import Config, ConfigError, config_keys_markdown, dump_yaml, load_config
 
