@@ -92,6 +92,16 @@ class Keys:
     #: Queryable: ask the controller to reload its config.
     config_reload: str
 
+    def controller_token(self, zid: str) -> str:
+        """The liveliness token of the controller whose Zenoh session id is ``zid``:
+        ``antisway/<rig>/alive/controller/<zid>``, the ``source`` its commands carry."""
+        return f"antisway/{self.rig}/alive/controller/{zid}"
+
+    def token_zid(self, key: str) -> str:
+        """The session id in a controller token's key (empty if the key has none)."""
+        prefix = f"antisway/{self.rig}/alive/controller/"
+        return key[len(prefix) :] if key.startswith(prefix) else ""
+
     def topic(self, name: str) -> str:
         """The key of topic ``name`` (one of :data:`antisway.messages.TOPICS`)."""
         return f"antisway/{self.rig}/{name}"
@@ -118,18 +128,13 @@ def keys(rig: str) -> Keys:
 
 def controller_token_key(keys: Keys, session: zenoh.Session) -> str:
     """The liveliness token of a controller on ``session``: ``.../alive/controller/<zid>``."""
-    return f"antisway/{keys.rig}/alive/controller/{session.info.zid()}"
+    return keys.controller_token(str(session.info.zid()))
 
 
 def declare_controller_token(session: zenoh.Session, keys: Keys) -> zenoh.LivelinessToken:
     """Declare the controller's liveliness token (:func:`controller_token_key`): from
     now on the sim may bind to this session's commands."""
     return session.liveliness().declare_token(controller_token_key(keys, session))
-
-
-def token_zid(key: str) -> str:
-    """The session id at the end of a controller token's key (:func:`controller_token_key`)."""
-    return key.rsplit("/", 1)[-1]
 
 
 def session_config(bus: BusSettings, *, listen: bool, role: Role | None = None) -> zenoh.Config:

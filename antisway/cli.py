@@ -9,9 +9,15 @@ starts and ``antisway config ...`` stays quick.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+# One BLAS thread, set before numpy loads: the nodes' matrix products are small, and
+# with OpenBLAS's default (a thread per core) one waits for a descheduled helper thread
+# on a loaded machine (bench/README.md: the 1 kHz step's p99 16 → 2 ms).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from antisway.config import Config, ConfigError, config_keys_markdown, dump_yaml, load_config
 
@@ -65,7 +71,21 @@ def _controller(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from antisway import controller_node
 
-    return controller_node.main(cfg, args.config, tuple(args.overrides), args.watch)
+    return controller_node.main(
+        cfg, args.config, tuple(args.overrides), args.watch, args.standby, args.delay_steps
+    )
+
+
+def _delay_steps(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        steps = int(text)
+    except ValueError:
+        steps = -1
+    if steps < 0:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 0, got {text!r}")
+    return steps
 
 
 def _router(args: argparse.Namespace) -> int:
@@ -171,6 +191,19 @@ def _parser() -> argparse.ArgumentParser:
     command("sim", _sim, "run the simulator node", configured)
     controller = command("controller", _controller, "run the controller node", configured)
     controller.add_argument("--watch", action="store_true", help="reload the config file on change")
+    controller.add_argument(
+        "--standby",
+        action="store_true",
+        help="if the rig has a controller, wait as a hot standby and take over when it goes",
+    )
+    controller.add_argument(
+        "--delay-steps",
+        type=_delay_steps,
+        default=0,
+        metavar="N|auto",
+        help="compensate a command delay of N control periods (predict the state forward); "
+        "auto: the delay the sim reports in its status (sim.link.delay_s)",
+    )
     command("router", _router, "run a Zenoh router for a site's rigs (bus.listen)", configured)
     run = command(
         "run",

@@ -18,9 +18,11 @@ all work) but still validated.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cache
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 #: The schema version every message carries.
@@ -138,6 +140,23 @@ class FaultInfo(BaseModel):
     t: Finite
 
 
+class Percentiles(BaseModel):
+    """The ``median`` and ``p99`` of a duration over one status period, µs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    median: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    p99: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+    @classmethod
+    def of(cls, values_us: Sequence[float]) -> Percentiles | None:
+        """Median and p99 of ``values_us`` (negative ones count as 0), None for none."""
+        if not len(values_us):
+            return None
+        median, p99 = np.maximum(np.percentile(values_us, [50, 99]), 0.0)
+        return cls(median=float(median), p99=float(p99))
+
+
 class SimStatus(Message):
     """``status`` from the sim node (``node = "sim"``).
 
@@ -156,6 +175,12 @@ class SimStatus(Message):
         commands_dropped: commands the simulated link dropped (``sim.link.drop``).
         link_drop: ``sim.link.drop``, the share of commands dropped on purpose.
         link_delay_s: ``sim.link.delay_s``, the delay added to every command, s.
+        jitter_us: realtime only: how late the steps started after their absolute
+            deadlines since the previous status, µs (None in lockstep or before a step).
+        overruns: realtime only: steps that started more than a whole period late, so far;
+            each re-anchors the schedule (no burst to catch up).
+        overrun_s: the schedule time those re-anchors gave up, so far, s (sim time lags
+            the wall clock by this much since the start, plus the current lateness).
     """
 
     node: Literal["sim"] = "sim"
@@ -171,15 +196,9 @@ class SimStatus(Message):
     commands_dropped: Annotated[int, Field(ge=0)] = 0
     link_drop: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
     link_delay_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
-
-
-class Percentiles(BaseModel):
-    """The ``median`` and ``p99`` of a duration over one status period, µs."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    median: Annotated[float, Field(ge=0, allow_inf_nan=False)]
-    p99: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    jitter_us: Percentiles | None = None
+    overruns: Annotated[int, Field(ge=0)] = 0
+    overrun_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
 
 
 class ControllerStatus(Message):
@@ -205,6 +224,11 @@ class ControllerStatus(Message):
         slack: the last step's largest soft-constraint violation, fraction of its limit.
         disturbance: the estimator's [d_u x, y, z (end-effector force offsets), d_s x, y
             (horizontal force on the sphere)], N; zeros with the estimator off.
+        skipped_states: states left unanswered because a newer one had arrived before
+            the node was free (it answers the newest), so far.
+        standby: a hot standby (``antisway controller --standby``): it follows the
+            states but sends no command until the active controller's token goes away.
+        delay_steps: the command delay compensated, control periods (0 = off).
     """
 
     node: Literal["controller"] = "controller"
@@ -223,6 +247,9 @@ class ControllerStatus(Message):
     active: tuple[str, ...]
     slack: Annotated[float, Field(ge=0, allow_inf_nan=False)]
     disturbance: Annotated[tuple[Finite, ...], Field(min_length=5, max_length=5)]
+    skipped_states: Annotated[int, Field(ge=0)] = 0
+    standby: bool = False
+    delay_steps: Annotated[int, Field(ge=0)] = 0
 
 
 Status = Annotated[SimStatus | ControllerStatus, Field(discriminator="node")]
@@ -239,6 +266,7 @@ EventKind = Literal[
     "state_resumed",
     "foreign_command",
     "controller_bound",
+    "took_over",
 ]
 
 

@@ -4,7 +4,11 @@ Each step k it publishes the measured state (``seq`` = k) and then steps the pla
 with a command:
 
 - ``realtime``: steps at 1/sim_dt, paced by the wall clock on absolute deadlines
-  (``time.perf_counter``), holding the latest valid command (zero-order hold).
+  (``time.perf_counter``; deadline k = start + k·dt, so sleeps do not add up to a
+  drift), holding the latest valid command (zero-order hold). How late each step
+  starts after its deadline is ``status.jitter_us``; a step more than a period late
+  re-anchors the schedule (no burst to catch up) and counts in ``status.overruns``
+  (the schedule time so given up: ``status.overrun_s``).
 - ``lockstep``: after publishing state k it waits for the command answering it
   (``seq`` = k), then steps at once: deterministic, and as fast as the loop allows.
   It publishes state 0 only once a controller is there (its liveliness token
@@ -49,7 +53,7 @@ import zenoh
 from antisway import bus
 from antisway.config import Config
 from antisway.daemon import serve
-from antisway.messages import Command, Event, FaultInfo, SimStatus, State
+from antisway.messages import Command, Event, FaultInfo, Percentiles, SimStatus, State
 from sim import Simulator
 from sim.settings import LinkSettings
 
@@ -216,6 +220,9 @@ class SimNode:
         self._events_lock = threading.Lock()
         self._rate_k, self._rate_at = 0, time.perf_counter()
         self._rate_hz = 0.0
+        self._late_us: list[float] = []  # realtime: each step's start after its deadline, µs
+        self._overruns = 0
+        self._overrun_s = 0.0  # schedule time given up by the re-anchors, s
 
         self.session = bus.open_session(cfg.bus, listen=True)
         self.pub_state = bus.declare_publisher(self.session, self.keys.state, "state")
@@ -232,7 +239,7 @@ class SimNode:
 
     # -- commands (Zenoh thread) ------------------------------------------------------
     def _on_controller_token(self, sample: zenoh.Sample) -> None:
-        zid = bus.token_zid(str(sample.key_expr))
+        zid = self.keys.token_zid(str(sample.key_expr))
         before, after = self.inbox.token(zid, sample.kind == zenoh.SampleKind.PUT)
         if after is None:
             self.controller_alive.clear()
@@ -316,6 +323,9 @@ class SimNode:
             commands_dropped=counts[4],
             link_drop=link.drop,
             link_delay_s=link.delay_s,
+            jitter_us=Percentiles.of(self._late_us),
+            overruns=self._overruns,
+            overrun_s=self._overrun_s,
         )
 
     def _publish_status(self) -> None:
@@ -324,6 +334,7 @@ class SimNode:
             self._rate_hz = (self.sim.k - self._rate_k) / (now - self._rate_at)
         self._rate_k, self._rate_at = self.sim.k, now
         bus.publish(self.pub_status, self.status())
+        self._late_us = []
         self._status_seq += 1
 
     # -- the loop ---------------------------------------------------------------------
@@ -392,9 +403,12 @@ class SimNode:
                 now = time.perf_counter()
                 if deadline > now:
                     time.sleep(deadline - now)
-                elif now - deadline > self.dt:  # overrun: re-anchor, do not burst
+                    now = time.perf_counter()
+                self._late_us.append((now - deadline) * 1e6)
+                if now - deadline > self.dt:  # overrun: re-anchor, do not burst
+                    self._overruns += 1
+                    self._overrun_s += now - deadline
                     deadline = now
-                now = time.perf_counter()
                 if now >= next_status:
                     self._publish_status()
                     next_status = max(next_status + status_period, now)

@@ -1,0 +1,45 @@
+"""The geometry read off states: vectorised, and the same as the CasADi derivation's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from model import Plant, PlantParams, sphere_position, sway_angle, sway_deg
+from model.geometry import payload_point
+
+
+def test_sphere_positions_are_a_pole_length_from_the_end_effector():
+    states = np.zeros((2, 10))
+    states[1, [0, 6, 7]] = [1.0, 0.3, 0.0]
+    up = sphere_position(states, 0.5, 1.0)
+    assert up == pytest.approx(np.array([[0.0, 0.0, 0.5], [1.3, 0.0, 0.4]]))
+    assert sphere_position(states, 0.5, -1.0)[:, 2] == pytest.approx([-0.5, -0.4])
+
+
+@pytest.mark.parametrize("configuration", ["inverted", "hanging"])
+def test_one_state_or_many_agree_with_the_plants_own(configuration):
+    params = PlantParams(l=0.7, configuration=configuration)
+    plant = Plant(params)
+    rng = np.random.default_rng(3)
+    states = rng.normal(0.0, 0.2, (20, 10))
+    for x in states:
+        assert sway_angle(x, params.l) == pytest.approx(plant.sway_angle(x), abs=1e-15)
+        np.testing.assert_allclose(
+            sphere_position(x, params.l, params.sign), plant.sphere_position(x), atol=1e-15
+        )
+    np.testing.assert_allclose(sway_deg(states, params.l), np.degrees(sway_angle(states, 0.7)))
+    assert sway_deg(states, params.l).shape == (20,)
+
+
+def test_the_payload_point_moves_with_the_sphere():
+    params = PlantParams(m_e=10.0, m_s=5.0, l=1.0, configuration="hanging")
+    x = np.array([0.1, 0.2, 0.3, 0.5, -0.2, 0.1, 0.05, -0.03, 0.4, 0.2])
+    h = 1e-7
+    c, v = payload_point(x, params.l, params.sign)
+    x_next = x.copy()
+    x_next[0:3] += h * x[3:6]
+    x_next[6:8] += h * x[8:10]
+    c_next, _ = payload_point(x_next, params.l, params.sign)
+    np.testing.assert_allclose((c_next - c) / h, v, atol=1e-6)
+    np.testing.assert_allclose(c, sphere_position(x, 1.0, -1.0) + [0, 0, 1.0], atol=1e-15)
