@@ -42,4 +42,4 @@ def test_the_payload_point_moves_with_the_sphere():
     x_next[6:8] += h * x[8:10]
     c_next, _ = payload_point(x_next, params.l, params.sign)
     np.testing.assert_allclose((c_next - c) / h, v, atol=1e-6)
-    np.testing.assert_allclose(c, sphere_position(x, 1.0, -1.0) + [0, 0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(c, sphere_position(x, 1.0, -1.0) + np.array([0, 0, 1.0]), atol=1e-15)
