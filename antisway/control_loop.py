@@ -238,9 +238,21 @@ class ControlLoop:
         self.last_state_at = now
         resumed = self.fault is not None or backwards
         if resumed:
-            self.ctl.reset(state.t, state.x)
+            goal = self.ctl.reference.target
+            try:
+                self.ctl.reset(state.t, state.x)
+            except ValueError as exc:  # e.g. a stop Ruckig cannot plan from an absurd state
+                self.counts.states_rejected += 1
+                self._bad("state", f"state {state.seq}: cannot restart from it: {exc}", now, out)
+                return None, out
             if backwards:
                 self._timed.clear()  # they were for the old sim's clock
+            elif np.linalg.norm(goal - self.ctl.reference.target) > 1e-9:
+                # the move the gap interrupted goes on, from where the rig is now
+                try:
+                    self.ctl.set_target(goal, t=state.t)
+                except TargetError as exc:
+                    out.append(("event", "target_rejected", f"after the gap: {exc}", "target"))
         while self._timed and self._timed[0].t <= state.t + _T_EPS:
             self._start_move(self._timed.pop(0), state.t, out)
         x = np.asarray(state.x, dtype=float)
@@ -280,7 +292,7 @@ class ControlLoop:
                     "event",
                     "state_resumed",
                     f"states resumed {why}: reference restarted from the measured state at "
-                    f"t = {state.t}",
+                    f"t = {state.t}, towards the same target",
                     "state",
                 )
             )

@@ -22,6 +22,8 @@ from controller.solver import QPSolver
 from model import POS, SWAY, SWAY_RATE, VEL, PlantParams
 from model.flatness import flat_output, flat_states, path_point
 
+#: Velocities and sway offsets/rates beyond this are not a state of the rig, m/s or m.
+MAX_RATE = 100.0
 #: Replans at half the acceleration before a move that leaves the workspace is refused.
 WORKSPACE_RETRIES = 4
 #: The shortest correction of the plan after the model changed, s.
@@ -171,6 +173,7 @@ class AntiSwayController:
         self._w = np.zeros(NX + ND + NU)
         self._buffers(self.qp)
         self._affine_maps()
+        self._sane_bounds(settings)
         self._plan_age = 0
         self._active_last = False
         self.stats: StepStats | None = None
@@ -238,6 +241,26 @@ class AntiSwayController:
         ]
         return "; ".join(out) or None
 
+    def _checked(self, x) -> np.ndarray:
+        """x as a (10,) array if it is a state this rig can be in; ValueError otherwise."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NX,) or not math.isfinite(x.sum()):  # NaN and inf propagate
+            raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
+        if not (self._sane_lo <= x).all() or not (x <= self._sane_hi).all():
+            raise ValueError(
+                f"state {x.tolist()} is not one this rig can be in: its position is beyond "
+                f"the workspace by more than the workspace's size, or a rate beyond {MAX_RATE}"
+            )
+        return x
+
+    def _sane_bounds(self, settings: ControllerSettings) -> None:
+        """The box a measured state must lie in to be acted on (10,) each: the workspace
+        extended by its size on each side, rates below MAX_RATE."""
+        lo = np.asarray(settings.limits.workspace_min, dtype=float)
+        hi = np.asarray(settings.limits.workspace_max, dtype=float)
+        self._sane_lo = np.r_[2 * lo - hi, np.full(NX - 3, -MAX_RATE)]
+        self._sane_hi = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]
+
     def _buffers(self, qp: CondensedQP) -> None:
         """The reference vector r̄ = [x_ref (N+1, 10), u_ref (N, 3)] and its views."""
         self._ref = np.zeros(qp.n_ref)
@@ -247,8 +270,12 @@ class AntiSwayController:
         self._zero_v = np.zeros(NU * qp.N)
 
     def reset(self, t: float, x) -> None:
-        """Restart the reference from the measured state x (10,), e.g. after a watchdog fault."""
-        x = np.asarray(x, dtype=float)
+        """Restart the reference from the measured state x (10,), e.g. after a watchdog fault.
+
+        Raises:
+            ValueError: x is not a state this rig can be in (see :meth:`step`).
+        """
+        x = self._checked(x)
         self.reference.reset(t, *plan_start(self.plant, self.settings, x))
         if self._length is not None:
             self._length.reset()
@@ -264,9 +291,7 @@ class AntiSwayController:
     # -- the step -----------------------------------------------------------------
     def step(self, t: float, x) -> np.ndarray:
         """The force (3,) N for measured state x (10,) at time t s."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NX,) or not math.isfinite(x.sum()):  # NaN and inf propagate
-            raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
+        x = self._checked(x)
         qp = self.qp
         if not self._started:
             self.reset(t, x)
@@ -542,6 +567,7 @@ class AntiSwayController:
         self.estimator = tuning.estimator
         self._affine_maps()
         self._qp_generation += 1  # the plan terms are the QP's: recomputed below
+        self._sane_bounds(tuning.settings)
         settings_changed = tuning.settings != self.settings
         self.settings = tuning.settings
         if tuning.plant is not None and tuning.plant != self.plant:

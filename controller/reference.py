@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from controller.settings import Limits, ReferenceLimits
 from model import PlantParams
@@ -410,7 +410,7 @@ class Reference:
         trajectory = Trajectory(3)
         try:
             result = self._otg.calculate(inp, trajectory)
-        except RuntimeError as exc:  # Ruckig throws on inputs it cannot take
+        except (RuntimeError, RuckigError) as exc:  # Ruckig throws on inputs it cannot take
             raise TargetError(f"Ruckig could not plan {what}: {exc}") from exc
         if result not in (Result.Working, Result.Finished) or not np.isfinite(trajectory.duration):
             raise TargetError(f"Ruckig could not plan {what}: {result}")

@@ -101,6 +101,24 @@ def test_the_watchdog_faults_after_the_timeout_and_the_next_state_resumes():
     assert loop.ctl.reference.at(100 * DT)[0][0] == pytest.approx(0.2)
 
 
+def test_a_move_a_gap_interrupts_goes_on_to_its_target_from_where_the_rig_is():
+    cfg = cfg_with("controller.state_timeout_s=0.25", "controller.solver.time_limit_fraction=null")
+    loop = ControlLoop(cfg)
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt)
+    loop.state(State(seq=0, t=sim.t, x=list(sim.state)), now=0.0)
+    loop.target(Target(seq=0, t=0.0, position=[0.5, 0.0, 0.0]))
+    now = 0.0
+    for k in range(1, 1200):
+        now += DT if k != 120 else 0.5  # mid-move, half a second without states
+        if k == 120:
+            assert events(loop.tick(now), "state_timeout")
+        cmd, out = loop.state(State(seq=k, t=sim.t, x=list(sim.state)), now=now)
+        if k == 120:
+            assert "towards the same target" in events(out, "state_resumed")[0][2]
+        sim.step(cmd.u)
+    assert sim.state[0] == pytest.approx(0.5, abs=0.01) and sway_deg(sim.state) < 0.1
+
+
 def test_sim_time_running_backwards_restarts_and_drops_the_timed_targets():
     loop = ControlLoop(cfg_with())
     for k in range(10):

@@ -312,8 +312,10 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
     ok, text = reload(tool_session, bus_keys, {"controller.limits.force_max": [60, 60, 60]})
     assert not ok and "force_max: [60.0, 60.0, 60.0] is looser than the config file's" in text
     assert "may only tighten" in r.event("config_rejected", after=n).reason
+    n = len(r.events.snapshot())
     ok, text = reload(tool_session, bus_keys, {"controller.limits.sway_deg": 60})
     assert not ok and "sway_deg" in text
+    assert "sway_deg" in r.event("config_rejected", after=n).reason  # its event first
     n = len(r.events.snapshot())
     ok, text = reload(tool_session, bus_keys, {"controller.horizon": 0})
     assert not ok and "controller.horizon" in text and "must be >= 1" in text

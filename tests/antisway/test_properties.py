@@ -336,24 +336,24 @@ plausible = st.floats(-100.0, 100.0)
 )
 def test_the_controller_nodes_callbacks_never_raise(nodes, x, t, seq, position, payload):
     _, controller = nodes
-    controller._on_target(Target(seq=seq, t=t, position=position))
-    controller.on_state(State(seq=seq, t=t, x=x))
-    controller._on_bad_state("reason", payload)
-    controller._on_bad_target("reason", payload)
+    loop = controller.loop  # the node's logic: what its callbacks feed
+    loop.target(Target(seq=seq, t=t, position=position))
+    loop.state(State(seq=seq, t=t, x=x), now=t)
+    loop.bad_state("reason", payload, now=t)
+    loop.bad_target("reason", payload, now=t)
 
 
-@pytest.mark.xfail(
-    reason="found here: a state with positions of ~1e16 m makes Ruckig raise RuckigError "
-    "out of ControllerNode.on_state (controller/ and controller_node.py belong to the node "
-    "helper); bus.subscribe's guard swallows it, so the node lives, but the state goes "
-    "unanswered without a count or event",
-    strict=False,
-)
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
 @given(x=st.tuples(*[finite] * 10), t=finite, seq=st.integers(0, 2**63))
 def test_the_controller_answers_or_refuses_any_finite_state(nodes, x, t, seq):
+    """Found here: positions of ~1e16 m made Ruckig raise its own error out of the
+    node's state callback; the reference now refuses them as a TargetError, so the loop
+    counts and reports the state."""
     _, controller = nodes
-    controller.on_state(State(seq=seq, t=t, x=x))
+    loop = controller.loop
+    before = loop.status().states_rejected
+    cmd, _ = loop.state(State(seq=seq, t=t, x=x), now=0.0)
+    assert cmd is not None or loop.status().states_rejected == before + 1 or not loop.active
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
