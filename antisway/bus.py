@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -279,3 +280,11 @@ def subscribe(
             print(f"antisway: error handling a message on {key}: {exc!r}", file=sys.stderr)
 
     return session.declare_subscriber(key, callback)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests and benchmarks that
+    need their own meeting point)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

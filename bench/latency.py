@@ -149,9 +149,8 @@ def answerer(endpoint: str, rig: str, variant: str) -> None:
 
 def floor(rate: float, duration: float, variant: str) -> dict:
     """The ping-pong floor at ``rate`` Hz for ``duration`` s; latencies in µs."""
-    from antisway.bus import declare_publisher, keys, open_session
+    from antisway.bus import declare_publisher, free_port, keys, open_session
     from antisway.config import BusSettings
-    from bench.run import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rig = f"floor{os.getpid()}"
@@ -225,8 +224,8 @@ def floor(rate: float, duration: float, variant: str) -> dict:
 
 def node(rate: float, duration: float, fifo: bool) -> dict:
     """``antisway run --realtime`` on the single move at controller.dt = 1/rate."""
+    from antisway.bus import free_port
     from antisway.recording import read_recording
-    from bench.run import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     scenario = yaml.safe_load((ROOT / "config/scenarios/single_move.yaml").read_text())

@@ -18,7 +18,6 @@ import datetime
 import importlib.metadata
 import os
 import platform
-import socket
 import subprocess
 import sys
 import threading
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from ruckig import InputParameter, Ruckig, Trajectory
 
+from antisway.bus import free_port
 from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
 from bench import quality
@@ -250,12 +250,6 @@ def ruckig_rows(cfg: Config, repeats: int) -> list[tuple]:
             "position, velocity, acceleration only",
         ),
     ]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def zenoh_echo(endpoint: str, rig: str) -> None:

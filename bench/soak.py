@@ -29,7 +29,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -54,12 +53,6 @@ MAX_GROWTH_MB = 5.0
 TARGETS = ([0.4, 0.0, 0.0], [-0.3, 0.3, 0.1], [0.0, -0.4, 0.0], [0.2, 0.2, -0.1], [0, 0, 0])
 #: The pushes on the sphere, N·s, in turn (0.03 N·s on 0.2 kg: 0.15 m/s).
 PUSHES = ([0.03, 0.0, 0.0], [0.0, -0.03, 0.0], [-0.02, 0.02, 0.0])
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Watch:
@@ -121,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 < args.warmup_s < args.duration_s:
         parser.error("need 0 < --warmup-s < --duration-s")
 
-    port, rig = _free_port(), f"soak-{os.getpid()}"
+    port, rig = bus.free_port(), f"soak-{os.getpid()}"
     endpoint = f"tcp/127.0.0.1:{port}"
     n_push = int(args.duration_s / PUSH_S) + 5
     impulses = [{"t": PUSH_S * (i + 1), "impulse": PUSHES[i % len(PUSHES)]} for i in range(n_push)]

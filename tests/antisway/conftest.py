@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -37,13 +36,6 @@ from antisway.messages import MessageError, decode
 
 #: The ``antisway`` console script of the interpreter running the tests.
 ANTISWAY = str(Path(sys.executable).with_name("antisway"))
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_until(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
@@ -67,7 +59,7 @@ def rig() -> str:
 @pytest.fixture
 def endpoint() -> str:
     """The test's meeting point: a free TCP endpoint on 127.0.0.1."""
-    return f"tcp/127.0.0.1:{free_port()}"
+    return f"tcp/127.0.0.1:{bus.free_port()}"
 
 
 @pytest.fixture

@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from antisway.bus import free_port
 from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
-from tests.antisway.conftest import ANTISWAY, free_port, wait_until
+from tests.antisway.conftest import ANTISWAY, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "config" / "scenarios"

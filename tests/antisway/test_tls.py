@@ -15,8 +15,8 @@ import pytest
 import zenoh
 
 from antisway import bus
+from antisway.bus import free_port
 from antisway.config import load_config
-from tests.antisway.conftest import free_port
 
 pytestmark = [
     pytest.mark.slow,

@@ -15,10 +15,10 @@ import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from antisway.bus import free_port
 from antisway.config import Config
 from antisway.messages import Event
 from antisway.view import Tuning, layout, tunables
-from tests.antisway.conftest import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 #: Generous: the machine is shared; the rates below are asserted within wide bounds.
