@@ -1,4 +1,16 @@
-"""The anti-sway MPC: Ruckig reference in, force out, with fallbacks and stats."""
+"""The anti-sway MPC: a planned payload path in, force out, with fallbacks and stats.
+
+Each move is planned for the payload (controller/reference.py: Ruckig, then two moving
+averages); the pendulum's flat output (model/flatness.py) turns that path into the
+state and force trajectory the plant can follow with the load arriving still. The MPC
+works in deviation coordinates about that plan: its unconstrained optimum is the plan's
+force plus the DARE gain on the deviation, and its QP (controller/qp.py) adds only what
+the constraints need. Everything a step needs from the plan is computed once per move on
+the control grid, so a step reads one row of it. The length estimate
+(controller/adaptation.py) offers a new model through :meth:`plant_estimate`; applying
+it bends the plan to start from where the payload is. ``plan.payload: false`` gives the
+first landing's controller: the end-effector's Ruckig path with a feed-forward sway.
+"""
 
 from __future__ import annotations
 

@@ -67,7 +67,9 @@ class Limits:
         sway_deg: soft bound on the pole's angle from the vertical, degrees (0, 90).
         workspace_min, workspace_max: soft box on the end-effector position, m; targets
             outside it are rejected.
-        velocity_max: soft bound on |end-effector velocity|, m/s, per axis.
+        velocity_max: soft bound on |end-effector velocity|, m/s, per axis. With the
+            payload plan the end-effector leads its payload by up to (l/g)·jerk, so
+            leave that much above the reference's velocity.
         soft_stride: the soft constraints hold on every soft_stride-th stage and on
             the last one (the pendulum's time scale is far longer than a stage).
     """
