@@ -5,7 +5,8 @@ can run beside each other and beside a demo. ``write_config`` writes a YAML conf
 whose ``bus`` section points at them; ``spawn`` starts ``antisway`` commands and
 stops every one of them at teardown (SIGTERM, then SIGKILL), also when the test
 fails; ``tool_session`` is a plain Zenoh session in the test process connected to
-the rig; ``Collector`` gathers one topic's decoded messages.
+the rig. The helpers the tests import (``Collector``, ``wait_until``, ...) are in
+tests/helpers/live.py.
 
     def test_x(write_config, spawn, tool_session, bus_keys):
         sim = spawn(["sim", "--config", str(write_config(sim={"mode": "lockstep"}))])
@@ -18,9 +19,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
-import threading
-import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -32,22 +30,7 @@ import zenoh
 
 from antisway import bus
 from antisway.config import BusSettings, deep_merge
-from antisway.messages import MessageError, decode
-
-#: The ``antisway`` console script of the interpreter running the tests.
-ANTISWAY = str(Path(sys.executable).with_name("antisway"))
-
-
-def wait_until(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-    """Poll ``predicate`` every 10 ms until it is truthy (returned) or fail after ``timeout`` s."""
-    give_up = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > give_up:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.01)
+from tests.helpers.live import ANTISWAY, wait_until
 
 
 @pytest.fixture
@@ -158,45 +141,3 @@ def tool_session(bus_settings: BusSettings) -> Iterator[zenoh.Session]:
     session = bus.open_session(bus_settings, listen=False)
     yield session
     session.close()
-
-
-class Collector:
-    """Collects the messages of one key, decoded as ``kind``; undecodable payloads go
-    to ``errors``. Thread-safe reads through :meth:`snapshot`."""
-
-    def __init__(self, session: zenoh.Session, key: str, kind: Any) -> None:
-        self._lock = threading.Lock()
-        self._messages: list[Any] = []
-        self.errors: list[str] = []
-        self.arrival: list[float] = []
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                msg = decode(kind, sample.payload.to_bytes())
-            except MessageError as exc:
-                self.errors.append(str(exc))
-                return
-            with self._lock:
-                self._messages.append(msg)
-                self.arrival.append(time.perf_counter())
-
-        self.subscriber = session.declare_subscriber(key, on_sample)
-
-    def snapshot(self) -> list[Any]:
-        with self._lock:
-            return list(self._messages)
-
-    def wait_for(self, predicate: Callable[[Any], bool], timeout: float, what: str) -> Any:
-        """The first collected message satisfying ``predicate`` (waits up to ``timeout`` s)."""
-        return wait_until(
-            lambda: next((m for m in self.snapshot() if predicate(m)), None), timeout, what
-        )
-
-
-def wait_alive(session: zenoh.Session, key: str, timeout: float = 30.0) -> None:
-    """Wait until a liveliness token matching ``key`` is visible from ``session``."""
-
-    def alive() -> bool:
-        return any(reply.ok is not None for reply in session.liveliness().get(key, timeout=0.5))
-
-    wait_until(alive, timeout, f"liveliness token {key}")

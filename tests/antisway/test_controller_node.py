@@ -26,7 +26,7 @@ from antisway.messages import (
     Target,
 )
 from controller import build_reference
-from tests.antisway.conftest import Collector, wait_alive, wait_until
+from tests.helpers.live import Collector, wait_alive, wait_until
 
 L = 0.5  # the default pole length, m
 TILT = [0, 0, 0, 0, 0, 0, L * math.sin(math.radians(5.0)), 0, 0, 0]  # 5° initial sway

@@ -10,7 +10,7 @@ import pytest
 
 from antisway import bus
 from antisway.messages import Command, Event, State, Status
-from tests.antisway.conftest import Collector, wait_until
+from tests.helpers.live import Collector, wait_until
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ import pytest
 from antisway import bus
 from antisway.messages import Command, Event, SimStatus, State, encode
 from model import sway_deg
-from tests.antisway.conftest import Collector, wait_alive, wait_until
+from tests.helpers.live import Collector, wait_alive, wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -31,7 +31,7 @@ from antisway.config import (
 )
 from antisway.messages import TOPICS, Command, MessageError, State, Target, decode, encode
 from antisway.scenario import effective_config, load_scenario
-from tests.antisway.conftest import wait_until
+from tests.helpers.live import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])

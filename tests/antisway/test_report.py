@@ -19,7 +19,7 @@ from antisway.plots import MIN_SPAN, keep_span, make_plots
 from antisway.recording import Recorder, read_recording
 from antisway.report import main
 from antisway.run_metrics import DETERMINISTIC, compute_metrics
-from tests.antisway.conftest import ANTISWAY
+from tests.helpers.live import ANTISWAY
 
 REPO = Path(__file__).resolve().parents[2]
 DT = 0.005

@@ -17,7 +17,7 @@ from antisway.bus import free_port
 from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
-from tests.antisway.conftest import ANTISWAY, wait_until
+from tests.helpers.live import ANTISWAY, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "config" / "scenarios"

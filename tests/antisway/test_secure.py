@@ -14,7 +14,7 @@ import zenoh
 from antisway import bus
 from antisway.config import Config, Credential, Credentials, load_config
 from antisway.messages import Command, SimStatus, State, encode
-from tests.antisway.conftest import Collector, wait_alive, wait_until
+from tests.helpers.live import Collector, wait_alive, wait_until
 
 pytestmark = pytest.mark.slow
 

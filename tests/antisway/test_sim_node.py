@@ -19,7 +19,7 @@ from antisway.config import load_config
 from antisway.messages import Command, Event, SimStatus, State, encode
 from model import sway_deg
 from sim import Simulator
-from tests.antisway.conftest import Collector, wait_alive, wait_until
+from tests.helpers.live import Collector, wait_alive, wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from antisway.messages import SimStatus, State
-from tests.antisway.conftest import Collector, wait_until
+from tests.helpers.live import Collector, wait_until
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import signal
 import pytest
 
 from antisway.messages import State, Target, decode
-from tests.antisway.conftest import Collector, wait_until
+from tests.helpers.live import Collector, wait_until
 
 pytestmark = pytest.mark.slow
 
