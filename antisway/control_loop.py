@@ -316,11 +316,8 @@ class ControlLoop:
 
     def bad_state(self, reason: str, payload: bytes, now: float) -> list[Telemetry]:
         """A payload on ``state`` that is not a state: counted, reported (rate-limited)."""
-        out: list[Telemetry] = []
         self.counts.states_rejected += 1
-        shown = payload[:80].decode("utf-8", "replace")
-        self._bad("state", f"rejected state {shown!r}: {reason}", now, out)
-        return out
+        return self._malformed("state", reason, payload, now)
 
     # -- targets ----------------------------------------------------------------------
     def target(self, target: Target) -> list[Telemetry]:
@@ -340,10 +337,14 @@ class ControlLoop:
         return out
 
     def bad_target(self, reason: str, payload: bytes, now: float) -> list[Telemetry]:
-        out: list[Telemetry] = []
+        """A payload on ``target`` that is not a target: counted, reported (rate-limited)."""
         self.counts.targets_rejected += 1
+        return self._malformed("target", reason, payload, now)
+
+    def _malformed(self, topic: str, reason: str, payload: bytes, now: float) -> list[Telemetry]:
+        out: list[Telemetry] = []
         shown = payload[:80].decode("utf-8", "replace")
-        self._bad("target", f"rejected target {shown!r}: {reason}", now, out)
+        self._bad(topic, f"rejected {topic} {shown!r}: {reason}", now, out)
         return out
 
     def _start_move(self, target: Target, t: float | None, out: list[Telemetry]) -> None:

@@ -53,11 +53,11 @@ class LengthEstimator:
         self._dt = dt
         self._m = max(1, round(WINDOW_S / dt))
         self._inv_window = 1.0 / (self._m * dt)
-        self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=self._m + 1)
+        # (sphere velocity (3,), x_AB, y_AB) of the last window's periods
+        self._history: deque[tuple[np.ndarray, float, float]] = deque(maxlen=self._m + 1)
         self._phi_y = 0.0
         self._phi_phi = 0.0
         self._recent: deque[float] = deque(maxlen=self._m + 1)
-        self.samples = 0
 
     @property
     def information(self) -> float:
@@ -100,6 +100,5 @@ class LengthEstimator:
         scale = self._sign * math.sqrt(w_x * w_x + w_y * w_y + w_z * w_z) / self._m
         self._phi_y += (w_x * o_x + w_y * o_y) * scale
         self._phi_phi += size * size
-        self.samples += 1
         if self._phi_y > 0.0:
             self._recent.append(self._phi_y / self._phi_phi)

@@ -182,6 +182,7 @@ class AntiSwayController:
         self._solved: tuple[np.ndarray, np.ndarray] | None = None  # last solve's (v_ff, δb)
         self._plan_v: np.ndarray | None = None  # the plan's v when not the solved one
         self._zero_z = np.zeros(self.qp.A.shape[1])
+        self._sway_gain = _sway_gain(plant)
         self._w = np.zeros(NX + ND + NU)
         self._buffers(self.qp)
         self._affine_maps()
@@ -481,9 +482,8 @@ class AntiSwayController:
         x_ref, u_ref = self._ref_x, self._ref_u  # views into self._ref
         x_ref[:, POS] = samples.position
         x_ref[:, VEL] = samples.velocity
-        sway_gain = self.plant.sign * self.plant.l / self.plant.g  # sway per m/s², s²
-        np.multiply(sway_gain, samples.acceleration[:, :2], out=x_ref[:, SWAY])
-        np.multiply(sway_gain, samples.jerk[:, :2], out=x_ref[:, SWAY_RATE])
+        np.multiply(self._sway_gain, samples.acceleration[:, :2], out=x_ref[:, SWAY])
+        np.multiply(self._sway_gain, samples.jerk[:, :2], out=x_ref[:, SWAY_RATE])
         np.multiply(self.plant.total_mass, samples.acceleration[: qp.N], out=u_ref)
         v_ff = qp.FF @ self._ref
         shift_ff = qp.G_v @ v_ff
@@ -582,11 +582,6 @@ class AntiSwayController:
         self._sane_bounds(tuning.settings)
         settings_changed = tuning.settings != self.settings
         self.settings = tuning.settings
-        if tuning.plant is not None and tuning.plant != self.plant:
-            self.plant = tuning.plant
-            self._restart_plan_from_state()
-        elif self._started:
-            self._plan_ahead()
         if settings_changed:  # a new model keeps the running move's shaping
             smoothing, jerk_cap = _shaping(self.plant, tuning.settings)
             self.reference.retune(
@@ -596,6 +591,13 @@ class AntiSwayController:
                 smoothing,
                 jerk_cap,
             )
+        # the plan terms last: they read the retuned reference (a step never builds them)
+        if tuning.plant is not None and tuning.plant != self.plant:
+            self.plant = tuning.plant
+            self._sway_gain = _sway_gain(self.plant)
+            self._restart_plan_from_state()
+        elif self._started:
+            self._plan_ahead()
 
     def _restart_plan_from_state(self) -> None:
         """After a new model, bend the plan so it starts from where the payload is.
@@ -643,16 +645,20 @@ class AntiSwayController:
         return QPSolver(qp.P, qp.q, qp.A, qp.l0, qp.u0, osqp_settings(settings.solver, settings.dt))
 
 
+def _sway_gain(plant: PlantParams) -> float:
+    """The end-effector reference's feed-forward sway per m/s² (plan.payload off), s²."""
+    return plant.sign * plant.l / plant.g
+
+
 def _shaping(plant: PlantParams, settings: ControllerSettings) -> tuple[float, float | None]:
     """The payload path's moving-average width, s, and horizontal jerk cap, m/s³
     ((0, None) without the payload plan)."""
     plan = settings.plan
     if not plan.payload:
         return 0.0, None
-    tau, jerk_cap = payload_shaping(settings.limits, settings.reference, plant, settings.dt)
     if plan.smoothing_s is not None:
         return plan.smoothing_s, None
-    return tau, jerk_cap
+    return payload_shaping(settings.limits, settings.reference, plant, settings.dt)
 
 
 def plan_start(

@@ -137,14 +137,12 @@ class Reference:
         smoothing_s: float = 0.0,
         max_horizontal_jerk: float | None = None,
     ):
-        if not smoothing_s >= 0.0:
-            raise ValueError(f"smoothing_s must be >= 0 (got {smoothing_s!r})")
         self._otg = Ruckig(3)
         self._max_horizontal_accel = max_horizontal_accel
         self._max_horizontal_jerk = max_horizontal_jerk
         self._limits = limits
         self._workspace = workspace
-        self._smoothing = float(smoothing_s)
+        self._smoothing = _smoothing(smoothing_s)
         #: Increments whenever the path changes (for callers' caches).
         self.version = 0
         self._restart(t, np.asarray(position, dtype=float).reshape(3), np.zeros(3))
@@ -176,7 +174,7 @@ class Reference:
         """The current move's duration from its start, s (0 when at rest)."""
         if self._profile_duration == 0.0:
             return 0.0
-        return self._profile_duration + self._smoothing * (1.0 + SECOND_AVERAGE)
+        return self._profile_duration + self._window()
 
     def retune(
         self,
@@ -193,9 +191,7 @@ class Reference:
         self._max_horizontal_accel = max_horizontal_accel
         self._max_horizontal_jerk = max_horizontal_jerk
         if smoothing_s is not None and smoothing_s != self._smoothing:
-            if not smoothing_s >= 0.0:
-                raise ValueError(f"smoothing_s must be >= 0 (got {smoothing_s!r})")
-            self._smoothing = float(smoothing_s)
+            self._smoothing = _smoothing(smoothing_s)
             self._invalidate()
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -248,7 +244,7 @@ class Reference:
         trajectory = self._run(inp, f"to {list(target)}")
         self._check_extrema(trajectory)
         self._path.splice(t, trajectory, target)
-        self._path.prune(t - self._smoothing * (1.0 + SECOND_AVERAGE))
+        self._path.prune(t - self._window())
         self._t_start = t
         self._profile_duration = trajectory.duration
         self._target = target
@@ -257,9 +253,8 @@ class Reference:
 
     def snapshot(self) -> tuple:
         """Everything a move changes, for :meth:`restore` (a trial move that is refused)."""
-        path = ([a.copy() for a in self._path._starts], [c.copy() for c in self._path._coeffs])
         return (
-            path,
+            self._path.copy(),
             self._correction,
             self._t_start,
             self._profile_duration,
@@ -270,8 +265,7 @@ class Reference:
     def restore(self, snapshot: tuple) -> None:
         """Back to a :meth:`snapshot`, exactly (its version too)."""
         path, self._correction, self._t_start, self._profile_duration, target, version = snapshot
-        self._path._starts = [a.copy() for a in path[0]]
-        self._path._coeffs = [c.copy() for c in path[1]]
+        self._path = path.copy()
         self._target = target.copy()
         self._invalidate()
         self.version = version
@@ -341,6 +335,10 @@ class Reference:
         )
 
     # -- internals ----------------------------------------------------------------
+    def _window(self) -> float:
+        """How far back the two moving averages read the path, s (τ₁ + τ₂)."""
+        return self._smoothing * (1.0 + SECOND_AVERAGE)
+
     def _restart(self, t: float, position: np.ndarray, velocity: np.ndarray) -> None:
         self._path = _Path(t, position, velocity)
         self._correction: _Correction | None = None
@@ -438,6 +436,12 @@ class Reference:
                 )
 
 
+def _smoothing(value: float) -> float:
+    if not value >= 0.0:
+        raise ValueError(f"smoothing_s must be >= 0 (got {value!r})")
+    return float(value)
+
+
 class _Correction:
     """A polynomial of degree 9 per axis from a deviation (value and first four
     derivatives) at t0 to zero (value and first four derivatives) at t0 + T."""
@@ -494,6 +498,13 @@ class _Path:
         self._coeffs = [
             np.array([[0.0, 0.0, position[i], velocity[i], 0.0, 0.0]]) for i in range(3)
         ]
+
+    def copy(self) -> _Path:
+        """An independent copy (splice and prune change the segments in place)."""
+        other = _Path.__new__(_Path)
+        other._starts = [a.copy() for a in self._starts]
+        other._coeffs = [c.copy() for c in self._coeffs]
+        return other
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p, v, a) at t, each (3,)."""

@@ -85,7 +85,6 @@ def flat_states(params: PlantParams, c, v, a, j, snap) -> tuple[np.ndarray, np.n
     chunks = -(-n // CHUNK)
     padded = np.zeros((chunks * CHUNK, 15))
     padded[:n] = path
-    padded[n:, 6 + 2] = 0.0
     f = _flat_chunk(params.configuration)
     p = np.array(params.as_vector())
     xs, us = [], []
