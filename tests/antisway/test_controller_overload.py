@@ -45,8 +45,10 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
             n = len(cmds.snapshot())
             put(k)
             wait_until(lambda n=n: len(cmds.snapshot()) > n, 5.0, "an answer")
-        # The node's own time per state (arrival → command put), hot: the flood's pace is
-        # half of it, twice the rate the node can answer.
+        # The node's own time per state (arrival → command put), measured one state at a
+        # time (the cold path). In a flood the path stays hot and is about twice as fast
+        # (bench/README.md's profile), so the flood comes at four times the cold rate:
+        # about twice what the node can answer, on a busy machine or an idle one.
         busy = wait_until(
             lambda: next(
                 (
@@ -59,7 +61,8 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
             5.0,
             "a status with step times",
         )
-        period = busy.median * 1e-6 / 2
+        service = busy.median * 1e-6
+        period = service / 4
         first = k + 1
         deadline = time.perf_counter()
         for _ in range(2000):
@@ -79,10 +82,10 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
         latency = np.array([a - sent[c.seq] for c, a in flood])
         # Bounded: the last state's answer comes a few service times after it was sent,
         # not after the backlog a FIFO would build (1000 states × the service time).
-        bound = max(100 * 2 * period, 0.02)
+        bound = max(100 * service, 0.02)
         assert latency[-1] < bound and np.percentile(latency, 99) < 5 * bound, (
             f"last {latency[-1] * 1e3:.1f} ms, p99 {np.percentile(latency, 99) * 1e3:.1f} ms, "
-            f"service {2e3 * period:.2f} ms"
+            f"service {1e3 * service:.2f} ms"
         )
         status = wait_until(
             lambda: next(
