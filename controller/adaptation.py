@@ -53,8 +53,10 @@ class LengthEstimator:
         self._dt = dt
         self._m = max(1, round(WINDOW_S / dt))
         self._inv_window = 1.0 / (self._m * dt)
-        # (sphere velocity (3,), x_AB, y_AB) of the last window's periods
-        self._history: deque[tuple[np.ndarray, float, float]] = deque(maxlen=self._m + 1)
+        # (sphere velocity x, y, z, x_AB, y_AB) of the last window's periods, and the
+        # offsets' running sums over them
+        self._history: deque[tuple[float, ...]] = deque(maxlen=self._m + 1)
+        self._sum_x = self._sum_y = 0.0
         self._phi_y = 0.0
         self._phi_phi = 0.0
         self._recent: deque[float] = deque(maxlen=self._m + 1)
@@ -77,26 +79,35 @@ class LengthEstimator:
     def reset(self) -> None:
         """Forget the window (after a gap in the states); keep what was learnt."""
         self._history.clear()
+        self._sum_x = self._sum_y = 0.0
 
     def update(self, x: np.ndarray) -> None:
         """Take the measured state x (10,) of the next period."""
         # The sphere's vertical velocity needs z_AB, hence l: the best fit so far.
         length = self._recent[-1] if self._recent else self._prior
-        sphere_v = payload_point(x, length, self._sign)[1]
-        history = self._history
+        v_x, v_y, v_z = payload_point(x, length, self._sign)[1].tolist()
         offset_x, offset_y = x[SWAY].tolist()
-        history.append((sphere_v, offset_x, offset_y))
+        history = self._history
+        if len(history) == history.maxlen:
+            _, _, _, gone_x, gone_y = history[0]
+            self._sum_x -= gone_x
+            self._sum_y -= gone_y
+        history.append((v_x, v_y, v_z, offset_x, offset_y))
+        self._sum_x += offset_x
+        self._sum_y += offset_y
         if len(history) <= self._m:
             return
-        w = (sphere_v - history[0][0]) * self._inv_window
-        w_x, w_y, w_z = float(w[0]), float(w[1]), float(w[2]) + self._g
+        first = history[0]
+        w_x = (v_x - first[0]) * self._inv_window
+        w_y = (v_y - first[1]) * self._inv_window
+        w_z = (v_z - first[2]) * self._inv_window + self._g
         size = math.hypot(w_x, w_y)
         if size < MIN_ACCEL or size > MAX_ACCEL_G * self._g:
             return
         # the offset over the window, by the trapezoid rule (the velocity difference is
         # the acceleration's integral over the same window)
-        o_x = sum(h[1] for h in history) - 0.5 * (history[0][1] + history[-1][1])
-        o_y = sum(h[2] for h in history) - 0.5 * (history[0][2] + history[-1][2])
+        o_x = self._sum_x - 0.5 * (first[3] + offset_x)
+        o_y = self._sum_y - 0.5 * (first[4] + offset_y)
         scale = self._sign * math.sqrt(w_x * w_x + w_y * w_y + w_z * w_z) / self._m
         self._phi_y += (w_x * o_x + w_y * o_y) * scale
         self._phi_phi += size * size

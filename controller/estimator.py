@@ -104,13 +104,16 @@ class DisturbanceEstimator:
         if self.z is None:
             self.reset(y)
             return self.z[:NX]
-        z_pred = self.A @ self.z + self.B @ u_applied - self._B_u_op
+        z_pred = self.A @ self.z
+        z_pred += self.B @ u_applied
+        z_pred -= self._B_u_op
         if drift is not None:
             z_pred[:NX] += drift
         innovation = y - z_pred[:NX]
         if (np.abs(innovation) > self.gate).any():  # a push: jump, keep d
-            self.z = np.r_[y, z_pred[NX:]]
+            z_pred[:NX] = y
             self.jumps += 1
         else:
-            self.z = z_pred + self.L @ innovation
+            z_pred += self.L @ innovation
+        self.z = z_pred
         return self.z[:NX]

@@ -15,14 +15,13 @@ first landing's controller: the end-effector's Ruckig path with a feed-forward s
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from controller.adaptation import LengthEstimator
 from controller.estimator import ND, DisturbanceEstimator
-from controller.qp import NU, NX, ROW_KINDS, CondensedQP
+from controller.qp import NU, NX, NXI, ROW_KINDS, CondensedQP
 from controller.reference import (
     Reference,
     TargetError,
@@ -40,6 +39,8 @@ MAX_RATE = 100.0
 WORKSPACE_RETRIES = 4
 #: The shortest correction of the plan after the model changed, s.
 CORRECTION_MIN_S = 0.5
+#: Where the plan's part ξ* of ξ₀ starts in the step's vector w (after x̂, d̂, u_prev).
+W_PLAN = NX + ND + NU
 #: A constraint is active when its multiplier exceeds this (OSQP's y, unscaled).
 ACTIVE_TOL = 1e-6
 
@@ -54,9 +55,10 @@ class StepStats:
             (the previous plan shifted by one stage, when OSQP failed) or ``"lqr"``
             (the unconstrained optimum — the LQR law of the same weights with the
             reference's preview — when there was no plan to shift).
-        status: OSQP's status string.
-        iterations: ADMM iterations.
-        solve_time_us: OSQP's own run time (update excluded), µs.
+        status: OSQP's status string ("solved" when OSQP was not needed).
+        iterations: ADMM iterations (0: no constraint could bind, so the unconstrained
+            optimum was the QP's and OSQP was not called).
+        solve_time_us: OSQP's own run time (update excluded; 0 when not called), µs.
         cost: the QP's objective value (without the constant part).
         active: names of the constraint groups that bind: force, sway, workspace, velocity.
         slack: the largest soft-constraint violation, as a fraction of its limit.
@@ -110,24 +112,36 @@ def osqp_settings(solver: SolverSettings, dt: float) -> dict:
 
 
 @dataclass(frozen=True)
-class _PlanRows:
-    """The MPC's plan terms per step of a move (k = row; the last row: at rest).
+class _Plan:
+    """A move's plan on the control grid, which each step reads its terms from.
+
+    Step k (0 ≤ k < steps; k = −1: at rest at the path's end) reads its window of
+    N+1 stages from ``start(k)``; its terms cost a gather of two entries per QP row
+    and a few small products (:meth:`AntiSwayController._plan_terms`), so a replan
+    costs a flat map over the grid and nothing per row.
 
     Attributes:
-        key: what they were computed for (reference version, dt, plant, QP).
-        states: the plan's states on the grid, (n, 10); rows: each row's first stage.
-        shift (rows, m), u_ff (rows, 3): the bound shift and force feed-forward.
-        drift (rows, 10) or None: the plan's nonlinear drift, for the estimator.
-        xi (rows, 13): the plan's part of ξ₀, [x*_k; u*_{k−1} − u_op].
+        key: what it was computed for (reference version, dt, plant, QP).
+        states (n, 10): the plan's states on the grid, padded with N+1 rest stages.
+        stages (n·13,): the stages [x*_i; u*_i − u_op] flattened (QP's plan_index).
+        du (n, 3): the plan's held forces less u_op.
+        drift (steps + 1, 10) or None: the plan's nonlinear drift per step (the last
+            row: at rest), for the estimator.
+        steps: the steps on the move's grid.
+        rest: the first stage of the rest window (n − N − 1).
     """
 
     key: tuple
     states: np.ndarray
-    rows: np.ndarray
-    shift: np.ndarray
-    u_ff: np.ndarray
+    stages: np.ndarray
+    du: np.ndarray
     drift: np.ndarray | None
-    xi: np.ndarray
+    steps: int
+    rest: int
+
+    def start(self, k: int) -> int:
+        """The first stage of step k's window (k = −1: the rest window)."""
+        return k if k >= 0 else self.rest
 
 
 @dataclass
@@ -168,7 +182,7 @@ class AntiSwayController:
         )
         self._prior_length = plant.l
         self._jumps = 0
-        self._plan: _PlanRows | None = None  # the MPC's plan terms on the move's grid
+        self._plan: _Plan | None = None  # the move's plan on the control grid
         self._plan_k = 0  # the row of the last step
         self._qp_generation = 0  # counts QPs applied (the plan terms depend on the QP)
         self._drift: np.ndarray | None = None  # the plan's nonlinear drift (estimator)
@@ -182,8 +196,9 @@ class AntiSwayController:
         self._solved: tuple[np.ndarray, np.ndarray] | None = None  # last solve's (v_ff, δb)
         self._plan_v: np.ndarray | None = None  # the plan's v when not the solved one
         self._zero_z = np.zeros(self.qp.A.shape[1])
+        self._zero_db = np.zeros(self.qp.nb)
         self._sway_gain = _sway_gain(plant)
-        self._w = np.zeros(NX + ND + NU)
+        self._w = np.zeros(W_PLAN + NXI)
         self._buffers(self.qp)
         self._affine_maps()
         self._sane_bounds(settings)
@@ -257,14 +272,14 @@ class AntiSwayController:
     def _checked(self, x) -> np.ndarray:
         """x as a (10,) array if it is a state this rig can be in; ValueError otherwise."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NX,) or not math.isfinite(x.sum()):  # NaN and inf propagate
+        if x.shape == (NX,) and ((self._sane_lo <= x) & (x <= self._sane_hi)).all():
+            return x  # NaN fails every comparison, inf the box
+        if x.shape != (NX,) or not np.isfinite(x).all():
             raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
-        if not (self._sane_lo <= x).all() or not (x <= self._sane_hi).all():
-            raise ValueError(
-                f"state {x.tolist()} is not one this rig can be in: its position is beyond "
-                f"the workspace by more than the workspace's size, or a rate beyond {MAX_RATE}"
-            )
-        return x
+        raise ValueError(
+            f"state {x.tolist()} is not one this rig can be in: its position is beyond "
+            f"the workspace by more than the workspace's size, or a rate beyond {MAX_RATE}"
+        )
 
     def _sane_bounds(self, settings: ControllerSettings) -> None:
         """The box a measured state must lie in to be acted on (10,) each: the workspace
@@ -316,7 +331,7 @@ class AntiSwayController:
                 self._pending = None
         self._t = t
         self._x = x
-        # w = [x̂ (10), d̂ (5), u_prev (3)]: the MPC's deviation state about the steady
+        # w = [x̂ (10), d̂ (5), u_prev (3), ξ* (13)]: the MPC's deviation state about the steady
         # state the disturbance estimate implies, its bound shift and its force are
         # affine in w (see _affine_maps).
         w = self._w
@@ -325,7 +340,7 @@ class AntiSwayController:
             w[: NX + ND] = self.estimator.z
         else:
             w[:NX] = x
-        w[NX + ND :] = self._u_prev
+        w[NX + ND : W_PLAN] = self._u_prev
         if self._length is not None:
             jumps = self.estimator.jumps if self.estimator is not None else 0
             if jumps != self._jumps:  # a push: not the pendulum's own motion
@@ -339,37 +354,49 @@ class AntiSwayController:
             u_ff = None
         shift = self._G_w @ w
         shift += shift_ff
-        self._solver.update_bounds(qp.l0 - shift, qp.u0 - shift)
-        if not self._active_last:
-            self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
-        result = self._solver.solve()
+        lower = qp.l0 - shift
+        upper = qp.u0 - shift
         active: tuple[str, ...] = ()
         slack = 0.0
         N = qp.N
-        if result.solved:
+        if lower.max() <= 0.0 <= upper.min():
+            # No correction and no slack meet every row: the QP's unconstrained optimum
+            # (its q is zero) is feasible, hence optimal, and OSQP is not needed.
+            result = None
             law = "mpc"
-            # The plan v = v_ff + M δb is built only when asked for (plan(), a fallback);
-            # the first block is one stage, so the force needs δb[:3] only.
-            self._solved = (v_ff, result.x[: qp.nb].copy())
+            self._solved = (v_ff, self._zero_db)
             self._plan_v, self._plan_age = None, 0
-            first = v_ff[:NU] + self._solved[1][:NU]
-            active, slack = self._active(result.x, result.y)
-            self._active_last = bool(active) or slack > 0
-        elif self._solved is not None and self._plan_age < N - 1:
-            self._plan_age += 1
-            k = NU * self._plan_age
-            v = self._inputs(*self._solved)
-            self._plan_v = np.concatenate([v[k:], np.zeros(k)])
-            first = self._plan_v[:NU]
-            law = "shifted"
-        else:
-            self._solved, self._plan_v = None, v_ff
             first = v_ff[:NU]
-            law = "lqr"
-        if law != "mpc":
-            # Keep OSQP's last iterate as the next warm start: the iterations of
-            # consecutive hard steps add up instead of restarting from zero.
-            self._active_last = True
+            self._active_last = False
+        else:
+            self._solver.update_bounds(lower, upper)
+            if not self._active_last:
+                self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
+            result = self._solver.solve()
+            if result.solved:
+                law = "mpc"
+                # The plan v = v_ff + M δb is built only when asked for (plan(), a
+                # fallback); the first block is one stage, so the force needs δb[:3] only.
+                self._solved = (v_ff, result.x[: qp.nb].copy())
+                self._plan_v, self._plan_age = None, 0
+                first = v_ff[:NU] + self._solved[1][:NU]
+                active, slack = self._active(result.x, result.y)
+                self._active_last = bool(active) or slack > 0
+            elif self._solved is not None and self._plan_age < N - 1:
+                self._plan_age += 1
+                k = NU * self._plan_age
+                v = self._inputs(*self._solved)
+                self._plan_v = np.concatenate([v[k:], np.zeros(k)])
+                first = self._plan_v[:NU]
+                law = "shifted"
+            else:
+                self._solved, self._plan_v = None, v_ff
+                first = v_ff[:NU]
+                law = "lqr"
+            if law != "mpc":
+                # Keep OSQP's last iterate as the next warm start: the iterations of
+                # consecutive hard steps add up instead of restarting from zero.
+                self._active_last = True
         u = self._K_w @ w
         u += self._c_u
         u += first
@@ -380,13 +407,13 @@ class AntiSwayController:
         self.stats = StepStats(
             t=t,
             law=law,
-            status=result.status,
-            iterations=result.iterations,
-            solve_time_us=result.run_time * 1e6,
-            cost=result.objective if law == "mpc" else float("nan"),
+            status="solved" if result is None else result.status,
+            iterations=0 if result is None else result.iterations,
+            solve_time_us=0.0 if result is None else result.run_time * 1e6,
+            cost=0.0 if result is None else result.objective if law == "mpc" else float("nan"),
             active=active,
             slack=slack,
-            u=(float(u[0]), float(u[1]), float(u[2])),
+            u=tuple(u.tolist()),
             reference_done=t >= self.reference.end_time(),
             disturbance=tuple(self.estimator.z[NX:].tolist()) if self.estimator else (0.0,) * 5,
         )
@@ -397,36 +424,44 @@ class AntiSwayController:
 
         In deviation coordinates δx = x − x*, δu = u − u* about the planned trajectory
         (x*, u*) the reference is zero, so the unconstrained optimum is δv = 0 and the
-        force u* − K ξ₀: the plan's own force plus the LQR gain on the deviation. The
-        rows bound absolute values, so they shift by their value on the plan
-        (R_plan r̄) and by the plan's part of ξ₀. All of it is computed per move on the
-        control grid (:meth:`_plan_ahead`); a step on the grid reads one row of it.
+        force u* − K (ξ₀ − ξ*): the plan's own force plus the LQR gain on the deviation.
+        The rows bound absolute values, so they shift by their value on the plan (a
+        gather from the window's stages) and by G_ξ (ξ₀ − ξ*). The plan's part ξ* of ξ₀
+        goes into w's tail, where the step's products with G_w and K_w take it.
         """
-        ref, dt = self.reference, self.settings.dt
+        ref, dt, qp = self.reference, self.settings.dt, self.qp
         if t >= ref.end_time():
-            k = -1  # at rest: the last row, the target's equilibrium
+            k = -1  # at rest: the target's equilibrium
         else:
             j = (t - ref.start_time) / dt
             k = round(j)
             if abs(j - k) > 1e-6 or k < 0:  # off the grid: this step's own window
-                plan = self._plan_rows(*self._flat(ref.sample(t, dt, self.qp.N + 1)), 1)
-                self._plan, self._plan_k = plan, 0
-                self._drift = None if self.estimator is None else plan.drift[0]
-                return self._zero_v, plan.shift[0], plan.u_ff[0]
+                self._plan = self._plan_rows(*self._flat(ref.sample(t, dt, qp.N + 1)), 1)
+                k = 0
         plan = self._plan
-        if plan is None or plan.key != self._plan_key() or k >= plan.shift.shape[0]:
+        if plan is None or plan.key != self._plan_key() or k >= plan.steps:
             plan = self._plan_ahead(k + 1)
         self._plan_k = k
-        self._drift = None if self.estimator is None or k < 0 else plan.drift[k]
-        return self._zero_v, plan.shift[k], plan.u_ff[k]
+        self._drift = None if plan.drift is None else plan.drift[k]
+        start = plan.start(k)
+        tail = self._w[W_PLAN:]
+        tail[:NX] = plan.states[start]
+        if k < 0:
+            tail[NX:] = 0.0
+        else:
+            tail[NX:] = plan.du[max(start - 1, 0)]
+        values = plan.stages[NXI * start :].take(qp.plan_index)
+        values *= qp.plan_coef
+        shift = values.sum(axis=1)
+        shift += self._c_shift
+        return self._zero_v, shift, plan.du[start]
 
     def _plan_key(self) -> tuple:
         return (self.reference.version, self.settings.dt, self.plant, self._qp_generation)
 
-    def _plan_ahead(self, min_steps: int = 0) -> _PlanRows | None:
-        """Run the flat map over the move's whole control grid (about a ms) and the MPC's
-        plan terms for every step on it, so the steps only read them: called when a move
-        is planned or the model changes, not in the step."""
+    def _plan_ahead(self, min_steps: int = 0) -> _Plan | None:
+        """Run the flat map over the move's whole control grid (tens of µs to a few
+        hundred at 1 kHz): called when a move is planned or the model changes."""
         if not self.settings.plan.payload:
             return None
         ref, dt, N = self.reference, self.settings.dt, self.qp.N
@@ -436,27 +471,21 @@ class AntiSwayController:
         self._plan_k = 0
         return self._plan
 
-    def _plan_rows(self, X: np.ndarray, U: np.ndarray, steps: int) -> _PlanRows:
-        """The plan terms of ``steps`` steps from states X (steps+N, 10) and held forces
-        U (steps+N, 3), plus a last row for rest at the path's end (k = −1)."""
+    def _plan_rows(self, X: np.ndarray, U: np.ndarray, steps: int) -> _Plan:
+        """The plan of ``steps`` steps from states X (steps+N, 10) and held forces
+        U (steps+N, 3), padded with the rest at the path's end."""
         qp, N = self.qp, self.qp.N
         target = np.r_[self.reference.target, np.zeros(NX - 3)]
         X = np.vstack([X[: steps + N], np.tile(target, (N + 1, 1))])
-        U = np.vstack([U[: steps + N], np.tile(qp.u_op, (N + 1, 1))])
-        rows = np.r_[np.arange(steps), X.shape[0] - N - 1]  # window starts, the rest one
-        du = U - qp.u_op
-        windows_x = np.lib.stride_tricks.sliding_window_view(X, (N + 1, NX))[rows, 0]
-        windows_u = np.lib.stride_tricks.sliding_window_view(du, (N, NU))[rows, 0]
-        r_bar = np.hstack([windows_x.reshape(rows.size, -1), windows_u.reshape(rows.size, -1)])
-        xi = np.hstack([X[rows], du[np.maximum(rows - 1, 0)]])  # [x*_k; u*_{k−1} − u_op]
-        xi[-1, NX:] = 0.0
-        shift = (qp.R_plan @ r_bar.T).T - xi @ qp.G_xi.T + self._c_shift
-        u_ff = xi @ qp.K.T + du[rows]
+        du = np.vstack([U[: steps + N] - qp.u_op, np.zeros((N + 1, NU))])
+        rest = X.shape[0] - N - 1
         drift = None
         if self.estimator is not None:
+            rows = np.r_[np.arange(steps), rest]
             A, B = self.estimator.A[:NX, :NX], self.estimator.B[:NX]
             drift = X[rows + 1] - X[rows] @ A.T - du[rows] @ B.T
-        return _PlanRows(self._plan_key(), X, rows, shift, u_ff, drift, xi)
+        stages = np.hstack([X, du]).ravel()
+        return _Plan(self._plan_key(), X, stages, du, drift, steps, rest)
 
     def _flat(self, s) -> tuple[np.ndarray, np.ndarray]:
         """States (n, 10) and held forces (n−1, 3) along n samples of the payload path.
@@ -505,14 +534,14 @@ class AntiSwayController:
         """The last step's predicted states over the horizon, (N+1, 10)."""
         if self.stats is None:
             raise RuntimeError("no step yet")
-        xi0 = self._T_w @ self._w + self._c_xi
-        offset = self._steady[:NX] @ self._w[NX : NX + ND]
+        w = self._w
+        xi0 = self._T_w @ w[:W_PLAN] + self._c_xi
+        offset = self._steady[:NX] @ w[NX : NX + ND]
         v = self._plan_v if self._plan_v is not None else self._inputs(*self._solved)
         if self.settings.plan.payload:  # deviations about the plan
-            plan, k = self._plan, self._plan_k
-            start = plan.rows[k]
-            x_plan = plan.states[start : start + self.qp.N + 1]
-            return self.qp.predict(xi0 - plan.xi[k], v)[:, :NX] + offset + x_plan
+            start = self._plan.start(self._plan_k)
+            x_plan = self._plan.states[start : start + self.qp.N + 1]
+            return self.qp.predict(xi0 - w[W_PLAN:], v)[:, :NX] + offset + x_plan
         return self.qp.predict(xi0, v)[:, :NX] + offset
 
     def _inputs(self, v_ff: np.ndarray, db: np.ndarray) -> np.ndarray:
@@ -520,28 +549,30 @@ class AntiSwayController:
         return v_ff + self.qp.M @ db
 
     def _affine_maps(self) -> None:
-        """The maps from w = [x̂ (10), d̂ (5), u_prev (3)] used in every step.
+        """The maps from w = [x̂ (10), d̂ (5), u_prev (3), ξ* (13)] used in every step.
 
         With the steady-state shift Δ = S d̂ (13: [Δx; Δu]), the MPC's initial state is
-        ξ₀ = [x̂ − Δx; u_prev − u_op − Δu] = T w + c_ξ; the rows' bounds shift by
-        G_ξ ξ₀ + C_rows Δ (+ the feed-forward's part) = G_w w + c_shift; the force is
-        u_op + Δu − K ξ₀ + v₀ = K_w w + c_u + v₀.
+        ξ₀ = [x̂ − Δx; u_prev − u_op − Δu] = T w + c_ξ, and ξ* is the plan's part of it
+        (zero without the plan); the rows' bounds shift by G_ξ (ξ₀ − ξ*) + C_rows Δ
+        (+ the plan's or the feed-forward's part) = G_w w + c_shift; the force is
+        u_op + Δu − K (ξ₀ − ξ*) + v₀ (+ the plan's) = K_w w + c_u + v₀.
         """
         qp = self.qp
         S = self.estimator.steady if self.estimator is not None else np.zeros((NX + NU, ND))
-        T = np.zeros((NX + NU, NX + ND + NU))
+        T = np.zeros((NX + NU, W_PLAN))
         T[:NX, :NX] = np.eye(NX)
         T[:, NX : NX + ND] = -S
         T[NX:, NX + ND :] = np.eye(NU)
         c_xi = np.r_[np.zeros(NX), -qp.u_op]
-        from_d = np.zeros((NX + NU, NX + ND + NU))
+        from_d = np.zeros((NX + NU, W_PLAN))
         from_d[:, NX : NX + ND] = S
         self._steady = S
         self._T_w, self._c_xi = T, c_xi
-        self._G_w = qp.G_xi @ T + qp.C_rows @ from_d
+        self._G_w = np.hstack([qp.G_xi @ T + qp.C_rows @ from_d, -qp.G_xi])
         self._c_shift = qp.G_xi @ c_xi
-        self._K_w = -qp.K @ T + from_d[NX:]
+        self._K_w = np.hstack([-qp.K @ T + from_d[NX:], qp.K])
         self._c_u = qp.u_op - qp.K @ c_xi
+        self._w[W_PLAN:] = 0.0  # no plan until a step reads one
 
     # -- re-tuning ----------------------------------------------------------------
     def prepare(self, settings: ControllerSettings, plant: PlantParams | None = None) -> Tuning:
@@ -571,6 +602,7 @@ class AntiSwayController:
             self._solver = tuning.solver
             self._solved = None
             self._zero_z = np.zeros(tuning.qp.A.shape[1])
+            self._zero_db = np.zeros(tuning.qp.nb)
         self._active_last = False
         self.qp = tuning.qp
         self._buffers(tuning.qp)

@@ -103,8 +103,10 @@ class CondensedQP:
         M (3N, nb): the move-blocking map δv = M δb.
         P (nb+ns, nb+ns), q (nb+ns,), A (m, nb+ns) sparse; l0, u0 (m,): the QP.
         G (m, 13 + 3N) = [G_xi G_v]: the rows' bounds shift by −(G_xi ξ₀ + G_v v_ff).
-        R_plan (m, n_ref) sparse: each row's value on a planned trajectory r̄ (its
-            stage's state or force), for the MPC about a plan (deviation coordinates).
+        plan_index, plan_coef (m, 2): each row's value on a planned trajectory (its
+            stage's state or force, for the MPC about a plan) is
+            Σ plan_coef[i]·S[plan_index[i]] with S the window's stages [x*; u* − u_op]
+            (N+1, 13) flattened: a gather, at most two entries a row.
         FF (3N, n_ref): the feed-forward v_ff = FF r̄ (= −F_ref r̄ / diag H).
         force_min, force_max (3,): the force limits, N.
         u_op (3,): the force at equilibrium, N.
@@ -214,8 +216,7 @@ class CondensedQP:
         first_stage = np.array([np.flatnonzero(stage_block == b)[0] for b in range(nb // NU)])
         block_start = np.repeat(first_stage, NU)
         rows_v, masks, G, C_rows, lower, upper, kinds = [], [], [], [], [], [], []
-        plan_r, plan_c, plan_v = [], [], []  # R_plan's entries: each row on the reference r̄
-        u_ref0 = NX * (N + 1)
+        plan_entries = []  # per row: (index into the window's stages (N+1, 13), coefficient)
         du_lo = np.asarray(lim.force_min) - self.u_op
         du_hi = np.asarray(lim.force_max) - self.u_op
         for k in force_stages:
@@ -228,9 +229,7 @@ class CondensedQP:
                 lower.append(du_lo[a])
                 upper.append(du_hi[a])
                 kinds.append("force")
-                plan_r.append(len(kinds) - 1)
-                plan_c.append(u_ref0 + NU * k + a)
-                plan_v.append(1.0)
+                plan_entries.append([(NXI * k + NX + a, 1.0)])
         for k in soft_stages:
             block = slice(NXI * k, NXI * (k + 1))
             for kind, c, axes, ub in soft_rows:
@@ -242,10 +241,7 @@ class CondensedQP:
                 lower.append(-INF)
                 upper.append(ub)
                 kinds.append(kind)
-                for j in np.flatnonzero(c[:NX]):
-                    plan_r.append(len(kinds) - 1)
-                    plan_c.append(NX * k + j)
-                    plan_v.append(c[j])
+                plan_entries.append([(NXI * k + j, c[j]) for j in np.flatnonzero(c[:NX])])
         rows_b = np.array(rows_v) @ self.M
         mask = np.array(masks)
         if np.abs(rows_b[~mask]).max(initial=0.0) > 1e-9 * np.abs(rows_b).max():
@@ -272,7 +268,9 @@ class CondensedQP:
             (np.concatenate(data), (np.concatenate(rr), np.concatenate(cc))), shape=shape
         )
         self.A.sort_indices()
-        self.R_plan = sp.csr_matrix((plan_v, (plan_r, plan_c)), shape=(n_rows, self.n_ref))
+        padded = [entries + [(0, 0.0)] * (2 - len(entries)) for entries in plan_entries]
+        self.plan_index = np.array([[i for i, _ in row] for row in padded])
+        self.plan_coef = np.array([[c for _, c in row] for row in padded])
         self.G = np.array(G)
         self.C_rows = np.array(C_rows)  # (m, 13): each row's coefficients on [x; u − u_op]
         self.G_xi = np.ascontiguousarray(self.G[:, :NXI])

@@ -370,9 +370,11 @@ class Reference:
         # Two moving averages, of τ₁ and τ₂: the n-th derivative of the result is a
         # second difference of the path's (n−2)-th (its double integral for n = 0).
         tau2 = SECOND_AVERAGE * tau1
-        e = [self._path.evaluate(times - lag) for lag in (0.0, tau1, tau2, tau1 + tau2)]
-        d = [(a0 - a1 - a2 + a3) / (tau1 * tau2) for a0, a1, a2, a3 in zip(*e, strict=True)]
-        return d[:5]
+        n = times.shape[0]
+        lags = np.array([0.0, tau1, tau2, tau1 + tau2])
+        e = self._path.evaluate((times[None, :] - lags[:, None]).ravel())  # 4 lags, once
+        scale = 1.0 / (tau1 * tau2)
+        return [(x[:n] - x[n : 2 * n] - x[2 * n : 3 * n] + x[3 * n :]) * scale for x in e[:5]]
 
     def _capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:
         """``limits`` with x/y jerks capped at max_horizontal_jerk and x/y accelerations
@@ -565,12 +567,15 @@ class _Path:
 
     def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
         """(II, I, p, v, a, j), each (n, 3), at absolute ``times`` (n,)."""
-        out = np.empty((6, times.shape[0], 3))
+        n = times.shape[0]
+        coeffs = np.empty((6, n, 3))
+        h = np.empty((n, 3))
         for axis in range(3):
             starts = self._starts[axis]
             idx = np.maximum(np.searchsorted(starts, times, side="right") - 1, 0)
-            out[:, :, axis] = _polynomial(self._coeffs[axis][idx].T, times - starts[idx])
-        return tuple(out)
+            coeffs[:, :, axis] = self._coeffs[axis][idx].T
+            h[:, axis] = times - starts[idx]
+        return tuple(_polynomial(coeffs, h))
 
 
 def _polynomial(c: np.ndarray, h):
@@ -583,6 +588,6 @@ def _polynomial(c: np.ndarray, h):
             p + h * (v + h * (a / 2 + h * j / 6)),
             v + h * (a + h * j / 2),
             a + h * j,
-            j + 0.0 * h,
+            j + np.zeros_like(h),
         ]
     )

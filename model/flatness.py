@@ -11,8 +11,11 @@ sphere acts along it: ``m_s (r̈_B + g ẑ) = F_rod``, parallel to ``r_B − r_A
 So the sphere's position and its derivatives up to the 4th (snap) fix the state
 ``[r_A, ṙ_A, x_AB, y_AB, ẋ_AB, ẏ_AB]`` and the force ``u``: the sphere's position is
 the flat output (Fliess et al. 1995). ṅ needs the jerk and n̈ the snap, so a path
-with bounded snap needs a bounded force. The derivatives come from CasADi (jtimes),
-from the same few lines that state the geometry.
+with bounded snap needs a bounded force. With ``r = |w|``, ``ṙ = n·j`` and
+``r̈ = ṅ·j + n·snap``, the quotient rule gives ``ṅ = (j − n ṙ)/r`` and
+``n̈ = (snap − 2 ṅ ṙ − n r̈)/r``: closed form and vectorised over a whole move's
+samples, which a step-free replan at 1 kHz needs (tens of µs for a thousand samples;
+CasADi's per-call conversions cost 60 µs for one).
 
 The path is given in end-effector-at-rest coordinates, ``c = r_B − s·l·ẑ``: at rest
 the path's point is the end-effector's position, so targets mean the same in both
@@ -21,13 +24,10 @@ plans. Only the length l enters the kinematics; the masses only enter the force.
 
 from __future__ import annotations
 
-from functools import cache
-
-import casadi as ca
 import numpy as np
 
-from model.geometry import payload_point
-from model.params import Configuration, PlantParams
+from model.geometry import POS, SWAY, SWAY_RATE, VEL, payload_point
+from model.params import PlantParams
 
 
 def payload_coordinates() -> np.ndarray:
@@ -40,60 +40,37 @@ def payload_coordinates() -> np.ndarray:
     return T
 
 
-@cache
-def flat_map(configuration: Configuration) -> ca.Function:
-    """(c, v, a, j, snap (3 each), p = [m_e, m_s, l, g]) -> (x (10,), u (3,)), CasADi."""
-    sign = 1.0 if configuration == "inverted" else -1.0
-    c, v, a, j, snap = (ca.SX.sym(name, 3) for name in ("c", "v", "a", "j", "snap"))
-    p = ca.SX.sym("p", 4)
-    m_e, m_s, length, g = p[0], p[1], p[2], p[3]
-    up = ca.DM([0.0, 0.0, 1.0])
-    w = a + g * up
-    n = w / ca.norm_2(w)
-    n_dot = ca.jtimes(n, a, j)
-    n_ddot = ca.jtimes(n_dot, a, j) + ca.jtimes(n_dot, j, snap)
-    offset = sign * length * n  # r_B − r_A
-    r_a = c + sign * length * up - offset
-    v_a = v - sign * length * n_dot
-    a_a = a - sign * length * n_ddot
-    x = ca.vertcat(r_a, v_a, offset[:2], sign * length * n_dot[:2])
-    u = m_e * (a_a + g * up) + m_s * w
-    return ca.Function(
-        "flat_map", [c, v, a, j, snap, p], [x, u], ["c", "v", "a", "j", "snap", "p"], ["x", "u"]
-    )
-
-
-#: Samples per call of the mapped flat map (evaluated in chunks, padded).
-CHUNK = 64
-
-
-@cache
-def _flat_chunk(configuration: Configuration) -> ca.Function:
-    return flat_map(configuration).map(CHUNK)
-
-
 def flat_states(params: PlantParams, c, v, a, j, snap) -> tuple[np.ndarray, np.ndarray]:
     """States (n, 10) and forces (n, 3) N along a payload path sampled n times.
+
+    Closed form, vectorised over the samples (the direction's derivatives by the
+    quotient rule, see the module docstring); checked against the Lagrangian's
+    equations of motion in tests/model/test_flatness.py.
 
     Args:
         params: the plant (l, masses, g, configuration).
         c, v, a, j, snap: the path (end-effector-at-rest coordinates) and its first
             four derivatives, each (n, 3), SI units.
     """
-    path = np.hstack([np.atleast_2d(d) for d in (c, v, a, j, snap)])  # (n, 15)
-    n = path.shape[0]
-    chunks = -(-n // CHUNK)
-    padded = np.zeros((chunks * CHUNK, 15))
-    padded[:n] = path
-    f = _flat_chunk(params.configuration)
-    p = np.array(params.as_vector())
-    xs, us = [], []
-    for i in range(chunks):
-        block = padded[i * CHUNK : (i + 1) * CHUNK].T
-        x, u = f(block[0:3], block[3:6], block[6:9], block[9:12], block[12:15], p)
-        xs.append(np.array(x))
-        us.append(np.array(u))
-    return np.hstack(xs)[:, :n].T, np.hstack(us)[:, :n].T
+    c, v, a, j, snap = (np.atleast_2d(np.asarray(d, dtype=float)) for d in (c, v, a, j, snap))
+    sl, g = params.sign * params.l, params.g
+    w = a.copy()
+    w[:, 2] += g
+    r = np.sqrt(np.einsum("ij,ij->i", w, w))[:, None]  # |w|
+    n = w / r
+    r_dot = np.einsum("ij,ij->i", n, j)[:, None]
+    n_dot = (j - n * r_dot) / r
+    r_ddot = np.einsum("ij,ij->i", n_dot, j)[:, None] + np.einsum("ij,ij->i", n, snap)[:, None]
+    n_ddot = (snap - 2.0 * n_dot * r_dot - n * r_ddot) / r
+    x = np.empty((c.shape[0], 10))
+    x[:, POS] = c - sl * n
+    x[:, 2] += sl
+    x[:, VEL] = v - sl * n_dot
+    x[:, SWAY] = sl * n[:, :2]
+    x[:, SWAY_RATE] = sl * n_dot[:, :2]
+    u = params.m_e * (a - sl * n_ddot) + params.m_s * a
+    u[:, 2] += params.total_mass * g
+    return x, u
 
 
 def path_point(params: PlantParams, x) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +89,7 @@ def flat_output(params: PlantParams, x, force, vertical=(0.0, 0.0, 0.0)) -> np.n
     not fix the vertical motion's acceleration, jerk and snap (that needs the force
     and its rate): they are ``vertical`` (m/s², m/s³, m/s⁴, e.g. the plan's). The
     horizontal snap follows from the force, to first order in the sway: u_h =
-    (m_e+m_s)·c̈_h − s·m_e·(l/g)·c⁗_h (the force balance of flat_map, linearised).
+    (m_e+m_s)·c̈_h − s·m_e·(l/g)·c⁗_h (the force balance of flat_states, linearised).
     """
     x = np.asarray(x, dtype=float)
     sign, length, g = params.sign, params.l, params.g

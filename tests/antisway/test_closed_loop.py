@@ -24,7 +24,9 @@ def test_a_short_move_reaches_its_target_and_the_trace_has_a_row_per_step(case):
     assert trace.y is None and len(trace.laws) == n and trace.fault is None
     np.testing.assert_allclose(np.diff(trace.t), cfg.controller.dt)
     assert trace.laws.count("mpc") > 0.95 * n
-    assert np.all(trace.iterations >= 1) and np.all(np.isfinite(trace.solve_time_us))
+    # 0 iterations: no row could bind and OSQP was not called (its run time is then 0)
+    assert np.all(trace.iterations >= 0) and np.all(np.isfinite(trace.solve_time_us))
+    assert np.all(trace.solve_time_us[trace.iterations == 0] == 0.0)
     assert np.all(trace.step_ns > 0) and np.all(trace.sim_ns > 0)
     assert 0 < trace.reference_end < duration
     assert np.linalg.norm(trace.final[:3] - target) < 0.01

@@ -99,3 +99,25 @@ def test_retune_with_a_new_horizon_builds_a_new_solver(inverted):
     ctl.apply(tuning)
     u = ctl.step(0.0, np.zeros(10))
     assert ctl.stats.law == "mpc" and ctl.plan().shape == (21, 10) and np.all(np.isfinite(u))
+
+
+def test_osqp_is_called_exactly_when_a_row_could_bind(inverted):
+    """With no correction and no slack every row holds: that is the QP's optimum (its
+    linear term is zero) and the step skips OSQP (0 iterations). When the sway limit is
+    lowered below the running move's planned lean, rows bind and OSQP corrects."""
+    free = run_loop(inverted, TARGET, duration=3.0)
+    assert np.all(free.iterations == 0) and np.all(free.solve_time_us == 0.0)
+    tight = replace(inverted.controller, limits=replace(inverted.controller.limits, sway_deg=8.0))
+    active = []
+
+    def on_step(k, c):
+        if k == 100:
+            c.retune(tight)
+        if c.stats is not None:
+            active.append((c.stats.iterations, c.stats.active, c.stats.slack))
+
+    run_loop(inverted, TARGET, duration=3.0, on_step=on_step)
+    called = [a for a in active if a[0] > 0]
+    assert called, "the lowered limit never made OSQP run"
+    assert any("sway" in kinds or slack > 0 for _, kinds, slack in called)
+    assert all(kinds == () and slack == 0.0 for n, kinds, slack in active if n == 0)
