@@ -15,7 +15,8 @@ from ``python -m bench.run``, which appends the table to bench/results.md).
   path stays hot, a core burns); ``+fifo``: both processes under SCHED_FIFO.
 - **node**: ``antisway run --realtime`` on the single move (``config/scenarios/
   single_move.yaml``, its duration stretched to ``--duration``) with controller.dt =
-  1/rate and controller.horizon = :data:`HORIZON_S` · rate: loop latency (a state's
+  1/rate, controller.horizon = :data:`HORIZON_S` · rate and
+  controller.limits.soft_stride = :data:`SOFT_SPACING_S` · rate: loop latency (a state's
   arrival → its command's arrival, in the recording process), deadline misses
   (latency > dt), the controller's skipped states, passed.
   ``+fifo``: the nodes under SCHED_FIFO (:data:`antisway.daemon.RT_PRIORITY_ENV`).
@@ -49,6 +50,9 @@ WORK_S = 60e-6
 #: The MPC's horizon, s, at every rate: config/default.yaml's 40 stages of 5 ms. With
 #: 40 stages at 1 ms (0.04 s) the single move fails even in lockstep (16.2° of sway).
 HORIZON_S = 0.2
+#: The soft constraints' spacing, s, at every rate: config/default.yaml's every 4th of
+#: 5 ms stages (at 1 kHz every 20th), so the QP has as many rows at every rate.
+SOFT_SPACING_S = 0.02
 #: SCHED_FIFO priority of the "+fifo" variants (1..99; moderate, below the kernel's own).
 FIFO_PRIORITY = 10
 
@@ -252,6 +256,8 @@ def node(rate: float, duration: float, fifo: bool) -> dict:
                 f"controller.dt={1.0 / rate}",
                 "--set",  # the same horizon in seconds as the config's (40 × 5 ms)
                 f"controller.horizon={round(HORIZON_S * rate)}",
+                "--set",  # the soft rows as far apart in seconds as the config's (4 × 5 ms)
+                f"controller.limits.soft_stride={max(1, round(SOFT_SPACING_S * rate))}",
                 "--set",  # a rig and a port of its own, away from any demo on the machine
                 f"bus.rig=latency{os.getpid()}",
                 "--set",

@@ -22,7 +22,7 @@ from collections import deque
 import numpy as np
 
 from model import SWAY, PlantParams
-from model.geometry import payload_point
+from model.geometry import payload_point_values
 
 #: Sideways payload accelerations below this carry no length information, m/s².
 MIN_ACCEL = 0.1
@@ -85,8 +85,8 @@ class LengthEstimator:
         """Take the measured state x (10,) of the next period."""
         # The sphere's vertical velocity needs z_AB, hence l: the best fit so far.
         length = self._recent[-1] if self._recent else self._prior
-        v_x, v_y, v_z = payload_point(x, length, self._sign)[1].tolist()
-        offset_x, offset_y = x[SWAY].tolist()
+        _, _, _, v_x, v_y, v_z = payload_point_values(x, length, self._sign)
+        offset_x, offset_y = float(x[SWAY.start]), float(x[SWAY.start + 1])
         history = self._history
         if len(history) == history.maxlen:
             _, _, _, gone_x, gone_y = history[0]

@@ -27,6 +27,9 @@ from controller.settings import ControllerSettings
 from model import NU, NX, Plant, PlantParams, zoh
 
 ND = 5  # disturbances: d_u (3), d_s (2)
+#: The update's input s = [z (15); u_applied (3); y (10); drift (10); 1]: its slices.
+S_Z, S_U, S_Y, S_DRIFT, S_ONE = slice(0, 15), slice(15, 18), slice(18, 28), slice(28, 38), 38
+S_SIZE = 39
 
 
 class DisturbanceEstimator:
@@ -80,6 +83,7 @@ class DisturbanceEstimator:
         self.steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
         self.z: np.ndarray | None = None
         self.jumps = 0  # measurement updates that were taken as jumps of the state
+        self._maps: tuple | None = None
 
     @property
     def disturbance(self) -> np.ndarray:
@@ -90,6 +94,27 @@ class DisturbanceEstimator:
         """Start from a measured state with no disturbance."""
         self.z = np.r_[x, np.zeros(ND)]
 
+    def update_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """The update as linear maps of ``s = [z (15); u_applied (3); y (10); drift (10); 1]``
+        (:data:`S_SIZE`): ``(normal, jump)``, each (25, S_SIZE). Rows 0–9 of both are the
+        innovation in gate units; rows 10–24 the new estimate, ``normal``'s, or ``jump``'s
+        when an innovation is beyond ±1. The controller stacks its own maps below them,
+        so that a step multiplies once (see :meth:`update` for what they compute)."""
+        n = NX + ND
+        pred = np.zeros((n, S_SIZE))  # z_pred = A z + B u − B u_op + [drift; 0]
+        pred[:, S_Z] = self.A
+        pred[:, S_U] = self.B
+        pred[:NX, S_DRIFT] = np.eye(NX)
+        pred[:, S_ONE] = -self._B_u_op
+        innovation = -pred[:NX].copy()  # y − z_pred[:NX]
+        innovation[:, S_Y] += np.eye(NX)
+        gated = innovation / self.gate[:, None]
+        normal = pred + self.L @ innovation
+        jump = pred.copy()
+        jump[:NX] = 0.0
+        jump[:NX, S_Y] = np.eye(NX)
+        return np.vstack([gated, normal]), np.vstack([gated, jump])
+
     def update(
         self, y: np.ndarray, u_applied: np.ndarray, drift: np.ndarray | None = None
     ) -> np.ndarray:
@@ -99,21 +124,27 @@ class DisturbanceEstimator:
         ``drift`` (10,) is what the nonlinear plant does beyond the linear model over
         the period along a planned trajectory, ``x*ₖ₊₁ − A x*ₖ − B (u*ₖ − u_op)``: with
         it the prediction is linear about the plan, not about the equilibrium, so a
-        large planned lean is not booked as a disturbance.
+        large planned lean is not booked as a disturbance. An innovation beyond the
+        gate is a jump: the state takes the measurement, the disturbance its prediction.
         """
         if self.z is None:
             self.reset(y)
             return self.z[:NX]
-        z_pred = self.A @ self.z
-        z_pred += self.B @ u_applied
-        z_pred -= self._B_u_op
+        if self._maps is None:
+            self._maps = self.update_maps()
+        s = np.zeros(S_SIZE)
+        s[S_Z], s[S_U], s[S_Y], s[S_ONE] = self.z, u_applied, y, 1.0
         if drift is not None:
-            z_pred[:NX] += drift
-        innovation = y - z_pred[:NX]
-        if (np.abs(innovation) > self.gate).any():  # a push: jump, keep d
-            z_pred[:NX] = y
-            self.jumps += 1
-        else:
-            z_pred += self.L @ innovation
-        self.z = z_pred
+            s[S_DRIFT] = drift
+        self.take(*self._maps, s)
         return self.z[:NX]
+
+    def take(self, normal: np.ndarray, jump: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Apply :meth:`update_maps`' maps, or maps with more rows stacked below them, to
+        s; keep the new estimate (rows 10–24) and count a jump; return the product."""
+        out = normal @ s
+        if np.abs(out[:NX]).max() > 1.0:  # a push: jump, keep d
+            out = jump @ s
+            self.jumps += 1
+        self.z = out[NX : 2 * NX + ND]
+        return out

@@ -20,7 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.adaptation import LengthEstimator
-from controller.estimator import ND, DisturbanceEstimator
+from controller.estimator import (
+    ND,
+    S_DRIFT,
+    S_ONE,
+    S_SIZE,
+    S_U,
+    S_Y,
+    S_Z,
+    DisturbanceEstimator,
+)
 from controller.qp import NU, NX, NXI, ROW_KINDS, CondensedQP
 from controller.reference import (
     Reference,
@@ -121,7 +130,7 @@ class _Plan:
     costs a flat map over the grid and nothing per row.
 
     Attributes:
-        key: what it was computed for (reference version, dt, plant, QP).
+        key: what it was computed for (:meth:`AntiSwayController._plan_key`).
         states (n, 10): the plan's states on the grid, padded with N+1 rest stages.
         stages (n·13,): the stages [x*_i; u*_i − u_op] flattened (QP's plan_index).
         du (n, 3): the plan's held forces less u_op.
@@ -129,6 +138,7 @@ class _Plan:
             row: at rest), for the estimator.
         steps: the steps on the move's grid.
         rest: the first stage of the rest window (n − N − 1).
+        start_time, end_time: the reference's move, s (when it was computed).
     """
 
     key: tuple
@@ -138,6 +148,8 @@ class _Plan:
     drift: np.ndarray | None
     steps: int
     rest: int
+    start_time: float
+    end_time: float
 
     def start(self, k: int) -> int:
         """The first stage of step k's window (k = −1: the rest window)."""
@@ -198,7 +210,9 @@ class AntiSwayController:
         self._zero_z = np.zeros(self.qp.A.shape[1])
         self._zero_db = np.zeros(self.qp.nb)
         self._sway_gain = _sway_gain(plant)
-        self._w = np.zeros(W_PLAN + NXI)
+        self._s = np.zeros(S_SIZE + NXI)
+        self._s[S_ONE] = 1.0
+        self._z = np.zeros(NX + ND)  # the last step's ẑ
         self._buffers(self.qp)
         self._affine_maps()
         self._sane_bounds(settings)
@@ -331,28 +345,36 @@ class AntiSwayController:
                 self._pending = None
         self._t = t
         self._x = x
-        # w = [x̂ (10), d̂ (5), u_prev (3), ξ* (13)]: the MPC's deviation state about the steady
-        # state the disturbance estimate implies, its bound shift and its force are
-        # affine in w (see _affine_maps).
-        w = self._w
+        # One product gives the estimator's update, the rows' bound shift and the force:
+        # all are affine in s = [ẑ_prev (15), u_prev (3), x (10), drift (10), 1, ξ* (13)]
+        # (see _step_maps); a jump (a push) takes the other map.
+        s = self._s
         if self.estimator is not None:
-            self.estimator.update(x, self._u_prev, self._drift)
-            w[: NX + ND] = self.estimator.z
+            if self.estimator.z is None:
+                self.estimator.reset(x)
+            s[S_Z] = self.estimator.z
+        s[S_U] = self._u_prev
+        s[S_Y] = x
+        if self._drift is None:
+            s[S_DRIFT] = 0.0
         else:
-            w[:NX] = x
-        w[NX + ND : W_PLAN] = self._u_prev
+            s[S_DRIFT] = self._drift
+        if self.settings.plan.payload:
+            v_ff, shift_ff, u_ff = self._plan_terms(t)  # sets ξ* and the next drift
+        else:
+            v_ff, shift_ff = self._feed_forward(t)
+            u_ff = None
+        maps = self._maps
+        out = maps[0] @ s if self.estimator is None else self.estimator.take(*maps, s)
+        self._z = out[NX : 2 * NX + ND]
         if self._length is not None:
             jumps = self.estimator.jumps if self.estimator is not None else 0
             if jumps != self._jumps:  # a push: not the pendulum's own motion
                 self._jumps = jumps
                 self._length.reset()
             self._length.update(x)
-        if self.settings.plan.payload:
-            v_ff, shift_ff, u_ff = self._plan_terms(t)
-        else:
-            v_ff, shift_ff = self._feed_forward(t)
-            u_ff = None
-        shift = self._G_w @ w
+        m = qp.l0.shape[0]
+        shift = out[2 * NX + ND : 2 * NX + ND + m]
         shift += shift_ff
         lower = qp.l0 - shift
         upper = qp.u0 - shift
@@ -397,8 +419,7 @@ class AntiSwayController:
                 # Keep OSQP's last iterate as the next warm start: the iterations of
                 # consecutive hard steps add up instead of restarting from zero.
                 self._active_last = True
-        u = self._K_w @ w
-        u += self._c_u
+        u = out[2 * NX + ND + m :]
         u += first
         if u_ff is not None:
             u += u_ff
@@ -414,8 +435,9 @@ class AntiSwayController:
             active=active,
             slack=slack,
             u=tuple(u.tolist()),
-            reference_done=t >= self.reference.end_time(),
-            disturbance=tuple(self.estimator.z[NX:].tolist()) if self.estimator else (0.0,) * 5,
+            reference_done=t
+            >= (self._plan.end_time if u_ff is not None else self.reference.end_time()),
+            disturbance=tuple(self._z[NX:].tolist()),
         )
         return u.copy()
 
@@ -427,24 +449,26 @@ class AntiSwayController:
         force u* − K (ξ₀ − ξ*): the plan's own force plus the LQR gain on the deviation.
         The rows bound absolute values, so they shift by their value on the plan (a
         gather from the window's stages) and by G_ξ (ξ₀ − ξ*). The plan's part ξ* of ξ₀
-        goes into w's tail, where the step's products with G_w and K_w take it.
+        goes into the step's input s, whose product with the step's maps takes it.
         """
         ref, dt, qp = self.reference, self.settings.dt, self.qp
-        if t >= ref.end_time():
+        plan = self._plan
+        if plan is None or plan.key != self._plan_key():
+            plan = self._plan_ahead()
+        if t >= plan.end_time:
             k = -1  # at rest: the target's equilibrium
         else:
-            j = (t - ref.start_time) / dt
+            j = (t - plan.start_time) / dt
             k = round(j)
             if abs(j - k) > 1e-6 or k < 0:  # off the grid: this step's own window
-                self._plan = self._plan_rows(*self._flat(ref.sample(t, dt, qp.N + 1)), 1)
+                plan = self._plan = self._plan_rows(*self._flat(ref.sample(t, dt, qp.N + 1)), 1)
                 k = 0
-        plan = self._plan
-        if plan is None or plan.key != self._plan_key() or k >= plan.steps:
-            plan = self._plan_ahead(k + 1)
+            elif k >= plan.steps:
+                plan = self._plan_ahead(k + 1)
         self._plan_k = k
         self._drift = None if plan.drift is None else plan.drift[k]
         start = plan.start(k)
-        tail = self._w[W_PLAN:]
+        tail = self._s[S_SIZE:]
         tail[:NX] = plan.states[start]
         if k < 0:
             tail[NX:] = 0.0
@@ -452,12 +476,12 @@ class AntiSwayController:
             tail[NX:] = plan.du[max(start - 1, 0)]
         values = plan.stages[NXI * start :].take(qp.plan_index)
         values *= qp.plan_coef
-        shift = values.sum(axis=1)
-        shift += self._c_shift
-        return self._zero_v, shift, plan.du[start]
+        return self._zero_v, values[:, 0] + values[:, 1], plan.du[start]
 
-    def _plan_key(self) -> tuple:
-        return (self.reference.version, self.settings.dt, self.plant, self._qp_generation)
+    def _plan_key(self) -> tuple[int, int]:
+        """What a plan was computed for: the reference's version and the QP's generation
+        (a new model, dt or QP is applied as a new QP)."""
+        return (self.reference.version, self._qp_generation)
 
     def _plan_ahead(self, min_steps: int = 0) -> _Plan | None:
         """Run the flat map over the move's whole control grid (tens of µs to a few
@@ -485,7 +509,10 @@ class AntiSwayController:
             A, B = self.estimator.A[:NX, :NX], self.estimator.B[:NX]
             drift = X[rows + 1] - X[rows] @ A.T - du[rows] @ B.T
         stages = np.hstack([X, du]).ravel()
-        return _Plan(self._plan_key(), X, stages, du, drift, steps, rest)
+        ref = self.reference
+        return _Plan(
+            self._plan_key(), X, stages, du, drift, steps, rest, ref.start_time, ref.end_time()
+        )
 
     def _flat(self, s) -> tuple[np.ndarray, np.ndarray]:
         """States (n, 10) and held forces (n−1, 3) along n samples of the payload path.
@@ -516,7 +543,6 @@ class AntiSwayController:
         np.multiply(self.plant.total_mass, samples.acceleration[: qp.N], out=u_ref)
         v_ff = qp.FF @ self._ref
         shift_ff = qp.G_v @ v_ff
-        shift_ff += self._c_shift
         if at_rest:
             self._ff_cache = (ref.version, v_ff, shift_ff)
         return v_ff, shift_ff
@@ -534,7 +560,7 @@ class AntiSwayController:
         """The last step's predicted states over the horizon, (N+1, 10)."""
         if self.stats is None:
             raise RuntimeError("no step yet")
-        w = self._w
+        w = np.r_[self._z, self._s[S_U], self._s[S_SIZE:]]
         xi0 = self._T_w @ w[:W_PLAN] + self._c_xi
         offset = self._steady[:NX] @ w[NX : NX + ND]
         v = self._plan_v if self._plan_v is not None else self._inputs(*self._solved)
@@ -572,7 +598,36 @@ class AntiSwayController:
         self._c_shift = qp.G_xi @ c_xi
         self._K_w = np.hstack([-qp.K @ T + from_d[NX:], qp.K])
         self._c_u = qp.u_op - qp.K @ c_xi
-        self._w[W_PLAN:] = 0.0  # no plan until a step reads one
+        self._s[S_SIZE:] = 0.0  # no plan until a step reads one
+        self._maps = self._step_maps()
+
+    def _step_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """The step's maps of s = [ẑ_prev (15), u_prev (3), x (10), drift (10), 1, ξ* (13)]
+        to [the innovation in gate units (10); ẑ (15); the rows' bound shift (m); the
+        force less v₀ and u* (3)]: the estimator's update (or ẑ = [x; 0] without it,
+        never a jump) composed with G_w and K_w; one for a normal update, one for a jump."""
+        n = S_SIZE + NXI
+        if self.estimator is not None:
+            normal, jump = (
+                np.hstack([m, np.zeros((m.shape[0], NXI))]) for m in self.estimator.update_maps()
+            )
+        else:
+            normal = np.zeros((2 * NX + ND, n))
+            normal[NX : 2 * NX, S_Y] = np.eye(NX)
+            jump = normal
+
+        def compose(update: np.ndarray) -> np.ndarray:
+            w = np.zeros((W_PLAN + NXI, n))  # w = [ẑ; u_prev; ξ*] as a map of s
+            w[: NX + ND] = update[NX:]
+            w[NX + ND : W_PLAN, S_U] = np.eye(NU)
+            w[W_PLAN:, S_SIZE:] = np.eye(NXI)
+            shift = self._G_w @ w
+            shift[:, S_ONE] += self._c_shift
+            force = self._K_w @ w
+            force[:, S_ONE] += self._c_u
+            return np.vstack([update, shift, force])
+
+        return compose(normal), compose(jump)
 
     # -- re-tuning ----------------------------------------------------------------
     def prepare(self, settings: ControllerSettings, plant: PlantParams | None = None) -> Tuning:

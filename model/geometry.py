@@ -53,9 +53,20 @@ def payload_point(x, length: float, sign: float) -> tuple[np.ndarray, np.ndarray
     """The payload path's point c = r_B − s·l·ẑ (3,) m and its velocity (3,) m/s for one
     state x (10,): the sphere's position and velocity less its rest offset, so at rest
     c is the end-effector's position (model/flatness.py plans in these coordinates)."""
+    values = payload_point_values(x, length, sign)
+    return np.array(values[:3]), np.array(values[3:])
+
+
+def payload_point_values(x, length: float, sign: float) -> tuple[float, ...]:
+    """:func:`payload_point` as six floats (c_x, c_y, c_z, ċ_x, ċ_y, ċ_z), for per-step use."""
     p_x, p_y, p_z, v_x, v_y, v_z, o_x, o_y, r_x, r_y = np.asarray(x, dtype=float).tolist()
     h = math.sqrt(max(length * length - o_x * o_x - o_y * o_y, 0.0))
     h_dot = -(o_x * r_x + o_y * r_y) / h if h > 0.0 else 0.0
-    c = np.array([p_x + o_x, p_y + o_y, p_z + sign * (h - length)])
-    v = np.array([v_x + r_x, v_y + r_y, v_z + sign * h_dot])
-    return c, v
+    return (
+        p_x + o_x,
+        p_y + o_y,
+        p_z + sign * (h - length),
+        v_x + r_x,
+        v_y + r_y,
+        v_z + sign * h_dot,
+    )
