@@ -1,7 +1,8 @@
 """The benchmarks, in one run so ratios are fair: ``python -m bench.run`` (``make bench``).
 
 The speed benchmark below, then the control-quality benchmark (bench/quality.py,
-``--no-quality`` skips it).
+``--no-quality`` skips it). ``--only step`` runs only the MPC step-time table, with
+fewer episodes, and prints it without writing results.md: a quick re-measure.
 
 Every MPC runs in its own closed loop with the nonlinear simulator, the same move
 (0.5 m along x from a 5° tilt about x), episode after episode, interleaved across
@@ -32,16 +33,24 @@ from antisway.bus import free_port
 from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
 from bench import quality
-from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
+from bench.peers import (
+    RateProblem,
+    SparseOSQPPeer,
+    TinyMPCPeer,
+    TrackingProblem,
+    quiet_stdout,
+)
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.reference import Reference
-from model import POS, VEL, sway_deg
+from model import POS, SWAY, VEL, sway_deg
 
 CONFIG = "config/default.yaml"
 TARGET = (0.5, 0.0, 0.0)  # m
 TILT_DEG = 5.0
 EPISODE_S = 3.0
+EPISODES = 4  # timed episodes per MPC
+QUICK_EPISODES = 2  # with --only step
 TINYMPC_RHO = 0.03
 TINYMPC_SETTINGS = dict(abs_pri_tol=1e-4, abs_dua_tol=1e-4, max_iter=500, check_termination=1)
 RESULTS = Path(__file__).with_name("results.md")
@@ -123,13 +132,16 @@ def ours(cfg: Config):
 
 
 class PeerLaw:
-    """A peer on RateProblem as a control law for the runner: the reference, ξ̄, the
-    solver's step (state and reference in, force change out, timed into ``extra``) and
-    the clip; the runner times the whole step."""
+    """A peer on a problem of bench/peers.py as a control law for the runner: the
+    reference, the QP's state reference, the solver's step (state and reference in,
+    first input out, timed into ``extra``), the force and its clip; the runner times
+    the whole step."""
 
-    def __init__(self, cfg: Config, problem: RateProblem, solver, iterations, extra: dict):
+    def __init__(
+        self, cfg: Config, problem: RateProblem | TrackingProblem, solver, iterations, extra
+    ):
         self.reference = Reference(cfg.controller.reference, cfg.controller.limits, np.zeros(3))
-        self._problem, self._solver, self._iterations = problem, solver, iterations
+        self._problem, self.solver, self._iterations = problem, solver, iterations
         self._limits = cfg.controller.limits
         self._dt = cfg.controller.dt
         self._pending = None
@@ -153,19 +165,19 @@ class PeerLaw:
         xi_ref = problem.xi_ref(self.reference.sample(t, self._dt, problem.N))
         xi0 = problem.xi0(x, self._u_prev)
         t0 = time.perf_counter_ns()
-        w = self._solver.step(xi0, xi_ref)
+        w = self.solver.step(xi0, xi_ref)
         self.extra["solver_ns"].append(time.perf_counter_ns() - t0)
-        u = np.clip(self._u_prev + w, self._limits.force_min, self._limits.force_max)
+        u = np.clip(problem.force(w, self._u_prev), self._limits.force_min, self._limits.force_max)
         self._u_prev = u
-        n, solved = self._iterations(self._solver)
+        n, solved = self._iterations(self.solver)
         self.extra["iterations"].append(n)
-        self.extra["unsolved"] += not solved
+        self.extra["solved"].append(solved)
         return u
 
 
-def peer(cfg: Config, problem: RateProblem, make_solver):
+def peer(cfg: Config, problem: RateProblem | TrackingProblem, make_solver):
     solver, iterations = make_solver()
-    extra = {"solver_ns": [], "iterations": [], "unsolved": 0}
+    extra = {"solver_ns": [], "iterations": [], "solved": []}
     return PeerLaw(cfg, problem, solver, iterations, extra), None, extra
 
 
@@ -352,7 +364,7 @@ def machine() -> list[str]:
 
 def table(rows: list[tuple]) -> list[str]:
     lines = [
-        "| what | median µs | p99 µs | max µs | ratio of medians vs TinyMPC | notes |",
+        "| what | median µs | p99 µs | max µs | ratio of medians vs TinyMPC (Δu form) | notes |",
         "|---|---:|---:|---:|---:|---|",
     ]
     for what, med, p99, mx, ratio, notes in rows:
@@ -372,9 +384,215 @@ def outcome(cfg: Config, eps: list[Episode]) -> str:
     )
 
 
+def quotient(a: float, b: float) -> str:
+    """a / b to two decimals, "n/a" where b is not positive."""
+    return f"{a / b:.2f}" if b > 0 else "n/a"
+
+
+def osqp_text(iterations) -> str:
+    """OSQP's iterations per step, and how many steps ran no solve (iterations 0)."""
+    skipped = int(np.count_nonzero(np.asarray(iterations) == 0))
+    return f"OSQP iterations median/p99/max {ints(iterations)}" + (
+        f" ({skipped} steps without a solve)" if skipped else ""
+    )
+
+
+def step_table(cfg: Config, n_episodes: int) -> tuple[list[tuple], list[str], int]:
+    """The MPC step-time rows: every MPC in its own closed loop, ``n_episodes`` timed
+    episodes each after one warm-up, interleaved. Returns (rows, notes, steps per MPC)."""
+    # The first landing's controller (issue 11's new parts off), for the before/after; the
+    # peers pose its end-effector-tracking problem, the same QP.
+    before = dataclasses.replace(
+        cfg,
+        controller=dataclasses.replace(
+            cfg.controller,
+            plan=dataclasses.replace(cfg.controller.plan, payload=False, adapt_length=False),
+        ),
+    )
+    problem = RateProblem.build(before.plant, before.controller)
+    plain = TrackingProblem.build(before.plant, before.controller)
+    # Without the Kalman filter, as TinyMPC and the sparse peer run: the like-for-like row.
+    no_filter = dataclasses.replace(
+        cfg,
+        controller=dataclasses.replace(
+            cfg.controller,
+            estimator=dataclasses.replace(cfg.controller.estimator, enabled=False),
+        ),
+    )
+    loops = {
+        "ours": lambda: ours(cfg),
+        "ours_no_filter": lambda: ours(no_filter),
+        "ours_before": lambda: ours(before),
+        "sparse": lambda: sparse_law(cfg, problem),
+    }
+    notes = []
+    try:
+        with quiet_stdout():
+            TinyMPCPeer(problem, TINYMPC_RHO, **TINYMPC_SETTINGS)
+        loops["tinympc"] = lambda: tinympc_law(cfg, problem)
+        loops["tinympc_plain"] = lambda: tinympc_law(cfg, plain)
+    except Exception as exc:  # the bench must run without TinyMPC
+        notes.append(
+            f"**TinyMPC unavailable** ({type(exc).__name__}: {exc}); its rows are missing."
+        )
+
+    episodes: dict[str, list[Episode]] = {name: [] for name in loops}
+    with quiet_stdout():  # TinyMPC's C++ core prints a line on every solve
+        for make in loops.values():  # warm-up: one episode each, not recorded
+            run_episode(cfg, make)
+        for _ in range(n_episodes):
+            for name, make in loops.items():
+                episodes[name].append(run_episode(cfg, make))
+
+    def pooled(name, key="step_ns"):
+        """One value per timed step over the episodes: the law's own record (extra) of
+        ``key`` if it keeps one (the peers' iterations), else the Trace's field."""
+        eps = episodes[name]
+        if key in eps[0].extra:
+            return [v for e in eps for v in e.extra[key]]
+        return [v for e in eps for v in getattr(e.trace, key)]
+
+    n_steps = len(pooled("ours"))
+    tiny_median = (
+        float(np.median(us(pooled("tinympc", "solver_ns")))) if "tinympc" in loops else 0.0
+    )
+
+    def ratio(values_us):
+        return quotient(float(np.median(values_us)), tiny_median)
+
+    rows = []
+    step = us(pooled("ours"))
+
+    def ours_over(values_us) -> str:
+        """Our step's median and p99 over those of ``values_us``."""
+        return (
+            f"median {quotient(np.median(step), np.median(values_us))}, p99 "
+            f"{quotient(np.percentile(step, 99), np.percentile(values_us, 99))}"
+        )
+
+    sample, solve = us(pooled("ours", "sample_ns")), np.asarray(pooled("ours", "solve_time_us"))
+    laws = Counter(law for e in episodes["ours"] for law in e.trace.laws)
+    law_text = " / ".join(f"{k} {laws[k]}" for k in sorted(laws))
+    rows.append(
+        (
+            "**ours**: MPC step ctl.step(t, x) (state in, force out)",
+            *spread(step),
+            ratio(step),
+            f"{osqp_text(pooled('ours', 'iterations'))}; "
+            f"laws {law_text}; {outcome(cfg, episodes['ours'])}",
+        )
+    )
+    bare = us(pooled("ours_no_filter"))
+    rows.append(
+        (
+            "  ours, estimator off (no Kalman filter, like the peers)",
+            *spread(bare),
+            ratio(bare),
+            f"{osqp_text(pooled('ours_no_filter', 'iterations'))}; "
+            f"{outcome(no_filter, episodes['ours_no_filter'])}",
+        )
+    )
+    first = us(pooled("ours_before"))
+    rows.append(
+        (
+            "  ours, new parts off (the first landing's: end-effector reference, no plan)",
+            *spread(first),
+            ratio(first),
+            f"ours / this: {ours_over(first)}; {outcome(before, episodes['ours_before'])}",
+        )
+    )
+    rows.append(("  ours: reference sampling (ctl.reference.sample)", *spread(sample), "", ""))
+    rows.append(
+        (
+            "  ours: OSQP solve (its own run time)",
+            *spread(solve),
+            "",
+            "stats.solve_time_us (0 on a step without a solve)",
+        )
+    )
+    rows.append(
+        (
+            "  ours: the rest (step − sampling − OSQP run time)",
+            *spread(step - sample - solve),
+            "",
+            "feed-forward, bound shift, update(), warm start, clip, stats",
+        )
+    )
+    sway_mm = 1e3 * plain.x_max[SWAY][0]
+    peers = (
+        (
+            "tinympc",
+            "TinyMPC 0.0.8, Δu-form QP (13 states, ours with the force-rate cost)",
+            "set_x0 + set_x_ref + solve + read u0",
+            "QP: RateProblem (bench/peers.py)",
+        ),
+        (
+            "tinympc_plain",
+            "TinyMPC 0.0.8, plain 10-state tracking QP (no force-rate cost)",
+            "set_x0 + set_x_ref + solve + read u0",
+            "QP: TrackingProblem: the plant's 10 states, input force − u_op, our Q and R, "
+            "no force-rate cost, no force reference, force box on the input, sway box "
+            f"±{sway_mm:.0f} mm (l·sin {cfg.controller.limits.sway_deg:g}°) on x_AB, y_AB",
+        ),
+        (
+            "sparse",
+            "sparse OSQP (textbook), Δu-form QP",
+            "update(q, l, u) + solve + read u0",
+            "QP: RateProblem",
+        ),
+    )
+    for name, label, what, qp in peers:
+        if name not in loops:
+            continue
+        s = us(pooled(name, "solver_ns"))
+        full = us(pooled(name))
+        solved = np.asarray(pooled(name, "solved"), dtype=bool)
+        unsolved = f"{np.count_nonzero(~solved)} steps not converged"
+        if not solved.all() and solved.any():  # the cap sets the p99: the rest's, for fairness
+            unsolved += f" (p99 of the converged ones {np.percentile(s[solved], 99):.1f} µs)"
+        rows.append(
+            (
+                f"**{label}**: {what}",
+                *spread(s),
+                ratio(s),
+                f"{qp}; ours' step / this: {ours_over(s)}; "
+                f"iterations median/p99/max {ints(pooled(name, 'iterations'))}; "
+                f"{unsolved}; {outcome(cfg, episodes[name])}",
+            )
+        )
+        rows.append(
+            (
+                f"  {label}: full step (sampling + reference + solver + clip)",
+                *spread(full),
+                ratio(full),
+                f"comparable to ours' ctl.step; ours' step / this: {ours_over(full)}",
+            )
+        )
+    sim_ns = us([v for eps in episodes.values() for e in eps for v in e.trace.sim_ns])
+    rows.append(
+        (
+            "Simulator.step (default: RK4, 10 substeps, CasADi)",
+            *spread(sim_ns),
+            "",
+            f"{len(sim_ns)} steps, all loops",
+        )
+    )
+    return rows, notes, n_steps
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=4, help="timed episodes per MPC")
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"timed episodes per MPC (default {EPISODES}; {QUICK_EPISODES} with --only step)",
+    )
+    parser.add_argument(
+        "--only",
+        choices=["step"],
+        help="step: only the MPC step-time table, printed, results.md untouched",
+    )
     parser.add_argument(
         "--codegen", action="store_true", help="also run bench/codegen.py (builds C code)"
     )
@@ -400,151 +618,42 @@ def main(argv: list[str] | None = None) -> int:
     if args.zenoh_echo:
         zenoh_echo(*args.zenoh_echo)
         return 0
+    n_episodes = args.episodes
+    if n_episodes is None:
+        n_episodes = QUICK_EPISODES if args.only == "step" else EPISODES
+    if n_episodes < 1:
+        parser.error(f"--episodes must be at least 1 (got {n_episodes})")
 
     started = time.monotonic()
     cfg = load_config(CONFIG)
-    # The first landing's controller (issue 11's new parts off), for the before/after; the
-    # peers pose its end-effector-tracking problem, the same QP.
-    before = dataclasses.replace(
-        cfg,
-        controller=dataclasses.replace(
-            cfg.controller,
-            plan=dataclasses.replace(cfg.controller.plan, payload=False, adapt_length=False),
-        ),
-    )
-    problem = RateProblem.build(before.plant, before.controller)
-    # Without the Kalman filter, as TinyMPC and the sparse peer run: the like-for-like row.
-    no_filter = dataclasses.replace(
-        cfg,
-        controller=dataclasses.replace(
-            cfg.controller,
-            estimator=dataclasses.replace(cfg.controller.estimator, enabled=False),
-        ),
-    )
-    loops = {
-        "ours": lambda: ours(cfg),
-        "ours_no_filter": lambda: ours(no_filter),
-        "ours_before": lambda: ours(before),
-        "sparse": lambda: sparse_law(cfg, problem),
-    }
-    notes = []
-    try:
-        with quiet_stdout():
-            TinyMPCPeer(problem, TINYMPC_RHO, **TINYMPC_SETTINGS)
-        loops["tinympc"] = lambda: tinympc_law(cfg, problem)
-    except Exception as exc:  # the bench must run without TinyMPC
-        notes.append(
-            f"**TinyMPC unavailable** ({type(exc).__name__}: {exc}); its rows are missing."
-        )
+    rows, notes, n_steps = step_table(cfg, n_episodes)
 
-    episodes: dict[str, list[Episode]] = {name: [] for name in loops}
-    with quiet_stdout():  # TinyMPC's C++ core prints a line on every solve
-        for make in loops.values():  # warm-up: one episode each, not recorded
-            run_episode(cfg, make)
-        for _ in range(args.episodes):
-            for name, make in loops.items():
-                episodes[name].append(run_episode(cfg, make))
+    def header() -> list[str]:
+        return [
+            *machine(),
+            f"- plant {cfg.plant}; dt {cfg.controller.dt * 1e3:g} ms, horizon "
+            f"{cfg.controller.horizon}; move {TARGET} m from {TILT_DEG}° tilt about x, "
+            f"{EPISODE_S} s per episode; {n_steps} timed steps per MPC after one warm-up "
+            f"episode, episodes interleaved",
+            f"- TinyMPC: ρ = {TINYMPC_RHO}, {TINYMPC_SETTINGS}, given Q − ρI and R − ρI; "
+            "peers' problems: bench/peers.py",
+            f"- bench wall time {time.monotonic() - started:.0f} s",
+            *(f"- {n}" for n in notes),
+        ]
 
-    def pooled(name, key="step_ns"):
-        """One value per timed step over the episodes: the law's own record (extra) of
-        ``key`` if it keeps one (the peers' iterations), else the Trace's field."""
-        eps = episodes[name]
-        if key in eps[0].extra:
-            return [v for e in eps for v in e.extra[key]]
-        return [v for e in eps for v in getattr(e.trace, key)]
-
-    n_steps = len(pooled("ours"))
-    tiny_median = (
-        float(np.median(us(pooled("tinympc", "solver_ns")))) if "tinympc" in loops else None
-    )
-
-    def ratio(values_us):
-        return "n/a" if tiny_median is None else f"{np.median(values_us) / tiny_median:.2f}"
-
-    rows = []
-    step = us(pooled("ours"))
-    sample, solve = us(pooled("ours", "sample_ns")), np.asarray(pooled("ours", "solve_time_us"))
-    laws = Counter(law for e in episodes["ours"] for law in e.trace.laws)
-    law_text = " / ".join(f"{laws.get(k, 0)}" for k in ("mpc", "shifted", "lqr"))
-    rows.append(
-        (
-            "**ours**: MPC step ctl.step(t, x) (state in, force out)",
-            *spread(step),
-            ratio(step),
-            f"OSQP iterations median/p99/max {ints(pooled('ours', 'iterations'))}; "
-            f"laws mpc/shifted/lqr {law_text}; {outcome(cfg, episodes['ours'])}",
-        )
-    )
-    bare = us(pooled("ours_no_filter"))
-    rows.append(
-        (
-            "  ours, estimator off (no Kalman filter, like the peers)",
-            *spread(bare),
-            ratio(bare),
-            f"OSQP iterations median/p99/max {ints(pooled('ours_no_filter', 'iterations'))}; "
-            f"{outcome(no_filter, episodes['ours_no_filter'])}",
-        )
-    )
-    first = us(pooled("ours_before"))
-    rows.append(
-        (
-            "  ours, new parts off (the first landing's: end-effector reference, no plan)",
-            *spread(first),
-            ratio(first),
-            f"ours / this: median {np.median(step) / np.median(first):.2f}, p99 "
-            f"{np.percentile(step, 99) / np.percentile(first, 99):.2f}; "
-            f"{outcome(before, episodes['ours_before'])}",
-        )
-    )
-    rows.append(("  ours: reference sampling (ctl.reference.sample)", *spread(sample), "", ""))
-    rows.append(
-        ("  ours: OSQP solve (its own run time)", *spread(solve), "", "stats.solve_time_us")
-    )
-    rows.append(
-        (
-            "  ours: the rest (step − sampling − OSQP run time)",
-            *spread(step - sample - solve),
-            "",
-            "feed-forward, bound shift, update(), warm start, clip, stats",
-        )
-    )
-    for name, label in (("tinympc", "TinyMPC 0.0.8"), ("sparse", "sparse OSQP (textbook)")):
-        if name not in loops:
-            continue
-        s = us(pooled(name, "solver_ns"))
-        full = us(pooled(name))
-        unsolved = sum(e.extra["unsolved"] for e in episodes[name])
-        what = (
-            "set_x0 + set_x_ref + solve + read u0"
-            if name == "tinympc"
-            else "update(q, l, u) + solve + read u0"
-        )
-        rows.append(
-            (
-                f"**{label}**: {what}",
-                *spread(s),
-                ratio(s),
-                f"iterations median/p99/max {ints(pooled(name, 'iterations'))}; "
-                f"{unsolved} steps not converged; {outcome(cfg, episodes[name])}",
+    if args.only == "step":
+        print(
+            "\n".join(
+                [
+                    "# MPC step times (python -m bench.run --only step)",
+                    "",
+                    *header(),
+                    "",
+                    *table(rows),
+                ]
             )
         )
-        rows.append(
-            (
-                f"  {label}: full step (sampling + ξ̄ + solver + clip)",
-                *spread(full),
-                ratio(full),
-                "comparable to ours' ctl.step",
-            )
-        )
-    sim_ns = us([v for eps in episodes.values() for e in eps for v in e.trace.sim_ns])
-    rows.append(
-        (
-            "Simulator.step (default: RK4, 10 substeps, CasADi)",
-            *spread(sim_ns),
-            "",
-            f"{len(sim_ns)} steps, all loops",
-        )
-    )
+        return 0
     rows += ruckig_rows(cfg, 2000)
     try:
         rows += zenoh_rows(2000)
@@ -564,14 +673,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Benchmark results",
         "",
-        *machine(),
-        f"- plant {cfg.plant}; dt {cfg.controller.dt * 1e3:g} ms, horizon "
-        f"{cfg.controller.horizon}; move {TARGET} m from {TILT_DEG}° tilt about x, "
-        f"{EPISODE_S} s per episode; {n_steps} timed steps per MPC after one warm-up "
-        f"episode, episodes interleaved",
-        f"- TinyMPC: ρ = {TINYMPC_RHO}, {TINYMPC_SETTINGS}; peers' problem: bench/peers.py",
-        f"- bench wall time {time.monotonic() - started:.0f} s",
-        *(f"- {n}" for n in notes),
+        *header(),
         "",
         *table(rows),
         *latency_lines,
