@@ -385,8 +385,8 @@ def outcome(cfg: Config, eps: list[Episode]) -> str:
 
 
 def quotient(a: float, b: float) -> str:
-    """a / b to two decimals, "n/a" where b is not positive."""
-    return f"{a / b:.2f}" if b > 0 else "n/a"
+    """a / b to three significant digits, "n/a" where b is not positive."""
+    return f"{a / b:.3g}" if b > 0 else "n/a"
 
 
 def osqp_text(iterations) -> str:
