@@ -385,8 +385,12 @@ def outcome(cfg: Config, eps: list[Episode]) -> str:
 
 
 def quotient(a: float, b: float) -> str:
-    """a / b to three significant digits, "n/a" where b is not positive."""
-    return f"{a / b:.3g}" if b > 0 else "n/a"
+    """a / b to two decimals (two significant digits below 0.1), "n/a" where b is not
+    positive."""
+    if b <= 0:
+        return "n/a"
+    q = a / b
+    return f"{q:.2f}" if q >= 0.1 else f"{q:.2g}"
 
 
 def osqp_text(iterations) -> str:
