@@ -98,6 +98,10 @@ class BusSettings:
             the sim included, is a client of it (``mode`` must be ``client``).
         credentials: the logins of the nodes and tools for a router with authentication.
         router: the router's own settings (users, access control).
+        receive: how the controller node receives states: ``callback`` (it answers in
+            Zenoh's callback and sleeps in between) or ``spin`` (its control thread
+            polls a queue without sleeping: the path stays hot, and a core stays busy;
+            measured in bench/README.md).
     """
 
     rig: str = "demo"
@@ -108,8 +112,11 @@ class BusSettings:
     topology: Literal["sim", "router"] = "sim"
     credentials: Credentials = field(default_factory=Credentials)
     router: RouterSettings = field(default_factory=RouterSettings)
+    receive: Literal["callback", "spin"] = "callback"
 
     def __post_init__(self) -> None:
+        if self.receive not in ("callback", "spin"):
+            raise ValueError(f"receive must be 'callback' or 'spin' (got {self.receive!r})")
         if not re.fullmatch(r"[A-Za-z0-9_-]+", self.rig):
             raise ValueError(f"rig must match [A-Za-z0-9_-]+ (got {self.rig!r})")
         if self.mode not in ("peer", "client"):

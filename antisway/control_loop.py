@@ -37,7 +37,8 @@ from controller.mpc import Tuning
 from model import Plant, PlantParams, sphere_position
 
 #: A telemetry item: ``("event", kind, reason, topic)``, ``("reference", t, p, v, a,
-#: done)``, ``("plan", t, dt, states (N+1, 10))`` or ``("status", ControllerStatus)``.
+#: done)``, ``("plan", t, dt, the function giving the states (N+1, 10))`` (the
+#: prediction runs off the control path) or ``("status", ControllerStatus)``.
 Telemetry = tuple
 
 #: At most this many bad-message events per second; the rest are only counted.
@@ -306,7 +307,7 @@ class ControlLoop:
         if rates.plan_hz > 0 and state.t >= self._next_plan_t:
             self._next_plan_t = max(self._next_plan_t, state.t - settings.dt)
             self._next_plan_t += 1.0 / rates.plan_hz
-            out.append(("plan", state.t, settings.dt, self.ctl.plan()))
+            out.append(("plan", state.t, settings.dt, self.ctl.plan_later()))
         return cmd, out
 
     def sent(self, step_us: float) -> None:
@@ -493,7 +494,8 @@ def telemetry_message(item: Telemetry, seq: int, t_now: float, cfg: Config) -> A
             done=done,
         )
     if kind == "plan":
-        t, dt, states = rest
+        t, dt, predict = rest
+        states = predict()
         plant = cfg.plant
         return Plan(
             seq=seq,

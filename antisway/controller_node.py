@@ -19,6 +19,9 @@ Threads:
   watchdog and the status ticks when states stop. The lock between the two
   (``_busy``) is the control path's own; telemetry and reload never take it.
   Answering in the callback saves the thread hand-off (measured in bench/README.md).
+  With ``bus.receive: spin`` there is no callback: the control thread polls a FIFO
+  queue of states without sleeping, so the path stays hot (no wake-up after idle),
+  answers the newest and counts the rest as skipped; it costs a busy core.
 - **telemetry** — builds and publishes ``reference``, ``plan``, ``status`` and
   ``events`` (printing events to stderr).
 - **reload** — answers ``config/reload`` queries and, with ``--watch``, polls the YAML
@@ -91,6 +94,10 @@ PRESENCE_WAIT_S = 1.0
 #: had waited in Zenoh's queue: the node is behind, so it hands it to the control
 #: thread instead (and so skips to the newest), s.
 QUEUED_S = 50e-6
+
+#: States the spinning control thread's queue holds (``bus.receive: spin``); it reads
+#: them all each time and answers the newest.
+SPIN_QUEUE = 64
 
 #: The reload thread's poll of the query channel, s.
 _QUERY_POLL_S = 0.05
@@ -205,7 +212,12 @@ class ControllerNode:
         self.sub_target = bus.subscribe(
             self.session, self.keys.target, Target, self._on_target, self._on_bad_target
         )
-        self.sub_state = self.session.declare_subscriber(self.keys.state, self._on_state)
+        self._spin = cfg.bus.receive == "spin"
+        self.sub_state = (
+            self.session.declare_subscriber(self.keys.state, zenoh.handlers.FifoChannel(SPIN_QUEUE))
+            if self._spin
+            else self.session.declare_subscriber(self.keys.state, self._on_state)
+        )
         self.sub_status = (
             self.session.declare_subscriber(self.keys.status, self._on_status)
             if delay_steps == "auto"
@@ -217,7 +229,11 @@ class ControllerNode:
             else self.keys.controller_token(self.zid)
         )
         self._threads = [
-            threading.Thread(target=self._control_loop, name="control", daemon=True),
+            threading.Thread(
+                target=self._spin_loop if self._spin else self._control_loop,
+                name="control",
+                daemon=True,
+            ),
             threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True),
             threading.Thread(target=self._reload_loop, name="reload", daemon=True),
         ]
@@ -271,16 +287,8 @@ class ControllerNode:
     # -- inputs (Zenoh threads) ---------------------------------------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
         now = time.perf_counter()
-        payload = sample.payload.to_bytes()
-        try:
-            state = decode(State, payload)
-        except MessageError as exc:
-            self._inbox.append(("bad_state", str(exc), payload, now))
-            self._wake.set()
+        if not self._slot_state(sample.payload.to_bytes(), now, 0):
             return
-        with self._slot_lock:
-            self._overwritten += self._slot is not None
-            self._slot = (state, now)
         # Right behind the previous inline cycle, the sample waited in Zenoh's queue (the
         # node is behind): hand it over and return, so that the newer ones come in.
         queued = now - self._inline_end < QUEUED_S
@@ -292,6 +300,20 @@ class ControllerNode:
             self._inline_end = time.perf_counter()
         else:
             self._wake.set()
+
+    def _slot_state(self, payload: bytes, now: float, skipped: int) -> bool:
+        """Decode a state into the one-place slot (False: malformed, handed to the inbox);
+        ``skipped`` older ones were dropped unread."""
+        try:
+            state = decode(State, payload)
+        except MessageError as exc:
+            self._inbox.append(("bad_state", str(exc), payload, now))
+            self._wake.set()
+            return False
+        with self._slot_lock:
+            self._overwritten += skipped + (self._slot is not None)
+            self._slot = (state, now)
+        return True
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         """``--delay-steps auto``: follow the command delay the sim reports."""
@@ -321,6 +343,29 @@ class ControllerNode:
         while not self.stop.is_set():
             self._wake.wait(max(0.0, self._next_tick - time.perf_counter()))
             self._wake.clear()
+            with self._busy:
+                self._cycle()
+
+    def _spin_loop(self) -> None:
+        """``bus.receive: spin``: poll the states' queue without sleeping, answer the
+        newest (the older ones are counted as skipped), and run the inbox and the ticks
+        when they are due."""
+        queue_ = self.sub_state
+        while not self.stop.is_set():
+            try:
+                sample = queue_.try_recv()
+            except zenoh.ZError:
+                return  # undeclared: the node is closing
+            if sample is None:
+                if self._inbox or time.perf_counter() >= self._next_tick:
+                    with self._busy:
+                        self._cycle()
+                continue
+            now = time.perf_counter()
+            skipped = 0
+            while (later := queue_.try_recv()) is not None:
+                sample, skipped = later, skipped + 1
+            self._slot_state(sample.payload.to_bytes(), now, skipped)
             with self._busy:
                 self._cycle()
 

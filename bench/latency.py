@@ -19,7 +19,8 @@ from ``python -m bench.run``, which appends the table to bench/results.md).
   controller.limits.soft_stride = :data:`SOFT_SPACING_S` · rate: loop latency (a state's
   arrival → its command's arrival, in the recording process), deadline misses
   (latency > dt), the controller's skipped states, passed.
-  ``+fifo``: the nodes under SCHED_FIFO (:data:`antisway.daemon.RT_PRIORITY_ENV`).
+  ``+fifo``: the nodes under SCHED_FIFO (:data:`antisway.daemon.RT_PRIORITY_ENV`);
+  ``+spin``: the controller with ``bus.receive: spin`` (its control thread polls).
 
 Each node row's ratio divides by the same run's naive floor (``callback``) at that rate.
 """
@@ -42,9 +43,9 @@ import yaml
 ROOT = Path(__file__).resolve().parent.parent
 RATES = (200, 500, 1000)
 FLOOR_VARIANTS = ("callback", "thread", "channel", "spin", "callback+fifo", "thread+fifo")
-NODE_VARIANTS = ("node", "node+fifo")
+NODE_VARIANTS = ("node", "node+spin", "node+fifo")
 #: What ``make bench`` measures at each rate: the naive floor and the node both ways.
-DEFAULT_VARIANTS = ("callback", "node", "node+fifo")
+DEFAULT_VARIANTS = ("callback", "spin", "node", "node+spin", "node+fifo")
 #: The answerer's dummy work per answer, s (about a controller step).
 WORK_S = 60e-6
 #: The MPC's horizon, s, at every rate: config/default.yaml's 40 stages of 5 ms. With
@@ -226,8 +227,9 @@ def floor(rate: float, duration: float, variant: str) -> dict:
     }
 
 
-def node(rate: float, duration: float, fifo: bool) -> dict:
-    """``antisway run --realtime`` on the single move at controller.dt = 1/rate."""
+def node(rate: float, duration: float, fifo: bool, spin: bool = False) -> dict:
+    """``antisway run --realtime`` on the single move at controller.dt = 1/rate
+    (``spin``: with bus.receive = spin)."""
     from antisway.bus import free_port
     from antisway.recording import read_recording
 
@@ -264,6 +266,8 @@ def node(rate: float, duration: float, fifo: bool) -> dict:
                 f"bus.listen=[{endpoint}]",
                 "--set",
                 f"bus.connect=[{endpoint}]",
+                "--set",
+                f"bus.receive={'spin' if spin else 'callback'}",
                 "--out",
                 str(out),
             ],
@@ -310,7 +314,7 @@ def table(duration: float, rates=RATES, variants=DEFAULT_VARIANTS) -> list[str]:
         for variant in variants:
             try:
                 if variant.startswith("node"):
-                    r = node(rate, duration, variant.endswith("+fifo"))
+                    r = node(rate, duration, variant.endswith("+fifo"), variant.endswith("+spin"))
                 else:
                     r = floor(rate, duration, variant)
             except Exception as exc:  # one failed row must not lose the table
@@ -389,7 +393,8 @@ def _handoff(n: int, idle_s: float, busy: bool) -> np.ndarray:
     from antisway.control_loop import telemetry_message
 
     cfg = load_config(None)
-    plan = ("plan", 0.0, 0.005, np.zeros((41, 10)))
+    states = np.zeros((41, 10))
+    plan = ("plan", 0.0, 0.005, lambda: states)
     wake, done, stop = threading.Event(), threading.Event(), threading.Event()
     stamp = [0]
     out = np.empty(n)

@@ -15,6 +15,8 @@ first landing's controller: the end-effector's Ruckig path with a feed-forward s
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -558,21 +560,28 @@ class AntiSwayController:
 
     def plan(self) -> np.ndarray:
         """The last step's predicted states over the horizon, (N+1, 10)."""
+        return self.plan_later()()
+
+    def plan_later(self) -> Callable[[], np.ndarray]:
+        """:meth:`plan`, deferred: takes the last step's inputs now (a few µs) and returns
+        the function that predicts the states, so that the prediction (products of the
+        horizon's size, most of a ms at 1 kHz) can run off the control path."""
         if self.stats is None:
             raise RuntimeError("no step yet")
         w = np.r_[self._z, self._s[S_U], self._s[S_SIZE:]]
         xi0 = self._T_w @ w[:W_PLAN] + self._c_xi
         offset = self._steady[:NX] @ w[NX : NX + ND]
-        v = self._plan_v if self._plan_v is not None else self._inputs(*self._solved)
+        inputs = (self._plan_v, None) if self._plan_v is not None else self._solved
+        x_plan = None
         if self.settings.plan.payload:  # deviations about the plan
             start = self._plan.start(self._plan_k)
             x_plan = self._plan.states[start : start + self.qp.N + 1]
-            return self.qp.predict(xi0 - w[W_PLAN:], v)[:, :NX] + offset + x_plan
-        return self.qp.predict(xi0, v)[:, :NX] + offset
+            xi0 = xi0 - w[W_PLAN:]
+        return functools.partial(_predicted, self.qp, xi0, inputs, offset, x_plan)
 
     def _inputs(self, v_ff: np.ndarray, db: np.ndarray) -> np.ndarray:
         """The plan's pre-stabilised inputs v (3N,) from the feed-forward and the correction."""
-        return v_ff + self.qp.M @ db
+        return _inputs(self.qp, v_ff, db)
 
     def _affine_maps(self) -> None:
         """The maps from w = [x̂ (10), d̂ (5), u_prev (3), ξ* (13)] used in every step.
@@ -730,6 +739,18 @@ class AntiSwayController:
     @staticmethod
     def _new_solver(qp: CondensedQP, settings: ControllerSettings) -> QPSolver:
         return QPSolver(qp.P, qp.q, qp.A, qp.l0, qp.u0, osqp_settings(settings.solver, settings.dt))
+
+
+def _inputs(qp: CondensedQP, v_ff: np.ndarray, db: np.ndarray | None) -> np.ndarray:
+    """The pre-stabilised inputs v (3N,) = v_ff + M δb (δb None: v_ff is the plan's v)."""
+    return v_ff if db is None else v_ff + qp.M @ db
+
+
+def _predicted(qp: CondensedQP, xi0, inputs, offset, x_plan) -> np.ndarray:
+    """The states (N+1, 10) predicted from ξ₀ (13,) under v = _inputs(qp, *inputs), plus
+    the steady-state offset (10,) and the plan's states (N+1, 10) or None."""
+    states = qp.predict(xi0, _inputs(qp, *inputs))[:, :NX] + offset
+    return states if x_plan is None else states + x_plan
 
 
 def _sway_gain(plant: PlantParams) -> float:

@@ -107,8 +107,15 @@ def rig(spawn, write_config, tool_session, bus_keys):
 
 
 @pytest.mark.slow
-def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig):
-    r = rig(sim={"initial_state": TILT}, controller={"telemetry": {"status_hz": 20.0}})
+@pytest.mark.parametrize("receive", ["callback", "spin"])
+def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig, receive):
+    """Both ways of receiving states (bus.receive): Zenoh's callback, or a control
+    thread polling a queue."""
+    r = rig(
+        sim={"initial_state": TILT},
+        controller={"telemetry": {"status_hz": 20.0}},
+        bus={"receive": receive},
+    )
     limits = r.cfg.controller.limits
     r.wait_sim_time(0.5)  # the 5° tilt is caught first
     target = [0.5, 0.0, 0.0]
