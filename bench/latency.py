@@ -254,12 +254,7 @@ def node(rate: float, duration: float, fifo: bool, spin: bool = False) -> dict:
                 "--scenario",
                 str(path),
                 "--realtime",
-                "--set",
-                f"controller.dt={1.0 / rate}",
-                "--set",  # the same horizon in seconds as the config's (40 × 5 ms)
-                f"controller.horizon={round(HORIZON_S * rate)}",
-                "--set",  # the soft rows as far apart in seconds as the config's (4 × 5 ms)
-                f"controller.limits.soft_stride={max(1, round(SOFT_SPACING_S * rate))}",
+                *(arg for o in _rate_overrides(rate) for arg in ("--set", o)),
                 "--set",  # a rig and a port of its own, away from any demo on the machine
                 f"bus.rig=latency{os.getpid()}",
                 "--set",
@@ -427,25 +422,17 @@ def _handoff(n: int, idle_s: float, busy: bool) -> np.ndarray:
 
 
 def profile(n: int = 2000) -> list[str]:
-    """Each stage of the node's hot path, hot (back to back) and after a 1 ms idle."""
+    """Each stage of the node's hot path, hot (back to back) and after a 1 ms idle; the
+    controller's at 200 Hz (config/default.yaml) and at 1 kHz (the latency rows' settings),
+    on the states of the single move's closed loop."""
     import zenoh
 
     from antisway.config import load_config
-    from antisway.control_loop import ControlLoop
-    from antisway.messages import State, decode, encode
+    from antisway.messages import Command, State, decode, encode
 
     sys.setswitchinterval(2e-4)  # as the node
-    cfg = load_config(ROOT / "config/default.yaml")
-    loop = ControlLoop(cfg, source="0123456789abcdef0123456789abcdef")
-    state_payload, _ = _payloads()
-    msg = decode(State, state_payload)
-    k = [0]
-
-    def step() -> None:
-        k[0] += 1
-        loop.state(msg.model_copy(update={"seq": k[0], "t": k[0] * 0.005}), k[0] * 0.005)
-
-    cmd, _ = loop.state(msg.model_copy(update={"seq": 0, "t": 0.0}), 0.0)
+    state_payload, cmd_payload = _payloads()
+    cmd = decode(Command, cmd_payload)
     conf = zenoh.Config()
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
@@ -454,20 +441,26 @@ def profile(n: int = 2000) -> list[str]:
     pub = declare_publisher(session, "bench/profile/cmd", "cmd")
     session.declare_subscriber("bench/profile/cmd", lambda s: None)
     payload = encode(cmd)
+    cfg200 = load_config(ROOT / "config/default.yaml")
+    cfg1k = load_config(ROOT / "config/default.yaml", _rate_overrides(1000))
     stages = [
-        ("decode the state (pydantic, strict JSON)", lambda: decode(State, state_payload)),
-        ("ControlLoop.state: step + telemetry decisions + Command", step),
-        ("encode the cmd", lambda: encode(cmd)),
-        ("put on the express cmd publisher (local subscriber)", lambda: pub.put(payload)),
-        ("uncontended threading.Lock acquire + release", _lock_cycle()),
+        ("decode the state (pydantic, strict JSON)", lambda: lambda: decode(State, state_payload)),
+        (
+            "ControlLoop.state at 200 Hz: step + telemetry decisions + Command",
+            lambda: _replay(cfg200),
+        ),
+        ("ControlLoop.state at 1 kHz (horizon 200)", lambda: _replay(cfg1k)),
+        ("encode the cmd", lambda: lambda: encode(cmd)),
+        ("put on the express cmd publisher (local subscriber)", lambda: lambda: pub.put(payload)),
+        ("uncontended threading.Lock acquire + release", _lock_cycle),
     ]
     lines = [
         "| stage | hot median µs | hot p99 µs | after 1 ms idle median µs | idle p99 µs |",
         "|---|---:|---:|---:|---:|",
     ]
     try:
-        for what, fn in stages:
-            hot, idle = _timed(fn, n, 0.0), _timed(fn, n // 4, 1e-3)
+        for what, make in stages:
+            hot, idle = _timed(make(), n, 0.0), _timed(make(), n // 4, 1e-3)
             lines.append(_row(what, hot, idle))
         for busy in (False, True):
             hot, idle = _handoff(n // 4, 1e-4, busy), _handoff(n // 4, 1e-3, busy)
@@ -478,6 +471,45 @@ def profile(n: int = 2000) -> list[str]:
     finally:
         session.close()
     return lines
+
+
+def _rate_overrides(rate: float) -> list[str]:
+    """The controller's settings of the latency rows at ``rate`` Hz (see the module doc)."""
+    return [
+        f"controller.dt={1.0 / rate}",
+        f"controller.horizon={round(HORIZON_S * rate)}",
+        f"controller.limits.soft_stride={max(1, round(SOFT_SPACING_S * rate))}",
+    ]
+
+
+def _replay(cfg):
+    """A function that answers, one call each, the states of the single move's closed
+    loop (0.5 m, 3 s; again from the start when they run out) with a ControlLoop."""
+    from antisway.closed_loop import run_loop
+    from antisway.control_loop import ControlLoop
+    from antisway.messages import State, Target
+
+    trace = run_loop(cfg, (0.5, 0.0, 0.0), 3.0)
+    states = [
+        State(seq=k, t=float(t), x=x.tolist())
+        for k, (t, x) in enumerate(zip(trace.t, trace.x, strict=True))
+    ]
+    box: dict = {}
+
+    def restart() -> None:
+        box["loop"] = ControlLoop(cfg, source="0123456789abcdef0123456789abcdef")
+        box["loop"].target(Target(seq=0, t=0.0, position=[0.5, 0.0, 0.0]))
+        box["k"] = 0
+
+    def answer() -> None:
+        if box["k"] == len(states):
+            restart()
+        state = states[box["k"]]
+        box["k"] += 1
+        box["loop"].state(state, state.t)
+
+    restart()
+    return answer
 
 
 def _lock_cycle():

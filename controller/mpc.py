@@ -48,6 +48,11 @@ from model.flatness import flat_output, flat_states, path_point
 MAX_RATE = 100.0
 #: Replans at half the acceleration before a move that leaves the workspace is refused.
 WORKSPACE_RETRIES = 4
+#: The fewest plan stages filled at once (see _Plan).
+PLAN_CHUNK = 64
+#: The spacing of the samples on which a move's end-effector path is checked against
+#: the workspace, s (the control period if longer).
+WORKSPACE_CHECK_S = 0.005
 #: The shortest correction of the plan after the model changed, s.
 CORRECTION_MIN_S = 0.5
 #: Where the plan's part ξ* of ξ₀ starts in the step's vector w (after x̂, d̂, u_prev).
@@ -122,36 +127,51 @@ def osqp_settings(solver: SolverSettings, dt: float) -> dict:
     )
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Plan:
     """A move's plan on the control grid, which each step reads its terms from.
 
     Step k (0 ≤ k < steps; k = −1: at rest at the path's end) reads its window of
     N+1 stages from ``start(k)``; its terms cost a gather of two entries per QP row
-    and a few small products (:meth:`AntiSwayController._plan_terms`), so a replan
-    costs a flat map over the grid and nothing per row.
+    and a few small products (:meth:`AntiSwayController._plan_terms`). The move's
+    stages are filled from the start in chunks of at least PLAN_CHUNK as the steps
+    reach them (:meth:`AntiSwayController._fill`), so a replan costs no flat map of
+    the whole move; the rest stages are filled at once.
 
     Attributes:
         key: what it was computed for (:meth:`AntiSwayController._plan_key`).
-        states (n, 10): the plan's states on the grid, padded with N+1 rest stages.
-        stages (n·13,): the stages [x*_i; u*_i − u_op] flattened (QP's plan_index).
-        du (n, 3): the plan's held forces less u_op.
+        stage_rows (n, 13): the stages [x*_i; u*_i − u_op], n = steps + 2N + 1: the
+            move's steps + N, then N+1 at rest.
+        states (n, 10), du (n, 3), stages (13n,): views of them (states, held forces
+            less u_op; flattened, for the QP's plan_index).
         drift (steps + 1, 10) or None: the plan's nonlinear drift per step (the last
             row: at rest), for the estimator.
         steps: the steps on the move's grid.
         rest: the first stage of the rest window (n − N − 1).
-        start_time, end_time: the reference's move, s (when it was computed).
+        start_time, end_time: the reference's move, s (when it was planned).
+        filled: the move's stages [0, filled) are filled (rest ones always).
     """
 
     key: tuple
-    states: np.ndarray
-    stages: np.ndarray
-    du: np.ndarray
+    stage_rows: np.ndarray
     drift: np.ndarray | None
     steps: int
     rest: int
     start_time: float
     end_time: float
+    filled: int = 0
+
+    @property
+    def states(self) -> np.ndarray:
+        return self.stage_rows[:, :NX]
+
+    @property
+    def du(self) -> np.ndarray:
+        return self.stage_rows[:, NX:]
+
+    @property
+    def stages(self) -> np.ndarray:
+        return self.stage_rows.reshape(-1)
 
     def start(self, k: int) -> int:
         """The first stage of step k's window (k = −1: the rest window)."""
@@ -257,7 +277,7 @@ class AntiSwayController:
         move = limits or self.settings.reference
         for _ in range(WORKSPACE_RETRIES + 1):
             duration = ref.set_target(t, target, move)
-            outside = self._outside_workspace(self._plan_ahead().states)
+            outside = self._outside_workspace(self._checked_path())
             if outside is None:
                 return duration
             ref.restore(before)
@@ -453,7 +473,7 @@ class AntiSwayController:
         gather from the window's stages) and by G_ξ (ξ₀ − ξ*). The plan's part ξ* of ξ₀
         goes into the step's input s, whose product with the step's maps takes it.
         """
-        ref, dt, qp = self.reference, self.settings.dt, self.qp
+        dt, qp = self.settings.dt, self.qp
         plan = self._plan
         if plan is None or plan.key != self._plan_key():
             plan = self._plan_ahead()
@@ -463,13 +483,15 @@ class AntiSwayController:
             j = (t - plan.start_time) / dt
             k = round(j)
             if abs(j - k) > 1e-6 or k < 0:  # off the grid: this step's own window
-                plan = self._plan = self._plan_rows(*self._flat(ref.sample(t, dt, qp.N + 1)), 1)
+                plan = self._plan = self._window_plan(t)
                 k = 0
             elif k >= plan.steps:
                 plan = self._plan_ahead(k + 1)
         self._plan_k = k
-        self._drift = None if plan.drift is None else plan.drift[k]
         start = plan.start(k)
+        if k >= 0 and start + qp.N + 2 > plan.filled:
+            self._fill(plan, start + qp.N + 2)
+        self._drift = None if plan.drift is None else plan.drift[k]
         tail = self._s[S_SIZE:]
         tail[:NX] = plan.states[start]
         if k < 0:
@@ -486,44 +508,89 @@ class AntiSwayController:
         return (self.reference.version, self._qp_generation)
 
     def _plan_ahead(self, min_steps: int = 0) -> _Plan | None:
-        """Run the flat map over the move's whole control grid (tens of µs to a few
-        hundred at 1 kHz): called when a move is planned or the model changes."""
+        """A new plan for the reference's move (its stages filled as the steps reach
+        them): called when a move is planned or the model changes, not in the step."""
         if not self.settings.plan.payload:
             return None
-        ref, dt, N = self.reference, self.settings.dt, self.qp.N
+        ref, dt = self.reference, self.settings.dt
         steps = max(int(np.ceil((ref.end_time() - ref.start_time) / dt)) + 2, min_steps)
-        X, U = self._flat(ref.sample(ref.start_time, dt, steps + N + 1))
-        self._plan = self._plan_rows(X, U, steps)
+        self._plan = self._new_plan(steps)
         self._plan_k = 0
         return self._plan
 
-    def _plan_rows(self, X: np.ndarray, U: np.ndarray, steps: int) -> _Plan:
-        """The plan of ``steps`` steps from states X (steps+N, 10) and held forces
-        U (steps+N, 3), padded with the rest at the path's end."""
-        qp, N = self.qp, self.qp.N
-        target = np.r_[self.reference.target, np.zeros(NX - 3)]
-        X = np.vstack([X[: steps + N], np.tile(target, (N + 1, 1))])
-        du = np.vstack([U[: steps + N] - qp.u_op, np.zeros((N + 1, NU))])
-        rest = X.shape[0] - N - 1
+    def _new_plan(self, steps: int) -> _Plan:
+        """A plan of ``steps`` steps with its rest stages and rest drift filled."""
+        N = self.qp.N
+        rest = steps + N
+        rows = np.empty((steps + 2 * N + 1, NXI))
+        rows[rest:, :NX] = np.r_[self.reference.target, np.zeros(NX - 3)]
+        rows[rest:, NX:] = 0.0
         drift = None
         if self.estimator is not None:
-            rows = np.r_[np.arange(steps), rest]
-            A, B = self.estimator.A[:NX, :NX], self.estimator.B[:NX]
-            drift = X[rows + 1] - X[rows] @ A.T - du[rows] @ B.T
-        stages = np.hstack([X, du]).ravel()
+            drift = np.empty((steps + 1, NX))
+            drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
         ref = self.reference
-        return _Plan(
-            self._plan_key(), X, stages, du, drift, steps, rest, ref.start_time, ref.end_time()
-        )
+        return _Plan(self._plan_key(), rows, drift, steps, rest, ref.start_time, ref.end_time())
 
-    def _flat(self, s) -> tuple[np.ndarray, np.ndarray]:
-        """States (n, 10) and held forces (n−1, 3) along n samples of the payload path.
+    def _fill(self, plan: _Plan, end: int) -> None:
+        """Fill the plan's move stages up to ``end`` (at least PLAN_CHUNK more), and the
+        drift of every step whose next stage is filled."""
+        lo = plan.filled
+        hi = min(plan.rest, max(end, lo + PLAN_CHUNK))
+        if hi <= lo:
+            return
+        dt = self.settings.dt
+        samples = self.reference.sample(plan.start_time + lo * dt, dt, hi - lo)
+        X, U = self._flat(samples)
+        plan.stage_rows[lo:hi, :NX] = X
+        plan.stage_rows[lo:hi, NX:] = U - self.qp.u_op
+        plan.filled = hi
+        if plan.drift is not None:
+            a, b = max(lo - 1, 0), min(hi - 1, plan.steps)
+            if b > a:
+                plan.drift[a:b] = self._drift_of(plan.stage_rows[a : b + 1])
+
+    def _window_plan(self, t: float) -> _Plan:
+        """A plan of one step whose window starts at t (off the control grid)."""
+        plan = self._new_plan(1)
+        X, U = self._flat(self.reference.sample(t, self.settings.dt, self.qp.N + 1))
+        plan.stage_rows[: plan.rest, :NX] = X[: plan.rest]
+        plan.stage_rows[: plan.rest, NX:] = U[: plan.rest] - self.qp.u_op
+        plan.filled = plan.rest
+        if plan.drift is not None:
+            plan.drift[0] = self._drift_of(plan.stage_rows[:2])[0]
+        return plan
+
+    def _drift_of(self, rows: np.ndarray) -> np.ndarray:
+        """The plan's nonlinear drift x*_{i+1} − A x*_i − B (u*_i − u_op) over stages
+        ``rows`` (n, 13): (n − 1, 10)."""
+        A, B = self.estimator.A[:NX, :NX], self.estimator.B[:NX]
+        return rows[1:, :NX] - rows[:-1, :NX] @ A.T - rows[:-1, NX:] @ B.T
+
+    def _checked_path(self) -> np.ndarray:
+        """The planned end-effector's states (n, 10) along the reference's move every
+        WORKSPACE_CHECK_S (or dt if longer), and at its end: what the workspace check
+        reads (between two samples a braking end-effector passes its sampled peak by at
+        most a·Δt²/8, 0.03 mm at 10 m/s²)."""
+        ref = self.reference
+        spacing = max(self.settings.dt, WORKSPACE_CHECK_S)
+        duration = ref.end_time() - ref.start_time
+        times = np.r_[
+            ref.start_time + spacing * np.arange(int(duration / spacing) + 1), ref.end_time()
+        ]
+        return self._flat(ref.samples_at(times), held=False)[0]
+
+    def _flat(self, s, held: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """States (n, 10) and held forces (n, 3) along n + 1 samples of the payload path
+        (``held`` False: states and forces at all the samples).
 
         The force held over a period is the mean of the plan's at its two ends: the
         plan's force changes within a period, and holding its start value would lag
         the plan by half a period (second-order accurate instead of first).
         """
         X, U = flat_states(self.plant, s.position, s.velocity, s.acceleration, s.jerk, s.snap)
+        if not held:
+            return X, U
         return X[:-1], 0.5 * (U[:-1] + U[1:])
 
     def _feed_forward(self, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -41,6 +41,8 @@ SECOND_AVERAGE = 0.1
 
 #: The most samples a move's grid is cached for (a finer grid is evaluated per call).
 MAX_GRID = 20_000
+#: The fewest samples of a move's grid evaluated at once (see Reference.sample).
+GRID_CHUNK = 64
 
 
 class TargetError(ValueError):
@@ -61,6 +63,19 @@ class ReferenceSamples:
     acceleration: np.ndarray
     jerk: np.ndarray
     snap: np.ndarray
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        """(position, velocity, acceleration, jerk, snap)."""
+        return (self.position, self.velocity, self.acceleration, self.jerk, self.snap)
+
+
+class _Grid:
+    """A move's path on its control grid t_start + j·dt, j < count, filled from the
+    start as far as ``filled``: five (count, 3) columns, as in ReferenceSamples."""
+
+    def __init__(self, dt: float, count: int):
+        self.dt, self.count, self.filled = dt, count, 0
+        self.columns = tuple(np.empty((count, 3)) for _ in range(5))
 
 
 def horizontal_accel_cap(limits: Limits, reference: ReferenceLimits, plant: PlantParams) -> float:
@@ -306,10 +321,10 @@ class Reference:
     def sample(self, t0: float, dt: float, n: int) -> ReferenceSamples:
         """The path at t0 + k·dt for k = 0..n, exact.
 
-        The first call on a move evaluates it, vectorised, on the whole grid
-        t_start + j·dt up to its end plus n samples; later calls on that grid (the
-        control loop's, one dt apart) are slices of it. Off the grid it evaluates
-        the n + 1 samples directly.
+        On a move's grid t_start + j·dt the path is evaluated in chunks of at least
+        GRID_CHUNK samples as the calls reach them, and later calls on the grid (the
+        control loop's, one dt apart) are slices of it: no call evaluates the whole
+        move at once. Off the grid it evaluates the n + 1 samples directly.
         """
         if t0 >= self.end_time():
             pos = np.tile(self._target, (n + 1, 1))
@@ -317,22 +332,24 @@ class Reference:
             return ReferenceSamples(pos, zeros, zeros, zeros, zeros)
         j = (t0 - self._t_start) / dt
         k = round(j)
-        count = max(int(np.ceil(self.duration() / dt)) + n + 2, k + n + 1)
-        if abs(j - k) > 1e-6 or k < 0 or count > MAX_GRID:
-            return self._evaluate(t0 + dt * np.arange(n + 1))
-        grid = self._grid
-        if grid is None or grid[0] != dt or k + n + 1 > grid[1].position.shape[0]:
-            grid = (dt, self._evaluate(self._t_start + dt * np.arange(count)))
-            self._grid = grid
-        g = grid[1]
         end = k + n + 1
-        return ReferenceSamples(
-            g.position[k:end],
-            g.velocity[k:end],
-            g.acceleration[k:end],
-            g.jerk[k:end],
-            g.snap[k:end],
-        )
+        count = max(int(np.ceil(self.duration() / dt)) + n + 2, end)
+        if abs(j - k) > 1e-6 or k < 0 or count > MAX_GRID:
+            return self.samples_at(t0 + dt * np.arange(n + 1))
+        grid = self._grid
+        if grid is None or grid.dt != dt or end > grid.count:
+            grid = self._grid = _Grid(dt, max(count, end))
+        if end > grid.filled:
+            stop = min(grid.count, max(end, grid.filled + GRID_CHUNK))
+            times = self._t_start + dt * np.arange(grid.filled, stop)
+            for column, values in zip(grid.columns, self._evaluate(times).columns(), strict=True):
+                column[grid.filled : stop] = values
+            grid.filled = stop
+        return ReferenceSamples(*(column[k:end] for column in grid.columns))
+
+    def samples_at(self, times: np.ndarray) -> ReferenceSamples:
+        """The path at the absolute ``times`` (n,) s, evaluated (no caching)."""
+        return self._evaluate(np.asarray(times, dtype=float))
 
     # -- internals ----------------------------------------------------------------
     def _window(self) -> float:
@@ -348,7 +365,7 @@ class Reference:
 
     def _invalidate(self) -> None:
         self.version += 1
-        self._grid: tuple[float, ReferenceSamples] | None = None
+        self._grid: _Grid | None = None
 
     def _evaluate(self, times: np.ndarray) -> ReferenceSamples:
         """The (smoothed) path at absolute ``times`` (n,), past the end at rest."""
