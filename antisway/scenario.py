@@ -29,7 +29,6 @@ Every error names the file and the key path, like the config's:
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -40,14 +39,16 @@ from typing import Any, Literal
 import numpy as np
 
 from antisway.config import (
-    Builder,
     Config,
     ConfigError,
+    config_from_dict,
     config_to_dict,
     deep_merge,
     load_config,
     parse_yaml,
 )
+from antisway.config_schema import SchemaReader, plain, show
+from model import SettingsError
 from sim import fault_of
 
 Vec3 = tuple[float, float, float]
@@ -62,7 +63,7 @@ class Move:
 
     def __post_init__(self) -> None:
         if not self.t >= 0:
-            raise ValueError(f"t must be >= 0 (got {self.t!r})")
+            raise SettingsError("t", self.t, "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -80,18 +81,18 @@ class Disturbance:
 
     def __post_init__(self) -> None:
         if not self.t >= 0:
-            raise ValueError(f"t must be >= 0 (got {self.t!r})")
+            raise SettingsError("t", self.t, "must be >= 0")
         if self.kind == "push":
             if self.impulse is None:
-                raise ValueError("impulse must be given for a push")
+                raise SettingsError("impulse", None, "must be given for a push")
             for name in ("force", "gust_std", "gust_time_s"):
                 if getattr(self, name) is not None:
-                    raise ValueError(f"{name} is for wind, not for a push")
+                    raise SettingsError(name, getattr(self, name), "is for wind, not for a push")
         else:
             if self.force is None:
-                raise ValueError("force must be given for wind")
+                raise SettingsError("force", None, "must be given for wind")
             if self.impulse is not None:
-                raise ValueError("impulse is for a push, not for wind")
+                raise SettingsError("impulse", self.impulse, "is for a push, not for wind")
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ class PassCriteria:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if value is not None and not value > 0:
-                raise ValueError(f"{f.name} must be > 0 (got {value!r})")
+                raise SettingsError(f.name, value, "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,7 @@ class Scenario:
             ],
             "pass": dataclasses.asdict(self.criteria),
         }
-        return _lists(out)
+        return plain(out)
 
 
 # The top-level keys and their types (``pass`` and ``config`` are handled apart).
@@ -184,21 +185,21 @@ def load_scenario(path: str | Path) -> Scenario:
     data = parse_yaml(text, source)
     if not isinstance(data, dict):
         raise ConfigError([f"{source}: the top level must be a mapping"])
-    builder = Builder(source, ())
+    reader = SchemaReader(source)
     values: dict[str, Any] = {}
     for key, value in data.items():
         if key not in _KEYS:
             near = get_close_matches(str(key), _KEYS, n=1)
             hint = f" (did you mean {near[0]!r}?)" if near else ""
-            builder.errors.append(f"{source}: {key}: unknown key{hint}")
+            reader.errors.append(f"{source}: {key}: unknown key{hint}")
         elif key != "config":
-            values[key] = builder.convert(_FIELDS[key], value, key)
+            values[key] = reader.convert(_FIELDS[key], value, key)
     for key in _REQUIRED:
         if key not in data:
-            builder.errors.append(f"{source}: {key}: missing required key")
-    config_file, overrides = _config_entry(data.get("config"), Path(path), builder)
-    if builder.errors:
-        raise ConfigError(builder.errors)
+            reader.errors.append(f"{source}: {key}: missing required key")
+    config_file, overrides = _config_entry(data.get("config"), Path(path), reader)
+    if reader.errors:
+        raise ConfigError(reader.errors)
     scenario = Scenario(
         source=source,
         name=values["name"],
@@ -217,17 +218,17 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario
 
 
-def _config_entry(value: Any, path: Path, builder: Builder) -> tuple[Path | None, dict]:
+def _config_entry(value: Any, path: Path, reader: SchemaReader) -> tuple[Path | None, dict]:
     if value is None:
         return None, {}
     if isinstance(value, str):
         file = path.parent / value
         if not file.is_file():
-            builder.errors.append(f"{path}: config = {value!r}: no such file ({file})")
+            reader.errors.append(f"{path}: config = {value!r}: no such file ({file})")
         return file, {}
     if isinstance(value, dict):
         return None, value
-    builder.errors.append(f"{path}: config: expected a config file name or a mapping")
+    reader.errors.append(f"{path}: config: expected a config file name or a mapping")
     return None, {}
 
 
@@ -236,7 +237,7 @@ def _check(s: Scenario, data: dict) -> list[str]:
     errors = []
 
     def error(key: str, value: Any, reason: str) -> None:
-        errors.append(f"{s.source}: {key} = {_show(value)}: {reason}")
+        errors.append(f"{s.source}: {key} = {show(value)}: {reason}")
 
     if not re.fullmatch(r"[A-Za-z0-9_-]+", s.name):
         error("name", s.name, "must match [A-Za-z0-9_-]+ (it names the run directory)")
@@ -289,7 +290,7 @@ def effective_config(
                 wind.update(
                     {k: getattr(d, k) for k in ("gust_std", "gust_time_s") if getattr(d, k)}
                 )
-    eff = Builder(f"{s.source}: config", overrides).config(data)
+    eff = config_from_dict(data, f"{s.source}: config", overrides)
     if s.initial_state is not None or s.initial_tilt_deg is not None:
         x0 = initial_state(s, eff)
         eff = dataclasses.replace(eff, sim=dataclasses.replace(eff.sim, initial_state=x0))
@@ -347,7 +348,7 @@ def _check_against(s: Scenario, cfg: Config) -> list[str]:
         ]
         if outside:
             errors.append(
-                f"{s.source}: targets[{i}].position = {_show(move.position)}: outside the "
+                f"{s.source}: targets[{i}].position = {show(move.position)}: outside the "
                 "controller's workspace (controller.limits.workspace_min/max): "
                 + ", ".join(outside)
             )
@@ -358,15 +359,3 @@ def _check_against(s: Scenario, cfg: Config) -> list[str]:
             key = "initial_state" if s.initial_state is not None else "initial_tilt_deg"
             errors.append(f"{s.source}: {key}: not a valid start: {fault.reason}")
     return errors
-
-
-def _lists(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _lists(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_lists(v) for v in value]
-    return value
-
-
-def _show(value: Any) -> str:
-    return json.dumps(_lists(value), ensure_ascii=False)

@@ -1,12 +1,15 @@
 """The controller's settings: defaults live here, YAML files only override them.
 
 Vectors are per axis ``(x, y, z)``. Every type checks its own values, so a
-library user gets the same errors as the config loader.
+library user gets the same errors as the config loader: a :class:`model.SettingsError`
+naming the field, its value and the reason.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from model import SettingsError
 
 Vec3 = tuple[float, float, float]
 
@@ -18,13 +21,15 @@ def _check_positive(owner: object, *names: str, allow_zero: bool = False) -> Non
         for v in values:
             if not (v >= 0 if allow_zero else v > 0):
                 bound = ">= 0" if allow_zero else "> 0"
-                raise ValueError(f"{name} must be {bound} (got {value!r})")
+                raise SettingsError(name, value, f"must be {bound}")
 
 
 def _check_ordered(low_name: str, low: Vec3, high_name: str, high: Vec3) -> None:
     for axis, lo, hi in zip("xyz", low, high, strict=True):
         if not lo < hi:
-            raise ValueError(f"{low_name}[{axis}] = {lo} must be below {high_name}[{axis}] = {hi}")
+            raise SettingsError(
+                low_name, low, f"must be below {high_name} on every axis ({axis}: {lo} >= {hi})"
+            )
 
 
 @dataclass(frozen=True)
@@ -84,11 +89,11 @@ class Limits:
 
     def __post_init__(self) -> None:
         if not self.soft_stride >= 1:
-            raise ValueError(f"soft_stride must be >= 1 (got {self.soft_stride!r})")
+            raise SettingsError("soft_stride", self.soft_stride, "must be >= 1")
         _check_ordered("force_min", self.force_min, "force_max", self.force_max)
         _check_ordered("workspace_min", self.workspace_min, "workspace_max", self.workspace_max)
         if not 0 < self.sway_deg < 90:
-            raise ValueError(f"sway_deg must be in (0, 90) degrees (got {self.sway_deg!r})")
+            raise SettingsError("sway_deg", self.sway_deg, "must be in (0, 90) degrees")
         _check_positive(self, "velocity_max")
 
 
@@ -137,8 +142,8 @@ class SolverSettings:
         _check_positive(self, "max_iter", "eps_abs", "eps_rel", "rho")
         _check_positive(self, "adaptive_rho_interval", "check_termination", allow_zero=True)
         if self.time_limit_fraction is not None and not 0 < self.time_limit_fraction <= 1:
-            raise ValueError(
-                f"time_limit_fraction must be in (0, 1] (got {self.time_limit_fraction!r})"
+            raise SettingsError(
+                "time_limit_fraction", self.time_limit_fraction, "must be in (0, 1]"
             )
 
 
@@ -258,9 +263,10 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         _check_positive(self, "dt", "state_timeout_s")
         if not self.horizon >= 1:
-            raise ValueError(f"horizon must be >= 1 (got {self.horizon!r})")
+            raise SettingsError("horizon", self.horizon, "must be >= 1")
         if not 1 <= self.correction_blocks <= self.horizon:
-            raise ValueError(
-                f"correction_blocks must be in [1, horizon = {self.horizon}] "
-                f"(got {self.correction_blocks!r})"
+            raise SettingsError(
+                "correction_blocks",
+                self.correction_blocks,
+                f"must be in [1, horizon = {self.horizon}]",
             )

@@ -12,7 +12,7 @@ from model.geometry import (
     sway_deg,
 )
 from model.linear import expm, zoh
-from model.params import Configuration, PlantParams
+from model.params import Configuration, PlantParams, SettingsError
 from model.plant import (
     N_INPUTS,
     N_STATES,
@@ -36,6 +36,7 @@ __all__ = [
     "DomainError",
     "Plant",
     "PlantParams",
+    "SettingsError",
     "casadi_functions",
     "expm",
     "sphere_position",

@@ -1,13 +1,40 @@
-"""Plant parameters: the one place their defaults and physical checks live."""
+"""Plant parameters: the one place their defaults and physical checks live.
+
+Also :class:`SettingsError`, the error every settings type (here, in ``controller`` and
+``sim`` and the shell's) raises for a value it refuses; it lives in the lowest package so
+that all of them can raise it.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from numbers import Real
-from typing import Literal
+from typing import Any, Literal
 
 Configuration = Literal["inverted", "hanging"]
+
+
+class SettingsError(ValueError):
+    """A settings value refused by its type's checks.
+
+    The config loader builds its message (``file: key.path = value: reason``) from the
+    attributes, so the words of ``reason`` are free to change.
+
+    Attributes:
+        field: the refused attribute, relative to the type that raises (a dotted path for
+            a nested one, e.g. ``limits.force_min`` raised by a type that holds ``limits``).
+        value: the refused value, as the attribute holds it.
+        reason: why, in words that follow the value: ``must be > 0``.
+    """
+
+    def __init__(self, field: str, value: Any, reason: str) -> None:
+        self.field, self.value, self.reason = field, value, reason
+        super().__init__(f"{field} = {value!r}: {reason}")
+
+    def within(self, parent: str) -> SettingsError:
+        """The same error as seen from the type holding this one at attribute ``parent``."""
+        return SettingsError(f"{parent}.{self.field}", self.value, self.reason)
 
 
 @dataclass(frozen=True)
@@ -38,10 +65,10 @@ class PlantParams:
         for name in ("m_e", "m_s", "l", "g"):
             value = getattr(self, name)
             if not (isinstance(value, Real) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0 (got {value!r})")
+                raise SettingsError(name, value, "must be a finite number > 0")
         if self.configuration not in ("inverted", "hanging"):
-            raise ValueError(
-                f"configuration must be 'inverted' or 'hanging' (got {self.configuration!r})"
+            raise SettingsError(
+                "configuration", self.configuration, "must be 'inverted' or 'hanging'"
             )
 
     @property

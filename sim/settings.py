@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
-from model import PlantParams
+from model import PlantParams, SettingsError
 
 Vec3 = tuple[float, float, float]
 
@@ -43,10 +43,14 @@ class ActuatorSettings:
     def __post_init__(self) -> None:
         for axis, lo, hi in zip("xyz", self.force_min, self.force_max, strict=True):
             if not lo < hi:
-                raise ValueError(f"force_min[{axis}] = {lo} must be below force_max[{axis}] = {hi}")
+                raise SettingsError(
+                    "force_min",
+                    self.force_min,
+                    f"must be below force_max on every axis ({axis}: {lo} >= {hi})",
+                )
         for name in ("lag_s", "delay_s"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0 (got {getattr(self, name)!r})")
+                raise SettingsError(name, getattr(self, name), "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -70,9 +74,9 @@ class WindSettings:
 
     def __post_init__(self) -> None:
         if not self.gust_std >= 0:
-            raise ValueError(f"gust_std must be >= 0 (got {self.gust_std!r})")
+            raise SettingsError("gust_std", self.gust_std, "must be >= 0")
         if not self.gust_time_s > 0:
-            raise ValueError(f"gust_time_s must be > 0 (got {self.gust_time_s!r})")
+            raise SettingsError("gust_time_s", self.gust_time_s, "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -107,9 +111,9 @@ class LinkSettings:
 
     def __post_init__(self) -> None:
         if not 0 <= self.drop < 1:
-            raise ValueError(f"drop must be in [0, 1) (got {self.drop!r})")
+            raise SettingsError("drop", self.drop, "must be in [0, 1)")
         if not self.delay_s >= 0:
-            raise ValueError(f"delay_s must be >= 0 (got {self.delay_s!r})")
+            raise SettingsError("delay_s", self.delay_s, "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -159,25 +163,31 @@ class SimSettings:
 
     def __post_init__(self) -> None:
         if self.rate_hz is not None and not self.rate_hz > 0:
-            raise ValueError(f"rate_hz must be > 0 (got {self.rate_hz!r})")
+            raise SettingsError("rate_hz", self.rate_hz, "must be > 0")
         if not self.substeps >= 1:
-            raise ValueError(f"substeps must be >= 1 (got {self.substeps!r})")
+            raise SettingsError("substeps", self.substeps, "must be >= 1")
         if self.initial_state is not None and len(self.initial_state) != 10:
-            raise ValueError(f"initial_state must have 10 entries (got {len(self.initial_state)})")
+            raise SettingsError(
+                "initial_state",
+                self.initial_state,
+                f"must have 10 entries, not {len(self.initial_state)}",
+            )
         if not 0 < self.fault_angle_deg < 90:
-            raise ValueError(
-                f"fault_angle_deg must be in (0, 90) degrees (got {self.fault_angle_deg!r})"
+            raise SettingsError(
+                "fault_angle_deg", self.fault_angle_deg, "must be in (0, 90) degrees"
             )
         for name in ("command_timeout_s", "status_hz"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 (got {getattr(self, name)!r})")
+                raise SettingsError(name, getattr(self, name), "must be > 0")
         if not self.brake_gain >= 0:
-            raise ValueError(f"brake_gain must be >= 0 (got {self.brake_gain!r})")
+            raise SettingsError("brake_gain", self.brake_gain, "must be >= 0")
         if not self.travel_margin >= 0:
-            raise ValueError(f"travel_margin must be >= 0 (got {self.travel_margin!r})")
+            raise SettingsError("travel_margin", self.travel_margin, "must be >= 0")
         if self.travel_min is not None and self.travel_max is not None:
             for axis, lo, hi in zip("xyz", self.travel_min, self.travel_max, strict=True):
                 if not lo < hi:
-                    raise ValueError(
-                        f"travel_min[{axis}] = {lo} must be below travel_max[{axis}] = {hi}"
+                    raise SettingsError(
+                        "travel_min",
+                        self.travel_min,
+                        f"must be below travel_max on every axis ({axis}: {lo} >= {hi})",
                     )

@@ -19,7 +19,7 @@ from antisway.config import (
     load_config,
 )
 from controller import ControllerSettings, Limits
-from model import PlantParams
+from model import PlantParams, SettingsError
 from sim import Impulse, SimSettings
 
 CONFIG_DIR = Path(__file__).parents[2] / "config"
@@ -69,7 +69,7 @@ ERRORS = [
     (
         "controller: {limits: {force_min: [50, -40, 0]}}",
         "controller.limits.force_min = [50.0, -40.0, 0.0]: "
-        "force_min[x] = 50.0 must be below force_max[x] = 40.0",
+        "must be below force_max on every axis (x: 50.0 >= 40.0)",
     ),
     (
         "controller: {limits: {sway_deg: 90}}",
@@ -82,8 +82,8 @@ ERRORS = [
     ("sim: {plant: {l: -1}}", "sim.plant.l = -1.0: ", "> 0"),
     (
         "plant: {m_e: 10}",
-        "controller.limits.force_max = [40.0, 40.0, 60.0]: controller.limits.force_max[z] = 60.0 "
-        "must be above the weight (m_e+m_s) g = 100.1 N",
+        "controller.limits.force_max = [40.0, 40.0, 60.0]: "
+        "z must be above the weight (m_e+m_s) g = 100.1 N",
     ),
     ("bus: {rig: a/b}", 'bus.rig = "a/b": must match [A-Za-z0-9_-]+'),
     ("bus: {mode: router}", "bus.mode = \"router\": expected one of 'peer', 'client'"),
@@ -272,11 +272,46 @@ def test_truth_and_sim_dt():
     assert Config().truth == PlantParams()
 
 
+NESTED = [
+    ("controller.limits.sway_deg", -3, "-3.0", "must be in (0, 90) degrees"),
+    ("controller.solver.time_limit_fraction", 2, "2.0", "must be in (0, 1]"),
+    ("controller.estimator.jump_gate", 0, "0.0", "must be > 0"),
+    ("sim.link.drop", 1.5, "1.5", "must be in [0, 1)"),
+    ("sim.wind.gust_time_s", 0, "0.0", "must be > 0"),
+    ("sim.plant.l", -1, "-1.0", "must be a finite number > 0"),
+    ("bus.credentials.sim", {"user": "a b", "password_file": "x"}, '"a b"', "must match"),
+]
+
+
+@pytest.mark.parametrize(("key", "value", "shown", "reason"), NESTED, ids=[n[0] for n in NESTED])
+def test_a_refused_value_is_reported_at_its_full_key_path(tmp_path, key, value, shown, reason):
+    """The message is built from the type's SettingsError (field, value, reason), at any
+    depth, from a file and from --set alike."""
+    *parents, name = key.split(".")
+    data: dict = {}
+    node = data
+    for part in parents:
+        node = node.setdefault(part, {})
+    node[name] = value
+    (tmp_path / "x.yaml").write_text(yaml.safe_dump(data))
+    full = key + ".user" if key.startswith("bus.") else key
+    with pytest.raises(ConfigError) as error:
+        load_config(tmp_path / "x.yaml")
+    assert len(error.value.errors) == 1, error.value.errors
+    assert error.value.errors[0].startswith(f"{tmp_path / 'x.yaml'}: {full} = {shown}: {reason}")
+    if not key.startswith("bus."):
+        with pytest.raises(ConfigError) as error:
+            load_config(None, [f"{key}={json.dumps(value)}"])
+        assert error.value.errors[0].startswith(f"--set: {full} = {shown}: {reason}")
+
+
 def test_the_dataclasses_check_themselves_in_code_too():
-    with pytest.raises(ValueError, match="rig must match"):
+    with pytest.raises(SettingsError, match="rig = 'a b': must match") as e:
         BusSettings(rig="a b")
-    with pytest.raises(ValueError, match=r"force_min\[z\] = 30.0 must be below the weight"):
+    assert (e.value.field, e.value.value) == ("rig", "a b")
+    with pytest.raises(SettingsError, match="z must be below the weight") as e:
         Config(controller=ControllerSettings(limits=Limits(force_min=(-40.0, -40.0, 30.0))))
+    assert (e.value.field, e.value.value) == ("controller.limits.force_min", (-40.0, -40.0, 30.0))
 
 
 def test_reference_covers_every_key_with_its_default_and_a_meaning():

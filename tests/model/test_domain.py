@@ -119,13 +119,17 @@ def test_discretize_rejects_a_bad_step(plant, dt):
 @pytest.mark.parametrize("name", ["m_e", "m_s", "l", "g"])
 @pytest.mark.parametrize("bad", [0.0, -1.0, np.nan, np.inf, "1.0"], ids=str)
 def test_bad_parameters_are_rejected(name, bad):
-    with pytest.raises(ValueError, match=rf"^{name} must be a finite number > 0"):
+    with pytest.raises(
+        model.SettingsError, match=rf"^{name} = .*: must be a finite number > 0"
+    ) as e:
         model.PlantParams(**{name: bad})
+    assert e.value.field == name
+    assert e.value.reason == "must be a finite number > 0"
 
 
 @pytest.mark.parametrize("bad", ["Inverted", "upright", ""])
 def test_unknown_configuration_is_rejected(bad):
-    with pytest.raises(ValueError, match="configuration must be 'inverted' or 'hanging'"):
+    with pytest.raises(model.SettingsError, match=r"configuration = .*: must be 'inverted' or 'h"):
         model.PlantParams(configuration=bad)
     with pytest.raises(ValueError, match="configuration must be 'inverted' or 'hanging'"):
         model.casadi_functions(bad)

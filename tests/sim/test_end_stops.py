@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from antisway.config import load_config
-from model import PlantParams
+from model import PlantParams, SettingsError
 from sim import SimSettings, Simulator
 
 DT = 0.005
@@ -45,7 +45,7 @@ def test_the_default_stops_are_a_margin_beyond_the_controllers_workspace():
 
 
 def test_end_stops_are_validated():
-    with pytest.raises(ValueError, match="travel_min\\[y\\]"):
+    with pytest.raises(SettingsError, match=r"travel_min = .*: must be below travel_max .*\(y: "):
         SimSettings(travel_min=(0, 1, 0), travel_max=(1, 1, 1))
     outside = SimSettings(travel_max=(0.1, 1, 1), initial_state=(0.2,) + (0.0,) * 9)
     with pytest.raises(ValueError, match="outside the travel"):
