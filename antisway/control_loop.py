@@ -28,10 +28,11 @@ from antisway.messages import (
     Event,
     Percentiles,
     Plan,
-    Reference,
+    ReferenceSample,
     State,
     Target,
 )
+from antisway.rate_limit import RateLimit
 from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
 from controller.mpc import Tuning
 from model import Plant, PlantParams, sphere_position
@@ -169,24 +170,6 @@ class _Counters:
     step_us: list[float] = dataclasses.field(default_factory=list)
 
 
-class _RateLimit:
-    """A token bucket on the loop's clock: :meth:`allow` is true ``rate`` times per s."""
-
-    def __init__(self, rate: float) -> None:
-        self.rate = rate
-        self.tokens = rate
-        self.at: float | None = None
-
-    def allow(self, now: float) -> bool:
-        if self.at is not None:
-            self.tokens = min(self.rate, self.tokens + (now - self.at) * self.rate)
-        self.at = now
-        if self.tokens < 1:
-            return False
-        self.tokens -= 1
-        return True
-
-
 class ControlLoop:
     """The controller node's logic; call it from one thread only.
 
@@ -222,7 +205,7 @@ class ControlLoop:
         self._next_reference_t = -np.inf
         self._next_plan_t = -np.inf
         self._next_status_at: float | None = None
-        self._bad_events = _RateLimit(BAD_MESSAGE_EVENTS_PER_S)
+        self._bad_events = RateLimit(BAD_MESSAGE_EVENTS_PER_S)
         self._shadow: Command | None = None  # a standby's answer to the last state
 
     # -- states -----------------------------------------------------------------------
@@ -243,7 +226,9 @@ class ControlLoop:
                 self.ctl.reset(state.t, state.x)
             except ValueError as exc:  # e.g. a stop Ruckig cannot plan from an absurd state
                 self.counts.states_rejected += 1
-                self._bad("state", f"state {state.seq}: cannot restart from it: {exc}", now, out)
+                self._bad_message_event(
+                    "state", f"state {state.seq}: cannot restart from it: {exc}", now, out
+                )
                 return None, out
             if backwards:
                 self._timed.clear()  # they were for the old sim's clock
@@ -265,7 +250,9 @@ class ControlLoop:
             u = self.ctl.step(t, x)
         except ValueError as exc:
             self.counts.states_rejected += 1
-            self._bad("state", f"state {state.seq} refused by the controller: {exc}", now, out)
+            self._bad_message_event(
+                "state", f"state {state.seq} refused by the controller: {exc}", now, out
+            )
             return None, out
         if self.predictor is not None:
             self.predictor.sent(u)
@@ -344,7 +331,7 @@ class ControlLoop:
     def _malformed(self, topic: str, reason: str, payload: bytes, now: float) -> list[Telemetry]:
         out: list[Telemetry] = []
         shown = payload[:80].decode("utf-8", "replace")
-        self._bad(topic, f"rejected {topic} {shown!r}: {reason}", now, out)
+        self._bad_message_event(topic, f"rejected {topic} {shown!r}: {reason}", now, out)
         return out
 
     def _start_move(self, target: Target, t: float | None, out: list[Telemetry]) -> None:
@@ -371,7 +358,7 @@ class ControlLoop:
         except ValueError as exc:
             raise TargetError(f"bad per-move limits: {exc}") from None
 
-    def _bad(self, topic: str, reason: str, now: float, out: list[Telemetry]) -> None:
+    def _bad_message_event(self, topic: str, reason: str, now: float, out: list[Telemetry]) -> None:
         if self._bad_events.allow(now):
             out.append(("event", "bad_message", reason, topic))
 
@@ -484,7 +471,7 @@ def telemetry_message(item: Telemetry, seq: int, t_now: float, cfg: Config) -> A
         return Event(seq=seq, t=t_now, source="controller", kind=name, topic=topic, reason=reason)
     if kind == "reference":
         t, p, v, a, done = rest
-        return Reference(
+        return ReferenceSample(
             seq=seq,
             t=t,
             position=p.tolist(),

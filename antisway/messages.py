@@ -5,6 +5,11 @@ Every message is a compact JSON object with ``v`` (schema version, always 1), ``
 SI units; the state is in DESIGN.md's order
 ``[x_A, y_A, z_A, ẋ_A, ẏ_A, ż_A, x_AB, y_AB, ẋ_AB, ẏ_AB]``.
 
+Named kinds (control laws, fault kinds, event kinds) are ``Literal`` types defined once
+(``controller.ControlLaw``, ``sim.FaultKind``, :data:`ControllerFault`, :data:`EventKind`):
+a message with another kind is refused at decode, and the JSON schema lists the allowed
+values.
+
 Decoding is strict: extra keys, missing keys, NaN or ±inf, wrong vector lengths and
 wrong types (a string or ``true`` where a number belongs, ``1.0`` where an integer
 belongs) are all rejected with a :class:`MessageError` that names the field. Huge but
@@ -25,6 +30,9 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from controller import ControlLaw
+from sim import FaultKind
+
 #: The schema version every message carries.
 SCHEMA_VERSION = 1
 
@@ -33,7 +41,8 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 # least 3 items" rather than "u.2: Field required".
 Vec3 = Annotated[tuple[Finite, ...], Field(min_length=3, max_length=3)]
 StateVector = Annotated[tuple[Finite, ...], Field(min_length=10, max_length=10)]
-Node = Literal["sim", "controller"]
+#: Which daemon sent an event.
+NodeName = Literal["sim", "controller"]
 
 
 class MessageError(ValueError):
@@ -59,7 +68,7 @@ class State(Message):
     """
 
     x: StateVector
-    fault: str | None = None
+    fault: FaultKind | None = None
 
 
 class Command(Message):
@@ -67,7 +76,7 @@ class Command(Message):
 
     Attributes:
         u: total end-effector force [u_x, u_y, u_z], N (gravity not pre-compensated).
-        law: which control law produced it, e.g. ``"mpc"``, ``"shifted"``, ``"lqr"``.
+        law: which control law produced it: ``"mpc"``, ``"shifted"`` or ``"lqr"``.
         solve_time_us: OSQP's own solve time for this step, µs (optional).
         iterations: OSQP's ADMM iterations for this step (optional).
         source: the sending controller's Zenoh session id, ``str(session.info.zid())``;
@@ -77,7 +86,7 @@ class Command(Message):
     """
 
     u: Vec3
-    law: Annotated[str, Field(min_length=1)]
+    law: ControlLaw
     solve_time_us: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
     iterations: Annotated[int, Field(ge=0)] | None = None
     source: str = ""
@@ -100,7 +109,7 @@ class Target(Message):
     jerk: Vec3 | None = None
 
 
-class Reference(Message):
+class ReferenceSample(Message):
     """``reference``: the controller's current reference sample.
 
     Attributes:
@@ -135,7 +144,7 @@ class FaultInfo(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    kind: Annotated[str, Field(min_length=1)]
+    kind: FaultKind
     reason: str
     t: Finite
 
@@ -201,6 +210,10 @@ class SimStatus(Message):
     overrun_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
 
 
+#: The controller node's own fault: no state for ``controller.state_timeout_s``.
+ControllerFault = Literal["state_timeout"]
+
+
 class ControllerStatus(Message):
     """``status`` from the controller node (``node = "controller"``).
 
@@ -232,7 +245,7 @@ class ControllerStatus(Message):
     """
 
     node: Literal["controller"] = "controller"
-    law: str | None
+    law: ControlLaw | None
     osqp_status: str | None
     iterations: Annotated[int, Field(ge=0)] | None
     solve_time_us: Percentiles | None
@@ -241,7 +254,7 @@ class ControllerStatus(Message):
     missed_deadlines: Annotated[int, Field(ge=0)]
     states_rejected: Annotated[int, Field(ge=0)]
     targets_rejected: Annotated[int, Field(ge=0)]
-    fault: str | None
+    fault: ControllerFault | None
     target: Vec3
     reference_done: bool
     active: tuple[str, ...]
@@ -280,7 +293,7 @@ class Event(Message):
         reason: a short human explanation.
     """
 
-    source: Node
+    source: NodeName
     kind: EventKind
     topic: str | None = None
     reason: str
@@ -291,7 +304,7 @@ TOPICS: dict[str, Any] = {
     "state": State,
     "cmd": Command,
     "target": Target,
-    "reference": Reference,
+    "reference": ReferenceSample,
     "plan": Plan,
     "status": Status,
     "events": Event,

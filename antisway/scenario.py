@@ -297,7 +297,7 @@ def effective_config(
     if mode is not None:
         eff = dataclasses.replace(eff, sim=dataclasses.replace(eff.sim, mode=mode))
     if eff.sim.mode == "lockstep":
-        eff = _patient(eff)
+        eff = _wall_clock_limits_relaxed(eff)
     errors = _check_against(s, eff)
     if errors:
         raise ConfigError(errors)
@@ -311,7 +311,8 @@ def effective_config(
 LOCKSTEP_TIMEOUT_S = 2.0
 
 
-def _patient(cfg: Config) -> Config:
+def _wall_clock_limits_relaxed(cfg: Config) -> Config:
+    """``cfg`` with the wall-clock timeouts raised to LOCKSTEP_TIMEOUT_S and no OSQP time limit."""
     sim = dataclasses.replace(
         cfg.sim, command_timeout_s=max(cfg.sim.command_timeout_s, LOCKSTEP_TIMEOUT_S)
     )

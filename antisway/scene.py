@@ -42,7 +42,15 @@ from foxglove.messages import (
 from pydantic import TypeAdapter
 
 from antisway.config import Config
-from antisway.messages import TOPICS, ControllerStatus, MessageError, Plan, Reference, State, decode
+from antisway.messages import (
+    TOPICS,
+    ControllerStatus,
+    MessageError,
+    Plan,
+    ReferenceSample,
+    State,
+    decode,
+)
 from model import PlantParams, sphere_position
 
 #: Scene updates per second of sim time.
@@ -209,7 +217,7 @@ class RigChannels:
             if topic == "state":
                 self._on_state(decode(State, payload), log_time_ns)
             elif topic == "reference":
-                self._telemetry.reference = decode(Reference, payload).position
+                self._telemetry.reference = decode(ReferenceSample, payload).position
             elif topic == "plan":
                 self._telemetry.plan = decode(Plan, payload)
             elif topic == "status" and b'"controller"' in payload:

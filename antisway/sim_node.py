@@ -53,7 +53,8 @@ import zenoh
 from antisway import bus
 from antisway.config import Config
 from antisway.daemon import serve
-from antisway.messages import Command, Event, FaultInfo, Percentiles, SimStatus, State
+from antisway.messages import Command, Event, EventKind, FaultInfo, Percentiles, SimStatus, State
+from antisway.rate_limit import RateLimit
 from sim import Simulator
 from sim.settings import LinkSettings
 
@@ -215,8 +216,7 @@ class SimNode:
         self._fault_reported = False
         self._event_seq = 0
         self._status_seq = 0
-        self._event_budget = BAD_COMMAND_EVENTS_PER_S
-        self._event_budget_at = time.perf_counter()
+        self._bad_events = RateLimit(BAD_COMMAND_EVENTS_PER_S)
         self._events_lock = threading.Lock()
         self._rate_k, self._rate_at = 0, time.perf_counter()
         self._rate_hz = 0.0
@@ -263,28 +263,21 @@ class SimNode:
             if reason is not None:
                 self._event("foreign_command", reason, topic="cmd")
         elif reason is not None:
-            self._report_bad(f"late command: {reason}")
+            self._bad_command_event(f"late command: {reason}")
 
     def _on_bad_command(self, reason: str, payload: bytes) -> None:
         self.inbox.reject()
         shown = payload[:80].decode("utf-8", "replace")
-        self._report_bad(f"rejected command {shown!r}: {reason}")
+        self._bad_command_event(f"rejected command {shown!r}: {reason}")
 
-    def _report_bad(self, reason: str) -> None:
+    def _bad_command_event(self, reason: str) -> None:
         with self._events_lock:
-            now = time.perf_counter()
-            self._event_budget = min(
-                BAD_COMMAND_EVENTS_PER_S,
-                self._event_budget + (now - self._event_budget_at) * BAD_COMMAND_EVENTS_PER_S,
-            )
-            self._event_budget_at = now
-            if self._event_budget < 1:
+            if not self._bad_events.allow(time.perf_counter()):
                 return
-            self._event_budget -= 1
         self._event("bad_message", reason, topic="cmd")
 
     # -- publishing -------------------------------------------------------------------
-    def _event(self, kind: str, reason: str, topic: str | None = None) -> None:
+    def _event(self, kind: EventKind, reason: str, topic: str | None = None) -> None:
         print(f"antisway sim: {kind}: {reason}", file=sys.stderr, flush=True)
         with self._events_lock:
             seq = self._event_seq

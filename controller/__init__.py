@@ -1,5 +1,6 @@
 """The anti-sway controller: Ruckig reference, OSQP MPC, fallbacks."""
 
+from controller.laws import ControlLaw
 from controller.mpc import AntiSwayController, StepStats, Tuning, build_reference, plan_start
 from controller.reference import Reference, ReferenceSamples, TargetError, horizontal_accel_cap
 from controller.settings import (
@@ -15,6 +16,7 @@ from controller.settings import (
 
 __all__ = [
     "AntiSwayController",
+    "ControlLaw",
     "ControllerSettings",
     "EstimatorSettings",
     "Limits",

@@ -22,6 +22,7 @@ import numpy as np
 
 from controller.adaptation import LengthEstimator
 from controller.estimator import ND, DisturbanceEstimator
+from controller.laws import ControlLaw
 from controller.qp import NU, NX, ROW_KINDS, CondensedQP
 from controller.reference import (
     Reference,
@@ -67,7 +68,7 @@ class StepStats:
     """
 
     t: float
-    law: str
+    law: ControlLaw
     status: str
     iterations: int
     solve_time_us: float

@@ -8,11 +8,12 @@ from sim.settings import (
     SimSettings,
     WindSettings,
 )
-from sim.simulator import Fault, Simulator, fault_of
+from sim.simulator import Fault, FaultKind, Simulator, fault_of
 
 __all__ = [
     "ActuatorSettings",
     "Fault",
+    "FaultKind",
     "Impulse",
     "NoiseSettings",
     "PlantOverrides",

@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from functools import cache
+from typing import Literal
 
 import casadi as ca
 import numpy as np
@@ -37,6 +38,10 @@ from sim.settings import SimSettings
 #: Event times within this fraction of a step of a step boundary count as on it
 #: (k·dt is not exact in binary: 100 · 0.005 must be 0.5).
 _TIME_TOLERANCE = 1e-9
+
+
+#: Why the simulator can stop integrating (see :class:`Fault`).
+FaultKind = Literal["fall", "domain", "non_finite", "travel_limit"]
 
 
 @dataclass(frozen=True)
@@ -52,7 +57,7 @@ class Fault:
     """
 
     t: float
-    kind: str
+    kind: FaultKind
     reason: str
 
 

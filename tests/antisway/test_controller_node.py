@@ -20,7 +20,7 @@ from antisway.messages import (
     ControllerStatus,
     Event,
     Plan,
-    Reference,
+    ReferenceSample,
     State,
     Status,
     Target,
@@ -48,7 +48,7 @@ class Rig:
         self.spawn, self.session, self.keys = spawn, session, keys
         self.states = Collector(session, keys.state, State)
         self.cmds = Collector(session, keys.cmd, Command)
-        self.references = Collector(session, keys.reference, Reference)
+        self.references = Collector(session, keys.reference, ReferenceSample)
         self.plans = Collector(session, keys.plan, Plan)
         self.statuses = Collector(session, keys.status, Status)
         self.events = Collector(session, keys.events, Event)

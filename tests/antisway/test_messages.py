@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import typing
 
 import pytest
 
@@ -12,10 +13,11 @@ from antisway.messages import (
     TOPICS,
     Command,
     Event,
+    EventKind,
     FaultInfo,
     MessageError,
     Plan,
-    Reference,
+    ReferenceSample,
     SimStatus,
     State,
     Status,
@@ -30,7 +32,7 @@ EXAMPLES = {
     "state": State(seq=7, t=0.035, x=X),
     "cmd": Command(seq=7, t=0.035, u=(1.0, -2.0, 21.582), law="mpc"),
     "target": Target(seq=0, t=1.0, position=(0.3, 0.0, 0.2), velocity=(0.5, 0.5, 0.5)),
-    "reference": Reference(
+    "reference": ReferenceSample(
         seq=3,
         t=2.0,
         position=(0.1, 0, 0),
@@ -81,7 +83,7 @@ def test_python_construction_accepts_lists_and_numpy_floats():
 
 
 def test_huge_finite_values_are_valid():
-    msg = decode(Command, b'{"v":1,"seq":0,"t":0,"u":[1e308,-1e308,0],"law":"x"}')
+    msg = decode(Command, b'{"v":1,"seq":0,"t":0,"u":[1e308,-1e308,0],"law":"mpc"}')
     assert msg.u == (1e308, -1e308, 0.0)
 
 
@@ -97,10 +99,13 @@ def cmd(**changes) -> bytes:
         (b"not json", "message: Invalid JSON"),
         (b"\xff\xfe", "message: Invalid JSON"),
         (b"[1, 2, 3]", "message: Input should be an object"),
-        (b'{"v":1,"seq":4,"t":0,"u":[0,NaN,0],"law":"m"}', "u.1: Input should be a finite number"),
-        (b'{"v":1,"seq":4,"t":0,"u":[Infinity,0,0],"law":"m"}', "u.0: Input should be a finite"),
-        (b'{"v":1,"seq":4,"t":0,"u":[1e309,0,0],"law":"m"}', "u.0: Input should be a finite"),
-        (b'{"v":1,"seq":4,"t":NaN,"u":[0,0,0],"law":"m"}', "t: Input should be a finite number"),
+        (
+            b'{"v":1,"seq":4,"t":0,"u":[0,NaN,0],"law":"mpc"}',
+            "u.1: Input should be a finite number",
+        ),
+        (b'{"v":1,"seq":4,"t":0,"u":[Infinity,0,0],"law":"mpc"}', "u.0: Input should be a finite"),
+        (b'{"v":1,"seq":4,"t":0,"u":[1e309,0,0],"law":"mpc"}', "u.0: Input should be a finite"),
+        (b'{"v":1,"seq":4,"t":NaN,"u":[0,0,0],"law":"mpc"}', "t: Input should be a finite number"),
         (cmd(u=[1.0, 2.0]), "u: Tuple should have at least 3 items"),
         (cmd(u=[1.0, 2.0, 3.0, 4.0]), "u: Tuple should have at most 3 items"),
         (cmd(u=[1.0, "2", 3.0]), "u.1: Input should be a valid number"),
@@ -109,8 +114,9 @@ def cmd(**changes) -> bytes:
         (cmd(seq=4.0), "seq: Input should be a valid integer"),
         (cmd(seq="4"), "seq: Input should be a valid integer"),
         (cmd(seq=-1), "seq: Input should be greater than or equal to 0"),
-        (cmd(law=""), "law: String should have at least 1 character"),
-        (cmd(law=3), "law: Input should be a valid string"),
+        (cmd(law=""), "law: Input should be 'mpc', 'shifted' or 'lqr'"),
+        (cmd(law="pid"), "law: Input should be 'mpc', 'shifted' or 'lqr'"),
+        (cmd(law=3), "law: Input should be 'mpc', 'shifted' or 'lqr'"),
         (cmd(gain=2), "gain: Extra inputs are not permitted"),
         (cmd(v=2), "v: Input should be 1"),
         (cmd(v=...), "v: Field required"),
@@ -145,9 +151,36 @@ def test_status_is_discriminated_on_node():
         decode(Status, bad)
 
 
+@pytest.mark.parametrize(
+    ("kind", "example", "field", "wrong", "allowed"),
+    [
+        (Command, "cmd", "law", "pid", {"mpc", "shifted", "lqr"}),
+        (State, "state", "fault", "melted", {"fall", "domain", "non_finite", "travel_limit"}),
+        (Event, "events", "kind", "hiccup", None),
+    ],
+)
+def test_a_kind_outside_its_literal_is_refused_and_the_schema_lists_the_kinds(
+    kind, example, field, wrong, allowed
+):
+    data = json.loads(encode(EXAMPLES[example]))
+    data[field] = wrong
+    with pytest.raises(MessageError, match=rf"^{field}: Input should be "):
+        decode(kind, json.dumps(data))
+    schema = json.dumps(kind.model_json_schema())
+    for name in allowed or typing.get_args(EventKind):
+        assert f'"{name}"' in schema
+
+
+def test_a_status_with_an_unknown_law_or_fault_is_refused():
+    data = json.loads(encode(EXAMPLES["status"]))
+    data["fault"] = {"kind": "melted", "reason": "", "t": 0.0}
+    with pytest.raises(MessageError, match=r"fault\.kind: Input should be 'fall'"):
+        decode(Status, json.dumps(data))
+
+
 def test_building_an_invalid_message_fails_too():
     with pytest.raises(ValueError, match="finite"):
-        Command(seq=0, t=0, u=(math.nan, 0, 0), law="x")
+        Command(seq=0, t=0, u=(math.nan, 0, 0), law="mpc")
     with pytest.raises(ValueError, match="dt"):
         Plan(seq=0, t=0, t0=0, dt=0, end_effector=[], sphere=[])
 

@@ -43,7 +43,7 @@ def test_a_third_session_answering_first_is_refused_and_reported(
 
     def on_state(state: State) -> None:
         for source in ("", me):
-            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0.0, WEIGHT), law="x", source=source)
+            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0.0, WEIGHT), law="mpc", source=source)
             pub.put(encode(cmd))
         answered.append(state)
 
@@ -81,7 +81,7 @@ keys = bus.keys(cfg.bus.rig)
 session = bus.open_session(cfg.bus, listen=False)
 pub = bus.declare_publisher(session, keys.cmd, "cmd")
 def on_state(s):
-    bus.publish(pub, Command(seq=s.seq, t=s.t, u=(0.0, 0.0, %r), law="a"))
+    bus.publish(pub, Command(seq=s.seq, t=s.t, u=(0.0, 0.0, %r), law="mpc"))
 sub = bus.subscribe(session, keys.state, State, on_state, lambda *_: None)
 token = bus.declare_controller_token(session, keys)
 print("zid", session.info.zid(), flush=True)
@@ -115,7 +115,7 @@ def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
         pub = bus.declare_publisher(tool_session, bus_keys.cmd, "cmd")
 
         def on_state(state: State) -> None:
-            bus.publish(pub, Command(seq=state.seq, t=state.t, u=(0.0, 0.0, WEIGHT), law="b"))
+            bus.publish(pub, Command(seq=state.seq, t=state.t, u=(0.0, 0.0, WEIGHT), law="lqr"))
 
         _sub = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
         _token = bus.declare_controller_token(tool_session, bus_keys)

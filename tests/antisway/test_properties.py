@@ -139,11 +139,11 @@ def test_a_valid_message_with_one_field_replaced_decodes_or_raises(topic, data):
     [
         b"[" * 100_000 + b"]" * 100_000,
         b'{"a":' * 50_000 + b"1" + b"}" * 50_000,
-        b'{"v":1,"seq":1' + b"0" * 5000 + b',"t":0,"u":[1,2,3],"law":"x"}',
-        b'{"v":1,"seq":1,"t":1e400,"u":[1,2,3],"law":"x"}',
+        b'{"v":1,"seq":1' + b"0" * 5000 + b',"t":0,"u":[1,2,3],"law":"mpc"}',
+        b'{"v":1,"seq":1,"t":1e400,"u":[1,2,3],"law":"mpc"}',
         b'{"v":1,"seq":1,"t":0,"u":[1e308,-1e308,1e-320],"law":"' + b"x" * 1_000_000 + b'"}',
-        b'{"v":1,"seq":1,"t":0,"u":[Infinity,NaN,-Infinity],"law":"x"}',
-        b'{"v":1,"seq":1,"t":0,"u":[1,2,3],"law":"x","source":"\\ud800"}',
+        b'{"v":1,"seq":1,"t":0,"u":[Infinity,NaN,-Infinity],"law":"mpc"}',
+        b'{"v":1,"seq":1,"t":0,"u":[1,2,3],"law":"mpc","source":"\\ud800"}',
         "\u00e9\u0000\ufffe".encode("utf-16"),
     ],
     ids=[
@@ -319,8 +319,8 @@ def nodes():
 )
 def test_the_sim_nodes_command_callbacks_never_raise(nodes, t, seq, u, source, payload):
     sim, _ = nodes
-    sim._on_command(Command(seq=seq, t=t, u=u, law="p", source=source))
-    sim._on_command(Command(seq=seq, t=t, u=u, law="p", source=str(sim.session.info.zid())))
+    sim._on_command(Command(seq=seq, t=t, u=u, law="mpc", source=source))
+    sim._on_command(Command(seq=seq, t=t, u=u, law="mpc", source=str(sim.session.info.zid())))
     sim._on_bad_command("reason", payload)
 
 
@@ -370,7 +370,7 @@ def test_a_subscriber_callback_never_raises_into_zenoh(nodes, payloads):
 
     key = f"{sim.keys.rig}/prop/cmd"
     sub = bus.subscribe(sim.session, key, Command, handler, lambda *_: seen.append(None))
-    for payload in [*payloads, encode(Command(seq=0, t=0, u=(0, 0, 0), law="x"))]:
+    for payload in [*payloads, encode(Command(seq=0, t=0, u=(0, 0, 0), law="mpc"))]:
         sim.session.put(key, payload)
     wait_until(lambda: len(seen) == len(payloads) + 1, 10.0, "every sample handled")
     sub.undeclare()

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from antisway.config import Config, load_config
-from antisway.messages import Command, Reference, State, encode
+from antisway.messages import Command, ReferenceSample, State, encode
 from antisway.plots import MIN_SPAN, keep_span, make_plots
 from antisway.recording import Recorder, read_recording
 from antisway.report import main
@@ -56,7 +56,7 @@ def hand_made(path: Path) -> None:
             x[6] = L * math.sin(math.radians(sway_at(t)))
             rec.add(key + "state", encode(State(seq=k, t=t, x=x)), log)
             if k % 4 == 0:
-                ref = Reference(
+                ref = ReferenceSample(
                     seq=k // 4, t=t, position=[0.2, 0, 0], velocity=[0] * 3,
                     acceleration=[0] * 3, done=True,
                 )  # fmt: skip

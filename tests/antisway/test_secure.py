@@ -92,7 +92,7 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
         answered: list[State] = []
 
         def on_state(state: State) -> None:
-            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0, WEIGHT), law="x", source=bound)
+            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0, WEIGHT), law="mpc", source=bound)
             pub.put(encode(cmd))
             answered.append(state)
 

@@ -12,7 +12,7 @@ from sim.settings import LinkSettings
 
 
 def cmd(seq: int, source: str, ux: float = 0.0) -> Command:
-    return Command(seq=seq, t=0.0, u=(ux, 0.0, 21.0), law="t", source=source)
+    return Command(seq=seq, t=0.0, u=(ux, 0.0, 21.0), law="mpc", source=source)
 
 
 def inbox(lockstep: bool = False, link: LinkSettings | None = None) -> _Commands:

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.slow
 WEIGHT = (2.0 + 0.2) * 9.81  # (m_e+m_s) g of the default plant, N
 
 
-def command(seq: int, u, source: str, law: str = "test") -> bytes:
+def command(seq: int, u, source: str, law: str = "mpc") -> bytes:
     """A command payload from session ``source`` (the zid the sim binds to)."""
     return encode(Command(seq=seq, t=0.0, u=u, law=law, source=source))
 
@@ -168,10 +168,10 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
     me = zid(tool_session)
     bad = {  # state seq -> (payload sent before the good answer, text the reason names)
         3: (b"not json", "Invalid JSON"),
-        5: (b'{"v":1,"seq":5,"t":0,"u":[1,"2",3],"law":"x"}', "u.1"),
-        7: (b'{"v":1,"seq":7,"t":0,"u":[1,NaN,3],"law":"x"}', "finite"),
-        9: (b'{"v":1,"seq":9,"t":0,"u":[1,2],"law":"x"}', "at least 3"),
-        11: (b'{"v":1,"seq":11,"t":0,"u":[1,2,3],"law":"x","gain":2}', "gain"),
+        5: (b'{"v":1,"seq":5,"t":0,"u":[1,"2",3],"law":"mpc"}', "u.1"),
+        7: (b'{"v":1,"seq":7,"t":0,"u":[1,NaN,3],"law":"mpc"}', "finite"),
+        9: (b'{"v":1,"seq":9,"t":0,"u":[1,2],"law":"mpc"}', "at least 3"),
+        11: (b'{"v":1,"seq":11,"t":0,"u":[1,2,3],"law":"mpc","gain":2}', "gain"),
         13: (command(12, [30.0, 0.0, WEIGHT], me), "answers state 12"),  # stale
         15: (command(40, [30.0, 0.0, WEIGHT], me), "answers state 40"),  # future
     }
