@@ -346,15 +346,8 @@ class ControlLoop:
 
     def _move_limits(self, target: Target) -> ReferenceLimits | None:
         """The per-move reference limits a target asks for (None = the configured ones)."""
-        given = {
-            name: getattr(target, name)
-            for name in ("velocity", "acceleration", "jerk")
-            if getattr(target, name) is not None
-        }
-        if not given:
-            return None
         try:
-            return dataclasses.replace(self.cfg.controller.reference, **given)
+            return target.limits(self.cfg.controller.reference)
         except ValueError as exc:
             raise TargetError(f"bad per-move limits: {exc}") from None
 

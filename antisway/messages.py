@@ -23,6 +23,7 @@ all work) but still validated.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from functools import cache
 from typing import Annotated, Any, Literal
@@ -30,7 +31,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from controller import ControlLaw
+from antisway.metrics import spread
+from controller import ControlLaw, ReferenceLimits
 from sim import FaultKind
 
 #: The schema version every message carries.
@@ -108,6 +110,16 @@ class Target(Message):
     acceleration: Vec3 | None = None
     jerk: Vec3 | None = None
 
+    def limits(self, configured: ReferenceLimits) -> ReferenceLimits | None:
+        """The reference limits of this move: ``configured`` with the ones this target
+        gives; None if it gives none. A SettingsError for a limit that is not > 0."""
+        given = {
+            name: getattr(self, name)
+            for name in ("velocity", "acceleration", "jerk")
+            if getattr(self, name) is not None
+        }
+        return dataclasses.replace(configured, **given) if given else None
+
 
 class ReferenceSample(Message):
     """``reference``: the controller's current reference sample.
@@ -162,8 +174,8 @@ class Percentiles(BaseModel):
         """Median and p99 of ``values_us`` (negative ones count as 0), None for none."""
         if not len(values_us):
             return None
-        median, p99 = np.maximum(np.percentile(values_us, [50, 99]), 0.0)
-        return cls(median=float(median), p99=float(p99))
+        median, p99, _ = spread(np.maximum(values_us, 0.0))
+        return cls(median=median, p99=p99)
 
 
 class SimStatus(Message):

@@ -1,15 +1,36 @@
-"""Control-quality metrics of a closed-loop run, as pure functions on arrays.
+"""Metrics as pure functions on arrays: one home for each definition.
 
-The definitions the control-quality benchmark (bench/quality.py) and the tests use:
-settled means within ``POSITION_TOL_M`` of the target and under ``SWAY_TOL_DEG`` of
-sway from then on (antisway/report.py's ``settle_time_s`` with a scenario's tolerances);
-the residual sway is the peak sway from some time on; the sway angle is model's
-(``model.sway_deg``, re-exported here for the metrics' users).
+The recorded run's metrics (antisway/run_metrics.py), the status messages'
+percentiles (antisway/messages.py), the benchmarks (bench/) and the tests use them:
+:func:`spread`, the median/p99/max of a sample; settled means within
+``POSITION_TOL_M`` of the target and under ``SWAY_TOL_DEG`` of sway from then on (a
+scenario gives its own tolerances); the residual sway is the peak sway from some time
+on. The sway angle itself is model's (``model.sway_deg``).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
+
+
+class Spread(NamedTuple):
+    """The median, 99th percentile and maximum of a sample, in its unit."""
+
+    median: float
+    p99: float
+    max: float
+
+
+def spread(values) -> Spread:
+    """:class:`Spread` of the (non-empty) sample ``values``; ValueError if it is empty."""
+    v = np.asarray(values, dtype=float).ravel()
+    if not v.size:
+        raise ValueError("the spread of an empty sample")
+    median, p99 = np.percentile(v, [50, 99])
+    return Spread(float(median), float(p99), float(v.max()))
+
 
 #: Settled: this close to the target, m ...
 POSITION_TOL_M = 0.01

@@ -30,9 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from antisway.metrics import peak_force, residual_sway, settle_time, spread
 from antisway.recording import Recording
-from controller import ReferenceLimits, TargetError, build_reference, plan_start
-from model import POS, sphere_position, sway_deg
+from controller import TargetError, build_reference, plan_start
+from model import NX, POS, sphere_position, sway_deg
 
 #: Metrics that depend only on the plant's and controller's computations: equal for
 #: equal lockstep runs and between a run's metrics.json and its report.
@@ -59,8 +60,7 @@ DETERMINISTIC = (
 def _stats(values: list[float]) -> dict[str, float | None]:
     if not values:
         return {"median": None, "p99": None, "max": None}
-    median, p99 = np.percentile(values, [50, 99])
-    return {"median": float(median), "p99": float(p99), "max": float(max(values))}
+    return spread(values)._asdict()
 
 
 def _round(value: Any) -> Any:
@@ -92,7 +92,7 @@ class RunSeries:
             ordered = [(log, m) for log, m in ordered if self.t0 - 1e-9 <= m.t <= end]
         self.state_log = {m.seq: log for log, m in ordered}
         self.t = np.array([m.t - self.t0 for _, m in ordered])
-        self.x = np.array([m.x for _, m in ordered]).reshape(-1, 10)
+        self.x = np.array([m.x for _, m in ordered]).reshape(-1, NX)
         self.faults = [m.fault for _, m in ordered if m.fault]
         self.sway_deg = sway_deg(self.x, cfg.truth.l)
         self.sphere = sphere_position(self.x, cfg.truth.l, cfg.truth.sign)
@@ -127,25 +127,21 @@ def compute_metrics(rec: Recording) -> dict[str, Any]:
     out["fell"] = any(f == "fall" for f in s.faults)
     out["fault"] = s.faults[0] if s.faults else None
     out["max_sway_deg"] = float(s.sway_deg.max()) if len(s.t) else None
-    if len(s.t):
-        last = s.t >= s.t[-1] - 1.0
-        out["residual_sway_deg"] = float(s.sway_deg[last].max())
-    else:
-        out["residual_sway_deg"] = None
+    out["residual_sway_deg"] = residual_sway(s.t, s.sway_deg, s.t[-1] - 1.0) if len(s.t) else None
 
     target, t_from = _last_target(s, scenario)
     criteria = scenario["pass"] if scenario else None
     out["settle_from_s"] = t_from
     out["settle_time_s"] = _settle_time(s, target, t_from, criteria)
     out["final_position_error_m"] = (
-        float(np.linalg.norm(s.x[-1, 0:3] - target)) if len(s.t) and target is not None else None
+        float(np.linalg.norm(s.x[-1, POS] - target)) if len(s.t) and target is not None else None
     )
     out["reference_duration_s"] = _reference_duration(s)
     out["tracking_rmse_m"] = _tracking_rmse(s)
 
     limits = cfg.controller.limits
     if len(s.u):
-        out["max_force_n"] = np.abs(s.u).max(axis=0).tolist()
+        out["max_force_n"] = peak_force(s.u).tolist()
         low = s.u < np.asarray(limits.force_min) - 1e-6
         high = s.u > np.asarray(limits.force_max) + 1e-6
         out["force_limit_violations"] = int(np.any(low | high, axis=1).sum())
@@ -184,7 +180,7 @@ def _last_target(s: RunSeries, scenario: dict | None) -> tuple[np.ndarray | None
         if scenario
         else [{"t": m.t - s.t0, "position": m.position} for m in s.targets]
     )
-    target = np.asarray(moves[-1]["position"]) if moves else s.x[0, 0:3]
+    target = np.asarray(moves[-1]["position"]) if moves else s.x[0, POS]
     t_from = moves[-1]["t"] if moves else 0.0
     if scenario:
         pushes = [d["t"] for d in scenario["disturbances"] if d["kind"] == "push"]
@@ -195,16 +191,15 @@ def _last_target(s: RunSeries, scenario: dict | None) -> tuple[np.ndarray | None
 def _settle_time(s: RunSeries, target, t_from, criteria: dict | None) -> float | None:
     if criteria is None or target is None:
         return None
-    after = s.t >= t_from - 1e-9
-    ok = (np.linalg.norm(s.x[:, POS] - target, axis=1) <= criteria["position_tolerance_m"]) & (
-        s.sway_deg <= criteria["residual_sway_deg"]
+    return settle_time(
+        s.t,
+        s.x[:, POS],
+        s.sway_deg,
+        target,
+        t_from,
+        criteria["position_tolerance_m"],
+        criteria["residual_sway_deg"],
     )
-    ok, t = ok[after], s.t[after]
-    if not len(ok) or not ok[-1]:
-        return None
-    bad = np.flatnonzero(~ok)
-    first = bad[-1] + 1 if len(bad) else 0
-    return float(t[first] - t_from)
 
 
 def _reference_duration(s: RunSeries) -> float | None:
@@ -217,18 +212,12 @@ def _reference_duration(s: RunSeries) -> float | None:
     reference.reset(s.t[0] + s.t0, *plan_start(plant, settings, s.x[0]))
     duration = None
     for m in s.targets:
-        given = {k: getattr(m, k) for k in ("velocity", "acceleration", "jerk") if getattr(m, k)}
         try:
-            limits = ReferenceLimits(**{**_limits_dict(s.cfg), **given}) if given else None
+            limits = m.limits(settings.reference)
             duration = reference.set_target(max(m.t, s.t[0] + s.t0), m.position, limits)
         except (TargetError, ValueError):
             duration = None
     return duration
-
-
-def _limits_dict(cfg) -> dict:
-    r = cfg.controller.reference
-    return {"velocity": r.velocity, "acceleration": r.acceleration, "jerk": r.jerk}
 
 
 def _tracking_rmse(s: RunSeries) -> float | None:
@@ -237,7 +226,7 @@ def _tracking_rmse(s: RunSeries) -> float | None:
     for m in s.references:
         i = index.get(round((m.t - s.t0) * 1e6))
         if i is not None:
-            errors.append(np.linalg.norm(s.x[i, 0:3] - np.asarray(m.position)))
+            errors.append(np.linalg.norm(s.x[i, POS] - np.asarray(m.position)))
     return float(np.sqrt(np.mean(np.square(errors)))) if errors else None
 
 

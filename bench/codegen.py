@@ -28,7 +28,8 @@ import numpy as np
 import osqp
 
 from antisway.config import Config, load_config
-from bench.run import CONFIG, run_episode, spread, us
+from antisway.metrics import spread
+from bench.run import CONFIG, run_episode, us
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.solver import QPSolver
@@ -183,10 +184,7 @@ def _cells(values) -> str:
 
 
 def _its(v: np.ndarray, cap: int) -> str:
-    return (
-        f"{np.median(v):.0f} / {np.percentile(v, 99):.0f} / {v.max():.0f}; "
-        f"{int(np.sum(v >= cap))} at max_iter {cap}"
-    )
+    return f"{' / '.join(f'{x:.0f}' for x in spread(v))}; {int(np.sum(v >= cap))} at max_iter {cap}"
 
 
 def report(cfg: Config, episodes: int = 4) -> list[str]:

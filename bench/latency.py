@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from antisway.metrics import spread
+
 ROOT = Path(__file__).resolve().parent.parent
 RATES = (200, 500, 1000)
 FLOOR_VARIANTS = ("callback", "thread", "channel", "spin", "callback+fifo", "thread+fifo")
@@ -214,9 +216,7 @@ def floor(rate: float, duration: float, variant: str) -> dict:
     got = {i: at for i, at in arrived if 0 <= i < n}
     latency = np.array([(got[i] - sent[i]) / 1e3 for i in sorted(got)])
     return {
-        "median": float(np.median(latency)),
-        "p99": float(np.percentile(latency, 99)),
-        "max": float(latency.max()),
+        **spread(latency)._asdict(),
         "misses": int((latency > 1e6 / rate).sum()) + (n - len(latency)),
         "steps": n,
     }
@@ -480,10 +480,8 @@ def _lock_cycle():
 
 
 def _row(what: str, hot: np.ndarray, idle: np.ndarray) -> str:
-    return (
-        f"| {what} | {np.median(hot):.1f} | {np.percentile(hot, 99):.1f} | "
-        f"{np.median(idle):.1f} | {np.percentile(idle, 99):.1f} |"
-    )
+    (hot_median, hot_p99, _), (idle_median, idle_p99, _) = spread(hot), spread(idle)
+    return f"| {what} | {hot_median:.1f} | {hot_p99:.1f} | {idle_median:.1f} | {idle_p99:.1f} |"
 
 
 if __name__ == "__main__":

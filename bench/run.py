@@ -31,6 +31,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from antisway.bus import free_port
 from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
+from antisway.metrics import spread
 from bench import quality
 from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
@@ -51,15 +52,8 @@ def us(ns) -> np.ndarray:
     return np.asarray(ns, dtype=float) / 1e3
 
 
-def spread(values_us) -> tuple[float, float, float]:
-    """(median, p99, max) of a sample."""
-    v = np.asarray(values_us, dtype=float)
-    return float(np.median(v)), float(np.percentile(v, 99)), float(v.max())
-
-
 def ints(values) -> str:
-    v = np.asarray(values)
-    return f"{np.median(v):.0f}/{np.percentile(v, 99):.0f}/{v.max():.0f}"
+    return "/".join(f"{v:.0f}" for v in spread(values))
 
 
 # -- the closed loops -------------------------------------------------------------------
@@ -491,8 +485,8 @@ def main(argv: list[str] | None = None) -> int:
             "  ours, new parts off (the first landing's: end-effector reference, no plan)",
             *spread(first),
             ratio(first),
-            f"ours / this: median {np.median(step) / np.median(first):.2f}, p99 "
-            f"{np.percentile(step, 99) / np.percentile(first, 99):.2f}; "
+            f"ours / this: median {spread(step).median / spread(first).median:.2f}, p99 "
+            f"{spread(step).p99 / spread(first).p99:.2f}; "
             f"{outcome(before, episodes['ours_before'])}",
         )
     )

@@ -43,6 +43,7 @@ import yaml
 from antisway import bus
 from antisway.config import deep_merge, load_config
 from antisway.messages import Command, ControllerStatus, SimStatus, State, Target, decode, encode
+from antisway.metrics import spread
 
 REPO = Path(__file__).resolve().parents[1]
 RETARGET_S = 3.0
@@ -227,10 +228,8 @@ def _summary(args, rss: dict, watch: Watch) -> dict:
         "missed_deadlines": last.missed_deadlines,
         "loop_latency_us": {
             "n": int(lat.size),
-            "median": round(float(np.median(lat)), 1),
-            "p99": round(float(np.percentile(lat, 99)), 1),
+            **{k: round(v, 1) for k, v in spread(lat)._asdict().items()},
             "p99.9": round(float(np.percentile(lat, 99.9)), 1),
-            "max": round(float(lat.max()), 1),
         },
         "step_time_us": {
             "median_of_medians": round(float(np.median(medians)), 1),
