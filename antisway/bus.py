@@ -26,17 +26,10 @@ Start order does not matter in peer mode (a peer keeps retrying its connect
 endpoints); a client fails to open while nothing listens at ``bus.connect``.
 A router session is not needed for either.
 
-Round trip on loopback, state from the sim's session → a controller-like session
-that answers in its subscriber callback → cmd back, 2000 states at 200 Hz, with
-these helpers, on the shared 2-core machine (other jobs running): median 440 µs
-(peer) and 460 µs (client), p99 2.1 and 2.6 ms at a load average of 3; at a load
-of 9 the medians stayed at 360–410 µs but the p99 rose to 55–80 ms. The lockstep
-sim answered by such a session runs about 2900 steps/s. (NOTES.md: 220 µs idle.)
-
-``state`` and ``cmd`` use congestion control BLOCK, not Zenoh's default DROP: under
-that load DROP lost 2–5 % of the states in bursts (a put drops when the queue stays full
-for a moment), and a lost state or command costs a lockstep run its determinism.
-On loopback a put blocks for microseconds.
+``state`` and ``cmd`` use congestion control BLOCK, not Zenoh's default DROP: on a
+loaded machine DROP loses states in bursts (a put drops when the queue stays full for a
+moment; bench/README.md has the numbers), and a lost state or command costs a lockstep
+run its determinism. On loopback a put blocks for microseconds.
 
 Key expressions are ``antisway/<rig>/<topic>``; payloads are the compact JSON of
 :mod:`antisway.messages`, sent with Zenoh encoding ``application/json``.

@@ -23,6 +23,10 @@
 
 Exit codes: 0 every pass criterion holds, 1 one fails or the run could not complete,
 2 bad config or scenario, 130 interrupted.
+
+Why one module of about 400 lines: the steps above are one object's (:class:`Run`), and
+they share its processes, session, recorder and clock; the scenario, the metrics, the
+recording and the report it drives are their own modules.
 """
 
 from __future__ import annotations

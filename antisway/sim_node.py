@@ -37,6 +37,10 @@ true, and one ``command_timeout`` event marks each episode after commands had
 started. A simulator fault is reported once on ``events``; the frozen state (with
 ``fault`` set) and the status keep coming. SIGINT or SIGTERM stops the node: its
 liveliness token is dropped, a final status published, the session closed, exit 0.
+
+The decisions about each command (binding, lateness, the link's drops and delay) are
+the inbox's (:class:`antisway.sim_inbox.CommandInbox`); this module holds the loop,
+the pacing and the publishing.
 """
 
 from __future__ import annotations
@@ -45,7 +49,6 @@ import dataclasses
 import sys
 import threading
 import time
-from collections import deque
 
 import numpy as np
 import zenoh
@@ -55,8 +58,8 @@ from antisway.config import Config
 from antisway.daemon import serve
 from antisway.messages import Command, Event, EventKind, FaultInfo, Percentiles, SimStatus, State
 from antisway.rate_limit import RateLimit
+from antisway.sim_inbox import CommandInbox
 from sim import Simulator
-from sim.settings import LinkSettings
 
 #: At most this many bad-command events (and stderr lines) per second; the rest are
 #: only counted in the status, so a flood of garbage cannot flood the bus.
@@ -64,131 +67,6 @@ BAD_COMMAND_EVENTS_PER_S = 20.0
 
 #: Longest single wait in lockstep, s, so a stop request or a status is never held up.
 _WAIT_SLICE_S = 0.02
-
-
-class _Commands:
-    """The command inbox, filled from the Zenoh thread and read by the step loop.
-
-    It holds the one-writer binding: ``controllers`` are the session ids of the live
-    controller tokens in the order they appeared, and the rig is bound to the first;
-    a command whose ``source`` is another is *foreign* (counted, each source reported
-    once). It also plays the link faults (``sim.link``): a share of the accepted
-    commands is dropped (seeded), and each is delayed (realtime: by ``delay_s`` of wall
-    time; lockstep: by ``round(delay_s / dt)`` whole steps, holding the safe action
-    at first).
-
-    Attributes (guarded by ``lock``):
-        published: seq of the last published state.
-        latest_seq: seq of the newest command accepted (-1 = none yet).
-        current, current_at: the newest command delivered to the plant's side of the
-            link, force (3,) N (None = none yet), and when it was delivered
-            (perf_counter, s).
-    """
-
-    def __init__(
-        self, lockstep: bool, max_age_steps: int, link: LinkSettings, dt: float, seed: int
-    ) -> None:
-        self.lockstep = lockstep
-        self.max_age_steps = max_age_steps
-        self.lock = threading.Lock()
-        self.arrived = threading.Event()
-        self.published = -1
-        self.latest_seq = -1
-        self.current: np.ndarray | None = None
-        self.current_at = 0.0
-        self.received = 0
-        self.rejected = 0
-        self.late = 0
-        self.foreign = 0
-        self.dropped = 0
-        self.controllers: list[str] = []
-        self._foreign_sources: set[str] = set()
-        self._drop = link.drop
-        self._delay_s = 0.0 if lockstep else link.delay_s
-        self._in_flight: deque[tuple[float, np.ndarray]] = deque()  # (due, force)
-        self._fifo: deque[np.ndarray | None] = deque(
-            [None] * (round(link.delay_s / dt) if lockstep else 0)
-        )
-        # The fourth stream of the sim's seed: the Simulator spawns the first three.
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[3])
-
-    @property
-    def bound(self) -> str | None:
-        """The session id of the controller the rig is bound to (call under ``lock``)."""
-        return self.controllers[0] if self.controllers else None
-
-    def token(self, zid: str, alive: bool) -> tuple[str | None, str | None]:
-        """A controller token appeared or went; returns the binding (before, after)."""
-        with self.lock:
-            before = self.bound
-            if alive and zid not in self.controllers:
-                self.controllers.append(zid)
-            elif not alive and zid in self.controllers:
-                self.controllers.remove(zid)
-            return before, self.bound
-
-    def offer(self, cmd: Command) -> tuple[str, str | None] | None:
-        """Take ``cmd`` if it is the bound controller's and answers an acceptable state.
-
-        Returns None if taken (or dropped by the link), else ``(kind, reason)``: kind
-        ``foreign`` or ``late``; a None reason is not worth reporting again.
-        """
-        with self.lock:
-            bound = self.bound
-            if cmd.source != bound:
-                self.foreign += 1
-                source = cmd.source[:64]  # what is remembered and shown of it
-                if source in self._foreign_sources or len(self._foreign_sources) >= 256:
-                    return "foreign", None
-                self._foreign_sources.add(source)
-                holder = (
-                    "a controller token, but not the oldest"
-                    if cmd.source in self.controllers
-                    else "no controller token"
-                )
-                return "foreign", (
-                    f"refused the commands of session {source or '(no source)'} "
-                    f"(law {cmd.law[:40]!r}, first for state {cmd.seq}; it holds {holder}): "
-                    f"the rig is bound to controller {bound or '(none: no controller token)'}"
-                )
-            if self.lockstep:
-                ok = cmd.seq == self.published and self.latest_seq != cmd.seq
-                why = f"awaiting the answer to state {self.published}"
-            else:
-                ok = self.latest_seq < cmd.seq <= self.published
-                ok = ok and self.published - cmd.seq <= self.max_age_steps
-                why = f"last published state {self.published}, last command {self.latest_seq}"
-            if not ok:
-                self.late += 1
-                return "late", f"command answers state {cmd.seq}, {why}"
-            self.latest_seq = cmd.seq
-            if self._drop and self._rng.random() < self._drop:
-                self.dropped += 1
-            else:
-                self.received += 1
-                due = time.perf_counter() + self._delay_s
-                self._in_flight.append((due, np.array(cmd.u, dtype=float)))
-        self.arrived.set()
-        return None
-
-    def reject(self) -> None:
-        with self.lock:
-            self.rejected += 1
-
-    def take(self, max_age_s: float) -> np.ndarray | None:
-        """The command to hold for the next step, or None if there is no fresh one."""
-        with self.lock:
-            now = time.perf_counter()
-            while self._in_flight and self._in_flight[0][0] <= now:
-                self.current_at, self.current = self._in_flight.popleft()
-            if self.lockstep:
-                if self.latest_seq != self.published:
-                    return None  # no answer to this state: the caller timed out
-                self._fifo.append(self.current)  # a dropped answer holds the last one
-                return self._fifo.popleft()
-            if self.current is None or now - self.current_at > max_age_s:
-                return None
-            return self.current
 
 
 class SimNode:
@@ -204,7 +82,7 @@ class SimNode:
         self.sim = Simulator(cfg.truth, travel, self.dt)
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
-        self.inbox = _Commands(
+        self.inbox = CommandInbox(
             self.lockstep,
             max(1, round(cfg.sim.command_timeout_s / self.dt)),
             cfg.sim.link,

@@ -29,7 +29,7 @@ import osqp
 
 from antisway.config import Config, load_config
 from antisway.metrics import spread
-from bench.run import CONFIG, run_episode, us
+from bench.episode import CONFIG, run_episode, us
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.solver import QPSolver

@@ -29,27 +29,19 @@ import numpy as np
 from ruckig import InputParameter, Ruckig, Trajectory
 
 from antisway.bus import free_port
-from antisway.closed_loop import Trace, run_loop, tilted_state
 from antisway.config import Config, load_config
 from antisway.metrics import spread
 from bench import quality
+from bench.episode import CONFIG, EPISODE_S, TARGET, TILT_DEG, Episode, run_episode, us
 from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.reference import Reference
-from model import POS, VEL, sway_deg
+from model import POS, VEL
 
-CONFIG = "config/default.yaml"
-TARGET = (0.5, 0.0, 0.0)  # m
-TILT_DEG = 5.0
-EPISODE_S = 3.0
 TINYMPC_RHO = 0.03
 TINYMPC_SETTINGS = dict(abs_pri_tol=1e-4, abs_dua_tol=1e-4, max_iter=500, check_termination=1)
 RESULTS = Path(__file__).with_name("results.md")
-
-
-def us(ns) -> np.ndarray:
-    return np.asarray(ns, dtype=float) / 1e3
 
 
 def ints(values) -> str:
@@ -57,48 +49,6 @@ def ints(values) -> str:
 
 
 # -- the closed loops -------------------------------------------------------------------
-def start_state(cfg: Config) -> np.ndarray:
-    return tilted_state(cfg, TILT_DEG, "y")  # y_AB: a tilt about the x axis
-
-
-@dataclasses.dataclass
-class Episode:
-    """One closed-loop run (antisway.closed_loop): its trace and what the law measured."""
-
-    trace: Trace
-    extra: dict
-
-    def outcome(self, cfg: Config) -> tuple[float, float, float, int, str | None]:
-        """(max sway °, final error mm, final sway °, steps at a force limit, fault kind)."""
-        tr = self.trace
-        lim = cfg.controller.limits
-        after = np.vstack([tr.x[1:], tr.final])  # the states after each step
-        saturated = np.any(tr.u <= np.asarray(lim.force_min) + 1e-9, axis=1).sum()
-        saturated += np.any(tr.u >= np.asarray(lim.force_max) - 1e-9, axis=1).sum()
-        return (
-            float(sway_deg(after, cfg.plant.l).max()),
-            1e3 * float(np.linalg.norm(tr.final[:3] - np.asarray(TARGET))),
-            float(sway_deg(tr.final, cfg.plant.l)),
-            int(saturated),
-            None if tr.fault is None else tr.fault.kind,
-        )
-
-
-def run_episode(cfg: Config, make_law) -> Episode:
-    """Run the move with the law ``make_law()`` returns: (controller, after_step, extra)."""
-    ctl, after_step, extra = make_law()
-    trace = run_loop(
-        cfg,
-        TARGET,
-        EPISODE_S,
-        controller=ctl,
-        x0=start_state(cfg),
-        after_step=after_step,
-        allow_fault=True,
-    )
-    return Episode(trace, extra)
-
-
 def ours(cfg: Config):
     """Our controller: the runner times ctl.step(t, x); the split is measured off the clock."""
     ctl = AntiSwayController(cfg.plant, cfg.controller)
@@ -176,7 +126,7 @@ def tinympc_law(cfg, problem):
 
 def sparse_settings(cfg: Config) -> dict:
     """Our solver settings (warm start, eps 1e-4, fixed adaptive-rho interval,
-    check_termination 5, no polishing) without the time limit, and OSQP's default
+    the configured check_termination, no polishing) without the time limit, and OSQP's default
     iteration cap, so the textbook peer's closed loop is its converged answer."""
     s = osqp_settings(cfg.controller.solver, cfg.controller.dt)
     s.pop("time_limit")

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from antisway.messages import Command
-from antisway.sim_node import _Commands
+from antisway.sim_inbox import CommandInbox
 from sim.settings import LinkSettings
 
 
@@ -15,8 +15,8 @@ def cmd(seq: int, source: str, ux: float = 0.0) -> Command:
     return Command(seq=seq, t=0.0, u=(ux, 0.0, 21.0), law="mpc", source=source)
 
 
-def inbox(lockstep: bool = False, link: LinkSettings | None = None) -> _Commands:
-    return _Commands(lockstep, 20, link or LinkSettings(), dt=0.005, seed=3)
+def inbox(lockstep: bool = False, link: LinkSettings | None = None) -> CommandInbox:
+    return CommandInbox(lockstep, 20, link or LinkSettings(), dt=0.005, seed=3)
 
 
 def test_the_oldest_live_token_holds_the_rig_and_hands_it_on():
