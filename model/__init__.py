@@ -20,6 +20,7 @@ from model.plant import (
     DomainError,
     Plant,
     casadi_functions,
+    q_qdot,
 )
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "SettingsError",
     "casadi_functions",
     "expm",
+    "q_qdot",
     "sphere_position",
     "sway_angle",
     "sway_deg",

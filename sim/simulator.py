@@ -32,7 +32,6 @@ import casadi as ca
 import numpy as np
 
 import model
-from model.plant import q_qdot
 from sim.settings import SimSettings
 
 #: Event times within this fraction of a step of a step boundary count as on it
@@ -118,7 +117,7 @@ def _impulse_function(truth: model.PlantParams) -> ca.Function:
     p = ca.DM(truth.as_vector())
     x = ca.SX.sym("x", model.N_STATES)
     impulse = ca.SX.sym("P", 3)
-    q, _ = q_qdot(x)
+    q, _ = model.q_qdot(x)
     dqd = ca.solve(functions.mass_matrix(q, p), functions.sphere_jacobian(q, p).T @ impulse)
     x_after = x + ca.vertcat(ca.DM.zeros(3), dqd[:3], ca.DM.zeros(2), dqd[3:])
     return ca.Function("sim_impulse", [x, impulse], [x_after], ["x", "P"], ["x_after"])
