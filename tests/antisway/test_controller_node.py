@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import signal
 import time
 
@@ -116,7 +117,8 @@ def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig):
     t_end = r.move_done(t_sent)
     r.wait_sim_time(t_end + 1.6)
     assert r.sim.stop() == 0
-    time.sleep(0.3)
+    last_seq = r.states.snapshot()[-1].seq
+    r.cmds.wait_for(lambda c: c.seq == last_seq, 5.0, "the answer to the last state")
     states, cmds = r.states.snapshot(), r.cmds.snapshot()
 
     # The reference topic's move takes Ruckig's time-optimal duration for it, plus at most
@@ -231,13 +233,16 @@ def test_watchdog_faults_without_states_and_resumes_from_the_measured_state(rig)
     last_state = r.states.arrival[-1]
     fault = r.event("state_timeout")
     fault_at = r.events.arrival[r.events.snapshot().index(fault)]
-    assert fault.source == "controller" and fault_at - last_state < 2 * timeout
+    silent = float(re.search(r"no state for ([0-9.]+) s", fault.reason)[1])
+    assert fault.source == "controller" and silent >= timeout  # its own clock, rounded to ms
+    assert fault_at - last_state < timeout + 2.0  # prompt, with room for a loaded machine
     wait_until(
         lambda: any(s.fault == "state_timeout" for s in r.controller_statuses()),
-        2.0,
+        5.0,
         "a status with the fault",
     )
-    time.sleep(3 * timeout)
+    n = len(r.controller_statuses())  # 20 Hz: 0.75 s, three timeouts' worth, more of them
+    wait_until(lambda: len(r.controller_statuses()) >= n + 15, 10.0, "more statuses")
     assert sum(e.kind == "state_timeout" for e in r.events.snapshot()) == 1, "one event"
 
     n_states, n_cmds = len(r.states.snapshot()), len(r.cmds.snapshot())

@@ -60,12 +60,11 @@ def test_a_third_session_answering_first_is_refused_and_reported(
         5.0,
         "the foreign_command events",
     )
-    time.sleep(0.3)
+    last = statuses.wait_for(lambda s: s.commands_foreign >= 2 * 400, 5.0, "the foreign count")
     foreign = [e for e in events.snapshot() if e.kind == "foreign_command"]
-    assert len(foreign) == 2, [e.reason for e in foreign]  # once per source
+    assert len(foreign) == 2, [e.reason for e in foreign]  # once per source, after 800
     assert "(no source)" in foreign[0].reason and me in foreign[1].reason
     assert all(bound in e.reason and e.source == "sim" and e.topic == "cmd" for e in foreign)
-    last = statuses.wait_for(lambda s: s.commands_foreign >= 2 * 400, 5.0, "the foreign count")
     assert last.controller == bound and not last.safe_action and last.fault is None
     assert controller.popen.poll() is None and sim.popen.poll() is None
     assert math.isfinite(last.rate_hz)

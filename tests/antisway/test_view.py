@@ -147,14 +147,21 @@ async def watch_and_tune(url: str, rig: str) -> None:
             ],
         )
         # Rates: the sim runs in realtime at 200 Hz, the scene is drawn at 30 Hz of sim time.
-        await client.until(lambda: len(client.data.get(1, [])) >= 10, "scene messages")
-        start = time.monotonic()
+        await client.until(
+            lambda: min(len(client.data.get(i, [])) for i in (1, 2)) >= 10, "scene and states"
+        )
+
+        # Counted per second of sim time, so a loaded machine's slower pace does not count.
+        def sim_t(i: int) -> float:
+            return json.loads(client.data[2][i][1])["t"]
+
         counted = {i: len(client.data.get(i, [])) for i in (1, 2)}
-        await client.until(lambda: time.monotonic() - start >= 3.0, "3 s of messages", 10)
-        elapsed = time.monotonic() - start
-        rate = {i: (len(client.data.get(i, [])) - counted[i]) / elapsed for i in (1, 2)}
-        assert 100 <= rate[2] <= 300, rate
-        assert 10 <= rate[1] <= 60, rate
+        t_start = sim_t(counted[2] - 1)
+        await client.until(lambda: sim_t(-1) - t_start >= 3.0, "3 s of sim time", 60)
+        span = sim_t(-1) - t_start
+        rate = {i: (len(client.data.get(i, [])) - counted[i]) / span for i in (1, 2)}
+        assert 150 <= rate[2] <= 210, rate  # the states (200 Hz), a slow client may miss some
+        assert 20 <= rate[1] <= 40, rate  # the scene at 30 Hz of sim time
         state = json.loads(client.data[2][-1][1])
         assert len(state["x"]) == 10 and state["fault"] is None
 
