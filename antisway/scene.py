@@ -51,7 +51,7 @@ from antisway.messages import (
     State,
     decode,
 )
-from model import PlantParams, sphere_position
+from model import POS, PlantParams, sphere_position
 
 #: Scene updates per second of sim time.
 SCENE_HZ = 30.0
@@ -129,7 +129,7 @@ def scene_update(
     stamp = Timestamp(sec=stamp_ns // 10**9, nsec=stamp_ns % 10**9)
     size = 0.16 * plant.l
     state = np.asarray(x, dtype=float).reshape(1, 10)
-    a, b = state[0, 0:3], sphere_position(state, plant.l, plant.sign)[0]
+    a, b = state[0, POS], sphere_position(state, plant.l, plant.sign)[0]
 
     def entity(name: str, **primitives) -> SceneEntity:
         return SceneEntity(timestamp=stamp, frame_id=FRAME, id=name, **primitives)

@@ -41,6 +41,7 @@ from antisway.config import Config, config_to_dict
 from antisway.daemon import serve
 from antisway.messages import Event, MessageError, decode
 from antisway.scene import RigChannels
+from model import NX, SWAY
 
 #: The controller sections whose settings are offered as parameters.
 TUNABLE_SECTIONS = ("weights", "limits", "reference")
@@ -273,7 +274,12 @@ def layout(rig: str) -> str:
     )
     sway = fl.PlotPanel(
         title="sway: sphere offset from the pivot, m",
-        config=fl.PlotConfig(paths=[series("state.x[6]", "x_AB"), series("state.x[7]", "y_AB")]),
+        config=fl.PlotConfig(
+            paths=[
+                series(f"state.x[{i}]", name)
+                for i, name in zip(range(NX)[SWAY], ("x_AB", "y_AB"), strict=True)
+            ]
+        ),
     )
     force = fl.PlotPanel(
         title="force command, N",

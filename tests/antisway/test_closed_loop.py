@@ -7,7 +7,7 @@ import pytest
 
 from antisway.closed_loop import ClosedLoopFault, Target, run_loop, tilted_state
 from antisway.metrics import peak_force, residual_sway, settle_time
-from model import Plant, sway_deg
+from model import POS, Plant, sway_deg
 from tests.helpers import config
 
 CASES = {"inverted": ("default.yaml", 3.0), "crane": ("hanging.yaml", 6.0)}
@@ -57,7 +57,7 @@ def test_measured_state_hooks_and_a_law_override():
         after_step=lambda k, t, ctl: after.append((k, t, ctl.stats.t)),
         law=lambda t, x, ctl: np.array([1.0, 0.0, cfg.plant.total_mass * cfg.plant.g]),
     )
-    assert trace.y is not None and np.abs(trace.y[:, 0] - trace.x[:, 0]).max() > 1e-4
+    assert trace.y is not None and np.abs(trace.y[:, POS] - trace.x[:, POS]).max() > 1e-4
     assert [a[0] for a in after] == list(range(20))
     assert all(t == stats_t for _, t, stats_t in after)  # after each step, same step's time
     np.testing.assert_array_equal(trace.u[:, 0], 1.0)

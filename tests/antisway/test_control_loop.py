@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 
+import model
 from antisway.config import load_config
 from antisway.control_loop import ControlLoop, DelayPredictor, remote_reload_refusals
 from antisway.messages import ControllerStatus, State, Target
+from model import POS
 from sim import Simulator
 
 DT = 0.005
@@ -30,7 +31,7 @@ def events(out, kind=None):
 
 
 def sway_deg(x) -> float:
-    return math.degrees(math.asin(min(1.0, math.hypot(x[6], x[7]) / L)))
+    return float(model.sway_deg(x, L))
 
 
 def test_each_state_gets_a_command_with_its_seq_and_the_senders_identity():
@@ -116,7 +117,7 @@ def test_a_move_a_gap_interrupts_goes_on_to_its_target_from_where_the_rig_is():
         if k == 120:
             assert "towards the same target" in events(out, "state_resumed")[0][2]
         sim.step(cmd.u)
-    assert sim.state[0] == pytest.approx(0.5, abs=0.01) and sway_deg(sim.state) < 0.1
+    assert sim.state[POS][0] == pytest.approx(0.5, abs=0.01) and sway_deg(sim.state) < 0.1
 
 
 def test_sim_time_running_backwards_restarts_and_drops_the_timed_targets():

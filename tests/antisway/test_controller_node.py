@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
+import model
 from antisway import bus
 from antisway.config import load_config
 from antisway.controller_node import overrides_from_payload
@@ -27,15 +28,16 @@ from antisway.messages import (
     Target,
 )
 from controller import build_reference
+from model import POS
 from tests.helpers.live import Collector, wait_alive, wait_until
 
 L = 0.5  # the default pole length, m
-TILT = [0, 0, 0, 0, 0, 0, L * math.sin(math.radians(5.0)), 0, 0, 0]  # 5° initial sway
+TILT = [0, 0, 0, 0, 0, 0, L * math.sin(math.radians(5.0)), 0, 0, 0]  # 5° initial x_AB
 LOCKSTEP = {"mode": "lockstep", "command_timeout_s": 1.0}
 
 
 def sway_deg(x) -> float:
-    return math.degrees(math.asin(min(1.0, math.hypot(x[6], x[7]) / L)))
+    return float(model.sway_deg(x, L))
 
 
 class Rig:
@@ -146,7 +148,7 @@ def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig):
     settled = [s for s in states if s.t >= t_end + 1.5]
     assert settled, "no state after the settling window"
     for s in settled:
-        assert np.linalg.norm(np.array(s.x[:3]) - target) < 0.01, s
+        assert np.linalg.norm(np.array(s.x[POS]) - target) < 0.01, s
         assert sway_deg(s.x) < 0.5, s
 
     # The plan's sphere sits a pole length from its end-effector, above it (inverted).
@@ -208,7 +210,7 @@ def test_bad_targets_and_states_are_rejected_and_the_node_keeps_running(rig, too
 
     # No motion, no answer to the bad states, and the node still answers the sim.
     r.wait_sim_time(t0 + 0.5)
-    assert all(abs(s.x[0]) < 1e-6 for s in r.states.snapshot())
+    assert all(abs(s.x[POS][0]) < 1e-6 for s in r.states.snapshot())
     assert all(c.seq < 100000 for c in r.cmds.snapshot())
     status = wait_until(
         lambda: next(
@@ -220,7 +222,7 @@ def test_bad_targets_and_states_are_rejected_and_the_node_keeps_running(rig, too
     assert status.targets_rejected == 4 and status.target == (0.0, 0.0, 0.0)
     t1 = r.send_target([0.2, 0.0, 0.0])  # and a good target still moves it
     r.wait_sim_time(r.move_done(t1) + 1.5)
-    assert r.states.snapshot()[-1].x[0] == pytest.approx(0.2, abs=0.01)
+    assert r.states.snapshot()[-1].x[POS][0] == pytest.approx(0.2, abs=0.01)
 
 
 @pytest.mark.slow
@@ -256,7 +258,7 @@ def test_watchdog_faults_without_states_and_resumes_from_the_measured_state(rig)
     assert {s.seq for s in after[:100]} <= answered
     # The reference restarted where the new sim is: it holds the origin instead of pulling
     # it back to 0.3 m (which would saturate u_x at 40 N).
-    assert all(abs(s.x[0]) < 5e-3 for s in after)
+    assert all(abs(s.x[POS][0]) < 5e-3 for s in after)
     assert all(abs(c.u[0]) < 5.0 for c in r.cmds.snapshot()[n_cmds:])
     status = wait_until(
         lambda: next(
@@ -402,4 +404,4 @@ def test_one_controller_per_rig_and_a_hot_standby_takes_over_a_killed_one(rig, s
     states = r.states.snapshot()
     assert max(sway_deg(s.x) for s in states) < 16.0
     final = states[-1].x
-    assert abs(final[0] - 0.5) < 0.01 and sway_deg(final) < 0.5
+    assert abs(final[POS][0] - 0.5) < 0.01 and sway_deg(final) < 0.5

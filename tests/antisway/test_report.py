@@ -19,6 +19,7 @@ from antisway.plots import MIN_SPAN, keep_span, make_plots
 from antisway.recording import Recorder, read_recording
 from antisway.report import main
 from antisway.run_metrics import DETERMINISTIC, compute_metrics
+from model import NX, POS, SWAY
 from tests.helpers.live import ANTISWAY
 
 REPO = Path(__file__).resolve().parents[2]
@@ -52,8 +53,10 @@ def hand_made(path: Path) -> None:
         log = 1_000_000_000
         for k in range(401):
             t = k * DT
-            x = [0.2 if t >= 0.3 else 0.0] + [0.0] * 9
-            x[6] = L * math.sin(math.radians(sway_at(t)))
+            x = np.zeros(NX)
+            x[POS][0] = 0.2 if t >= 0.3 else 0.0
+            x[SWAY][0] = L * math.sin(math.radians(sway_at(t)))
+            x = x.tolist()
             rec.add(key + "state", encode(State(seq=k, t=t, x=x)), log)
             if k % 4 == 0:
                 ref = ReferenceSample(

@@ -14,6 +14,7 @@ import zenoh
 from antisway import bus
 from antisway.config import Config, Credential, Credentials, load_config
 from antisway.messages import Command, SimStatus, State, encode
+from model import POS, VEL
 from tests.helpers.live import Collector, wait_alive, wait_until
 
 pytestmark = pytest.mark.slow
@@ -119,7 +120,9 @@ def test_antisway_target_moves_the_rig_and_only_the_operator_may_reload(
         states = Collector(viewer, bus_keys.state, State)
         target = spawn(["target", *site, "0.3", "0", "0"])
         assert target.popen.wait(30) == 0, target.output()
-        states.wait_for(lambda s: abs(s.x[0] - 0.3) < 0.01 and abs(s.x[3]) < 0.01, 30.0, "arrival")
+        states.wait_for(
+            lambda s: abs(s.x[POS][0] - 0.3) < 0.01 and abs(s.x[VEL][0]) < 0.01, 30.0, "arrival"
+        )
 
         change = json.dumps({"controller.weights.position": [40, 40, 40]})
         refused = list(viewer.get(bus_keys.config_reload, payload=change, timeout=3.0))

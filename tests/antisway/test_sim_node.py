@@ -17,7 +17,7 @@ import zenoh
 from antisway import bus
 from antisway.config import load_config
 from antisway.messages import Command, Event, SimStatus, State, encode
-from model import sway_deg
+from model import POS, VEL, sway_deg
 from sim import Simulator
 from tests.helpers.live import Collector, wait_alive, wait_until
 
@@ -206,7 +206,7 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
             replica.step(good)
     assert states[huge + 1].x == tuple(expected.tolist())
     assert all(math.isfinite(v) for s in states for v in s.x)
-    assert states[huge + 1].x[3] > 0  # pushed along +x
+    assert states[huge + 1].x[VEL][0] > 0  # pushed along +x
 
     reported = wait_until(
         lambda: (
@@ -332,5 +332,5 @@ def test_a_command_beyond_travel_max_ends_at_the_end_stop(
     states = controller.wait(30.0)
     fault = events.wait_for(lambda e: e.kind == "fault", 5.0, "the fault event")
     assert "travel_limit" in fault.reason and "x end stop" in fault.reason
-    assert max(s.x[0] for s in states) == pytest.approx(0.4)
-    assert states[-1].fault == "travel_limit" and states[-1].x[3] == 0.0
+    assert max(s.x[POS][0] for s in states) == pytest.approx(0.4)
+    assert states[-1].fault == "travel_limit" and states[-1].x[VEL][0] == 0.0

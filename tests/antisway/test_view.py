@@ -19,6 +19,7 @@ from antisway.bus import free_port
 from antisway.config import Config
 from antisway.messages import Event
 from antisway.view import Tuning, layout, tunables
+from model import SWAY
 
 REPO = Path(__file__).resolve().parents[2]
 #: Generous: the machine is shared; the rates below are asserted within wide bounds.
@@ -32,7 +33,7 @@ def test_the_shipped_layout_is_the_demo_rigs():
     panels = json.dumps(data)
     for needed in ('"ThreeDee"', '"Plot"', '"Parameters"', "antisway/demo/scene"):
         assert needed in panels
-    assert "antisway/demo/state.x[6]" in panels and "antisway/demo/cmd.u[0]" in panels
+    assert f"antisway/demo/state.x[{SWAY.start}]" in panels and "antisway/demo/cmd.u[0]" in panels
 
 
 def test_the_tunables_are_the_controllers_weights_limits_and_reference_limits():

@@ -19,6 +19,7 @@ from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.qp import lqr_terms
 from controller.reference import Reference
+from model import NX, POS, SWAY
 
 TIGHT = dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)
 
@@ -35,8 +36,8 @@ def problem(cfg):
 
 
 def tilted(cfg, deg=5.0):
-    x = np.zeros(10)
-    x[7] = cfg.plant.l * np.sin(np.radians(deg))
+    x = np.zeros(NX)
+    x[SWAY] = 0.0, cfg.plant.l * np.sin(np.radians(deg))
     return x
 
 
@@ -57,7 +58,7 @@ def test_sparse_osqp_peer_gives_our_controllers_force(cfg, problem):
     u_ours = ctl.step(0.0, x)
     assert ctl.stats.law == "mpc" and ctl.stats.active == ()
 
-    reference = Reference(cfg.controller.reference, cfg.controller.limits, x[:3])
+    reference = Reference(cfg.controller.reference, cfg.controller.limits, x[POS])
     reference.set_target(0.0, target)
     xi_ref = problem.xi_ref(reference.sample(0.0, cfg.controller.dt, problem.N))
     peer = SparseOSQPPeer(problem, TIGHT)
@@ -76,7 +77,7 @@ def test_tinympc_solves_the_same_qp_as_osqp(cfg, problem, rho):
     lo[10:], hi[10:] = -3.3, 3.3
     tight = dataclasses.replace(problem, xi_min=lo, xi_max=hi)
     x = tilted(cfg)
-    x[0] = -0.3
+    x[POS] = -0.3, 0.0, 0.0
     reference = Reference(cfg.controller.reference, cfg.controller.limits, np.zeros(3))
     xi_ref = tight.xi_ref(reference.sample(0.0, cfg.controller.dt, tight.N))
     xi0 = tight.xi0(x, tight.u_op)

@@ -6,6 +6,7 @@ import numpy as np
 
 from antisway.closed_loop import run_loop, tilted_state
 from controller import Reference
+from model import POS, VEL
 from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
@@ -41,7 +42,7 @@ def _stiff_pd(cfg):
 
     def law(t, x, ctl):
         p, v, a = ctl.reference.at(t)
-        u = m * (a + wn**2 * (p - x[:3]) + 2 * zeta * wn * (v - x[3:6]))
+        u = m * (a + wn**2 * (p - x[POS]) + 2 * zeta * wn * (v - x[VEL]))
         u[2] += m * cfg.plant.g
         return np.clip(u, cfg.controller.limits.force_min, cfg.controller.limits.force_max)
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
+from model import POS
 from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
@@ -43,7 +44,7 @@ def test_osqp_failing_falls_back_to_the_shifted_plan_then_lqr_and_the_pole_stays
     assert rest[:50] == ["lqr"] * 50 and "shifted" not in rest
     # It stays up (run_loop asserts no fall) though the fallbacks ignore the sway limit.
     assert trace.sway_deg.max() < inverted.sim.fault_angle_deg
-    assert np.linalg.norm(trace.final[:3] - TARGET) < 0.01
+    assert np.linalg.norm(trace.final[POS] - TARGET) < 0.01
 
 
 def test_no_plan_to_shift_goes_straight_to_lqr(inverted):

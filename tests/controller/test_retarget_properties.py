@@ -11,7 +11,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 
 from antisway.closed_loop import run_loop
 from controller import AntiSwayController, Limits, Reference, ReferenceLimits, TargetError
-from model import sway_deg
+from model import POS, sway_deg
 from tests.helpers import config
 
 WORKSPACE = Limits()
@@ -75,7 +75,7 @@ def test_retargets_at_random_moments_end_at_the_last_accepted_target(name, plan)
     assert np.all(np.isfinite(trace.u))
     if ctl.reference.end_time() + 2.0 < trace.t[-1]:
         last = accepted[-1] if accepted else np.zeros(3)
-        assert np.linalg.norm(trace.final[:3] - last) < 0.01
+        assert np.linalg.norm(trace.final[POS] - last) < 0.01
         assert sway_deg(trace.final[None, :], cfg.truth.l)[0] < 0.5
 
 

@@ -18,8 +18,9 @@ def plant(request):
 
 def state_with_offset(x_ab, y_ab):
     x = np.zeros(model.N_STATES)
-    x[3], x[8] = 0.2, -0.1
-    x[6], x[7] = x_ab, y_ab
+    x[model.VEL] = 0.2, 0.0, 0.0
+    x[model.SWAY] = x_ab, y_ab
+    x[model.SWAY_RATE] = -0.1, 0.0
     return x
 
 

@@ -64,8 +64,8 @@ def test_constant_force_energy_change_is_its_work(configuration, u_z_over_weight
     params = model.PlantParams(configuration=configuration)
     u = np.array([0.4, -0.3, u_z_over_weight * params.total_mass * params.g])
     traj = simulate(params, X0, u)
-    invariant = energies(params, traj) - traj[:, 0:3] @ u
-    sway = np.hypot(traj[:, 6], traj[:, 7])
+    invariant = energies(params, traj) - traj[:, model.POS] @ u
+    sway = np.linalg.norm(traj[:, model.SWAY], axis=1)
     assert np.ptp(sway) > 0.05  # it swung
     scale = np.max(np.abs(energies(params, traj)))
     assert np.max(np.abs(invariant - invariant[0])) / scale < 1e-8
@@ -76,7 +76,7 @@ def random_states(rng, n, l):  # noqa: E741
     x = rng.normal(size=(n, model.N_STATES))
     radius = 0.9 * l * np.sqrt(rng.uniform(size=n))
     angle = rng.uniform(0, 2 * np.pi, n)
-    x[:, 6], x[:, 7] = radius * np.cos(angle), radius * np.sin(angle)
+    x[:, model.SWAY] = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
     return x
 
 
@@ -108,9 +108,9 @@ def test_power_equals_work_rate_of_both_forces(configuration):
     forces, sphere_forces = rng.normal(size=(n, 3)) * weight, rng.normal(size=(n, 3)) * weight
 
     sign = 1.0 if configuration == "inverted" else -1.0
-    x_ab, y_ab, xd_ab, yd_ab = states[:, 6], states[:, 7], states[:, 8], states[:, 9]
-    z_ab = sign * np.sqrt(l**2 - x_ab**2 - y_ab**2)
-    v_a = states[:, 3:6]
+    (x_ab, y_ab), (xd_ab, yd_ab) = states[:, model.SWAY].T, states[:, model.SWAY_RATE].T
+    z_ab = (model.sphere_position(states, l, sign) - states[:, model.POS])[:, 2]
+    v_a = states[:, model.VEL]
     v_b = v_a + np.column_stack([xd_ab, yd_ab, -(x_ab * xd_ab + y_ab * yd_ab) / z_ab])
 
     for u_k, fs_k in [

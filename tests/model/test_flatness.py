@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model import Plant, PlantParams
+from model import POS, SWAY, VEL, Plant, PlantParams
 from model.flatness import flat_states
 
 PLANTS = [
@@ -41,7 +41,7 @@ def test_the_flat_state_and_force_satisfy_the_equations_of_motion(params):
         xdot = plant.dynamics(x[k], u[k])
         np.testing.assert_allclose(xdot, xdot_numeric[k], atol=2e-6)
     # the state's rates are the path's own: velocity entries are position derivatives
-    np.testing.assert_allclose(x[:, 3:6], xdot_numeric[:, 0:3], atol=1e-6)
+    np.testing.assert_allclose(x[:, VEL], xdot_numeric[:, POS], atol=1e-6)
 
 
 @pytest.mark.parametrize("params", PLANTS, ids=lambda p: f"{p.configuration}-{p.l}")
@@ -58,7 +58,7 @@ def test_a_steady_acceleration_leans_the_pole_by_atan_a_over_g():
         a = np.array([[1.5, 0.0, 0.0]])
         z = np.zeros((1, 3))
         x, u = flat_states(params, z, z, a, z, z)
-        lean = np.arcsin(x[0, 6] / params.l)
+        lean = np.arcsin(x[0, SWAY][0] / params.l)
         assert lean == pytest.approx(params.sign * np.arctan(1.5 / params.g), rel=1e-12)
         assert u[0, 0] == pytest.approx(params.total_mass * 1.5, rel=1e-12)
 

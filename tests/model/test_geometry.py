@@ -5,7 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model import Plant, PlantParams, sphere_position, sway_angle, sway_deg
+from model import (
+    POS,
+    SWAY,
+    SWAY_RATE,
+    VEL,
+    Plant,
+    PlantParams,
+    sphere_position,
+    sway_angle,
+    sway_deg,
+)
 from model.geometry import payload_point
 
 
@@ -38,8 +48,8 @@ def test_the_payload_point_moves_with_the_sphere():
     h = 1e-7
     c, v = payload_point(x, params.l, params.sign)
     x_next = x.copy()
-    x_next[0:3] += h * x[3:6]
-    x_next[6:8] += h * x[8:10]
+    x_next[POS] += h * x[VEL]
+    x_next[SWAY] += h * x[SWAY_RATE]
     c_next, _ = payload_point(x_next, params.l, params.sign)
     np.testing.assert_allclose((c_next - c) / h, v, atol=1e-6)
     np.testing.assert_allclose(c, sphere_position(x, 1.0, -1.0) + np.array([0, 0, 1.0]), atol=1e-15)

@@ -77,7 +77,7 @@ def test_sphere_force_matrix_equals_finite_differences(configuration):
     for name, x, u, f_s in operating_points(plant):
         B_s = plant.sphere_force_matrix(x, u, f_s)
         B_s_fd = central_difference(lambda v, x=x, u=u: plant.dynamics(x, u, v), f_s)
-        assert np.abs(B_s[8:10]).max() > 0.1  # the sphere force reaches the sway
+        assert np.abs(B_s[model.SWAY_RATE]).max() > 0.1  # the sphere force reaches the sway
         np.testing.assert_allclose(
             B_s, B_s_fd, rtol=1e-6, atol=1e-6 * np.abs(B_s).max(), err_msg=name
         )

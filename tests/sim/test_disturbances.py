@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model import PlantParams
+from model import POS, SWAY_RATE, VEL, PlantParams
 from sim import Impulse, NoiseSettings, SimSettings, Simulator, WindSettings
 
 DT = 0.005
@@ -14,12 +14,12 @@ HANGING = PlantParams(configuration="hanging")
 
 def momentum(p: PlantParams, x: np.ndarray) -> np.ndarray:
     """Horizontal momentum (m_e+m_s) ẋ_A + m_s ẋ_AB (2,), N·s."""
-    return p.total_mass * x[3:5] + p.m_s * x[8:10]
+    return p.total_mass * x[VEL][:2] + p.m_s * x[SWAY_RATE]
 
 
 def held(p: PlantParams, x: np.ndarray, kp: float = 2000.0, kd: float = 150.0) -> np.ndarray:
     """A stiff PD holding the end-effector at the origin, on top of gravity compensation."""
-    return np.array([0.0, 0.0, p.total_mass * p.g]) - kp * x[:3] - kd * x[3:6]
+    return np.array([0.0, 0.0, p.total_mass * p.g]) - kp * x[POS] - kd * x[VEL]
 
 
 def test_scheduled_impulses_apply_once_in_the_step_whose_interval_holds_them():

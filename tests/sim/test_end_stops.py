@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from antisway.config import load_config
-from model import PlantParams, SettingsError
+from model import VEL, PlantParams, SettingsError
 from sim import SimSettings, Simulator
 
 DT = 0.005
@@ -23,7 +23,7 @@ def test_a_run_away_command_ends_in_a_travel_limit_fault_at_the_stop():
     assert sim.fault is not None and sim.fault.kind == "travel_limit"
     assert "x end stop" in sim.fault.reason and "0.3" in sim.fault.reason
     stopped = sim.state
-    assert stopped[0] == pytest.approx(0.3) and np.all(stopped[3:6] == 0.0)
+    assert stopped[0] == pytest.approx(0.3) and np.all(stopped[VEL] == 0.0)
     for _ in range(100):  # frozen at the stop, time goes on
         sim.step([60.0, 0.0, WEIGHT])
     assert np.array_equal(sim.state, stopped) and sim.fault.kind == "travel_limit"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import model
-from model import PlantParams
+from model import NX, SWAY, VEL, PlantParams
 from sim import Fault, SimSettings, Simulator, fault_of
 
 DT = 0.005
@@ -14,8 +14,8 @@ INVERTED = PlantParams(configuration="inverted")
 
 
 def tilted(p: PlantParams, deg: float) -> tuple[float, ...]:
-    x = np.zeros(10)
-    x[6] = p.l * np.sin(np.radians(deg))
+    x = np.zeros(NX)
+    x[SWAY] = p.l * np.sin(np.radians(deg)), 0.0
     return tuple(x)
 
 
@@ -94,8 +94,8 @@ def test_a_violent_push_gives_a_non_finite_fault_and_keeps_the_pushed_state():
     ],
 )
 def test_fault_of_classifies_states(x_ab, y_ab, kind):
-    x = np.zeros(10)
-    x[6:8] = x_ab, y_ab
+    x = np.zeros(NX)
+    x[SWAY] = x_ab, y_ab
     fault = fault_of(x, 1.25, 0.5, np.radians(60.0))
     if kind is None:
         assert fault is None
@@ -105,9 +105,9 @@ def test_fault_of_classifies_states(x_ab, y_ab, kind):
 
 
 def test_velocities_that_are_inf_are_non_finite_not_a_fall():
-    x = np.zeros(10)
-    x[6] = 0.49  # beyond 60° as well: non-finite is reported first
-    x[3] = np.inf
+    x = np.zeros(NX)
+    x[SWAY] = 0.49, 0.0  # beyond 60° as well: non-finite is reported first
+    x[VEL] = np.inf, 0.0, 0.0
     fault = fault_of(x, 0.0, 0.5, np.radians(60.0))
     assert fault.kind == "non_finite" and "[3]" in fault.reason
 

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from model import Plant, PlantParams
+from model import NX, POS, SWAY, SWAY_RATE, VEL, Plant, PlantParams
 from sim import ActuatorSettings, NoiseSettings, SimSettings, Simulator
 
 DT = 0.005
@@ -19,9 +19,8 @@ def gravity_compensation(p: PlantParams) -> np.ndarray:
 
 def sway_state(p: PlantParams, deg_x: float, deg_y: float = 0.0) -> tuple[float, ...]:
     """At rest at the origin with the pole tilted by deg_x about y and deg_y about x."""
-    x = np.zeros(10)
-    x[6] = p.l * np.sin(np.radians(deg_x))
-    x[7] = p.l * np.sin(np.radians(deg_y))
+    x = np.zeros(NX)
+    x[SWAY] = p.l * np.sin(np.radians([deg_x, deg_y]))
     return tuple(x)
 
 
@@ -36,7 +35,7 @@ def energy_drift(p: PlantParams, sim: Simulator, u: np.ndarray) -> tuple[float, 
     plant = Plant(p)
 
     def invariant(x):
-        return plant.energy(x) - u @ x[:3]
+        return plant.energy(x) - u @ x[POS]
 
     e0 = invariant(sim.state)
     drift, steps = 0.0, 0
@@ -107,7 +106,7 @@ def test_horizontal_momentum_is_conserved_and_an_impulse_adds_exactly_p():
 
     def momentum():
         x = sim.state
-        return p.total_mass * x[3:5] + p.m_s * x[8:10]
+        return p.total_mass * x[VEL][:2] + p.m_s * x[SWAY_RATE]
 
     u = gravity_compensation(p)
     m0 = momentum()
@@ -124,8 +123,8 @@ def test_horizontal_momentum_is_conserved_and_an_impulse_adds_exactly_p():
 
 def test_safe_force_is_gravity_compensation_minus_velocity_braking():
     p = PlantParams(m_e=1.5, m_s=0.3)
-    x = np.zeros(10)
-    x[3:6] = [0.2, -0.1, 0.05]
+    x = np.zeros(NX)
+    x[VEL] = [0.2, -0.1, 0.05]
     sim = Simulator(p, SimSettings(initial_state=tuple(x), brake_gain=10.0), DT)
     np.testing.assert_allclose(sim.safe_force(), [-2.0, 1.0, 1.8 * 9.81 - 0.5])
 
