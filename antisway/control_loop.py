@@ -35,7 +35,7 @@ from antisway.messages import (
 from antisway.rate_limit import RateLimit
 from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
 from controller.mpc import Tuning
-from model import Plant, PlantParams, sphere_position
+from model import POS, Plant, PlantParams, sphere_position
 
 #: A telemetry item: ``("event", kind, reason, topic)``, ``("reference", t, p, v, a,
 #: done)``, ``("plan", t, dt, states (N+1, 10))`` or ``("status", ControllerStatus)``.
@@ -480,7 +480,7 @@ def telemetry_message(item: Telemetry, seq: int, t_now: float, cfg: Config) -> A
             t=t,
             t0=t,
             dt=dt,
-            end_effector=states[:, 0:3].tolist(),
+            end_effector=states[:, POS].tolist(),
             sphere=sphere_position(states, plant.l, plant.sign).tolist(),
         )
     (status,) = rest

@@ -8,6 +8,7 @@ import numpy as np
 
 from antisway.recording import Recording
 from antisway.run_metrics import RunSeries
+from model import POS
 
 #: The smallest y span of each plot's axes (its unit): a flat series (a move along x
 #: leaves y at 0 ± 1e-15 m) is drawn at this scale, not at its rounding noise's.
@@ -45,7 +46,7 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     ref_p = np.array([m.position for m in s.references]).reshape(-1, 3)
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     for i, (ax, axis) in enumerate(zip(axes, "xyz", strict=True)):
-        ax.plot(s.t, s.x[:, i], label="end-effector")
+        ax.plot(s.t, s.x[:, POS][:, i], label="end-effector")
         ax.plot(ref_t, ref_p[:, i], "--", label="reference")
         ax.set_ylabel(f"{axis}, m")
         ax.grid(True, alpha=0.3)
@@ -117,7 +118,7 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     save(fig, "disturbance.png")
 
     fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(s.x[:, 0], s.x[:, 1], label="end-effector")
+    ax.plot(s.x[:, POS][:, 0], s.x[:, POS][:, 1], label="end-effector")
     ax.plot(s.sphere[:, 0], s.sphere[:, 1], label="sphere")
     for m in s.targets:
         ax.plot(m.position[0], m.position[1], "kx")
