@@ -131,7 +131,7 @@ def _target(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from antisway import tools
 
-    return tools.target(cfg, [args.x, args.y, args.z])
+    return tools.target(cfg, [args.x, args.y, args.z], args.wait_s)
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -248,6 +248,13 @@ def _parser() -> argparse.ArgumentParser:
     target = command("target", _target, "send the controller a position target, m", configured)
     for axis in "xyz":
         target.add_argument(axis, type=float, metavar=axis.upper())
+    target.add_argument(
+        "--wait-s",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="how long to wait for the controller's subscriber, s (default 5)",
+    )
     record = command("record", _record, "record every rig message to FILE", configured)
     record.add_argument("file", type=Path, metavar="FILE")
     report = command("report", _report, "plots and a summary of a recording")

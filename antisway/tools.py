@@ -5,7 +5,7 @@
   A payload that is not a valid message prints ``<topic> !invalid <reason>: <payload>``.
   All topics by default; Ctrl-C (or SIGTERM) exits 0.
 - ``target X Y Z`` sends the controller one target (m) and returns; it first waits up to
-  :data:`MATCH_TIMEOUT_S` for a subscriber of ``target`` (the controller), so the
+  :data:`MATCH_TIMEOUT_S` (``--wait-s``) for a subscriber of ``target`` (the controller), so the
   message is not lost, and exits 1 if there is none.
 - ``record FILE.mcap`` records every topic (:mod:`antisway.recording`) until Ctrl-C.
 
@@ -106,8 +106,9 @@ def echo(cfg: Config, topics: Sequence[str]) -> int:
     return 0
 
 
-def target(cfg: Config, position: Sequence[float]) -> int:
-    """``antisway target X Y Z``: publish one target and return; returns the exit code."""
+def target(cfg: Config, position: Sequence[float], wait_s: float = MATCH_TIMEOUT_S) -> int:
+    """``antisway target X Y Z``: publish one target and return; returns the exit code.
+    It waits up to ``wait_s`` s for the controller's subscriber (``--wait-s``)."""
     session = _open(cfg, "target")
     if session is None:
         return 1
@@ -120,12 +121,12 @@ def target(cfg: Config, position: Sequence[float]) -> int:
         return 2
     try:
         publisher = bus.declare_publisher(session, keys.target, "target")
-        give_up = time.monotonic() + MATCH_TIMEOUT_S
+        give_up = time.monotonic() + wait_s
         while not publisher.matching_status.matching:
             if time.monotonic() > give_up:
                 print(
                     f"antisway target: nobody subscribes to {keys.target} after "
-                    f"{MATCH_TIMEOUT_S:g} s (is the controller running on rig {keys.rig!r}?); "
+                    f"{wait_s:g} s (is the controller running on rig {keys.rig!r}?); "
                     "nothing sent",
                     file=sys.stderr,
                 )

@@ -52,25 +52,16 @@ def no_processes_left(marker: str) -> None:
     wait_until(lambda: not processes_mentioning(marker), 5.0, f"no process mentioning {marker}")
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIOS.glob("*.yaml")))
-def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config, spawn):
-    out = tmp_path / "run"
-    scenario = SCENARIOS / f"{name}.yaml"
-    run = spawn(
-        ["run", "--config", write_config(), "--scenario", scenario, "--lockstep", "--out", out]
-    )
-    assert run.popen.wait(150) == 0, diagnosis(run, out)
-    output = run.output()
+def check_lockstep_run(out: Path, name: str, output: str) -> None:
+    """A lockstep run of shipped scenario ``name`` in ``out`` passed, recorded every
+    state, wrote its metrics, plots and logs, and left no process behind."""
     assert f"scenario {name} (lockstep): PASSED" in output
-    assert f"report: {out}" in output
-
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["passed"] is True and metrics["failed"] == []
-    assert metrics["fell"] is False
+    assert metrics["fell"] is False and metrics["mode"] == "lockstep"
     cfg = load_config(out / "config.yaml")
     assert cfg.sim.mode == "lockstep"
-    duration = load_scenario(scenario).duration_s
+    duration = load_scenario(SCENARIOS / f"{name}.yaml").duration_s
     assert metrics["steps"] == round(duration / cfg.sim_dt) + 1  # every state recorded
     assert metrics["laws"].get("mpc", 0) > 0.9 * metrics["steps"]
     assert metrics["loop_latency_us"]["median"] > 0
@@ -80,6 +71,23 @@ def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config,
         assert (out / f"{plot}.png").stat().st_size > 10_000
     assert (out / "sim.log").read_text(encoding="utf-8").startswith("antisway sim:")
     no_processes_left(str(out))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    # single_move is the demo's: test_run_with_no_arguments_is_the_demo runs it
+    "name",
+    sorted(p.stem for p in SCENARIOS.glob("*.yaml") if p.stem != "single_move"),
+)
+def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config, spawn):
+    out = tmp_path / "run"
+    scenario = SCENARIOS / f"{name}.yaml"
+    run = spawn(
+        ["run", "--config", write_config(), "--scenario", scenario, "--lockstep", "--out", out]
+    )
+    assert run.popen.wait(150) == 0, diagnosis(run, out)
+    assert f"report: {out}" in run.output()
+    check_lockstep_run(out, name, run.output())
 
 
 @pytest.mark.slow
@@ -136,19 +144,14 @@ def test_run_with_no_arguments_is_the_demo(tmp_path):
         [ANTISWAY, "run"], cwd=tmp_path, capture_output=True, text=True, timeout=300
     )
     assert run.returncode == 0, run.stdout + run.stderr
-    assert "scenario single_move (lockstep): PASSED" in run.stdout
     (out,) = (tmp_path / "runs").glob("*-single_move")
     assert f"report: {out.relative_to(tmp_path)}" in run.stdout
-    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
-    assert metrics["passed"] is True and metrics["mode"] == "lockstep"
-    for plot in PLOTS:
-        assert (out / f"{plot}.png").stat().st_size > 10_000
+    check_lockstep_run(out, "single_move", run.stdout)
     # Not a terminal: one progress line per second, no carriage returns; no library warning.
     assert "\r" not in run.stderr
     times = progress_times(run.stderr)
     assert times and times[-1] == 5.0 and times == sorted(times), run.stderr
     assert "warn" not in (run.stdout + run.stderr).lower()
-    no_processes_left(str(out))
 
 
 @pytest.mark.slow

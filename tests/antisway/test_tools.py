@@ -56,7 +56,7 @@ def test_target_publishes_one_message_a_subscriber_sees(
 
 
 def test_target_without_a_controller_says_so(sim, write_config, spawn):
-    tool = spawn(["target", "--config", write_config(), "0.1", "0.0", "0.0"])
+    tool = spawn(["target", "--config", write_config(), "--wait-s", "1", "0.1", "0.0", "0.0"])
     assert tool.popen.wait(30) == 1
-    assert "nobody subscribes to" in tool.output()
+    assert "nobody subscribes to" in tool.output() and "after 1 s" in tool.output()
     assert "nothing sent" in tool.output()
