@@ -24,6 +24,9 @@ A scenario is a YAML mapping::
 Every error names the file and the key path, like the config's:
 ``config/scenarios/x.yaml: targets[1].position = [2.0, 0.0, 0.0]: outside the workspace ...``.
 ``--set`` overrides apply over the scenario's config changes.
+
+One file format, one module (a little over 350 lines): the scenario's types, its loader
+and cross-value checks, and the effective config a run gets from it.
 """
 
 from __future__ import annotations

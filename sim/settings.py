@@ -1,4 +1,8 @@
-"""The simulator's settings: defaults live here, YAML files only override them."""
+"""The simulator's settings: defaults live here, YAML files only override them.
+
+Every type checks its own values and refuses one with a :class:`model.SettingsError`
+(field, value, reason), as the controller's settings do.
+"""
 
 from __future__ import annotations
 
