@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from antisway.recording import read_recording
-from tests.antisway.test_runner import diagnosis, no_processes_left
+from tests.helpers.runs import diagnosis, no_processes_left
 
 pytestmark = pytest.mark.slow
 

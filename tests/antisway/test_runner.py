@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
 import socket
@@ -18,38 +17,11 @@ from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
 from tests.helpers.live import ANTISWAY, wait_until
+from tests.helpers.runs import diagnosis, no_processes_left, processes_mentioning
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "config" / "scenarios"
 PLOTS = ("position", "sway", "forces", "timing", "disturbance", "path_xy")
-
-
-def processes_mentioning(marker: str) -> list[str]:
-    """Command lines of the running processes (other than this one) that contain ``marker``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if marker in cmdline:
-            found.append(f"{entry.name}: {cmdline}")
-    return found
-
-
-def diagnosis(run, out: Path) -> str:
-    """The run's output, its nodes' logs and the metrics' events, for a failure message."""
-    parts = [run.output()]
-    for name in ("sim.log", "controller.log", "metrics.json"):
-        if (out / name).exists():
-            parts.append(f"--- {name}\n" + (out / name).read_text(encoding="utf-8")[-3000:])
-    return "\n".join(parts)
-
-
-def no_processes_left(marker: str) -> None:
-    wait_until(lambda: not processes_mentioning(marker), 5.0, f"no process mentioning {marker}")
 
 
 def check_lockstep_run(out: Path, name: str, output: str) -> None:

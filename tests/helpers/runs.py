@@ -1,0 +1,37 @@
+"""Helpers for tests of whole runs (``antisway run``): a failure's diagnosis from the
+run's directory, and the check that a run left no process behind."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from tests.helpers.live import wait_until
+
+
+def processes_mentioning(marker: str) -> list[str]:
+    """Command lines of the running processes (other than this one) that contain ``marker``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if marker in cmdline:
+            found.append(f"{entry.name}: {cmdline}")
+    return found
+
+
+def diagnosis(run, out: Path) -> str:
+    """The run's output, its nodes' logs and the metrics' events, for a failure message."""
+    parts = [run.output()]
+    for name in ("sim.log", "controller.log", "metrics.json"):
+        if (out / name).exists():
+            parts.append(f"--- {name}\n" + (out / name).read_text(encoding="utf-8")[-3000:])
+    return "\n".join(parts)
+
+
+def no_processes_left(marker: str) -> None:
+    wait_until(lambda: not processes_mentioning(marker), 5.0, f"no process mentioning {marker}")
