@@ -42,8 +42,16 @@ from foxglove.messages import (
 from pydantic import TypeAdapter
 
 from antisway.config import Config
-from antisway.messages import TOPICS, ControllerStatus, MessageError, Plan, Reference, State, decode
-from model import PlantParams, sphere_position
+from antisway.messages import (
+    TOPICS,
+    ControllerStatus,
+    MessageError,
+    Plan,
+    ReferenceSample,
+    State,
+    decode,
+)
+from model import POS, PlantParams, sphere_position
 
 #: Scene updates per second of sim time.
 SCENE_HZ = 30.0
@@ -121,7 +129,7 @@ def scene_update(
     stamp = Timestamp(sec=stamp_ns // 10**9, nsec=stamp_ns % 10**9)
     size = 0.16 * plant.l
     state = np.asarray(x, dtype=float).reshape(1, 10)
-    a, b = state[0, 0:3], sphere_position(state, plant.l, plant.sign)[0]
+    a, b = state[0, POS], sphere_position(state, plant.l, plant.sign)[0]
 
     def entity(name: str, **primitives) -> SceneEntity:
         return SceneEntity(timestamp=stamp, frame_id=FRAME, id=name, **primitives)
@@ -209,7 +217,7 @@ class RigChannels:
             if topic == "state":
                 self._on_state(decode(State, payload), log_time_ns)
             elif topic == "reference":
-                self._telemetry.reference = decode(Reference, payload).position
+                self._telemetry.reference = decode(ReferenceSample, payload).position
             elif topic == "plan":
                 self._telemetry.plan = decode(Plan, payload)
             elif topic == "status" and b'"controller"' in payload:

@@ -32,6 +32,7 @@ from controller.estimator import (
     S_Z,
     DisturbanceEstimator,
 )
+from controller.laws import ControlLaw
 from controller.qp import NU, NX, NXI, ROW_KINDS, CondensedQP
 from controller.reference import (
     Reference,
@@ -85,7 +86,7 @@ class StepStats:
     """
 
     t: float
-    law: str
+    law: ControlLaw
     status: str
     iterations: int
     solve_time_us: float

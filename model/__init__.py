@@ -12,7 +12,7 @@ from model.geometry import (
     sway_deg,
 )
 from model.linear import expm, zoh
-from model.params import Configuration, PlantParams
+from model.params import Configuration, PlantParams, SettingsError
 from model.plant import (
     N_INPUTS,
     N_STATES,
@@ -20,6 +20,7 @@ from model.plant import (
     DomainError,
     Plant,
     casadi_functions,
+    q_qdot,
 )
 
 __all__ = [
@@ -36,8 +37,10 @@ __all__ = [
     "DomainError",
     "Plant",
     "PlantParams",
+    "SettingsError",
     "casadi_functions",
     "expm",
+    "q_qdot",
     "sphere_position",
     "sway_angle",
     "sway_deg",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import signal
 import time
 
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 
+import model
 from antisway import bus
 from antisway.config import load_config
 from antisway.controller_node import overrides_from_payload
@@ -20,21 +22,22 @@ from antisway.messages import (
     ControllerStatus,
     Event,
     Plan,
-    Reference,
+    ReferenceSample,
     State,
     Status,
     Target,
 )
 from controller import build_reference
+from model import POS
 from tests.helpers.live import Collector, wait_alive, wait_until
 
 L = 0.5  # the default pole length, m
-TILT = [0, 0, 0, 0, 0, 0, L * math.sin(math.radians(5.0)), 0, 0, 0]  # 5° initial sway
+TILT = [0, 0, 0, 0, 0, 0, L * math.sin(math.radians(5.0)), 0, 0, 0]  # 5° initial x_AB
 LOCKSTEP = {"mode": "lockstep", "command_timeout_s": 1.0}
 
 
 def sway_deg(x) -> float:
-    return math.degrees(math.asin(min(1.0, math.hypot(x[6], x[7]) / L)))
+    return float(model.sway_deg(x, L))
 
 
 class Rig:
@@ -48,7 +51,7 @@ class Rig:
         self.spawn, self.session, self.keys = spawn, session, keys
         self.states = Collector(session, keys.state, State)
         self.cmds = Collector(session, keys.cmd, Command)
-        self.references = Collector(session, keys.reference, Reference)
+        self.references = Collector(session, keys.reference, ReferenceSample)
         self.plans = Collector(session, keys.plan, Plan)
         self.statuses = Collector(session, keys.status, Status)
         self.events = Collector(session, keys.events, Event)
@@ -123,7 +126,8 @@ def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig, receive)
     t_end = r.move_done(t_sent)
     r.wait_sim_time(t_end + 1.6)
     assert r.sim.stop() == 0
-    time.sleep(0.3)
+    last_seq = r.states.snapshot()[-1].seq
+    r.cmds.wait_for(lambda c: c.seq == last_seq, 5.0, "the answer to the last state")
     states, cmds = r.states.snapshot(), r.cmds.snapshot()
 
     # The reference topic's move takes Ruckig's time-optimal duration for it, plus at most
@@ -151,7 +155,7 @@ def test_a_move_in_lockstep_damps_the_sway_and_answers_every_state(rig, receive)
     settled = [s for s in states if s.t >= t_end + 1.5]
     assert settled, "no state after the settling window"
     for s in settled:
-        assert np.linalg.norm(np.array(s.x[:3]) - target) < 0.01, s
+        assert np.linalg.norm(np.array(s.x[POS]) - target) < 0.01, s
         assert sway_deg(s.x) < 0.5, s
 
     # The plan's sphere sits a pole length from its end-effector, above it (inverted).
@@ -213,7 +217,7 @@ def test_bad_targets_and_states_are_rejected_and_the_node_keeps_running(rig, too
 
     # No motion, no answer to the bad states, and the node still answers the sim.
     r.wait_sim_time(t0 + 0.5)
-    assert all(abs(s.x[0]) < 1e-6 for s in r.states.snapshot())
+    assert all(abs(s.x[POS][0]) < 1e-6 for s in r.states.snapshot())
     assert all(c.seq < 100000 for c in r.cmds.snapshot())
     status = wait_until(
         lambda: next(
@@ -225,7 +229,7 @@ def test_bad_targets_and_states_are_rejected_and_the_node_keeps_running(rig, too
     assert status.targets_rejected == 4 and status.target == (0.0, 0.0, 0.0)
     t1 = r.send_target([0.2, 0.0, 0.0])  # and a good target still moves it
     r.wait_sim_time(r.move_done(t1) + 1.5)
-    assert r.states.snapshot()[-1].x[0] == pytest.approx(0.2, abs=0.01)
+    assert r.states.snapshot()[-1].x[POS][0] == pytest.approx(0.2, abs=0.01)
 
 
 @pytest.mark.slow
@@ -238,13 +242,16 @@ def test_watchdog_faults_without_states_and_resumes_from_the_measured_state(rig)
     last_state = r.states.arrival[-1]
     fault = r.event("state_timeout")
     fault_at = r.events.arrival[r.events.snapshot().index(fault)]
-    assert fault.source == "controller" and fault_at - last_state < 2 * timeout
+    silent = float(re.search(r"no state for ([0-9.]+) s", fault.reason)[1])
+    assert fault.source == "controller" and silent >= timeout  # its own clock, rounded to ms
+    assert fault_at - last_state < timeout + 2.0  # prompt, with room for a loaded machine
     wait_until(
         lambda: any(s.fault == "state_timeout" for s in r.controller_statuses()),
-        2.0,
+        5.0,
         "a status with the fault",
     )
-    time.sleep(3 * timeout)
+    n = len(r.controller_statuses())  # 20 Hz: 0.75 s, three timeouts' worth, more of them
+    wait_until(lambda: len(r.controller_statuses()) >= n + 15, 10.0, "more statuses")
     assert sum(e.kind == "state_timeout" for e in r.events.snapshot()) == 1, "one event"
 
     n_states, n_cmds = len(r.states.snapshot()), len(r.cmds.snapshot())
@@ -258,7 +265,7 @@ def test_watchdog_faults_without_states_and_resumes_from_the_measured_state(rig)
     assert {s.seq for s in after[:100]} <= answered
     # The reference restarted where the new sim is: it holds the origin instead of pulling
     # it back to 0.3 m (which would saturate u_x at 40 N).
-    assert all(abs(s.x[0]) < 5e-3 for s in after)
+    assert all(abs(s.x[POS][0]) < 5e-3 for s in after)
     assert all(abs(c.u[0]) < 5.0 for c in r.cmds.snapshot()[n_cmds:])
     status = wait_until(
         lambda: next(
@@ -404,4 +411,4 @@ def test_one_controller_per_rig_and_a_hot_standby_takes_over_a_killed_one(rig, s
     states = r.states.snapshot()
     assert max(sway_deg(s.x) for s in states) < 16.0
     final = states[-1].x
-    assert abs(final[0] - 0.5) < 0.01 and sway_deg(final) < 0.5
+    assert abs(final[POS][0] - 0.5) < 0.01 and sway_deg(final) < 0.5

@@ -43,7 +43,7 @@ def test_a_third_session_answering_first_is_refused_and_reported(
 
     def on_state(state: State) -> None:
         for source in ("", me):
-            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0.0, WEIGHT), law="x", source=source)
+            cmd = Command(seq=state.seq, t=state.t, u=(60.0, 0.0, WEIGHT), law="mpc", source=source)
             pub.put(encode(cmd))
         answered.append(state)
 
@@ -60,12 +60,11 @@ def test_a_third_session_answering_first_is_refused_and_reported(
         5.0,
         "the foreign_command events",
     )
-    time.sleep(0.3)
+    last = statuses.wait_for(lambda s: s.commands_foreign >= 2 * 400, 5.0, "the foreign count")
     foreign = [e for e in events.snapshot() if e.kind == "foreign_command"]
-    assert len(foreign) == 2, [e.reason for e in foreign]  # once per source
+    assert len(foreign) == 2, [e.reason for e in foreign]  # once per source, after 800
     assert "(no source)" in foreign[0].reason and me in foreign[1].reason
     assert all(bound in e.reason and e.source == "sim" and e.topic == "cmd" for e in foreign)
-    last = statuses.wait_for(lambda s: s.commands_foreign >= 2 * 400, 5.0, "the foreign count")
     assert last.controller == bound and not last.safe_action and last.fault is None
     assert controller.popen.poll() is None and sim.popen.poll() is None
     assert math.isfinite(last.rate_hz)
@@ -81,7 +80,7 @@ keys = bus.keys(cfg.bus.rig)
 session = bus.open_session(cfg.bus, listen=False)
 pub = bus.declare_publisher(session, keys.cmd, "cmd")
 def on_state(s):
-    bus.publish(pub, Command(seq=s.seq, t=s.t, u=(0.0, 0.0, %r), law="a"))
+    bus.publish(pub, Command(seq=s.seq, t=s.t, u=(0.0, 0.0, %r), law="mpc"))
 sub = bus.subscribe(session, keys.state, State, on_state, lambda *_: None)
 token = bus.declare_controller_token(session, keys)
 print("zid", session.info.zid(), flush=True)
@@ -115,7 +114,7 @@ def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
         pub = bus.declare_publisher(tool_session, bus_keys.cmd, "cmd")
 
         def on_state(state: State) -> None:
-            bus.publish(pub, Command(seq=state.seq, t=state.t, u=(0.0, 0.0, WEIGHT), law="b"))
+            bus.publish(pub, Command(seq=state.seq, t=state.t, u=(0.0, 0.0, WEIGHT), law="lqr"))
 
         _sub = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
         _token = bus.declare_controller_token(tool_session, bus_keys)

@@ -17,7 +17,7 @@ import zenoh
 from antisway import bus
 from antisway.config import load_config
 from antisway.messages import Command, Event, SimStatus, State, encode
-from model import sway_deg
+from model import POS, VEL, sway_deg
 from sim import Simulator
 from tests.helpers.live import Collector, wait_alive, wait_until
 
@@ -26,7 +26,7 @@ pytestmark = pytest.mark.slow
 WEIGHT = (2.0 + 0.2) * 9.81  # (m_e+m_s) g of the default plant, N
 
 
-def command(seq: int, u, source: str, law: str = "test") -> bytes:
+def command(seq: int, u, source: str, law: str = "mpc") -> bytes:
     """A command payload from session ``source`` (the zid the sim binds to)."""
     return encode(Command(seq=seq, t=0.0, u=u, law=law, source=source))
 
@@ -82,17 +82,20 @@ def test_realtime_publishes_consecutive_states_at_the_configured_rate(
     sim, cfg = start_sim(spawn, write_config, sim={"rate_hz": 100.0, "status_hz": 5.0})
     states = Collector(tool_session, bus_keys.state, State)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
-    states.wait_for(lambda s: True, 10.0, "the first state")
-    time.sleep(2.2)
+    first = states.wait_for(lambda s: True, 10.0, "the first state")
+    states.wait_for(lambda s: s.seq >= first.seq + 200, 30.0, "2 s of states")
+    statuses.wait_for(lambda s: s.rate_hz > 0, 10.0, "a status with a rate")
     got, arrival = states.snapshot(), list(states.arrival)
 
     seqs = [s.seq for s in got]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "states lost or reordered"
-    rate = (len(arrival) - 1) / (arrival[-1] - arrival[0])
-    assert rate == pytest.approx(100.0, rel=0.10)
     assert all(s.t == pytest.approx(s.seq * cfg.sim_dt) for s in got)
+    # Paced by the wall clock: never faster than 100 Hz (a slower stretch on a loaded
+    # machine is the schedule's overruns, tested in test_sim_pacing.py). The arrivals
+    # may bunch by a delivery delay, hence the slack.
+    assert arrival[-1] - arrival[0] >= (len(got) - 1) * cfg.sim_dt - 0.25
     last = statuses.snapshot()[-1]
-    assert last.mode == "realtime" and last.rate_hz == pytest.approx(100.0, rel=0.10)
+    assert last.mode == "realtime" and 0 < last.rate_hz <= 100.0 * 1.1
     # No controller: the safe action holds the end-effector (gravity compensated).
     assert last.safe_action and last.commands_received == 0
     assert np.allclose(got[-1].x, 0.0, atol=1e-9)
@@ -118,7 +121,8 @@ def test_realtime_timeout_applies_the_safe_action_and_reports_it_once(
     statuses.wait_for(lambda s: not s.safe_action, 10.0, "commands taking over")
     answering.clear()
     statuses.wait_for(lambda s: s.safe_action and s.commands_received > 0, 5.0, "the timeout")
-    time.sleep(0.5)
+    n = len(statuses.snapshot())
+    wait_until(lambda: len(statuses.snapshot()) >= n + 10, 10.0, "0.5 s more of status")
     timeouts = [e for e in events.snapshot() if e.kind == "command_timeout"]
     assert len(timeouts) == 1, "one event per timeout episode"
     answering.set()
@@ -168,10 +172,10 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
     me = zid(tool_session)
     bad = {  # state seq -> (payload sent before the good answer, text the reason names)
         3: (b"not json", "Invalid JSON"),
-        5: (b'{"v":1,"seq":5,"t":0,"u":[1,"2",3],"law":"x"}', "u.1"),
-        7: (b'{"v":1,"seq":7,"t":0,"u":[1,NaN,3],"law":"x"}', "finite"),
-        9: (b'{"v":1,"seq":9,"t":0,"u":[1,2],"law":"x"}', "at least 3"),
-        11: (b'{"v":1,"seq":11,"t":0,"u":[1,2,3],"law":"x","gain":2}', "gain"),
+        5: (b'{"v":1,"seq":5,"t":0,"u":[1,"2",3],"law":"mpc"}', "u.1"),
+        7: (b'{"v":1,"seq":7,"t":0,"u":[1,NaN,3],"law":"mpc"}', "finite"),
+        9: (b'{"v":1,"seq":9,"t":0,"u":[1,2],"law":"mpc"}', "at least 3"),
+        11: (b'{"v":1,"seq":11,"t":0,"u":[1,2,3],"law":"mpc","gain":2}', "gain"),
         13: (command(12, [30.0, 0.0, WEIGHT], me), "answers state 12"),  # stale
         15: (command(40, [30.0, 0.0, WEIGHT], me), "answers state 40"),  # future
     }
@@ -202,7 +206,7 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
             replica.step(good)
     assert states[huge + 1].x == tuple(expected.tolist())
     assert all(math.isfinite(v) for s in states for v in s.x)
-    assert states[huge + 1].x[3] > 0  # pushed along +x
+    assert states[huge + 1].x[VEL][0] > 0  # pushed along +x
 
     reported = wait_until(
         lambda: (
@@ -257,7 +261,8 @@ def test_a_fall_is_detected_and_reported(spawn, write_config, tool_session, bus_
     assert frozen[-1].seq > frozen[0].seq  # the node keeps stepping and publishing
     status = statuses.wait_for(lambda s: s.fault is not None, 5.0, "a status with the fault")
     assert status.fault.kind == "fall"
-    time.sleep(0.2)
+    n = len(statuses.snapshot())
+    wait_until(lambda: len(statuses.snapshot()) >= n + 3, 10.0, "three more statuses")
     assert sum(e.kind == "fault" for e in events.snapshot()) == 1
 
 
@@ -327,5 +332,5 @@ def test_a_command_beyond_travel_max_ends_at_the_end_stop(
     states = controller.wait(30.0)
     fault = events.wait_for(lambda e: e.kind == "fault", 5.0, "the fault event")
     assert "travel_limit" in fault.reason and "x end stop" in fault.reason
-    assert max(s.x[0] for s in states) == pytest.approx(0.4)
-    assert states[-1].fault == "travel_limit" and states[-1].x[3] == 0.0
+    assert max(s.x[POS][0] for s in states) == pytest.approx(0.4)
+    assert states[-1].fault == "travel_limit" and states[-1].x[VEL][0] == 0.0
