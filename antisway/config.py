@@ -137,7 +137,7 @@ class BusSettings:
 
     def __post_init__(self) -> None:
         if self.receive not in ("callback", "spin"):
-            raise ValueError(f"receive must be 'callback' or 'spin' (got {self.receive!r})")
+            raise SettingsError("receive", self.receive, "must be 'callback' or 'spin'")
         if not re.fullmatch(r"[A-Za-z0-9_-]+", self.rig):
             raise SettingsError("rig", self.rig, "must match [A-Za-z0-9_-]+")
         if self.mode not in ("peer", "client"):
