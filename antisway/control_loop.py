@@ -11,6 +11,12 @@ delay compensation. :mod:`antisway.controller_node` is the adapter that feeds it
 :func:`remote_reload_refusals` is the policy for re-tunes asked for over the bus: they
 may tighten the limits the config file sets and tune weights, never loosen a limit
 beyond the file's value.
+
+One module of about 500 lines, on purpose: the loop's decisions (a timed target, a
+resume, a fault, a re-tune, a take-over, the delay) all act on the same controller and
+counters between two states, and this is the one place that orders them; split by
+topic, each part would reach into the others' state. The reload policy and the delay
+predictor are small and stand apart at the top.
 """
 
 from __future__ import annotations

@@ -25,12 +25,13 @@ Threads:
 - **telemetry** — builds and publishes ``reference``, ``plan``, ``status`` and
   ``events`` (printing events to stderr).
 - **reload** — answers ``config/reload`` queries and, with ``--watch``, polls the YAML
-  file's mtime at 2 Hz; it prepares a re-tune (slow, tens of ms) and hands it to the
+  file's mtime at 2 Hz; it prepares a re-tune (slow: a DARE and a QP set-up) and hands it to the
   control thread, which applies it between two steps.
 
 The threads share the GIL: :func:`main` shortens Python's switch interval to
 :data:`GIL_SWITCH_INTERVAL_S`, so a state arriving while another thread runs
-Python (a re-tune is ~50 ms of it) waits that long at most, not 5 ms.
+Python (a re-tune's preparation is a long stretch of it) waits that long at most,
+not 5 ms.
 
 One writer per rig: the node declares the liveliness token
 ``antisway/<rig>/alive/controller/<zid>``. Started where another controller's token
@@ -50,6 +51,10 @@ the file may change any controller setting. A change elsewhere is reported as
 
 SIGINT or SIGTERM stops the node: the subscriptions and the liveliness token are
 dropped, a final status is published, the session closed, exit 0.
+
+One module of about 600 lines, on purpose: its three threads share the node's slot,
+inbox, outbox and session, and the reload thread's file and query handling ends in the
+control thread's inbox; the logic they feed is :mod:`antisway.control_loop`'s.
 """
 
 from __future__ import annotations

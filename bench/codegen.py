@@ -2,7 +2,7 @@
 
 1. Runs our controller in the benchmark's closed loop (bench/run.py's move) and
    records the QP it solves each step: the bounds l, u and whether it reset the warm
-   start (a bench-only proxy around the controller's private ``_solver``).
+   start (a recording proxy in the controller's ``solver``).
 2. Replays that sequence through osqp-python with fixed rho (adaptive rho off), the
    only mode embedded ``vectors`` code has, for a few rho: iteration counts.
 3. Generates C code (``parameters='vectors'``) of the same QP and settings into a
@@ -75,8 +75,8 @@ def record(cfg: Config, episodes: int):
 
     def make_law():
         ctl = AntiSwayController(cfg.plant, settings)
-        recorder = _Recorder(ctl._solver)
-        ctl._solver = recorder
+        recorder = _Recorder(ctl.solver)
+        ctl.solver = recorder
         last.update(recorder=recorder, qp=ctl.qp)
         return ctl, None, {}
 

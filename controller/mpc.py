@@ -5,8 +5,10 @@ averages); the pendulum's flat output (model/flatness.py) turns that path into t
 state and force trajectory the plant can follow with the load arriving still. The MPC
 works in deviation coordinates about that plan: its unconstrained optimum is the plan's
 force plus the DARE gain on the deviation, and its QP (controller/qp.py) adds only what
-the constraints need. Everything a step needs from the plan is computed once per move on
-the control grid, so a step reads one row of it. The length estimate
+the constraints need. A move's plan is filled on the control grid in chunks as the
+steps reach it (_Plan), and one product of precomposed maps gives each step its
+estimator update, its constraints' bound shift and its force (_step_maps); when no
+constraint can bind, OSQP is not called at all. The length estimate
 (controller/adaptation.py) offers a new model through :meth:`plant_estimate`; applying
 it bends the plan to start from where the payload is. ``plan.payload: false`` gives the
 first landing's controller: the end-effector's Ruckig path with a feed-forward sway.
@@ -104,11 +106,10 @@ def osqp_settings(solver: SolverSettings, dt: float) -> dict:
     * ``adaptive_rho_interval`` fixed: OSQP's default times rho updates from the
       factorisation time, so iteration counts would vary from run to run and
       machine to machine; a fixed interval keeps them deterministic.
-    * ``check_termination`` 1: the warm start (zero correction, zero duals) is
-      exact whenever no constraint binds, which is most steps, and then one
-      iteration ends the solve. Measured in the closed loop: step median 68 µs
-      with 1 against 112 µs with 5 (OSQP's own time 15 against 41 µs); a checked
-      iteration costs more, but the binding steps (p99 ≈ 25 iterations) are few.
+    * ``check_termination`` 1: OSQP runs only when a constraint can bind, from a
+      zero correction and zero duals (or its last iterate while rows keep binding),
+      and most such solves end after a few iterations; checking each one ends them
+      at the first that converges (measured against 5 in bench/README.md).
     * ``polishing`` off: it costs a second factorisation per solve.
     * ``time_limit`` a fraction of the control period, so a hard QP never
       delays the command; the controller then falls back.
@@ -198,14 +199,16 @@ class AntiSwayController:
         settings: the controller's settings.
 
     Use: ``set_target(position)``, then ``u = step(t, x)`` once per control period
-    with the measured state x (10,); ``stats`` describes the last step.
+    with the measured state x (10,); ``stats`` describes the last step. ``solver`` is
+    the QP solver the step calls (:class:`controller.solver.QPSolver`'s methods); a
+    drop-in with the same methods may replace it (bench/codegen.py records the QPs).
     """
 
     def __init__(self, plant: PlantParams, settings: ControllerSettings):
         self.plant = plant
         self.settings = settings
         self.qp = CondensedQP(plant, settings)
-        self._solver = self._new_solver(self.qp, settings)
+        self.solver = self._new_solver(self.qp, settings)
         self.estimator = (
             DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
         )
@@ -414,10 +417,10 @@ class AntiSwayController:
             first = v_ff[:NU]
             self._active_last = False
         else:
-            self._solver.update_bounds(lower, upper)
+            self.solver.update_bounds(lower, upper)
             if not self._active_last:
-                self._solver.warm_start(x=self._zero_z, y=qp.y_rest)
-            result = self._solver.solve()
+                self.solver.warm_start(x=self._zero_z, y=qp.y_rest)
+            result = self.solver.solve()
             if result.solved:
                 law = "mpc"
                 # The plan v = v_ff + M δb is built only when asked for (plan(), a
@@ -708,8 +711,9 @@ class AntiSwayController:
 
     # -- re-tuning ----------------------------------------------------------------
     def prepare(self, settings: ControllerSettings, plant: PlantParams | None = None) -> Tuning:
-        """Build everything a re-tune needs; pure and slow (tens of ms), so call it
-        outside the control loop and hand the result to :meth:`apply`.
+        """Build everything a re-tune needs; pure and slow (a DARE, the condensed QP and
+        OSQP's set-up: bench/README.md), so call it outside the control loop and hand
+        the result to :meth:`apply`.
 
         Args:
             settings: the new settings.
@@ -727,11 +731,11 @@ class AntiSwayController:
         if tuning.solver is None:
             s = osqp_settings(tuning.settings.solver, tuning.settings.dt)
             updatable = ("eps_abs", "eps_rel", "max_iter", "check_termination", "time_limit")
-            self._solver.update_values(
+            self.solver.update_values(
                 tuning.qp.P.data, tuning.qp.A.data, {k: s[k] for k in updatable}
             )
         else:
-            self._solver = tuning.solver
+            self.solver = tuning.solver
             self._solved = None
             self._zero_z = np.zeros(tuning.qp.A.shape[1])
             self._zero_db = np.zeros(tuning.qp.nb)

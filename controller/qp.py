@@ -1,6 +1,6 @@
 """The MPC's quadratic program: an exact feed-forward plus a QP for the constraints.
 
-Why this shape (and not OSQP's textbook sparse MPC, which costs hundreds of µs here):
+Why this shape (and not OSQP's textbook sparse MPC, ten times slower: bench/results.md):
 
 * The augmented state ``ξ = [x; u_prev − u_op]`` (13) carries the last force, so
   the force-rate cost is a state cost. The terminal cost ``P`` is the DARE's, and
@@ -13,7 +13,8 @@ Why this shape (and not OSQP's textbook sparse MPC, which costs hundreds of µs 
   a move-blocked grid (``correction_blocks`` blocks growing from one stage):
   ``min ½ δbᵀ(MᵀHM)δb + slack terms`` subject to the constraints shifted by the
   feed-forward. Its ``q`` is constant; each step only ``l`` and ``u`` change.
-  When nothing binds, ``δb = 0`` is optimal and OSQP confirms it at its first check.
+  When nothing binds, ``δb = 0`` is optimal: the step checks that every row holds
+  there and then does not call OSQP.
 * Condensing removes the 10·N dynamics rows; the prediction under ``Φ = Ã − B̃K``
   is stable, so the dense rows stay well scaled even for the inverted pole.
 * Force limits (hard) hold on each block's first stage (the applied force's stage
