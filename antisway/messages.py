@@ -178,6 +178,10 @@ class Percentiles(BaseModel):
         return cls(median=median, p99=p99)
 
 
+#: The most round trips one sim status carries (``SimStatus.round_trips_us``).
+MAX_ROUND_TRIPS = 10_000
+
+
 class SimStatus(Message):
     """``status`` from the sim node (``node = "sim"``).
 
@@ -202,6 +206,9 @@ class SimStatus(Message):
             each re-anchors the schedule (no burst to catch up).
         overrun_s: the schedule time those re-anchors gave up, so far, s (sim time lags
             the wall clock by this much since the start, plus the current lateness).
+        round_trips_us: the loop's round trips as the sim sees them, each command taken
+            since the previous status: its put of state k → its receipt of the command
+            answering k, µs (at most :data:`MAX_ROUND_TRIPS`, the newest).
     """
 
     node: Literal["sim"] = "sim"
@@ -218,6 +225,10 @@ class SimStatus(Message):
     link_drop: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
     link_delay_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
     jitter_us: Percentiles | None = None
+    round_trips_us: Annotated[
+        list[Annotated[float, Field(ge=0, allow_inf_nan=False)]],
+        Field(max_length=MAX_ROUND_TRIPS),
+    ] = []
     overruns: Annotated[int, Field(ge=0)] = 0
     overrun_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
 

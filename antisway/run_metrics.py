@@ -14,8 +14,12 @@ scenario times, s (sim time minus the run's start ``t0``; 0 in lockstep). The me
 - ``tracking_rmse_m`` — RMS distance of the end-effector from each ``reference`` sample.
 - ``max_force_n`` — per axis, the largest |commanded force|; ``force_limit_violations`` —
   commands outside controller.limits.force_min/max.
-- ``loop_latency_us`` — a state's arrival to its command's arrival, in the recording
-  process (log times); ``deadline_misses`` — steps where that exceeded controller.dt.
+- ``loop_latency_us`` — the loop's round trip: the sim's put of a state → its receipt
+  of the command answering it, as the sim measured them (``status.round_trips_us``);
+  a recording without them (no sim node) falls back to a state's arrival → its
+  command's arrival in the recording process (log times), which adds the recorder's
+  own wake-ups; ``loop_latency_source`` says which (``sim`` or ``recording``).
+  ``deadline_misses`` — commands whose round trip exceeded controller.dt.
 - ``solve_time_us`` — OSQP's solve time: per step if the commands carry it, else from the
   controller's status percentiles (``source`` says which; ``max`` is then the largest p99).
 
@@ -112,6 +116,13 @@ class RunSeries:
         self.status = [
             m for _, m in rec.messages.get("status", []) if getattr(m, "node", "") == "controller"
         ]
+        # The sim's round trips of the statuses that cover the run's states (a status
+        # reports the period before its t).
+        sims = [m for _, m in rec.messages.get("status", []) if getattr(m, "node", "") == "sim"]
+        period = 1.0 / cfg.sim.status_hz
+        self.round_trips_us = [
+            rt for m in sims if self.t0 < m.t <= t_end + period for rt in m.round_trips_us
+        ]
         self.events = [m for _, m in rec.messages.get("events", [])]
 
 
@@ -152,8 +163,9 @@ def compute_metrics(rec: Recording) -> dict[str, Any]:
         laws[m.law] = laws.get(m.law, 0) + 1
     out["laws"] = laws
 
-    latency = [(log - s.state_log[m.seq]) / 1e3 for log, m in s.cmds]
+    latency = s.round_trips_us or [(log - s.state_log[m.seq]) / 1e3 for log, m in s.cmds]
     out["loop_latency_us"] = _stats(latency)
+    out["loop_latency_source"] = "sim" if s.round_trips_us else "recording"
     out["deadline_misses"] = int(sum(v > cfg.controller.dt * 1e6 for v in latency))
     out["solve_time_us"] = _solve_times(s)
     out["targets_rejected"] = sum(e.kind == "target_rejected" for e in s.events)

@@ -14,8 +14,11 @@ from collections import deque
 
 import numpy as np
 
-from antisway.messages import Command
+from antisway.messages import MAX_ROUND_TRIPS, Command
 from sim.settings import LinkSettings
+
+#: The newest states' put times kept for the round trips: commands answer one of these.
+SENT_KEPT = 256
 
 
 class CommandInbox:
@@ -30,7 +33,9 @@ class CommandInbox:
     at first).
 
     Attributes (guarded by ``lock``):
-        published: seq of the last published state.
+        published: seq of the last published state (see :meth:`sent`).
+        round_trips_us: the accepted commands' round trips since the last
+            :meth:`take_round_trips`: the state's put → the command's arrival, µs.
         latest_seq: seq of the newest command accepted (-1 = none yet).
         current, current_at: the newest command delivered to the plant's side of the
             link, force (3,) N (None = none yet), and when it was delivered
@@ -45,6 +50,8 @@ class CommandInbox:
         self.lock = threading.Lock()
         self.arrived = threading.Event()
         self.published = -1
+        self.round_trips_us: list[float] = []
+        self._sent: deque[tuple[int, float]] = deque(maxlen=SENT_KEPT)  # (seq, put time)
         self.latest_seq = -1
         self.current: np.ndarray | None = None
         self.current_at = 0.0
@@ -114,14 +121,34 @@ class CommandInbox:
                 self.late += 1
                 return "late", f"command answers state {cmd.seq}, {why}"
             self.latest_seq = cmd.seq
+            now = time.perf_counter()
+            self._round_trip(cmd.seq, now)
             if self._drop and self._rng.random() < self._drop:
                 self.dropped += 1
             else:
                 self.received += 1
-                due = time.perf_counter() + self._delay_s
+                due = now + self._delay_s
                 self._in_flight.append((due, np.array(cmd.u, dtype=float)))
         self.arrived.set()
         return None
+
+    def sent(self, seq: int, at: float) -> None:
+        """State ``seq`` is being put now (``at``, perf_counter s)."""
+        with self.lock:
+            self.published = seq
+            self._sent.append((seq, at))
+
+    def take_round_trips(self) -> list[float]:
+        """The round trips since the last call (at most MAX_ROUND_TRIPS, the newest)."""
+        with self.lock:
+            out, self.round_trips_us = self.round_trips_us[-MAX_ROUND_TRIPS:], []
+        return out
+
+    def _round_trip(self, seq: int, now: float) -> None:
+        for sent_seq, at in reversed(self._sent):  # the newest first: usually the last
+            if sent_seq == seq:
+                self.round_trips_us.append((now - at) * 1e6)
+                return
 
     def reject(self) -> None:
         with self.lock:

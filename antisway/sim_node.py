@@ -56,7 +56,16 @@ import zenoh
 from antisway import bus
 from antisway.config import Config
 from antisway.daemon import serve
-from antisway.messages import Command, Event, EventKind, FaultInfo, Percentiles, SimStatus, State
+from antisway.messages import (
+    Command,
+    Event,
+    EventKind,
+    FaultInfo,
+    Percentiles,
+    SimStatus,
+    State,
+    encode,
+)
 from antisway.rate_limit import RateLimit
 from antisway.sim_inbox import CommandInbox
 from sim import Simulator
@@ -167,13 +176,13 @@ class SimNode:
         fault = self.sim.fault
         x = self.sim.measure() if fault is None else self.sim.state
         msg = State(seq=self.sim.k, t=self.sim.t, x=x.tolist(), fault=fault and fault.kind)
-        with self.inbox.lock:
-            self.inbox.published = self.sim.k
-        self.inbox.arrived.clear()
-        bus.publish(self.pub_state, msg)
+        payload = encode(msg)
+        self.inbox.sent(self.sim.k, time.perf_counter())  # a late answer is now refused,
+        self.inbox.arrived.clear()  # so no older one can set this after the clear
+        self.pub_state.put(payload)
 
     def status(self) -> SimStatus:
-        """The node's status now."""
+        """The node's status now (the round trips since the last status move into it)."""
         fault = self.sim.fault
         inbox, link = self.inbox, self.settings.link
         with inbox.lock:
@@ -195,6 +204,7 @@ class SimNode:
             link_drop=link.drop,
             link_delay_s=link.delay_s,
             jitter_us=Percentiles.of(self._late_us),
+            round_trips_us=self.inbox.take_round_trips(),
             overruns=self._overruns,
             overrun_s=self._overrun_s,
         )

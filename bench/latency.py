@@ -16,11 +16,13 @@ from ``python -m bench.run``, which appends the table to bench/results.md).
 - **node**: ``antisway run --realtime`` on the single move (``config/scenarios/
   single_move.yaml``, its duration stretched to ``--duration``) with controller.dt =
   1/rate, controller.horizon = :data:`HORIZON_S` · rate and
-  controller.limits.soft_stride = :data:`SOFT_SPACING_S` · rate: loop latency (a state's
-  arrival → its command's arrival, in the recording process), deadline misses
-  (latency > dt), the controller's skipped states, passed.
+  controller.limits.soft_stride = :data:`SOFT_SPACING_S` · rate: loop latency (the
+  sim's put of a state → its receipt of the command answering it, measured in the sim
+  as the pinger measures the floor: ``metrics.json``'s ``loop_latency_us``), deadline
+  misses (latency > dt), the controller's skipped states, passed.
   ``+fifo``: the nodes under SCHED_FIFO (:data:`antisway.daemon.RT_PRIORITY_ENV`);
-  ``+spin``: the controller with ``bus.receive: spin`` (its control thread polls).
+  ``+spin``: the controller with ``bus.receive: spin`` (its control thread polls);
+  ``+spin+fifo``: both.
 
 Each node row's ratio divides by the same run's naive floor (``callback``) at that rate.
 """
@@ -45,7 +47,7 @@ from antisway.metrics import spread
 ROOT = Path(__file__).resolve().parent.parent
 RATES = (200, 500, 1000)
 FLOOR_VARIANTS = ("callback", "thread", "channel", "spin", "callback+fifo", "thread+fifo")
-NODE_VARIANTS = ("node", "node+spin", "node+fifo")
+NODE_VARIANTS = ("node", "node+spin", "node+fifo", "node+spin+fifo")
 #: What ``make bench`` measures at each rate: the naive floor and the node both ways.
 DEFAULT_VARIANTS = ("callback", "spin", "node", "node+spin", "node+fifo")
 #: The answerer's dummy work per answer, s (about a controller step).
@@ -292,6 +294,7 @@ def node(rate: float, duration: float, fifo: bool, spin: bool = False) -> dict:
         "failed": metrics.get("failed", []),
         "max_sway_deg": metrics["max_sway_deg"],
         "sim_jitter_p99": max(jitter) if jitter else None,
+        "latency_source": metrics["loop_latency_source"],
     }
 
 
@@ -309,7 +312,7 @@ def table(duration: float, rates=RATES, variants=DEFAULT_VARIANTS) -> list[str]:
         for variant in variants:
             try:
                 if variant.startswith("node"):
-                    r = node(rate, duration, variant.endswith("+fifo"), variant.endswith("+spin"))
+                    r = node(rate, duration, variant.endswith("+fifo"), "+spin" in variant)
                 else:
                     r = floor(rate, duration, variant)
             except Exception as exc:  # one failed row must not lose the table
@@ -326,7 +329,8 @@ def table(duration: float, rates=RATES, variants=DEFAULT_VARIANTS) -> list[str]:
                 what = f"**{variant}**: antisway run --realtime, single move"
                 notes = (
                     f"{r['steps']} steps, max sway {r['max_sway_deg']:.2f}°, sim jitter p99 "
-                    f"{r['sim_jitter_p99'] or 0:.0f} µs"
+                    f"{r['sim_jitter_p99'] or 0:.0f} µs, latency measured in the "
+                    f"{r['latency_source']}"
                     + (f"; failed {', '.join(r['failed'])}" if r["failed"] else "")
                 )
                 skipped, passed = r["skipped"], "yes" if r["passed"] else "**no**"

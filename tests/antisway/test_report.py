@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from antisway.config import Config, load_config
-from antisway.messages import Command, ReferenceSample, State, encode
+from antisway.messages import Command, ReferenceSample, SimStatus, State, encode
 from antisway.plots import MIN_SPAN, keep_span, make_plots
 from antisway.recording import Recorder, read_recording
 from antisway.report import main
@@ -32,9 +32,10 @@ def sway_at(t: float) -> float:
     return 0.0 if t < 0.1 or t >= 0.5 else 10.0 * (0.5 - t) / 0.4
 
 
-def hand_made(path: Path) -> None:
+def hand_made(path: Path, round_trips_us: list[float] | None = None) -> None:
     """2 s at 200 Hz: the end-effector steps to x = 0.2 m at t = 0.3 s and stays; every
-    command arrives 300 µs after its state except seq 50's (10 ms: a deadline miss)."""
+    command arrives 300 µs after its state except seq 50's (10 ms: a deadline miss).
+    With ``round_trips_us``, a sim status at t = 1 s reports them."""
     scenario = {
         "name": "hand",
         "duration_s": 2.0,
@@ -69,6 +70,13 @@ def hand_made(path: Path) -> None:
             rec.add(key + "cmd", encode(Command(seq=k, t=t, u=u, law="mpc")), log + latency)
             log += 5_000_000
         rec.add(key + "cmd", b'{"not": "a command"}', log)
+        if round_trips_us is not None:
+            status = SimStatus(
+                seq=0, t=1.0, mode="realtime", rate_hz=200.0, commands_received=200,
+                commands_rejected=0, commands_late=0, fault=None, safe_action=False,
+                round_trips_us=round_trips_us,
+            )  # fmt: skip
+            rec.add(key + "status", encode(status), log)
 
 
 def test_metrics_of_a_hand_made_recording(tmp_path):
@@ -90,10 +98,20 @@ def test_metrics_of_a_hand_made_recording(tmp_path):
     assert m["max_force_n"] == [45.0, 0.0, 21.6]
     assert m["force_limit_violations"] == 1
     assert m["loop_latency_us"] == {"median": 300.0, "p99": pytest.approx(300.0), "max": 10000.0}
+    assert m["loop_latency_source"] == "recording"  # no sim status: the recorder's times
     assert m["deadline_misses"] == 1
     assert m["laws"] == {"mpc": 401}
     assert m["passed"] is False
     assert m["failed"] == ["max_sway_deg", "force_limit_violations"]
+
+
+def test_the_loop_latency_is_the_sims_round_trip_when_the_sim_reports_it(tmp_path):
+    path = tmp_path / "hand.mcap"
+    hand_made(path, round_trips_us=[200.0, 400.0, 6000.0])
+    m = compute_metrics(read_recording(path))
+    assert m["loop_latency_source"] == "sim"
+    assert m["loop_latency_us"]["median"] == 400.0 and m["loop_latency_us"]["max"] == 6000.0
+    assert m["deadline_misses"] == 1  # 6 ms > dt = 5 ms
 
 
 def test_the_scene_channel_draws_the_rig(tmp_path):

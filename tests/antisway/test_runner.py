@@ -37,6 +37,8 @@ def check_lockstep_run(out: Path, name: str, output: str) -> None:
     assert metrics["steps"] == round(duration / cfg.sim_dt) + 1  # every state recorded
     assert metrics["laws"].get("mpc", 0) > 0.9 * metrics["steps"]
     assert metrics["loop_latency_us"]["median"] > 0
+    # the sim measured the round trips: one per command it took (all of them in lockstep)
+    assert metrics["loop_latency_source"] == "sim"
     for key in ("max_sway_deg", "residual_sway_deg", "settle_time_s", "tracking_rmse_m"):
         assert isinstance(metrics[key], float), key
     for plot in PLOTS:

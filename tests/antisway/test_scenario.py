@@ -11,6 +11,7 @@ import yaml
 
 from antisway.config import Config, ConfigError, load_config
 from antisway.scenario import LOCKSTEP_TIMEOUT_S, effective_config, load_scenario
+from model import SWAY
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((REPO / "config" / "scenarios").glob("*.yaml"))
@@ -135,7 +136,7 @@ def test_a_tilt_about_x_on_a_hanging_pole(tmp_path):
     data["config"] = {"plant": {"configuration": "hanging"}}
     cfg = effective_config(load_scenario(write(tmp_path, data)), Config(), (), None)
     # The hanging pole points down: rotating it about +x swings the sphere towards +y.
-    assert cfg.sim.initial_state[7] == pytest.approx(cfg.plant.l * math.sin(math.radians(10)))
+    assert cfg.sim.initial_state[SWAY][1] == pytest.approx(cfg.plant.l * math.sin(math.radians(10)))
 
 
 def test_a_tilt_beyond_the_fault_angle_is_refused(tmp_path):

@@ -49,7 +49,8 @@ def test_at_rest_the_path_point_is_the_end_effector_and_the_force_holds_the_weig
     c = np.array([[0.2, -0.1, 0.3]])
     z = np.zeros((1, 3))
     x, u = flat_states(params, c, z, z, z, z)
-    np.testing.assert_allclose(x[0], np.r_[c[0], np.zeros(7)], atol=1e-15)
+    np.testing.assert_allclose(x[0, POS], c[0], atol=1e-15)
+    np.testing.assert_allclose(x[0, VEL.start :], 0.0, atol=1e-15)
     np.testing.assert_allclose(u[0], [0.0, 0.0, params.total_mass * params.g], rtol=1e-15)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model import POS, SWAY_RATE, VEL, PlantParams
+from model import POS, SWAY, SWAY_RATE, VEL, PlantParams
 from sim import Impulse, NoiseSettings, SimSettings, Simulator, WindSettings
 
 DT = 0.005
@@ -74,7 +74,7 @@ def test_constant_wind_tilts_the_held_pendulum_to_tan_theta_f_over_msg():
     xs = []
     for _ in range(int(4.0 / DT)):
         sim.step(held(p, sim.state))
-        xs.append(sim.state[6])
+        xs.append(sim.state[SWAY][0])
         np.testing.assert_array_equal(sim.sphere_force, [force, 0, 0] if sim.t > 0.5 else 0)
     xs = np.array(xs)
     assert np.all(xs[: int(0.5 / DT)] == 0.0)  # nothing before start_s

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from antisway.config import load_config
-from model import VEL, PlantParams, SettingsError
+from model import POS, VEL, PlantParams, SettingsError
 from sim import SimSettings, Simulator
 
 DT = 0.005
@@ -33,7 +33,7 @@ def test_a_bare_simulator_has_no_end_stops():
     sim = Simulator(PlantParams(configuration="hanging"), SimSettings(), DT)
     for _ in range(400):
         sim.step([8.0, 0.0, WEIGHT])
-    assert sim.fault is None and sim.state[0] > 2.0
+    assert sim.fault is None and sim.state[POS][0] > 2.0
 
 
 def test_the_default_stops_are_a_margin_beyond_the_controllers_workspace():

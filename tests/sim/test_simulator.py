@@ -59,11 +59,11 @@ def test_energy_is_conserved_in_free_fall():
     """u = 0: the whole rig falls ½ g t² ≈ 490 m in 10 s; T + V is still conserved."""
     p = PlantParams(configuration="hanging")
     x0 = np.array(sway_state(p, 20.0))
-    x0[8] = 0.01  # a slow spin, which free fall does not stop
+    x0[SWAY_RATE.start] = 0.01  # a slow spin, which free fall does not stop
     sim = Simulator(p, SimSettings(initial_state=tuple(x0)), DT)
     drift, steps = energy_drift(p, sim, np.zeros(3))
     assert sim.fault is None and steps == 2000
-    assert sim.state[2] < -400
+    assert sim.state[POS][2] < -400
     assert drift < 1e-9  # the requirement is 1e-6; measured ~1e-13 (hanging), ~1e-11 (inverted)
 
 
@@ -88,7 +88,7 @@ def test_hanging_impulse_response_has_the_small_angle_period():
     xs = []
     for _ in range(int(8.0 / DT)):
         sim.step(u)
-        xs.append(sim.state[6])
+        xs.append(sim.state[SWAY][0])
     xs = np.array(xs)
     assert 0.001 < np.max(np.abs(xs)) < 0.02  # a small, real swing
     i = np.flatnonzero(np.sign(xs[:-1]) != np.sign(xs[1:]))
