@@ -47,6 +47,7 @@ import json
 import re
 import socket
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -250,17 +251,21 @@ def subscribe(
     session: zenoh.Session,
     key: str,
     kind: Any,
-    on_message: Callable[[Any], None],
+    on_message: Callable[..., None],
     on_error: Callable[[str, bytes], None],
+    arrival: bool = False,
 ) -> zenoh.Subscriber:
     """Subscribe to ``key``, decoding every sample as ``kind``.
 
-    ``on_message(msg)`` gets each valid message; ``on_error(reason, payload)`` each
-    payload that is not one. Both run on a Zenoh thread; an exception escaping either
-    is printed to stderr and swallowed, so a bad message never kills the subscriber.
+    ``on_message(msg)`` gets each valid message (``arrival``: ``on_message(msg, at)``,
+    with ``at`` the callback's start, ``time.perf_counter()`` s, before the decoding);
+    ``on_error(reason, payload)`` each payload that is not one. Both run on a Zenoh
+    thread; an exception escaping either is printed to stderr and swallowed, so a bad
+    message never kills the subscriber.
     """
 
     def callback(sample: zenoh.Sample) -> None:
+        at = time.perf_counter()
         payload = sample.payload.to_bytes()
         try:
             try:
@@ -268,7 +273,10 @@ def subscribe(
             except MessageError as exc:
                 on_error(str(exc), payload)
                 return
-            on_message(msg)
+            if arrival:
+                on_message(msg, at)
+            else:
+                on_message(msg)
         except Exception as exc:  # a callback must never raise into Zenoh
             print(f"antisway: error handling a message on {key}: {exc!r}", file=sys.stderr)
 

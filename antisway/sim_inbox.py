@@ -86,8 +86,9 @@ class CommandInbox:
                 self.controllers.remove(zid)
             return before, self.bound
 
-    def offer(self, cmd: Command) -> tuple[str, str | None] | None:
-        """Take ``cmd`` if it is the bound controller's and answers an acceptable state.
+    def offer(self, cmd: Command, arrived: float | None = None) -> tuple[str, str | None] | None:
+        """Take ``cmd`` (its sample arrived at ``arrived``, perf_counter s; default now)
+        if it is the bound controller's and answers an acceptable state.
 
         Returns None if taken (or dropped by the link), else ``(kind, reason)``: kind
         ``foreign`` or ``late``; a None reason is not worth reporting again.
@@ -122,7 +123,7 @@ class CommandInbox:
                 return "late", f"command answers state {cmd.seq}, {why}"
             self.latest_seq = cmd.seq
             now = time.perf_counter()
-            self._round_trip(cmd.seq, now)
+            self._round_trip(cmd.seq, now if arrived is None else arrived)
             if self._drop and self._rng.random() < self._drop:
                 self.dropped += 1
             else:

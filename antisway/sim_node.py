@@ -121,7 +121,12 @@ class SimNode:
             self.keys.alive_controller, self._on_controller_token, history=True
         )
         self.sub_cmd = bus.subscribe(
-            self.session, self.keys.cmd, Command, self._on_command, self._on_bad_command
+            self.session,
+            self.keys.cmd,
+            Command,
+            self._on_command,
+            self._on_bad_command,
+            arrival=True,
         )
 
     # -- commands (Zenoh thread) ------------------------------------------------------
@@ -141,8 +146,8 @@ class SimNode:
                 topic="cmd",
             )
 
-    def _on_command(self, cmd: Command) -> None:
-        verdict = self.inbox.offer(cmd)
+    def _on_command(self, cmd: Command, arrived: float) -> None:
+        verdict = self.inbox.offer(cmd, arrived)
         if verdict is None:
             return
         kind, reason = verdict

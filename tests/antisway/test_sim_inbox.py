@@ -95,3 +95,17 @@ def test_realtime_delay_holds_a_command_back_for_its_wall_time():
     while (u := box.take(1.0)) is None and time.perf_counter() < deadline:
         time.sleep(0.005)
     assert u is not None and np.isclose(u[0], 5.0)
+
+
+def test_the_round_trip_runs_from_a_states_put_to_its_answers_arrival():
+    box = inbox()
+    box.token("ctl", True)
+    box.sent(0, 10.0)
+    box.sent(1, 10.005)
+    box.sent(2, 10.010)
+    assert box.offer(cmd(1, "ctl"), arrived=10.0062) is None  # answers state 1, late
+    assert box.offer(cmd(2, "ctl"), arrived=10.0104) is None
+    assert box.offer(cmd(2, "ctl"), arrived=10.02)[0] == "late"  # a duplicate: no round trip
+    assert box.offer(cmd(2, "other"), arrived=10.02)[0] == "foreign"
+    assert np.allclose(box.take_round_trips(), [1200.0, 400.0])
+    assert box.take_round_trips() == []  # each is reported once

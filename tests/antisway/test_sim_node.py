@@ -251,9 +251,11 @@ def test_a_fall_is_detected_and_reported(spawn, write_config, tool_session, bus_
     def angle(state: State) -> float:
         return float(sway_deg(state.x, 0.5))
 
-    frozen = wait_until(
-        lambda: [s for s in list(controller.states) if s.fault == "fall"][:3], 5.0, "frozen states"
-    )
+    def first_frozen() -> list[State]:
+        frozen = [s for s in list(controller.states) if s.fault == "fall"]
+        return frozen[:3] if len(frozen) >= 3 else []
+
+    frozen = wait_until(first_frozen, 5.0, "three frozen states")
     good = [s for s in controller.states if s.fault is None]
     assert good[-1].seq + 1 == frozen[0].seq
     assert [s.x for s in frozen] == [good[-1].x] * len(frozen)  # frozen at the last good state
