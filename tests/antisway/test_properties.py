@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -319,8 +320,11 @@ def nodes():
 )
 def test_the_sim_nodes_command_callbacks_never_raise(nodes, t, seq, u, source, payload):
     sim, _ = nodes
-    sim._on_command(Command(seq=seq, t=t, u=u, law="mpc", source=source))
-    sim._on_command(Command(seq=seq, t=t, u=u, law="mpc", source=str(sim.session.info.zid())))
+    sim._on_command(Command(seq=seq, t=t, u=u, law="mpc", source=source), time.perf_counter())
+    sim._on_command(
+        Command(seq=seq, t=t, u=u, law="mpc", source=str(sim.session.info.zid())),
+        time.perf_counter(),
+    )
     sim._on_bad_command("reason", payload)
 
 
