@@ -49,7 +49,7 @@ RATES = (200, 500, 1000)
 FLOOR_VARIANTS = ("callback", "thread", "channel", "spin", "callback+fifo", "thread+fifo")
 NODE_VARIANTS = ("node", "node+spin", "node+fifo", "node+spin+fifo")
 #: What ``make bench`` measures at each rate: the naive floor and the node both ways.
-DEFAULT_VARIANTS = ("callback", "spin", "node", "node+spin", "node+fifo")
+DEFAULT_VARIANTS = ("callback", "spin", "node", "node+spin", "node+fifo", "node+spin+fifo")
 #: The answerer's dummy work per answer, s (about a controller step).
 WORK_S = 60e-6
 #: The MPC's horizon, s, at every rate: config/default.yaml's 40 stages of 5 ms. With
