@@ -330,7 +330,9 @@ class TinyMPCPeer:
         settings: TinyMPC settings (abs_pri_tol, abs_dua_tol, max_iter, check_termination).
     """
 
-    def __init__(self, problem: RateProblem | TrackingProblem, rho: float, **settings):
+    def __init__(
+        self, problem: RateProblem | TrackingProblem, rho: float, direct: bool = False, **settings
+    ):
         import tinympc  # optional: the bench runs without it
 
         self.problem, self.rho = problem, rho
@@ -354,12 +356,15 @@ class TinyMPCPeer:
                 **settings,
             )
         self._ext = self.solver._solver  # the pybind object: skips the wrapper's copies
+        # direct: set_x0 and set_x_ref on the pybind object too (the wrapper checks shapes
+        # and copies the reference): TinyMPC at its fastest from Python
+        self._setter = self._ext if direct else self.solver
 
     def step(self, xi0: np.ndarray, xi_ref: np.ndarray) -> np.ndarray:
         """The first input (3,) for the initial state (n,) and the state reference
         (N+1, n): set_x0 + set_x_ref + solve + read."""
-        self.solver.set_x0(xi0)
-        self.solver.set_x_ref(np.asfortranarray(xi_ref.T))
+        self._setter.set_x0(xi0)
+        self._setter.set_x_ref(np.asfortranarray(xi_ref.T))
         self._ext.solve()
         return self._ext.solution.u[:, 0]
 

@@ -126,12 +126,12 @@ def peer(cfg: Config, problem: RateProblem | TrackingProblem, make_solver):
     return PeerLaw(cfg, problem, solver, iterations, extra), None, extra
 
 
-def tinympc_law(cfg, problem):
+def tinympc_law(cfg, problem, direct: bool = False):
     return peer(
         cfg,
         problem,
         lambda: (
-            TinyMPCPeer(problem, TINYMPC_RHO, **TINYMPC_SETTINGS),
+            TinyMPCPeer(problem, TINYMPC_RHO, direct=direct, **TINYMPC_SETTINGS),
             lambda s: (s.iterations, s.solved),
         ),
     )
@@ -380,6 +380,7 @@ def step_table(cfg: Config, n_episodes: int) -> tuple[list[tuple], list[str], in
             TinyMPCPeer(problem, TINYMPC_RHO, **TINYMPC_SETTINGS)
         loops["tinympc"] = lambda: tinympc_law(cfg, problem)
         loops["tinympc_plain"] = lambda: tinympc_law(cfg, plain)
+        loops["tinympc_plain_direct"] = lambda: tinympc_law(cfg, plain, direct=True)
     except Exception as exc:  # the bench must run without TinyMPC
         notes.append(
             f"**TinyMPC unavailable** ({type(exc).__name__}: {exc}); its rows are missing."
@@ -482,6 +483,12 @@ def step_table(cfg: Config, n_episodes: int) -> tuple[list[tuple], list[str], in
             "QP: TrackingProblem: the plant's 10 states, input force − u_op, our Q and R, "
             "no force-rate cost, no force reference, force box on the input, sway box "
             f"±{sway_mm:.0f} mm (l·sin {cfg.controller.limits.sway_deg:g}°) on x_AB, y_AB",
+        ),
+        (
+            "tinympc_plain_direct",
+            "TinyMPC 0.0.8, plain 10-state tracking QP, its pybind object called directly",
+            "set_x0 + set_x_ref + solve + read u0, without the Python wrapper's checks and copies",
+            "QP: TrackingProblem, as the row above",
         ),
         (
             "sparse",

@@ -83,6 +83,16 @@ def test_tinympc_solves_the_plain_qp_as_osqp(cfg, problem):
     np.testing.assert_allclose(u_t, u_o, atol=1e-3)  # N, of forces up to 40 N
     np.testing.assert_allclose(x_t, x_o, atol=1e-5)
 
+    # Called through its pybind object directly (the bench's fastest TinyMPC row), the
+    # same solver gives the same answer.
+    direct = TinyMPCPeer(
+        problem, bench_run.TINYMPC_RHO, direct=True, abs_pri_tol=1e-7, abs_dua_tol=1e-7,
+        max_iter=50000, check_termination=1,
+    )  # fmt: skip
+    with quiet_stdout():
+        direct.step(x, x_ref)
+    np.testing.assert_allclose(direct.trajectory()[1], u_t, atol=1e-9)
+
 
 def test_the_bench_loop_moves_within_its_constraints(cfg, problem):
     pytest.importorskip("tinympc")
