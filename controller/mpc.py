@@ -163,17 +163,14 @@ class _Plan:
     end_time: float
     filled: int = 0
 
-    @property
-    def states(self) -> np.ndarray:
-        return self.stage_rows[:, :NX]
+    states: np.ndarray = field(init=False)
+    du: np.ndarray = field(init=False)
+    stages: np.ndarray = field(init=False)
 
-    @property
-    def du(self) -> np.ndarray:
-        return self.stage_rows[:, NX:]
-
-    @property
-    def stages(self) -> np.ndarray:
-        return self.stage_rows.reshape(-1)
+    def __post_init__(self) -> None:
+        self.states = self.stage_rows[:, :NX]
+        self.du = self.stage_rows[:, NX:]
+        self.stages = self.stage_rows.reshape(-1)
 
     def start(self, k: int) -> int:
         """The first stage of step k's window (k = −1: the rest window)."""
