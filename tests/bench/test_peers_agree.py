@@ -14,20 +14,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from antisway.config import load_config
 from bench.peers import RateProblem, SparseOSQPPeer, TinyMPCPeer, quiet_stdout
 from controller import AntiSwayController
 from controller.qp import lqr_terms
 from controller.reference import Reference
 from model import NX, POS, SWAY
-
-TIGHT = dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    # The peers pose the end-effector-tracking problem (plan.payload off): the same QP.
-    return load_config("config/default.yaml", ["controller.plan.payload=false"])
+from tests.helpers import OSQP_TIGHT
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +53,7 @@ def test_sparse_osqp_peer_gives_our_controllers_force(cfg, problem):
     reference = Reference(cfg.controller.reference, cfg.controller.limits, x[POS])
     reference.set_target(0.0, target)
     xi_ref = problem.xi_ref(reference.sample(0.0, cfg.controller.dt, problem.N))
-    peer = SparseOSQPPeer(problem, TIGHT)
+    peer = SparseOSQPPeer(problem, OSQP_TIGHT)
     w = peer.step(problem.xi0(x, problem.u_op), xi_ref)
     assert peer.result.info.status == "solved"
     u_peer = problem.u_op + w
@@ -89,7 +81,7 @@ def test_tinympc_solves_the_same_qp_as_osqp(cfg, problem, rho):
         tiny.step(xi0, xi_ref)
     assert tiny.solved
     terminal, linear = tiny.terminal()
-    osqp_peer = SparseOSQPPeer(tight, TIGHT, terminal=terminal, terminal_linear=linear)
+    osqp_peer = SparseOSQPPeer(tight, OSQP_TIGHT, terminal=terminal, terminal_linear=linear)
     osqp_peer.step(xi0, xi_ref)
     assert osqp_peer.result.info.status == "solved"
 

@@ -22,14 +22,7 @@ from bench import run as bench_run
 from bench.peers import SparseOSQPPeer, TinyMPCPeer, TrackingProblem, quiet_stdout
 from controller.reference import Reference
 from model import SWAY, sway_deg
-
-TIGHT = dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    # The end-effector-tracking weights (plan.payload off), as the bench builds it.
-    return load_config("config/default.yaml", ["controller.plan.payload=false"])
+from tests.helpers import OSQP_TIGHT
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +65,7 @@ def test_tinympc_solves_the_plain_qp_as_osqp(cfg, problem):
         tiny.step(x, x_ref)
     assert tiny.solved
     terminal, linear = tiny.terminal()
-    osqp_peer = SparseOSQPPeer(problem, TIGHT, terminal=terminal, terminal_linear=linear)
+    osqp_peer = SparseOSQPPeer(problem, OSQP_TIGHT, terminal=terminal, terminal_linear=linear)
     osqp_peer.step(x, x_ref)
     assert osqp_peer.result.info.status == "solved"
 

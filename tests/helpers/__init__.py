@@ -15,3 +15,7 @@ DETERMINISTIC = ["controller.solver.time_limit_fraction=null"]
 def config(name: str, overrides=()) -> Config:
     """config/<name> with the deterministic solver and ``overrides`` (KEY.PATH=VALUE)."""
     return load_config(ROOT / "config" / name, [*DETERMINISTIC, *overrides])
+
+
+#: OSQP settings for a reference solution (the peers' tests compare solvers with it).
+OSQP_TIGHT = dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)

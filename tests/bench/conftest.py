@@ -1,0 +1,13 @@
+"""Fixtures of the peers' tests: the configuration the bench's peers pose their QPs on."""
+
+from __future__ import annotations
+
+import pytest
+
+from antisway.config import load_config
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    # The peers pose the end-effector-tracking problem (plan.payload off), as the bench.
+    return load_config("config/default.yaml", ["controller.plan.payload=false"])
