@@ -245,15 +245,15 @@ class ControlLoop:
                     self.ctl.set_target(goal, t=state.t)
                 except TargetError as exc:
                     out.append(("event", "target_rejected", f"after the gap: {exc}", "target"))
+        t = state.t
+        if self.predictor is not None and self.predictor.steps:
+            t += self.predictor.steps * self.cfg.controller.dt  # when the force acts
         while self._timed and self._timed[0].t <= state.t + _T_EPS:
-            self._start_move(self._timed.pop(0), state.t, out)
+            self._start_move(self._timed.pop(0), t, out)  # on the controller's clock
         x = np.asarray(state.x, dtype=float)
         try:
             if self.predictor is not None and np.isfinite(x).all():
                 x = self.predictor.predict(x)
-            t = state.t
-            if self.predictor is not None and self.predictor.steps:
-                t += self.predictor.steps * self.cfg.controller.dt  # when the force acts
             u = self.ctl.step(t, x)
         except ValueError as exc:
             self.counts.states_rejected += 1
@@ -315,7 +315,8 @@ class ControlLoop:
 
     # -- targets ----------------------------------------------------------------------
     def target(self, target: Target) -> list[Telemetry]:
-        """Check a target; start its move now, or at the first state at its ``t``."""
+        """Check a target; start its move now, or at the first state at its ``t`` (before
+        the first state, at the first state at its ``t``)."""
         out: list[Telemetry] = []
         try:
             self.ctl.reference.check_target(target.position)
@@ -323,7 +324,7 @@ class ControlLoop:
         except (TargetError, ValueError) as exc:
             self._reject_target(target, exc, out)
             return out
-        if self.last_t is not None and target.t > self.last_t:
+        if self.last_t is None or target.t > self.last_t:
             self._timed.append(target)
             self._timed.sort(key=lambda m: m.t)
         else:

@@ -9,9 +9,9 @@
 3. Open a Zenoh *client* session on the sim (the sim routes for its clients, so this
    session gets every message from the first one on), record ``antisway/<rig>/**`` into
    ``DIR/recording.mcap`` and wait for the nodes' liveliness tokens.
-4. Play: publish each target :data:`TARGET_LEAD_S` of sim time before its ``t``,
-   stamped with that time (the controller starts the move at the state that reaches
-   it); stop at ``duration_s`` or at a simulator fault. In lockstep the scenario clock is
+4. Play: publish every target at the scenario's start, each stamped with its sim time
+   (the controller holds them and starts each move at the state that reaches it, so
+   this process's own delays cannot shift a move); stop at ``duration_s`` or at a simulator fault. In lockstep the scenario clock is
    the sim's; in realtime the sim runs (holding the pendulum with its safe action) before
    the controller is up, so the scenario starts at ``t0``, the state the controller first
    answered, and scenarios with disturbances or an initial state need lockstep.
@@ -60,8 +60,6 @@ START_TIMEOUT_S = 60.0
 STATE_TIMEOUT_S = 10.0
 #: SIGTERM, then SIGKILL after this long, s.
 STOP_TIMEOUT_S = 5.0
-#: How far ahead of its time, in sim seconds, a scenario target is sent.
-TARGET_LEAD_S = 0.2
 #: Progress lines in a log (stderr not a terminal): one per this many seconds, wall clock.
 LOG_PROGRESS_PERIOD_S = 1.0
 
@@ -330,17 +328,13 @@ class Run:
                 self.state_t[state.seq] = state.t
                 return
             t = state.t - self.t0
-            targets = self.scenario.targets
-            # Sent TARGET_LEAD_S of sim time early, stamped with the sim time it is for:
-            # the controller starts the move at exactly that state, so lockstep runs repeat.
-            while (
-                self.next_target < len(targets)
-                and t >= targets[self.next_target].t - TARGET_LEAD_S - 1e-9
-            ):
-                move = targets[self.next_target]
+            # All of them at the start, each stamped with the sim time it is for: the
+            # controller holds them and starts each move at exactly that state, so lockstep
+            # runs repeat whatever this process's own delays (it is not in the loop).
+            for seq, move in enumerate(self.scenario.targets[self.next_target :], self.next_target):
                 at = max(state.t, self.t0 + move.t)
-                self.outbox.put(Target(seq=self.next_target, t=at, position=move.position))
-                self.next_target += 1
+                self.outbox.put(Target(seq=seq, t=at, position=move.position))
+            self.next_target = len(self.scenario.targets)
             if t >= self.scenario.duration_s - 1e-9 or state.fault is not None:
                 self.done.set()
 
