@@ -11,8 +11,9 @@
    ``DIR/recording.mcap`` and wait for the nodes' liveliness tokens.
 4. Play: publish every target at the scenario's start, each stamped with its sim time
    (the controller holds them and starts each move at the state that reaches it, so
-   this process's own delays cannot shift a move); stop at ``duration_s`` or at a simulator fault. In lockstep the scenario clock is
-   the sim's; in realtime the sim runs (holding the pendulum with its safe action) before
+   this process's own delays cannot shift a move); stop at ``duration_s`` or at a
+   simulator fault. In lockstep the scenario clock is the sim's; in realtime the sim
+   runs (holding the pendulum with its safe action) before
    the controller is up, so the scenario starts at ``t0``, the state the controller first
    answered, and scenarios with disturbances or an initial state need lockstep.
    Progress goes to stderr: on a terminal a bar (the scenario's elapsed sim time, sway,
