@@ -193,6 +193,9 @@ class Run:
                 self._start("view", "--port", str(self.view_port))
             self._start("controller")
             self._wait_alive(session, self.keys.alive_controller, "controller")
+            if self.lockstep:  # the scenario's clock is the sim's, from 0: send them now
+                with self.lock:
+                    self._send_all_targets(0.0)
             if self.view_port is not None:  # up before the play, so it shows the start
                 self._wait_alive(session, self.keys.topic("alive/view"), "view")
             view = f", live on ws://127.0.0.1:{self.view_port}" if self.view_port else ""
@@ -329,15 +332,20 @@ class Run:
                 self.state_t[state.seq] = state.t
                 return
             t = state.t - self.t0
-            # All of them at the start, each stamped with the sim time it is for: the
-            # controller holds them and starts each move at exactly that state, so lockstep
-            # runs repeat whatever this process's own delays (it is not in the loop).
-            for seq, move in enumerate(self.scenario.targets[self.next_target :], self.next_target):
-                at = max(state.t, self.t0 + move.t)
-                self.outbox.put(Target(seq=seq, t=at, position=move.position))
-            self.next_target = len(self.scenario.targets)
+            self._send_all_targets(state.t)
             if t >= self.scenario.duration_s - 1e-9 or state.fault is not None:
                 self.done.set()
+
+    def _send_all_targets(self, now: float) -> None:
+        """Queue the scenario's targets not sent yet (call under ``lock``, t0 known), each
+        stamped with the sim time it is for (not before ``now``): the controller holds
+        them and starts each move at exactly that state. In lockstep they go out once the
+        controller is up, before the sim's first state, so lockstep runs repeat whatever
+        this process's own delays (it is not in the loop)."""
+        for seq, move in enumerate(self.scenario.targets[self.next_target :], self.next_target):
+            at = max(now, self.t0 + move.t)
+            self.outbox.put(Target(seq=seq, t=at, position=move.position))
+        self.next_target = len(self.scenario.targets)
 
     def _send_targets(self, publisher: zenoh.Publisher) -> None:
         while (msg := self.outbox.get()) is not None:
