@@ -281,8 +281,7 @@ class AntiSwayController:
             outside = self._outside_workspace(self._checked_path())
             if outside is None:
                 return duration
-            ref.restore(before)
-            self._plan_ahead()
+            ref.restore(before)  # its version too: the plan it had is current again
             move = ReferenceLimits(
                 move.velocity,
                 tuple(0.5 * a for a in move.acceleration),
