@@ -373,13 +373,19 @@ class Reference:
         tau1 = self._smoothing
         if tau1 == 0.0:
             _, _, p, v, a, j = self._path.evaluate(times)
-            jerk = np.where((times >= self.end_time())[:, None], 0.0, j)
-            d = [p, v, a, jerk, np.zeros_like(p)]
+            d = [p, v, a, j, np.zeros_like(p)]
         else:
             d = self._averaged(times, tau1)
         if self._correction is not None:
             for k, extra in enumerate(self._correction.derivatives(times)):
                 d[k] = d[k] + extra
+        # At and past the end: exactly the target at rest, not the last segment's
+        # rounding (a velocity of 1e-16 m/s there makes Ruckig plan a detour from it).
+        ended = times >= self.end_time()
+        if np.any(ended):
+            d[0] = np.where(ended[:, None], self._target, d[0])
+            for k in range(1, 5):
+                d[k] = np.where(ended[:, None], 0.0, d[k])
         return ReferenceSamples(*d)
 
     def _averaged(self, times: np.ndarray, tau1: float) -> list[np.ndarray]:

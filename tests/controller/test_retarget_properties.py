@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from ruckig import InputParameter, Ruckig, Trajectory
 
@@ -85,6 +85,15 @@ def test_retargets_at_random_moments_end_at_the_last_accepted_target(name, plan)
     second=targets,
     moment=st.floats(0.0, 3.0),
     limits=move_limits,
+)
+# After the move has ended: the path's state must be exact rest (found by hypothesis:
+# the last segment's rounding, 1e-16 m/s, made Ruckig plan a 12 mm detour, or fail).
+@example(first=(0.5, 0.5, 0.5), second=(0.5, 0.5, 0.5625), moment=2.0, limits=None)
+@example(
+    first=(0.6192550024382322, 0.2821325045802025, 0.6192550024382322),
+    second=(0.6192550024382322, 0.2821325045802025, 0.6192550024382322),
+    moment=2.0,
+    limits=None,
 )
 def test_a_retarget_follows_ruckigs_own_profile_from_the_state_it_had(
     first, second, moment, limits
