@@ -110,6 +110,7 @@ def _run(args: argparse.Namespace) -> int:
         args.out,
         args.mode,
         args.view,
+        args.plots,
     )
 
 
@@ -227,6 +228,12 @@ def _parser() -> argparse.ArgumentParser:
         help="also serve the run live to Foxglove (antisway view) on 127.0.0.1:PORT (default 8765)",
     )
     run.add_argument("--out", type=Path, metavar="DIR", help="directory for the recording")
+    run.add_argument(
+        "--no-plots",
+        dest="plots",
+        action="store_false",
+        help="write metrics.json but no plots (a second less per run: sweeps, CI)",
+    )
     pacing = run.add_mutually_exclusive_group()
     for mode, text in (("lockstep", "as fast as the nodes go"), ("realtime", "wall-clock paced")):
         pacing.add_argument(

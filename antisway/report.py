@@ -16,12 +16,13 @@ from antisway.recording import Recording, read_recording
 from antisway.run_metrics import compute_metrics, summary
 
 
-def write_report(rec: Recording, out_dir: Path) -> dict:
-    """metrics.json and the plots into ``out_dir``; returns the metrics."""
+def write_report(rec: Recording, out_dir: Path, plots: bool = True) -> dict:
+    """metrics.json and (``plots``) the plots into ``out_dir``; returns the metrics."""
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(rec)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
-    make_plots(rec, metrics, out_dir)
+    if plots:
+        make_plots(rec, metrics, out_dir)
     return metrics
 
 

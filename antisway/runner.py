@@ -20,7 +20,8 @@
    solve time, law) redrawn in place; otherwise (a log) one line per second.
 5. Stop the nodes (SIGTERM to the group, SIGKILL after :data:`STOP_TIMEOUT_S`) — also on
    SIGINT/SIGTERM to the run or any error — then write ``metrics.json`` and the plots
-   (:mod:`antisway.report`) and print the summary and the run directory.
+   (:mod:`antisway.report`; none with ``--no-plots``) and print the summary and the
+   run directory.
 
 Exit codes: 0 every pass criterion holds, 1 one fails or the run could not complete,
 2 bad config or scenario, 130 interrupted.
@@ -81,9 +82,11 @@ def main(
     out_dir: Path | None,
     mode: str | None,
     view_port: int | None = None,
+    plots: bool = True,
 ) -> int:
     """``antisway run``; returns the exit code (see the module docstring). ``view_port``:
-    also run ``antisway view`` on 127.0.0.1 at that port."""
+    also run ``antisway view`` on 127.0.0.1 at that port; ``plots=False``: metrics.json
+    without the plots."""
     del config_path  # cfg is already loaded from it; a scenario's own file replaces it
     scenario = load_scenario(scenario_path)
     eff = effective_config(scenario, cfg, overrides, mode)
@@ -117,7 +120,7 @@ def main(
     except RunError as exc:
         print(f"\nantisway run: {exc}", file=sys.stderr)
         return 1
-    metrics = write_report(read_recording(run.recording_path), run_dir)
+    metrics = write_report(read_recording(run.recording_path), run_dir, plots)
     print(summary(metrics))
     print(f"report: {run_dir}")
     return 0 if metrics["passed"] else 1

@@ -31,7 +31,19 @@ def test_the_single_move_passes_in_realtime_with_a_tenth_of_the_commands_dropped
 ):
     out = tmp_path / "run"
     config = write_config(sim={"link": {"drop": 0.1}, "status_hz": 10.0})
-    run = spawn(["run", "--config", config, "--scenario", SCENARIO, "--realtime", "--out", out])
+    run = spawn(
+        [
+            "run",
+            "--config",
+            config,
+            "--scenario",
+            SCENARIO,
+            "--realtime",
+            "--out",
+            out,
+            "--no-plots",
+        ]
+    )
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["passed"] is True, metrics["failed"]

@@ -109,6 +109,7 @@ def test_eight_rigs_through_one_router_pass_without_crosstalk(spawn, tmp_path, e
                 "--lockstep",
                 "--out",
                 tmp_path / rig,
+                "--no-plots",
             ]
         )
         for rig in rigs

@@ -205,7 +205,7 @@ def test_record_then_report_reproduces_the_runs_metrics(tmp_path, write_config, 
     rec = spawn(["record", "--config", config, recorded])
     rec.wait_for_output("recording")
     out = tmp_path / "run"
-    run = spawn(["run", "--config", config, "--scenario", scenario, "--out", out])
+    run = spawn(["run", "--config", config, "--scenario", scenario, "--out", out, "--no-plots"])
     assert run.popen.wait(120) == 1, run.output()
     assert "failed: max_sway_deg" in run.output()
     assert rec.stop(signal.SIGINT) == 0, rec.output()

@@ -24,9 +24,10 @@ SCENARIOS = REPO / "config" / "scenarios"
 PLOTS = ("position", "sway", "forces", "timing", "disturbance", "path_xy")
 
 
-def check_lockstep_run(out: Path, name: str, output: str) -> None:
+def check_lockstep_run(out: Path, name: str, output: str, plots: bool) -> None:
     """A lockstep run of shipped scenario ``name`` in ``out`` passed, recorded every
-    state, wrote its metrics, plots and logs, and left no process behind."""
+    state, wrote its metrics, its plots if ``plots`` (else none) and its logs, and left
+    no process behind."""
     assert f"scenario {name} (lockstep): PASSED" in output
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["passed"] is True and metrics["failed"] == []
@@ -41,8 +42,11 @@ def check_lockstep_run(out: Path, name: str, output: str) -> None:
     assert metrics["loop_latency_source"] == "sim"
     for key in ("max_sway_deg", "residual_sway_deg", "settle_time_s", "tracking_rmse_m"):
         assert isinstance(metrics[key], float), key
-    for plot in PLOTS:
-        assert (out / f"{plot}.png").stat().st_size > 10_000
+    if plots:
+        for plot in PLOTS:
+            assert (out / f"{plot}.png").stat().st_size > 10_000
+    else:
+        assert not list(out.glob("*.png"))
     assert (out / "sim.log").read_text(encoding="utf-8").startswith("antisway sim:")
     no_processes_left(str(out))
 
@@ -56,21 +60,19 @@ def check_lockstep_run(out: Path, name: str, output: str) -> None:
 def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config, spawn):
     out = tmp_path / "run"
     scenario = SCENARIOS / f"{name}.yaml"
-    run = spawn(
-        ["run", "--config", write_config(), "--scenario", scenario, "--lockstep", "--out", out]
-    )
+    args = ["run", "--config", write_config(), "--scenario", scenario, "--lockstep"]
+    run = spawn([*args, "--out", out, "--no-plots"])  # the demo's test checks the plots
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     assert f"report: {out}" in run.output()
-    check_lockstep_run(out, name, run.output())
+    check_lockstep_run(out, name, run.output(), plots=False)
 
 
 @pytest.mark.slow
 def test_the_single_move_passes_in_realtime(tmp_path, write_config, spawn):
     out = tmp_path / "run"
     scenario = SCENARIOS / "single_move.yaml"
-    run = spawn(
-        ["run", "--config", write_config(), "--scenario", scenario, "--realtime", "--out", out]
-    )
+    args = ["run", "--config", write_config(), "--scenario", scenario, "--realtime"]
+    run = spawn([*args, "--out", out, "--no-plots"])
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["mode"] == "realtime"
@@ -120,7 +122,7 @@ def test_run_with_no_arguments_is_the_demo(tmp_path):
     assert run.returncode == 0, run.stdout + run.stderr
     (out,) = (tmp_path / "runs").glob("*-single_move")
     assert f"report: {out.relative_to(tmp_path)}" in run.stdout
-    check_lockstep_run(out, "single_move", run.stdout)
+    check_lockstep_run(out, "single_move", run.stdout, plots=True)
     # Not a terminal: one progress line per second, no carriage returns; no library warning.
     assert "\r" not in run.stderr
     times = progress_times(run.stderr)
@@ -145,7 +147,7 @@ def test_run_with_view_serves_it_live(tmp_path, write_config, spawn):
     scenario.write_text(yaml.safe_dump(hold), encoding="utf-8")
     out, port = tmp_path / "run", free_port()
     args = ["run", "--config", write_config(), "--scenario", scenario, "--lockstep"]
-    run = spawn([*args, "--view", str(port), "--out", out])
+    run = spawn([*args, "--view", str(port), "--out", out, "--no-plots"])
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     assert f"live on ws://127.0.0.1:{port}" in run.output()
     assert f"serving ws://127.0.0.1:{port}" in (out / "view.log").read_text(encoding="utf-8")

@@ -139,7 +139,7 @@ def test_the_single_move_passes_through_the_router(spawn, site, tmp_path):
     router.wait_for_output("listening on")
     out = tmp_path / "run"
     scenario = REPO / "config" / "scenarios" / "single_move.yaml"
-    run = spawn(["run", *site, "--scenario", scenario, "--lockstep", "--out", out])
+    run = spawn(["run", *site, "--scenario", scenario, "--lockstep", "--out", out, "--no-plots"])
     assert run.popen.wait(150) == 0, run.output() + (out / "sim.log").read_text()
     assert "scenario single_move (lockstep): PASSED" in run.output()
     assert load_config(out / "config.yaml").bus.topology == "router"

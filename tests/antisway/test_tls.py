@@ -101,6 +101,6 @@ def test_the_single_move_passes_through_a_tls_router(spawn, tmp_path, rig):
 
     out = tmp_path / "run"
     scenario = REPO / "config" / "scenarios" / "single_move.yaml"
-    run = spawn(["run", *site, "--scenario", scenario, "--lockstep", "--out", out])
+    run = spawn(["run", *site, "--scenario", scenario, "--lockstep", "--out", out, "--no-plots"])
     assert run.popen.wait(150) == 0, run.output()
     assert "scenario single_move (lockstep): PASSED" in run.output()
