@@ -1,7 +1,13 @@
-"""The anti-sway controller: Ruckig reference, OSQP MPC, fallbacks."""
+"""The anti-sway controller: Ruckig reference, OSQP MPC, fallbacks.
+
+The controller itself (:mod:`controller.mpc`, with SciPy and OSQP) is imported on first
+use of its names: the settings types and laws are what the config, the messages and
+the sim need, and importing SciPy costs every such process about 0.15 s.
+"""
+
+from typing import TYPE_CHECKING
 
 from controller.laws import ControlLaw
-from controller.mpc import AntiSwayController, StepStats, Tuning, build_reference, plan_start
 from controller.reference import Reference, ReferenceSamples, TargetError, horizontal_accel_cap
 from controller.settings import (
     ControllerSettings,
@@ -13,6 +19,21 @@ from controller.settings import (
     TelemetrySettings,
     Weights,
 )
+
+if TYPE_CHECKING:
+    from controller.mpc import AntiSwayController, StepStats, Tuning, build_reference, plan_start
+
+#: The names :mod:`controller.mpc` provides, imported when first asked for.
+_FROM_MPC = ("AntiSwayController", "StepStats", "Tuning", "build_reference", "plan_start")
+
+
+def __getattr__(name: str):
+    if name in _FROM_MPC:
+        from controller import mpc
+
+        return getattr(mpc, name)
+    raise AttributeError(f"module 'controller' has no attribute {name!r}")
+
 
 __all__ = [
     "AntiSwayController",
