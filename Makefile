@@ -20,10 +20,10 @@ demo: install
 	$(BIN)/antisway run --config config/default.yaml --scenario config/scenarios/single_move.yaml --lockstep
 
 test: install
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2 --dist worksteal
 
 test-quick: install
-	$(BIN)/pytest -q -m 'not slow'
+	$(BIN)/pytest -q -n 2 --dist worksteal -m 'not slow'
 
 # TinyMPC 0.0.8 pins scipy<1.12 though it never imports scipy: installed without
 # its dependencies so that the peer does not downgrade the project's numpy/scipy.
