@@ -21,6 +21,7 @@ from model.plant import (
     Plant,
     casadi_functions,
     q_qdot,
+    state_of,
 )
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "expm",
     "q_qdot",
     "sphere_position",
+    "state_of",
     "sway_angle",
     "sway_deg",
     "zoh",

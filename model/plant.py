@@ -47,6 +47,12 @@ def q_qdot(x):
     return q, qd
 
 
+def state_of(q, qd):
+    """The state (10,) of generalised coordinates and velocities (5,), (5,): the
+    inverse of :func:`q_qdot`; ``state_of(q̇, q̈)`` is ẋ."""
+    return ca.vertcat(q[:3], qd[:3], q[3:], qd[3:])
+
+
 @dataclass(frozen=True)
 class CasadiFunctions:
     """The CasADi Functions of one configuration; ``p = [m_e, m_s, l, g]``.
@@ -100,7 +106,7 @@ def casadi_functions(configuration: Configuration) -> CasadiFunctions:
     j_b_x = ca.substitute([j_b], subs["from"], subs["to"])[0]
     generalised_force = ca.vertcat(u, 0, 0) + j_b_x.T @ f_s
     qdd = ca.solve(mass_x, generalised_force - bias_x)
-    xdot = ca.vertcat(qdx[:3], qdd[:3], qdx[3:], qdd[3:])
+    xdot = state_of(qdx, qdd)
     energy = ca.substitute([kinetic + potential], subs["from"], subs["to"])[0]
 
     return CasadiFunctions(

@@ -119,7 +119,7 @@ def _impulse_function(truth: model.PlantParams) -> ca.Function:
     impulse = ca.SX.sym("P", 3)
     q, _ = model.q_qdot(x)
     dqd = ca.solve(functions.mass_matrix(q, p), functions.sphere_jacobian(q, p).T @ impulse)
-    x_after = x + ca.vertcat(ca.DM.zeros(3), dqd[:3], ca.DM.zeros(2), dqd[3:])
+    x_after = x + model.state_of(ca.DM.zeros(*dqd.shape), dqd)
     return ca.Function("sim_impulse", [x, impulse], [x_after], ["x", "P"], ["x_after"])
 
 

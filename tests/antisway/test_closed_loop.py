@@ -7,7 +7,7 @@ import pytest
 
 from antisway.closed_loop import ClosedLoopFault, Target, run_loop, tilted_state
 from antisway.metrics import peak_force, residual_sway, settle_time
-from model import POS, Plant, sway_deg
+from model import NX, POS, Plant, sway_deg
 from tests.helpers import config
 
 CASES = {"inverted": ("default.yaml", 3.0), "crane": ("hanging.yaml", 6.0)}
@@ -30,7 +30,7 @@ def test_a_short_move_reaches_its_target_and_the_trace_has_a_row_per_step(case):
     assert np.all(trace.step_ns > 0) and np.all(trace.sim_ns > 0)
     assert 0 < trace.reference_end < duration
     assert np.linalg.norm(trace.final[:3] - target) < 0.01
-    np.testing.assert_array_equal(trace.x[0], np.zeros(10))  # from rest at the origin
+    np.testing.assert_array_equal(trace.x[0], np.zeros(NX))  # from rest at the origin
 
 
 def test_a_timed_retarget_mid_move_is_set_at_its_step():

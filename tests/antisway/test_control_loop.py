@@ -262,7 +262,7 @@ def single_move_with_delay(delay_steps: int, compensate: bool, drop: float = 0.0
         sim.step(held)
         assert sim.fault is None
         peak = max(peak, sway_deg(sim.state))
-    return peak, abs(sim.state[0] - 0.5)
+    return peak, abs(sim.state[POS][0] - 0.5)
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ import yaml
 
 from antisway.config import Config, ConfigError, load_config
 from antisway.scenario import LOCKSTEP_TIMEOUT_S, effective_config, load_scenario
-from model import SWAY
+from model import POS, SWAY, SWAY_RATE, VEL
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((REPO / "config" / "scenarios").glob("*.yaml"))
@@ -123,9 +123,9 @@ def test_disturbances_and_the_initial_tilt_reach_the_sim_config(tmp_path):
     x0 = np.array(cfg.sim.initial_state)
     l = cfg.plant.l  # noqa: E741
     # A right-handed rotation about y tips the upright pole towards +x by 5°.
-    assert x0[6] == pytest.approx(l * math.sin(math.radians(5.0)))
-    assert x0[7] == pytest.approx(0.0, abs=1e-15)
-    assert np.all(x0[[0, 1, 2, 3, 4, 5, 8, 9]] == 0.0)
+    assert x0[SWAY][0] == pytest.approx(l * math.sin(math.radians(5.0)))
+    assert x0[SWAY][1] == pytest.approx(0.0, abs=1e-15)
+    assert np.all(x0[POS] == 0.0) and np.all(x0[VEL] == 0.0) and np.all(x0[SWAY_RATE] == 0.0)
     # Lockstep raises the wall-clock timeouts so a slow machine cannot change the run.
     assert cfg.sim.command_timeout_s == LOCKSTEP_TIMEOUT_S
     assert cfg.controller.state_timeout_s == LOCKSTEP_TIMEOUT_S

@@ -30,7 +30,7 @@ def test_inverted_diagonal_move_in_3d(inverted):
     target = [0.3, -0.4, 0.2]
     trace = run_loop(inverted, target, duration=3.5)
     after = trace.t >= trace.reference_end + 1.5
-    assert np.linalg.norm(trace.final[:3] - target) < 0.01
+    assert np.linalg.norm(trace.final[POS] - target) < 0.01
     assert trace.sway_deg[after].max() < 0.5
     assert trace.sway_deg.max() <= inverted.controller.limits.sway_deg
 
@@ -58,7 +58,7 @@ def test_hanging_residual_sway_ten_times_below_a_stiff_pd(hanging):
     residual_pd = pd.sway_deg[after_pd].max()
     assert residual_pd > 0.3  # the PD really leaves the load swinging
     assert residual_mpc * 10 <= residual_pd, (residual_mpc, residual_pd)
-    assert np.linalg.norm(mpc.final[:3] - TARGET) < 0.01
+    assert np.linalg.norm(mpc.final[POS] - TARGET) < 0.01
 
 
 def test_a_move_needing_more_than_the_force_limit_is_reached_later_within_it():
@@ -98,4 +98,4 @@ def test_a_sway_limit_tighter_than_the_free_plan_is_respected(inverted):
         tight_deg,
         trace.sway_deg.max(),
     )
-    assert np.linalg.norm(trace.final[:3] - TARGET) < 0.01
+    assert np.linalg.norm(trace.final[POS] - TARGET) < 0.01

@@ -8,7 +8,7 @@ import pytest
 from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
 from controller.estimator import DisturbanceEstimator
-from model import sway_deg
+from model import NX, sway_deg
 from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
@@ -96,8 +96,8 @@ def test_estimator_sees_a_force_offset_and_a_sphere_force_apart():
     cfg = config("default.yaml")
     est = DisturbanceEstimator(cfg.plant, cfg.controller)
     d_true = np.array([0.7, -0.4, 1.1, 0.05, -0.02])
-    z = np.r_[np.zeros(10), d_true]
-    est.reset(np.zeros(10))
+    z = np.r_[np.zeros(NX), d_true]
+    est.reset(np.zeros(NX))
     u = est.u_op.copy()
     for _ in range(500):  # 2.5 s: the uncontrolled inverted model grows like exp(4.6 t)
         z = est.A @ z + est.B @ (u - est.u_op)

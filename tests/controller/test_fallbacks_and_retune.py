@@ -8,7 +8,7 @@ import numpy as np
 
 from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
-from model import POS
+from model import NX, POS
 from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
@@ -98,7 +98,7 @@ def test_retune_with_a_new_horizon_builds_a_new_solver(inverted):
     assert same.solver is None  # values in place: same sparsity
     ctl.set_target(TARGET)
     ctl.apply(tuning)
-    u = ctl.step(0.0, np.zeros(10))
+    u = ctl.step(0.0, np.zeros(NX))
     assert ctl.stats.law == "mpc" and ctl.plan().shape == (21, 10) and np.all(np.isfinite(u))
 
 

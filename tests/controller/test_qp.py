@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from controller import ControllerSettings, Weights
 from controller.qp import CondensedQP, block_lengths, lqr_terms
-from model import Plant, PlantParams
+from model import NX, SWAY, Plant, PlantParams
 
 PLANTS = [PlantParams(), PlantParams(m_e=10, m_s=5, l=1.0, configuration="hanging")]
 
@@ -70,8 +70,8 @@ def test_constrained_solution_respects_every_row():
     plant = PlantParams()
     settings = ControllerSettings()
     qp = CondensedQP(plant, settings)
-    x0 = np.zeros(10)
-    x0[6] = 0.4  # a big tilt: the LQR alone would ask for more than the limit
+    x0 = np.zeros(NX)
+    x0[SWAY] = (0.4, 0.0)  # a big tilt: the LQR alone would ask for more than the limit
     v_ff = np.zeros(qp.nv)
     shift = qp.G @ np.concatenate([np.r_[x0, np.zeros(3)], v_ff])
     solver = osqp.OSQP()

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import model
+from model import NU, NX, POS, SWAY, SWAY_RATE, VEL
 from tests.model.rk4 import rk4_step
 
 CONFIGURATIONS = ["inverted", "hanging"]
@@ -110,15 +111,16 @@ def test_linearised_x_axis_is_the_textbook_cart_pole():
         p = model.PlantParams(configuration=configuration)
         A, B = model.Plant(p).linearize()
         s = p.sign
-        expected_A = np.zeros((10, 10))
-        expected_A[0:3, 3:6] = np.eye(3)
-        expected_A[6:8, 8:10] = np.eye(2)
-        for axis, sway in [(3, 8), (4, 9)]:  # rows ẍ_A, ẍ_AB (then y)
-            expected_A[axis, sway - 2] = -s * p.g * p.m_s / (p.m_e * p.l)
-            expected_A[sway, sway - 2] = s * p.g * p.total_mass / (p.m_e * p.l)
-        expected_B = np.zeros((10, 3))
-        expected_B[3, 0] = expected_B[4, 1] = 1 / p.m_e
-        expected_B[8, 0] = expected_B[9, 1] = -1 / p.m_e
-        expected_B[5, 2] = 1 / p.total_mass
+        expected_A = np.zeros((NX, NX))
+        expected_A[POS, VEL] = np.eye(3)
+        expected_A[SWAY, SWAY_RATE] = np.eye(2)
+        expected_B = np.zeros((NX, NU))
+        for axis in (0, 1):  # x, then y
+            accel, sway, sway_accel = (s_.start + axis for s_ in (VEL, SWAY, SWAY_RATE))
+            expected_A[accel, sway] = -s * p.g * p.m_s / (p.m_e * p.l)  # ẍ_A
+            expected_A[sway_accel, sway] = s * p.g * p.total_mass / (p.m_e * p.l)  # ẍ_AB
+            expected_B[accel, axis] = 1 / p.m_e
+            expected_B[sway_accel, axis] = -1 / p.m_e
+        expected_B[VEL.start + 2, 2] = 1 / p.total_mass  # z̈_A
         np.testing.assert_allclose(A, expected_A, rtol=1e-12, atol=1e-12, err_msg=configuration)
         np.testing.assert_allclose(B, expected_B, rtol=1e-12, atol=1e-12, err_msg=configuration)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from model import POS, SWAY, SWAY_RATE, VEL, PlantParams
+from model import NX, POS, SWAY, SWAY_RATE, VEL, PlantParams
 from sim import Impulse, NoiseSettings, SimSettings, Simulator, WindSettings
 
 DT = 0.005
@@ -87,9 +87,9 @@ def test_the_wind_equilibrium_is_a_rest_state():
     p = HANGING
     force, kp = 0.5, 2000.0
     theta = np.arctan(force / (p.m_s * p.g))
-    x0 = np.zeros(10)
-    x0[0] = force / kp  # the PD pushes back with −F
-    x0[6] = p.l * np.sin(theta)
+    x0 = np.zeros(NX)
+    x0[POS] = (force / kp, 0.0, 0.0)  # the PD pushes back with −F
+    x0[SWAY] = (p.l * np.sin(theta), 0.0)
     sim = Simulator(
         p, SimSettings(wind=WindSettings(force=(force, 0, 0)), initial_state=tuple(x0)), DT
     )
@@ -120,7 +120,7 @@ def test_sensor_noise_has_the_set_std_per_group_and_the_state_stays_true():
     noise = NoiseSettings(position=1e-3, velocity=2e-3, sway=3e-4, sway_rate=4e-3)
     sim = Simulator(HANGING, SimSettings(noise=noise, seed=11), DT)
     readings = np.array([sim.measure() for _ in range(20000)])
-    np.testing.assert_array_equal(sim.state, np.zeros(10))
+    np.testing.assert_array_equal(sim.state, np.zeros(NX))
     expected = np.repeat([1e-3, 2e-3, 3e-4, 4e-3], [3, 3, 2, 2])
     np.testing.assert_allclose(readings.std(axis=0), expected, rtol=0.03)
     assert not np.array_equal(readings[0], readings[1])  # one fresh draw per call

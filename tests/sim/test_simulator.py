@@ -222,7 +222,7 @@ def test_bad_impulses_raise():
     for bad in ([np.nan, 0, 0], [1.0, 2.0]):
         with pytest.raises(ValueError, match="impulse"):
             sim.push(bad)
-    np.testing.assert_array_equal(sim.state, np.zeros(10))
+    np.testing.assert_array_equal(sim.state, np.zeros(NX))
 
 
 def run(settings: SimSettings, steps: int = 200) -> np.ndarray:
