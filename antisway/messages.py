@@ -19,6 +19,9 @@ all work) but still validated.
 
     msg = decode(Command, payload)   # raises MessageError
     payload = encode(msg)            # bytes, compact JSON
+
+One module (a little over 350 lines) on purpose: it is the wire format, every topic's
+model and the one codec, so that a schema question has one place to look.
 """
 
 from __future__ import annotations
