@@ -26,6 +26,7 @@ extrema leave it, is rejected (the average never leaves the profile's hull).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,10 +187,10 @@ class Reference:
         return end
 
     def duration(self) -> float:
-        """The current move's duration from its start, s (0 when at rest)."""
-        if self._profile_duration == 0.0:
-            return 0.0
-        return self._profile_duration + self._window()
+        """The current move's duration from its start, s (0 when at rest): until the
+        unsmoothed path's arrival plus the smoothing's window. A target the path already
+        rests at starts no profile, but the smoothed path may still be arriving."""
+        return max(self._arrival + self._window() - self._t_start, 0.0)
 
     def retune(
         self,
@@ -230,7 +231,7 @@ class Reference:
             inp.target_velocity = [0.0, 0.0, 0.0]
             trajectory = self._run(inp, "a stop from the measured state")
             self._path.splice(t, trajectory)
-            self._profile_duration = trajectory.duration
+            self._arrival = t + trajectory.duration
             self._target = np.array(trajectory.at_time(trajectory.duration)[0])
         self._invalidate()
 
@@ -261,7 +262,8 @@ class Reference:
         self._path.splice(t, trajectory, target)
         self._path.prune(t - self._window())
         self._t_start = t
-        self._profile_duration = trajectory.duration
+        if trajectory.duration > 0.0:  # else it has rested at the target since _arrival
+            self._arrival = t + trajectory.duration
         self._target = target
         self._invalidate()
         return self.duration()
@@ -272,14 +274,14 @@ class Reference:
             self._path.copy(),
             self._correction,
             self._t_start,
-            self._profile_duration,
+            self._arrival,
             self._target.copy(),
             self.version,
         )
 
     def restore(self, snapshot: tuple) -> None:
         """Back to a :meth:`snapshot`, exactly (its version too)."""
-        path, self._correction, self._t_start, self._profile_duration, target, version = snapshot
+        path, self._correction, self._t_start, self._arrival, target, version = snapshot
         self._path = path.copy()
         self._target = target.copy()
         self._invalidate()
@@ -360,7 +362,7 @@ class Reference:
         self._path = _Path(t, position, velocity)
         self._correction: _Correction | None = None
         self._t_start = float(t)
-        self._profile_duration = 0.0
+        self._arrival = -math.inf  # when the unsmoothed path comes to rest, s
         self._target = position.copy()
 
     def _invalidate(self) -> None:

@@ -127,6 +127,9 @@ def test_a_retarget_follows_ruckigs_own_profile_from_the_state_it_had(
 
 @settings(max_examples=40)
 @given(plan=events, smoothing=st.floats(0.01, 0.3))
+# The same target again while the smoothed path is still arriving: no profile, but the
+# move is not over (found by hypothesis: the path jumped to the target at rest).
+@example(plan=[(0, (0.0, 0.5, 0.0), None), (113, (0.0, 0.5, 0.0), None)], smoothing=0.25)
 def test_a_smoothed_path_stays_continuous_up_to_its_jerk_across_retargets(plan, smoothing):
     ref = Reference(ReferenceLimits(), WORKSPACE, np.zeros(3), smoothing_s=smoothing)
     t = 0.0
