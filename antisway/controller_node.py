@@ -8,14 +8,17 @@ one ``cmd`` carrying the same ``seq`` and its ``source`` (this session's Zenoh i
 Threads:
 
 - **control path** — the ``state`` callback (on Zenoh's thread) stamps the arrival,
-  decodes and drops the state into a one-place slot; then, if the control path is
-  free, it answers it right there: the inbox (targets, a standby's take-over,
-  prepared re-tunes), the newest state, ``ctl.step``, the ``cmd`` put — first — and
-  only then the telemetry handed to the telemetry thread. If the path is busy, or the
-  state came right behind the previous answer (it waited in Zenoh's queue: the node
-  is behind), the callback only wakes the **control** thread and returns, so the
-  newer states come in and replace it in the slot (``status.skipped_states``): the
-  newest is answered, latency stays bounded. The control thread also runs the
+  decodes and queues the state; then, if the control path is free, it answers it
+  right there: the inbox (targets, a standby's take-over, prepared re-tunes), the
+  newest state, ``ctl.step``, the ``cmd`` put — first — and only then the telemetry
+  handed to the telemetry thread. If the path is busy, or the state came right behind
+  the previous answer (it waited in Zenoh's queue: the node is behind), the callback
+  only wakes the **control** thread and returns, so the newer states come in; the
+  newest is answered and the older ones are skipped (``status.skipped_states``):
+  latency stays bounded. A hot standby instead steps every queued state in order (it
+  answers nobody, so it has no deadline): its estimator and plan then see what the
+  active controller's saw, and its first command after a take-over is the one the
+  active controller would have sent. The control thread also runs the
   watchdog and the status ticks when states stop. The lock between the two
   (``_busy``) is the control path's own; telemetry and reload never take it.
   Answering in the callback saves the thread hand-off (measured in bench/README.md).
@@ -104,6 +107,10 @@ QUEUED_S = 50e-6
 #: them all each time and answers the newest.
 SPIN_QUEUE = 64
 
+#: The most states a hot standby holds to step in order (1 s at 200 Hz); beyond it
+#: the oldest are skipped.
+STANDBY_BACKLOG = 200
+
 #: The reload thread's poll of the query channel, s.
 _QUERY_POLL_S = 0.05
 
@@ -184,8 +191,8 @@ class ControllerNode:
         self._next_tick = time.perf_counter()
         self._auto_steps = 0
         self._slot_lock = threading.Lock()
-        self._slot: tuple[State, float] | None = None  # the newest unanswered state
-        self._overwritten = 0
+        self._states: collections.deque[tuple[State, float]] = collections.deque()
+        self._overwritten = 0  # states dropped unanswered since the last cycle
         self._inbox: collections.deque = collections.deque()
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()
         self._seqs: dict[str, int] = collections.defaultdict(int)
@@ -307,7 +314,7 @@ class ControllerNode:
             self._wake.set()
 
     def _slot_state(self, payload: bytes, now: float, skipped: int) -> bool:
-        """Decode a state into the one-place slot (False: malformed, handed to the inbox);
+        """Decode a state into the queue (False: malformed, handed to the inbox);
         ``skipped`` older ones were dropped unread."""
         try:
             state = decode(State, payload)
@@ -316,8 +323,11 @@ class ControllerNode:
             self._wake.set()
             return False
         with self._slot_lock:
-            self._overwritten += skipped + (self._slot is not None)
-            self._slot = (state, now)
+            self._overwritten += skipped
+            self._states.append((state, now))
+            if len(self._states) > STANDBY_BACKLOG:
+                self._states.popleft()
+                self._overwritten += 1
         return True
 
     def _on_status(self, sample: zenoh.Sample) -> None:
@@ -375,17 +385,37 @@ class ControllerNode:
                 self._cycle()
 
     def _cycle(self) -> None:
-        """The inbox, then the newest state, then the loop's ticks when due; holding
-        ``_busy`` (the control path's own lock: no other thread takes it)."""
-        loop, outbox = self.loop, self._outbox
+        """The inbox, then the newest state (a standby: every queued state, in order),
+        then the loop's ticks when due; holding ``_busy`` (the control path's own lock:
+        no other thread takes it)."""
         while self._inbox:
             self._handle(self._inbox.popleft())
+        self._step_states(*self._take_states())
+        loop, outbox = self.loop, self._outbox
+        now = time.perf_counter()
+        if now >= self._next_tick:
+            for t in loop.tick(now):
+                outbox.put(t)
+            self._next_tick = loop.next_tick(now)
+
+    def _take_states(self) -> tuple[list[tuple[State, float]], int]:
+        """The queued (state, arrival) pairs, oldest first, and how many were dropped."""
         with self._slot_lock:
-            item, self._slot = self._slot, None
+            items = list(self._states)
+            self._states.clear()
             skipped, self._overwritten = self._overwritten, 0
-        if item is not None:
-            state, arrived = item
+        return items, skipped
+
+    def _step_states(self, items: list[tuple[State, float]], skipped: int) -> None:
+        """Step the newest of ``items`` (a standby: each of them, in order), publish the
+        command (first) and queue the telemetry."""
+        loop, outbox = self.loop, self._outbox
+        if loop.active and len(items) > 1:  # answer the newest: the older ones are stale
+            skipped += len(items) - 1
+            items = items[-1:]
+        for state, arrived in items:
             cmd, telemetry = loop.state(state, arrived, skipped)
+            skipped = 0
             if cmd is not None:
                 self.pub_cmd.put(encode(cmd))
                 loop.sent((time.perf_counter() - arrived) * 1e6)
@@ -398,11 +428,6 @@ class ControllerNode:
                     tuning = loop.ctl.prepare(loop.ctl.settings, plant)
                     for t in loop.apply(loop.cfg, tuning, reason):
                         outbox.put(t)
-        now = time.perf_counter()
-        if now >= self._next_tick:
-            for t in loop.tick(now):
-                outbox.put(t)
-            self._next_tick = loop.next_tick(now)
 
     def _handle(self, item: tuple) -> None:
         """One inbox item, on the control thread."""
@@ -418,6 +443,7 @@ class ControllerNode:
         elif kind == "take_over":
             if self.loop.active:
                 return
+            self._step_states(*self._take_states())  # catch up first, still as the standby
             self.token.undeclare()
             self.token = self.session.liveliness().declare_token(
                 self.keys.controller_token(self.zid)

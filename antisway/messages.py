@@ -264,7 +264,8 @@ class ControllerStatus(Message):
         disturbance: the estimator's [d_u x, y, z (end-effector force offsets), d_s x, y
             (horizontal force on the sphere)], N; zeros with the estimator off.
         skipped_states: states left unanswered because a newer one had arrived before
-            the node was free (it answers the newest), so far.
+            the node was free (it answers the newest), so far; a standby steps every
+            state in order and skips only beyond a second's backlog.
         standby: a hot standby (``antisway controller --standby``): it follows the
             states but sends no command until the active controller's token goes away.
         delay_steps: the command delay compensated, control periods (0 = off).

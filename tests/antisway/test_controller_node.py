@@ -407,6 +407,9 @@ def test_one_controller_per_rig_and_a_hot_standby_takes_over_a_killed_one(rig, s
     steps = np.abs(np.diff([c.u for c in mine[-200:]], axis=0)).max()
     assert np.abs(np.subtract(theirs[0].u, mine[-1].u)).max() <= steps + 1e-6
     assert r.event("took_over").source == "controller"
+    # Behind or not, the standby stepped every state in order (what makes it bumpless).
+    standby = [s for s in r.controller_statuses() if s.standby]
+    assert standby and all(s.skipped_states == 0 for s in standby)
     # The move still meets the single-move criteria.
     states = r.states.snapshot()
     assert max(sway_deg(s.x) for s in states) < 16.0
