@@ -190,7 +190,7 @@ class ControllerNode:
         self._inline_end = 0.0  # when the last cycle run in the callback ended
         self._next_tick = time.perf_counter()
         self._auto_steps = 0
-        self._slot_lock = threading.Lock()
+        self._states_lock = threading.Lock()
         self._states: collections.deque[tuple[State, float]] = collections.deque()
         self._overwritten = 0  # states dropped unanswered since the last cycle
         self._inbox: collections.deque = collections.deque()
@@ -299,7 +299,7 @@ class ControllerNode:
     # -- inputs (Zenoh threads) ---------------------------------------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
         now = time.perf_counter()
-        if not self._slot_state(sample.payload.to_bytes(), now, 0):
+        if not self._queue_state(sample.payload.to_bytes(), now, 0):
             return
         # Right behind the previous inline cycle, the sample waited in Zenoh's queue (the
         # node is behind): hand it over and return, so that the newer ones come in.
@@ -313,7 +313,7 @@ class ControllerNode:
         else:
             self._wake.set()
 
-    def _slot_state(self, payload: bytes, now: float, skipped: int) -> bool:
+    def _queue_state(self, payload: bytes, now: float, skipped: int) -> bool:
         """Decode a state into the queue (False: malformed, handed to the inbox);
         ``skipped`` older ones were dropped unread."""
         try:
@@ -322,7 +322,7 @@ class ControllerNode:
             self._inbox.append(("bad_state", str(exc), payload, now))
             self._wake.set()
             return False
-        with self._slot_lock:
+        with self._states_lock:
             self._overwritten += skipped
             self._states.append((state, now))
             if len(self._states) > STANDBY_BACKLOG:
@@ -380,7 +380,7 @@ class ControllerNode:
             skipped = 0
             while (later := queue_.try_recv()) is not None:
                 sample, skipped = later, skipped + 1
-            self._slot_state(sample.payload.to_bytes(), now, skipped)
+            self._queue_state(sample.payload.to_bytes(), now, skipped)
             with self._busy:
                 self._cycle()
 
@@ -400,7 +400,7 @@ class ControllerNode:
 
     def _take_states(self) -> tuple[list[tuple[State, float]], int]:
         """The queued (state, arrival) pairs, oldest first, and how many were dropped."""
-        with self._slot_lock:
+        with self._states_lock:
             items = list(self._states)
             self._states.clear()
             skipped, self._overwritten = self._overwritten, 0
