@@ -26,6 +26,7 @@ pytestmark = pytest.mark.slow
 SCENARIO = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "single_move.yaml"
 
 
+@pytest.mark.alone
 def test_the_single_move_passes_in_realtime_with_a_tenth_of_the_commands_dropped(
     tmp_path, write_config, spawn
 ):

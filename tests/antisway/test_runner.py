@@ -68,6 +68,7 @@ def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config,
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_the_single_move_passes_in_realtime(tmp_path, write_config, spawn):
     out = tmp_path / "run"
     scenario = SCENARIOS / "single_move.yaml"
