@@ -17,7 +17,7 @@ from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
 from tests.helpers.live import ANTISWAY, wait_until
-from tests.helpers.runs import diagnosis, no_processes_left, processes_mentioning
+from tests.helpers.runs import diagnosis, no_processes_left, processes_mentioning, shortened
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "config" / "scenarios"
@@ -70,16 +70,17 @@ def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config,
 @pytest.mark.slow
 @pytest.mark.alone
 def test_the_single_move_passes_in_realtime(tmp_path, write_config, spawn):
+    """The single move's targets and criteria, played for 3 s (it settles by 1.3 s)."""
     out = tmp_path / "run"
-    scenario = SCENARIOS / "single_move.yaml"
+    scenario = shortened("single_move", 3.0, tmp_path)
     args = ["run", "--config", write_config(), "--scenario", scenario, "--realtime"]
     run = spawn([*args, "--out", out, "--no-plots"])
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["mode"] == "realtime"
     assert metrics["passed"] is True
-    # Wall-clock paced: 5 s of sim time at 200 Hz (give or take a step at each end).
-    assert abs(metrics["steps"] - 1001) <= 2
+    # Wall-clock paced: 3 s of sim time at 200 Hz (give or take a step at each end).
+    assert abs(metrics["steps"] - 601) <= 2
     no_processes_left(str(out))
 
 

@@ -1,12 +1,27 @@
-"""Helpers for tests of whole runs (``antisway run``): a failure's diagnosis from the
-run's directory, and the check that a run left no process behind."""
+"""Helpers for tests of whole runs (``antisway run``): a shipped scenario played for a
+shorter time, a failure's diagnosis from the run's directory, and the check that a run
+left no process behind."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+import yaml
+
 from tests.helpers.live import wait_until
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+
+
+def shortened(name: str, duration_s: float, directory: Path) -> Path:
+    """Shipped scenario ``name`` (its targets and pass criteria) with ``duration_s`` s of
+    play, written into ``directory``; for realtime runs, whose play is wall time."""
+    data = yaml.safe_load((SCENARIOS / f"{name}.yaml").read_text(encoding="utf-8"))
+    data["duration_s"] = duration_s
+    path = directory / f"{name}_{duration_s:g}s.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
 
 
 def processes_mentioning(marker: str) -> list[str]:
