@@ -1,9 +1,10 @@
 """Suite-wide settings: hypothesis searches the same examples on every run (derandomize),
 so a property test that passes today passes on CI tomorrow; no example database.
 
-Tests marked ``alone`` judge control quality on the wall clock (a realtime run's pass
-criteria): under xdist they hold a lock the other worker's tests share, so nothing of
-the suite runs beside them, as in a one-process run. The rest overlap freely.
+Tests marked ``alone`` judge pacing or control quality on the wall clock (a realtime
+run's pass criteria, the sim's schedule): under xdist they hold a lock the other
+worker's tests share, so nothing of the suite runs beside them, as in a one-process
+run. The rest overlap freely.
 
 Derandomized, hypothesis still mixes into its draws the constants of the project's
 modules that are loaded when a test runs (``providers._get_local_constants``), so the

@@ -10,6 +10,7 @@ from tests.helpers.live import Collector, wait_until
 
 
 @pytest.mark.slow
+@pytest.mark.alone  # it judges the sim's pacing on the wall clock
 def test_the_realtime_sim_keeps_an_absolute_schedule_and_reports_its_jitter(
     spawn, write_config, tool_session, bus_keys
 ):
