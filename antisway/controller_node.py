@@ -55,7 +55,7 @@ the file may change any controller setting. A change elsewhere is reported as
 SIGINT or SIGTERM stops the node: the subscriptions and the liveliness token are
 dropped, a final status is published, the session closed, exit 0.
 
-One module of about 650 lines, on purpose: its three threads share the node's slot,
+One module of about 650 lines, on purpose: its three threads share the node's state queue,
 inbox, outbox and session, and the reload thread's file and query handling ends in the
 control thread's inbox; the logic they feed is :mod:`antisway.control_loop`'s.
 """
