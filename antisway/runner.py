@@ -154,7 +154,7 @@ class Run:
         self.last_state: State | None = None
         self.last_state_at: float | None = None
         self.state_t: dict[int, float] = {}  # seq → t of the states seen before t0
-        self.next_target = 0
+        self.targets_sent = False
         self.law = "-"
         self.solve_us: float | None = None
         self.recorder: Recorder | None = None
@@ -340,15 +340,17 @@ class Run:
                 self.done.set()
 
     def _send_all_targets(self, now: float) -> None:
-        """Queue the scenario's targets not sent yet (call under ``lock``, t0 known), each
-        stamped with the sim time it is for (not before ``now``): the controller holds
-        them and starts each move at exactly that state. In lockstep they go out once the
+        """Queue the scenario's targets once (call under ``lock``, t0 known), each stamped
+        with the sim time it is for (not before ``now``): the controller holds them and
+        starts each move at exactly that state. In lockstep they go out once the
         controller is up, before the sim's first state, so lockstep runs repeat whatever
         this process's own delays (it is not in the loop)."""
-        for seq, move in enumerate(self.scenario.targets[self.next_target :], self.next_target):
+        if self.targets_sent:
+            return
+        for seq, move in enumerate(self.scenario.targets):
             at = max(now, self.t0 + move.t)
             self.outbox.put(Target(seq=seq, t=at, position=move.position))
-        self.next_target = len(self.scenario.targets)
+        self.targets_sent = True
 
     def _send_targets(self, publisher: zenoh.Publisher) -> None:
         while (msg := self.outbox.get()) is not None:

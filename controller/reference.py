@@ -371,7 +371,8 @@ class Reference:
 
     def _evaluate(self, times: np.ndarray) -> ReferenceSamples:
         """The (smoothed) path at absolute ``times`` (n,), past the end at rest."""
-        times = np.minimum(times, self.end_time())
+        end = self.end_time()
+        times = np.minimum(times, end)
         tau1 = self._smoothing
         if tau1 == 0.0:
             _, _, p, v, a, j = self._path.evaluate(times)
@@ -383,7 +384,7 @@ class Reference:
                 d[k] = d[k] + extra
         # At and past the end: exactly the target at rest, not the last segment's
         # rounding (a velocity of 1e-16 m/s there makes Ruckig plan a detour from it).
-        ended = times >= self.end_time()
+        ended = times >= end
         if np.any(ended):
             d[0] = np.where(ended[:, None], self._target, d[0])
             for k in range(1, 5):

@@ -17,10 +17,14 @@ from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
 from tests.helpers.live import ANTISWAY, wait_until
-from tests.helpers.runs import diagnosis, no_processes_left, processes_mentioning, shortened
+from tests.helpers.runs import (
+    SCENARIOS,
+    diagnosis,
+    no_processes_left,
+    processes_mentioning,
+    shortened,
+)
 
-REPO = Path(__file__).resolve().parents[2]
-SCENARIOS = REPO / "config" / "scenarios"
 PLOTS = ("position", "sway", "forces", "timing", "disturbance", "path_xy")
 
 

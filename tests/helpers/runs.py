@@ -9,9 +9,10 @@ from pathlib import Path
 
 import yaml
 
+from tests.helpers import ROOT
 from tests.helpers.live import wait_until
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+SCENARIOS = ROOT / "config" / "scenarios"
 
 
 def shortened(name: str, duration_s: float, directory: Path) -> Path:
