@@ -73,6 +73,8 @@ class Keys:
 
     rig: str
     state: str
+    truth: str
+    estimate: str
     cmd: str
     target: str
     reference: str
@@ -108,6 +110,8 @@ def keys(rig: str) -> Keys:
     return Keys(
         rig=rig,
         state=f"{base}/state",
+        truth=f"{base}/truth",
+        estimate=f"{base}/estimate",
         cmd=f"{base}/cmd",
         target=f"{base}/target",
         reference=f"{base}/reference",

@@ -2,12 +2,13 @@
 
 One runner for the tests, the speed benchmark and the control-quality benchmark:
 :func:`run_loop` steps a control law against ``sim.Simulator`` (the truth ``cfg.truth``
-with ``cfg.sim``'s actuator, disturbances and noise), one simulator step per control
-period ``cfg.controller.dt`` (lockstep; ``sim.rate_hz`` is not used), and returns a
-:class:`Trace` with one row per control step.
+with ``cfg.sim``'s actuator, disturbances and noise, and the sensors ``cfg.sim_sensors``),
+one simulator step per control period ``cfg.controller.dt`` (lockstep; ``sim.rate_hz`` is
+not used), and returns a :class:`Trace` with one row per control step.
 
 A control law is anything with ``set_target(position, limits=None, t=None)``,
-``step(t, x) -> u (3,)`` and ``reference.end_time()``: ``controller.AntiSwayController``
+``step(t, samples) -> u (3,)`` (the samples the sensors delivered) and
+``reference.end_time()``: ``controller.AntiSwayController``
 and the benchmark's baselines (bench/shaping.py, bench/quality.py). When the law has
 ``stats`` (our controller's :class:`controller.StepStats`), its law name, OSQP
 iterations and solve time go into the trace.
@@ -45,7 +46,6 @@ class Trace:
     Attributes:
         t: (n,) s, the step's time.
         x: (n, 10) the true state at t (before the step).
-        y: (n, 10) the measured state the law saw, or None when it saw the true state.
         u: (n, 3) N, the force commanded at t (held over the step).
         laws: (n,) the law's ``stats.law`` ("mpc", "shifted", "lqr"; "" without stats).
         iterations: (n,) OSQP iterations (0 without stats).
@@ -60,7 +60,6 @@ class Trace:
 
     t: np.ndarray
     x: np.ndarray
-    y: np.ndarray | None
     u: np.ndarray
     laws: list[str]
     iterations: np.ndarray
@@ -90,6 +89,11 @@ def tilted_state(cfg: Config, tilt_deg: float, axis: str = "x") -> np.ndarray:
     return x0
 
 
+def new_controller(cfg: Config) -> AntiSwayController:
+    """The controller of ``cfg``: its plant model, settings and sensors' datasheet."""
+    return AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+
+
 def timed_targets(targets) -> list[Target]:
     """``targets`` as a time-sorted list: one position (3,) (set at t = 0), or a sequence
     of :class:`Target` or (t, position) / (t, position, limits) tuples."""
@@ -106,7 +110,6 @@ def run_loop(
     *,
     controller: Any = None,
     x0=None,
-    measured: bool = False,
     law: Callable[[float, np.ndarray, Any], np.ndarray] | None = None,
     on_step: Callable[[int, Any], None] | None = None,
     after_step: Callable[[int, float, Any], None] | None = None,
@@ -122,9 +125,8 @@ def run_loop(
             (those at t = 0 before the first step).
         duration: simulated time, s (round(duration / dt) steps).
         controller: the control law (default: a new ``AntiSwayController`` on
-            ``cfg.plant`` and ``cfg.controller``).
+            ``cfg.plant``, ``cfg.controller`` and ``cfg.sensors``).
         x0: the initial state (10,) (default: ``cfg.sim.initial_state``).
-        measured: the law sees ``Simulator.measure()`` (noisy) instead of the true state.
         law: ``law(t, x, controller) -> u`` replaces the controller's force after it
             stepped (x the true state), e.g. a PD on the controller's reference.
         on_step: ``on_step(k, controller)`` before each step (re-tune, retarget).
@@ -137,8 +139,8 @@ def run_loop(
     """
     dt = cfg.controller.dt
     sim_settings = cfg.sim if x0 is None else replace(cfg.sim, initial_state=tuple(map(float, x0)))
-    simulator = Simulator(cfg.truth, sim_settings, dt)
-    ctl = controller if controller is not None else AntiSwayController(cfg.plant, cfg.controller)
+    simulator = Simulator(cfg.truth, sim_settings, dt, cfg.sim_sensors)
+    ctl = controller if controller is not None else new_controller(cfg)
     pending = timed_targets(targets)
     while pending and pending[0].t <= 1e-9:
         tg = pending.pop(0)
@@ -146,7 +148,6 @@ def run_loop(
     n = round(duration / dt)
     t_ = np.zeros(n)
     x_ = np.zeros((n, 10))
-    y_ = np.zeros((n, 10)) if measured else None
     u_ = np.zeros((n, 3))
     iters = np.zeros(n, dtype=int)
     solve = np.full(n, np.nan)
@@ -162,9 +163,8 @@ def run_loop(
             ctl.set_target(tg.position, tg.limits, t=t)
         if on_step is not None:
             on_step(k, ctl)
-        seen = simulator.measure() if measured else x
         t0 = clock()
-        u = ctl.step(t, seen)
+        u = ctl.step(t, simulator.measure())
         step_ns[k] = clock() - t0
         if law is not None:
             u = law(t, x, ctl)
@@ -172,8 +172,6 @@ def run_loop(
         simulator.step(u)
         sim_ns[k] = clock() - t0
         t_[k], x_[k], u_[k] = t, x, u
-        if measured:
-            y_[k] = seen
         stats = getattr(ctl, "stats", None)
         if stats is not None:
             laws.append(stats.law)
@@ -192,7 +190,6 @@ def run_loop(
     return Trace(
         t=t_[cut],
         x=x_[cut],
-        y=None if y_ is None else y_[cut],
         u=u_[cut],
         laws=laws,
         iterations=iters[cut],
@@ -206,4 +203,12 @@ def run_loop(
     )
 
 
-__all__ = ["ClosedLoopFault", "Target", "Trace", "run_loop", "tilted_state", "timed_targets"]
+__all__ = [
+    "ClosedLoopFault",
+    "Target",
+    "Trace",
+    "new_controller",
+    "run_loop",
+    "tilted_state",
+    "timed_targets",
+]

@@ -29,6 +29,7 @@ from antisway.config_schema import (
 )
 from controller import ControllerSettings
 from model import PlantParams, SettingsError
+from model.sensors import Sensors
 from sim import SimSettings
 
 __all__ = [
@@ -182,9 +183,11 @@ def _resolve_bus_paths(bus: dict, folder: Path) -> None:
 
 @dataclass(frozen=True)
 class Config:
-    """Everything a rig needs: the plant model, the controller, the simulator, the bus."""
+    """Everything a rig needs: the plant model, its sensors, the controller, the simulator,
+    the bus."""
 
     plant: PlantParams = field(default_factory=PlantParams)
+    sensors: Sensors = field(default_factory=Sensors)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     sim: SimSettings = field(default_factory=SimSettings)
     bus: BusSettings = field(default_factory=BusSettings)
@@ -213,6 +216,11 @@ class Config:
     def truth(self) -> PlantParams:
         """The simulated plant: ``plant`` with ``sim.plant``'s overrides (model mismatch)."""
         return self.sim.plant.apply(self.plant)
+
+    @property
+    def sim_sensors(self) -> Sensors:
+        """The simulated rig's sensors: ``sim.sensors``, or ``sensors`` if that is unset."""
+        return self.sim.sensors if self.sim.sensors is not None else self.sensors
 
     @property
     def sim_travel(self) -> tuple[tuple[float, ...], tuple[float, ...]]:

@@ -15,8 +15,8 @@ beyond the file's value.
 One module of about 500 lines, on purpose: the loop's decisions (a timed target, a
 resume, a fault, a re-tune, a take-over, the delay) all act on the same controller and
 counters between two states, and this is the one place that orders them; split by
-topic, each part would reach into the others' state. The reload policy and the delay
-predictor are small and stand apart at the top.
+topic, each part would reach into the others' state. The reload policy is small and
+stands apart at the top.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from antisway.config import Config
 from antisway.messages import (
     Command,
     ControllerStatus,
+    Estimate,
     Event,
     Percentiles,
     Plan,
@@ -41,10 +42,11 @@ from antisway.messages import (
 from antisway.rate_limit import RateLimit
 from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
 from controller.mpc import Tuning
-from model import POS, Plant, PlantParams, sphere_position
+from model import POS, PlantParams, sphere_position
 
 #: A telemetry item: ``("event", kind, reason, topic)``, ``("reference", t, p, v, a,
-#: done)``, ``("plan", t, dt, the function giving the states (N+1, 10))`` (the
+#: done)``, ``("estimate", t, acts_at, x (10,), disturbance (5,), (length, std) or
+#: None)``, ``("plan", t, dt, the function giving the states (N+1, 10))`` (the
 #: prediction runs off the control path) or ``("status", ControllerStatus)``.
 Telemetry = tuple
 
@@ -118,47 +120,6 @@ def remote_reload_refusals(file: Config, new: Config) -> list[str]:
     return refusals
 
 
-# -- delay compensation ---------------------------------------------------------------
-class DelayPredictor:
-    """Predicts the measured state forward over the command delay with the linear model.
-
-    A force computed for state k acts ``steps`` control periods later; until then the
-    forces already sent act. So the controller is given
-    x̂_{k+n} = Aⁿ(x_k − x_op) + Σ A^{n−1−i} B (u_{k−n+i} − u_op) + x_op, with (A, B) the
-    model's exact discretisation at dt about the upright (or hanging) rest, and the
-    sent forces' history (a dropped command is assumed applied: its force is what the
-    sim held anyway, to a period).
-
-    Args:
-        cfg: the config (plant and controller.dt).
-        steps: the delay in control periods n >= 0 (0: no prediction).
-    """
-
-    def __init__(self, cfg: Config, steps: int) -> None:
-        plant = Plant(cfg.plant)
-        self.A, self.B = plant.discretize(cfg.controller.dt)
-        self.x_op, self.u_op = (np.asarray(v, dtype=float) for v in plant.equilibrium())
-        self.steps = steps
-        self._sent: list[np.ndarray] = []
-
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """The state (10,) ``steps`` periods after measured x (10,) under the sent forces."""
-        if self.steps == 0:
-            return x
-        past = self._sent[-self.steps :]
-        dx = x - self.x_op
-        # The oldest force not yet acting first; missing history = the rest force.
-        for i in range(self.steps):
-            j = len(past) - self.steps + i
-            du = past[j] - self.u_op if j >= 0 else np.zeros_like(self.u_op)
-            dx = self.A @ dx + self.B @ du
-        return dx + self.x_op
-
-    def sent(self, u: np.ndarray) -> None:
-        self._sent.append(np.asarray(u, dtype=float))
-        del self._sent[: -max(self.steps, 1)]
-
-
 # -- the loop -------------------------------------------------------------------------
 @dataclasses.dataclass
 class _Counters:
@@ -185,8 +146,8 @@ class ControlLoop:
         source: the sending controller's identity, carried by every ``cmd``.
         standby: start as a hot standby: step every state (estimator and reference
             stay current) but return no command until :meth:`take_over`.
-        delay_steps: predict the state this many control periods forward before the
-            step, the command delay to compensate (0: off).
+        delay_steps: the command delay known beforehand, control periods (the
+            controller's ``delay.steps`` otherwise; it measures the delay itself too).
 
     Each ``now`` is the arrival time of what is handed in, on the adapter's monotonic
     clock, s. Rates of ``reference`` and ``plan`` are in sim time; the status and the
@@ -194,15 +155,16 @@ class ControlLoop:
     """
 
     def __init__(
-        self, cfg: Config, source: str = "", standby: bool = False, delay_steps: int = 0
+        self, cfg: Config, source: str = "", standby: bool = False, delay_steps: int | None = None
     ) -> None:
-        if delay_steps < 0:
+        if delay_steps is not None and delay_steps < 0:
             raise ValueError(f"delay_steps must be >= 0 (got {delay_steps})")
         self.cfg = cfg
         self.source = source
         self.active = not standby
-        self.ctl = AntiSwayController(cfg.plant, cfg.controller)
-        self.predictor = DelayPredictor(cfg, delay_steps) if delay_steps else None
+        self.ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors, adapt_in_step=False)
+        if delay_steps is not None:
+            self.ctl.set_delay(delay_steps)
         self.counts = _Counters()
         self.fault: str | None = None
         self.stats: StepStats | None = None
@@ -230,7 +192,7 @@ class ControlLoop:
         if resumed:
             goal = self.ctl.reference.target
             try:
-                self.ctl.reset(state.t, state.x)
+                self.ctl.reset(state.t, state.measurement())
             except ValueError as exc:  # e.g. a stop Ruckig cannot plan from an absurd state
                 self.counts.states_rejected += 1
                 self._bad_message_event(
@@ -245,24 +207,17 @@ class ControlLoop:
                     self.ctl.set_target(goal, t=state.t)
                 except TargetError as exc:
                     out.append(("event", "target_rejected", f"after the gap: {exc}", "target"))
-        t = state.t
-        if self.predictor is not None and self.predictor.steps:
-            t += self.predictor.steps * self.cfg.controller.dt  # when the force acts
+        t = state.t + self.ctl.delay_steps * self.cfg.controller.dt  # when the force acts
         while self._timed and self._timed[0].t <= state.t + _T_EPS:
             self._start_move(self._timed.pop(0), t, out)  # on the controller's clock
-        x = np.asarray(state.x, dtype=float)
         try:
-            if self.predictor is not None and np.isfinite(x).all():
-                x = self.predictor.predict(x)
-            u = self.ctl.step(t, x)
+            u = self.ctl.step(state.t, state.measurement())
         except ValueError as exc:
             self.counts.states_rejected += 1
             self._bad_message_event(
                 "state", f"state {state.seq} refused by the controller: {exc}", now, out
             )
             return None, out
-        if self.predictor is not None:
-            self.predictor.sent(u)
         stats = self.ctl.stats
         cmd = Command(
             seq=state.seq,
@@ -297,6 +252,8 @@ class ControlLoop:
             self._next_reference_t += 1.0 / rates.reference_hz
             p, v, a = self.ctl.reference.at(state.t)
             out.append(("reference", state.t, p, v, a, stats.reference_done))
+            length = self.ctl.length_estimate()
+            out.append(("estimate", state.t, t, self.ctl.estimate, stats.disturbance, length))
         if rates.plan_hz > 0 and state.t >= self._next_plan_t:
             self._next_plan_t = max(self._next_plan_t, state.t - settings.dt)
             self._next_plan_t += 1.0 / rates.plan_hz
@@ -420,7 +377,7 @@ class ControlLoop:
             slack=stats.slack if stats else 0.0,
             disturbance=stats.disturbance if stats else (0.0,) * 5,
             standby=not self.active,
-            delay_steps=self.predictor.steps if self.predictor else 0,
+            delay_steps=self.ctl.delay_steps,
         )
 
     # -- roles and re-tunes -------------------------------------------------------------
@@ -438,9 +395,9 @@ class ControlLoop:
         """Compensate a command delay of ``steps`` control periods from now on (0 = off)."""
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
-        if steps == (self.predictor.steps if self.predictor else 0):
+        if steps == self.ctl.delay_steps:
             return []
-        self.predictor = DelayPredictor(self.cfg, steps) if steps else None
+        self.ctl.set_delay(steps)
         reason = f"delay compensation: {steps} control periods ({why})"
         return [("event", "config_applied", reason, None)]
 
@@ -458,8 +415,6 @@ class ControlLoop:
         """Switch to ``cfg`` and its prepared re-tune (from ``ctl.prepare``) between steps."""
         self.ctl.apply(tuning)
         self.cfg = cfg
-        if self.predictor is not None:  # dt may have changed
-            self.predictor = DelayPredictor(cfg, self.predictor.steps)
         return [("event", "config_applied", reason, None)]
 
 
@@ -470,6 +425,17 @@ def telemetry_message(item: Telemetry, seq: int, t_now: float, cfg: Config) -> A
     if kind == "event":
         name, reason, topic = rest
         return Event(seq=seq, t=t_now, source="controller", kind=name, topic=topic, reason=reason)
+    if kind == "estimate":
+        t, acts_at, x, disturbance, length = rest
+        return Estimate(
+            seq=seq,
+            t=t,
+            x=x.tolist(),
+            acts_at=acts_at,
+            disturbance=disturbance,
+            length=None if length is None else length[0],
+            length_std=None if length is None else length[1],
+        )
     if kind == "reference":
         t, p, v, a, done = rest
         return ReferenceSample(

@@ -212,13 +212,13 @@ class ControllerNode:
                 f"rig {cfg.bus.rig!r} already has a controller (session {', '.join(holders)}); "
                 "stop it first, or start this one with --standby"
             )
-        fixed = 0 if delay_steps == "auto" else int(delay_steps)
+        fixed = None if delay_steps == "auto" or not delay_steps else int(delay_steps)
         self.loop = ControlLoop(cfg, self.zid, standby=bool(holders), delay_steps=fixed)
         publisher = bus.declare_publisher
         self.pub_cmd = publisher(self.session, self.keys.cmd, "cmd")
         self.pubs = {
             name: publisher(self.session, self.keys.topic(name), name)
-            for name in ("reference", "plan", "status", "events")
+            for name in ("reference", "estimate", "plan", "status", "events")
         }
         self.queryable = self.session.declare_queryable(self.keys.config_reload)
         self.sub_target = bus.subscribe(

@@ -32,10 +32,11 @@ from functools import cache
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from antisway.metrics import spread
 from controller import ControlLaw, ReferenceLimits
+from model.sensors import CHANNELS, ChannelName, Sample
 from sim import FaultKind
 
 #: The schema version every message carries.
@@ -64,8 +65,56 @@ class Message(BaseModel):
     t: Finite
 
 
+#: Values per sensor channel (model.sensors.CHANNELS).
+CHANNEL_SIZES = {name: part.stop - part.start for name, part in CHANNELS.items()}
+
+
+class SensorSample(BaseModel):
+    """One sensor sample: ``channel`` (position, velocity, sway, sway_rate), the time ``t``
+    it was measured at (s, sim time) and its ``values`` (SI: m, m/s)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    channel: ChannelName
+    t: Finite
+    values: tuple[Finite, ...]
+
+    @model_validator(mode="after")
+    def _sized(self) -> SensorSample:
+        if len(self.values) != CHANNEL_SIZES[self.channel]:
+            raise ValueError(
+                f"values: a {self.channel} sample has {CHANNEL_SIZES[self.channel]} values, "
+                f"not {len(self.values)}"
+            )
+        return self
+
+    def sample(self) -> Sample:
+        """As the controller takes it (model.sensors.Sample)."""
+        return Sample(self.channel, self.t, self.values)
+
+
 class State(Message):
-    """``state``: the sim's measured (noisy) state at step ``seq`` = k.
+    """``state``: what the rig's sensors delivered at step ``seq`` = k (time ``t``).
+
+    Attributes:
+        samples: the samples that arrived at this step, each stamped with the time it
+            was measured at (a late one is older than ``t``); channels that are not due
+            this step, or lost, are absent.
+        fault: the simulator's fault kind once it has stopped integrating, else None.
+    """
+
+    samples: tuple[SensorSample, ...] = ()
+    fault: FaultKind | None = None
+
+    def measurement(self) -> tuple[Sample, ...]:
+        """The samples as the controller takes them."""
+        return tuple(s.sample() for s in self.samples)
+
+
+class Truth(Message):
+    """``truth``: the simulator's true state at step ``seq`` = k, published beside
+    ``state`` for metrics, plots and tools (a real rig has none; the controller never
+    reads it).
 
     Attributes:
         x: the 10 state values, DESIGN.md's order, SI units.
@@ -74,6 +123,25 @@ class State(Message):
 
     x: StateVector
     fault: FaultKind | None = None
+
+
+class Estimate(Message):
+    """``estimate``: the controller's state estimate, at the time its command acts.
+
+    Attributes:
+        x: the 10 estimated state values, DESIGN.md's order, SI units.
+        acts_at: when the command sent with it acts (the state's ``t`` plus the delay
+            compensated), s; ``x`` is the estimate for that time.
+        disturbance: the estimated [d_u x, y, z, d_s x, y], N.
+        length: the pole length the samples show, m, and its standard deviation
+            ``length_std``, m (None before the estimate has any).
+    """
+
+    x: StateVector
+    acts_at: Finite
+    disturbance: Annotated[tuple[Finite, ...], Field(min_length=5, max_length=5)]
+    length: Finite | None = None
+    length_std: Finite | None = None
 
 
 class Command(Message):
@@ -329,6 +397,8 @@ class Event(Message):
 #: The message type of every topic under ``antisway/<rig>/``.
 TOPICS: dict[str, Any] = {
     "state": State,
+    "truth": Truth,
+    "estimate": Estimate,
     "cmd": Command,
     "target": Target,
     "reference": ReferenceSample,

@@ -87,16 +87,18 @@ class RunSeries:
         self.scenario = rec.metadata.get("scenario")
         run = rec.metadata.get("run", {})
         self.t0 = float(run.get("t0", 0.0))
-        states = {}
+        states, truths = {}, {}
         for log, m in rec.messages.get("state", []):
             states.setdefault(m.seq, (log, m))
-        ordered = [states[k] for k in sorted(states)]
+        for _, m in rec.messages.get("truth", []):
+            truths.setdefault(m.seq, m)
+        ordered = [states[k] for k in sorted(states) if k in truths]
         if self.scenario is not None:
             end = self.t0 + self.scenario["duration_s"] + 1e-9
             ordered = [(log, m) for log, m in ordered if self.t0 - 1e-9 <= m.t <= end]
         self.state_log = {m.seq: log for log, m in ordered}
         self.t = np.array([m.t - self.t0 for _, m in ordered])
-        self.x = np.array([m.x for _, m in ordered]).reshape(-1, NX)
+        self.x = np.array([truths[m.seq].x for _, m in ordered]).reshape(-1, NX)  # the truth
         self.faults = [m.fault for _, m in ordered if m.fault]
         self.sway_deg = sway_deg(self.x, cfg.truth.l)
         self.sphere = sphere_position(self.x, cfg.truth.l, cfg.truth.sign)

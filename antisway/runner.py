@@ -49,7 +49,15 @@ import zenoh
 
 from antisway import bus
 from antisway.config import Config, ConfigError, dump_yaml
-from antisway.messages import Command, ControllerStatus, MessageError, State, Target, decode
+from antisway.messages import (
+    Command,
+    ControllerStatus,
+    MessageError,
+    State,
+    Target,
+    Truth,
+    decode,
+)
 from antisway.recording import Recorder, read_recording
 from antisway.report import write_report
 from antisway.run_metrics import summary
@@ -153,6 +161,7 @@ class Run:
         self.t0: float | None = 0.0 if self.lockstep else None
         self.last_state: State | None = None
         self.last_state_at: float | None = None
+        self.sway_deg: float | None = None  # the last truth's, for the progress
         self.state_t: dict[int, float] = {}  # seq → t of the states seen before t0
         self.targets_sent = False
         self.law = "-"
@@ -311,6 +320,8 @@ class Run:
         try:
             if topic == "state":
                 self._on_state(decode(State, payload))
+            elif topic == "truth":
+                self.sway_deg = float(sway_deg(decode(Truth, payload).x, self.cfg.truth.l))
             elif topic == "cmd":
                 self._on_cmd(payload)
             elif topic == "status" and b'"controller"' in payload:
@@ -387,11 +398,10 @@ class Run:
         print(self._progress_text(state, t0), end="", file=sys.stderr, flush=True)
 
     def _progress_text(self, state: State, t0: float | None) -> str:
-        l = self.cfg.truth.l  # noqa: E741
-        sway = float(sway_deg(state.x, l))
+        sway = "  -  " if self.sway_deg is None else f"{self.sway_deg:5.2f}"
         duration = self.scenario.duration_s
         solve = "-" if self.solve_us is None else f"{self.solve_us:.0f}"
-        facts = f"sway {sway:5.2f}°  solve {solve:>5} µs  law {self.law:<8}"
+        facts = f"sway {sway}°  solve {solve:>5} µs  law {self.law:<8}"
         if t0 is None:
             t, when = 0.0, "waiting for the controller"
         else:

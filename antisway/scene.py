@@ -48,7 +48,7 @@ from antisway.messages import (
     MessageError,
     Plan,
     ReferenceSample,
-    State,
+    Truth,
     decode,
 )
 from model import POS, PlantParams, sphere_position
@@ -214,8 +214,8 @@ class RigChannels:
         channel.log(bytes(payload), log_time=log_time_ns)
         topic = key.removeprefix(self.prefix)
         try:
-            if topic == "state":
-                self._on_state(decode(State, payload), log_time_ns)
+            if topic == "truth":
+                self._on_truth(decode(Truth, payload), log_time_ns)
             elif topic == "reference":
                 self._telemetry.reference = decode(ReferenceSample, payload).position
             elif topic == "plan":
@@ -225,7 +225,7 @@ class RigChannels:
         except MessageError:
             pass  # logged as it came; only the scene ignores it
 
-    def _on_state(self, state: State, log_time_ns: int) -> None:
+    def _on_truth(self, state: Truth, log_time_ns: int) -> None:
         if state.t < self._last_t:  # a restarted sim: its clock starts again
             self._next_scene_t = -math.inf
         self._last_t = state.t

@@ -62,8 +62,10 @@ from antisway.messages import (
     EventKind,
     FaultInfo,
     Percentiles,
+    SensorSample,
     SimStatus,
     State,
+    Truth,
     encode,
 )
 from antisway.rate_limit import RateLimit
@@ -88,7 +90,7 @@ class SimNode:
         self.lockstep = cfg.sim.mode == "lockstep"
         low, high = cfg.sim_travel
         travel = dataclasses.replace(cfg.sim, travel_min=low, travel_max=high)
-        self.sim = Simulator(cfg.truth, travel, self.dt)
+        self.sim = Simulator(cfg.truth, travel, self.dt, cfg.sim_sensors)
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
         self.inbox = CommandInbox(
@@ -113,6 +115,7 @@ class SimNode:
 
         self.session = bus.open_session(cfg.bus, listen=True)
         self.pub_state = bus.declare_publisher(self.session, self.keys.state, "state")
+        self.pub_truth = bus.declare_publisher(self.session, self.keys.truth, "truth")
         self.pub_status = bus.declare_publisher(self.session, self.keys.status, "status")
         self.pub_events = bus.declare_publisher(self.session, self.keys.events, "events")
         self.token = self.session.liveliness().declare_token(self.keys.alive_sim)
@@ -178,13 +181,16 @@ class SimNode:
         bus.publish(self.pub_events, msg)
 
     def _publish_state(self) -> None:
-        fault = self.sim.fault
-        x = self.sim.measure() if fault is None else self.sim.state
-        msg = State(seq=self.sim.k, t=self.sim.t, x=x.tolist(), fault=fault and fault.kind)
-        payload = encode(msg)
-        self.inbox.sent(self.sim.k, time.perf_counter())  # a late answer is now refused,
+        """The sensors' samples on ``state`` (what the controller answers), then the truth
+        on ``truth`` (for metrics and tools), both numbered by the step."""
+        sim = self.sim
+        kind = sim.fault and sim.fault.kind
+        samples = [SensorSample(channel=s.channel, t=s.t, values=s.values) for s in sim.measure()]
+        payload = encode(State(seq=sim.k, t=sim.t, samples=samples, fault=kind))
+        self.inbox.sent(sim.k, time.perf_counter())  # a late answer is now refused,
         self.inbox.arrived.clear()  # so no older one can set this after the clear
         self.pub_state.put(payload)
+        self.pub_truth.put(encode(Truth(seq=sim.k, t=sim.t, x=sim.state.tolist(), fault=kind)))
 
     def status(self) -> SimStatus:
         """The node's status now (the round trips since the last status move into it)."""

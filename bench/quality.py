@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from antisway.closed_loop import run_loop
+from antisway.closed_loop import new_controller, run_loop
 from antisway.config import Config, ConfigError, load_config
 from antisway.metrics import peak_force, residual_sway, settle_time
 from bench.shaping import (
@@ -152,7 +152,7 @@ class Controller:
 
 
 def _ours(cfg: Config) -> AntiSwayController:
-    return AntiSwayController(cfg.plant, cfg.controller)
+    return new_controller(cfg)
 
 
 def adapt(k: int, t: float, ctl: AntiSwayController) -> None:

@@ -18,5 +18,11 @@
 plant:
   configuration: inverted
 
+# Sensors of a balancing robot: axis encoders (1 µm), the drives' speed, and an encoder
+# at the pivot (0.05° steps) read at the control rate; no sway rate sensor
+# (model/sensors.py's pivot_encoder preset).
+sensors:
+  preset: pivot_encoder
+
 bus:
   rig: demo

@@ -12,6 +12,13 @@
 #   Reference: gentle, as cranes move: 0.5 m/s, 0.5 m/s², 2 m/s³.
 #   Sway kept below 10°, a common bound for crane loads near people and structures.
 
+# Sensors: the trolley's and hoist's encoders (10 µm), the drives' speed, and a camera
+# on the trolley looking down at the hook: the sway at 25 Hz, 40 ms late, 0.1° of noise,
+# no sway rate (model/sensors.py's crane_camera preset). `sensors: {preset: perfect}`
+# gives the whole state exactly at every period.
+sensors:
+  preset: crane_camera
+
 plant:
   m_e: 10.0
   m_s: 5.0
@@ -29,11 +36,13 @@ controller:
     sway_rate: 100.0
     force: 1.0e-3
     force_rate: 1.0e-2
-  # A 5 kg load in wind is a large, fast-changing sphere force; the crane's gentle
-  # sway gain lets the estimator follow it quickly without a noisy force.
+  # A 5 kg load in wind is a large sphere force; the crane's gentle sway gain lets the
+  # estimator follow it ten times faster than the inverted pole's, and no faster: with
+  # the camera's noise a faster estimate is a noisy force (0.11° of residual sway at
+  # 0.5 N/√s against 0.04° at 0.05, bench/quality.py).
   estimator:
-    force_drift: 5.0
-    sphere_force_drift: 0.5
+    force_drift: 0.5
+    sphere_force_drift: 0.05
   limits:
     force_min: [-60.0, -60.0, 0.0]
     force_max: [60.0, 60.0, 250.0]

@@ -11,6 +11,7 @@ from controller.laws import ControlLaw
 from controller.reference import Reference, ReferenceSamples, TargetError, horizontal_accel_cap
 from controller.settings import (
     ControllerSettings,
+    DelaySettings,
     EstimatorSettings,
     Limits,
     PlanSettings,
@@ -39,6 +40,7 @@ __all__ = [
     "AntiSwayController",
     "ControlLaw",
     "ControllerSettings",
+    "DelaySettings",
     "EstimatorSettings",
     "Limits",
     "PlanSettings",

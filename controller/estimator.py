@@ -1,77 +1,125 @@
-"""Offset-free estimation: what the model gets wrong, as constant disturbances.
+"""The state estimate from real sensors: a Kalman filter with late, multi-rate samples,
+and constant disturbances for offset-free control.
 
 The linear model is augmented with five constant disturbances (Pannocchia &
 Rawlings' offset-free MPC): force offsets ``d_u`` (3, N) on the end-effector's
 axes, entering like the input, and a horizontal force ``d_s`` (2, N) on the
 sphere. At the equilibrium the two act on different states (``d_u`` on the
-end-effector's acceleration, ``d_s`` only on the sphere's relative one), so with
-the full state measured both are observable. A steady-state Kalman filter
-estimates state and disturbances; ``DisturbanceEstimator.steady`` maps them to the
-steady state ``(Δx, Δu)`` they imply at the same end-effector position — the
+end-effector's acceleration, ``d_s`` only on the sphere's relative one), so both are
+observable from the position and the sway. ``DisturbanceEstimator.steady`` maps them
+to the steady state ``(Δx, Δu)`` they imply at the same end-effector position — the
 lean a steady push calls for and the force that cancels it — so the MPC works in
 deviation coordinates about it and has no steady-state error.
+
+The sensors (model/sensors.py) give samples of some channels, each at its own rate,
+some late, some lost. The filter is time-varying: each control period it predicts,
+then takes every sample that arrived. A late sample is taken where it belongs, by
+buffer and replay (as ROS's robot_localization does): the filter keeps the last
+periods' priors, inputs and samples, goes back to the period the sample was measured
+in, takes it there and predicts forward again over the stored inputs. That costs a
+few predictions per late sample (the camera's 40 ms at 20 ms: two) and, unlike state
+augmentation, no bigger state, whatever the latencies and rates, and a lost sample
+costs nothing. The sway sensors' noise is an angle: the model's length turns it into
+the offsets' variance.
 
 A push on the sphere changes its velocity at once, which in one step looks just
 like a large sphere force; booked as a disturbance it would shift the lean the MPC
 aims for (measured: the push scenario's peak sway doubled, 4.2° → 8.9°). An
 innovation beyond ``jump_gate`` standard deviations is therefore taken as a jump:
-the state estimate takes the measurement and the disturbance estimate stays.
+the state's covariance is opened (and its correlation with the disturbance dropped)
+before the sample is taken, so the state follows the measurement and the disturbance
+estimate stays.
 """
 
 from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 
 from controller.settings import ControllerSettings
 from model import NU, NX, Plant, PlantParams, zoh
+from model.sensors import CHANNELS, Sample, Sensors
 
 ND = 5  # disturbances: d_u (3), d_s (2)
-#: The update's input s = [z (15); u_applied (3); y (10); drift (10); 1]: its slices.
-S_Z, S_U, S_Y, S_DRIFT, S_ONE = slice(0, 15), slice(15, 18), slice(18, 28), slice(28, 38), 38
-S_SIZE = 39
+NZ = NX + ND
+#: The noise a perfect channel is taken to have (its samples are still a model's
+#: state, not the plant's): position m, velocity m/s, sway offset m, its rate m/s.
+FLOOR_STD = {"position": 1e-4, "velocity": 1e-3, "sway": 1e-4, "sway_rate": 1e-3}
+#: A jump (a push) opens the state's variance by this much, per component: m², (m/s)².
+JUMP_VARIANCE = np.r_[np.full(3, 1e-4), np.full(3, 1e-2), np.full(2, 1e-4), np.full(2, 1e-1)]
+#: How far back a late sample may be taken, control periods (older ones are dropped).
+MAX_HISTORY = 64
+
+
+@dataclass
+class _Period:
+    """One control period of the filter's history.
+
+    Attributes:
+        t: its time, s.
+        z, P: the prior at t (15,), (15, 15) (before its samples).
+        u: the force applied over the period that led to t (3,), N.
+        drift: the plan's drift over that period (10,) (zeros: none).
+        steps: how many control periods that was (> 1 after skipped states).
+        samples: the samples taken at t.
+    """
+
+    t: float
+    z: np.ndarray
+    P: np.ndarray
+    u: np.ndarray
+    drift: np.ndarray
+    steps: int
+    samples: list[Sample] = field(default_factory=list)
 
 
 class DisturbanceEstimator:
-    """Kalman filter on ``[x (10); d_u (3); d_s (2)]`` for one plant and settings.
+    """Kalman filter on ``[x (10); d_u (3); d_s (2)]`` for one plant, settings and sensors.
 
     Args:
-        plant: the model's parameters.
+        plant: the model's plant parameters.
         settings: the controller's settings (dt, estimator).
+        sensors: the rig's sensors as the datasheet gives them (noise, quantum, which
+            channels are measured).
     """
 
-    def __init__(self, plant: PlantParams, settings: ControllerSettings):
+    def __init__(self, plant: PlantParams, settings: ControllerSettings, sensors: Sensors):
         est = settings.estimator
         dt = settings.dt
+        self.dt = dt
+        self.length = plant.l
         model = Plant(plant)
         A, B = model.linearize()
         B_s = model.sphere_force_matrix()[:, :2]
         Ad, Bd_all = zoh(A, np.hstack([B, B_s]), dt)
         self.A = np.block([[Ad, Bd_all], [np.zeros((ND, NX)), np.eye(ND)]])  # (15, 15)
         self.B = np.vstack([Bd_all[:, :NU], np.zeros((ND, NU))])  # (15, 3)
-        C = np.hstack([np.eye(NX), np.zeros((NX, ND))])
         self.u_op = model.equilibrium()[1]
-        self._B_u_op = self.B @ self.u_op
 
         vel = est.model_std**2
-        q_diag = np.r_[
-            np.full(3, 1e-3 * vel),
-            np.full(3, vel),
-            np.full(2, 1e-3 * vel),
-            np.full(2, vel),
-            np.full(3, est.force_drift**2 * dt),
-            np.full(2, est.sphere_force_drift**2 * dt),
+        drift = np.r_[
+            np.full(3, est.force_drift**2 * dt), np.full(2, est.sphere_force_drift**2 * dt)
         ]
-        r_diag = np.r_[
-            np.full(3, est.position_std**2),
-            np.full(3, est.velocity_std**2),
-            np.full(2, est.sway_std**2),
-            np.full(2, est.sway_rate_std**2),
-        ]
-        P = scipy.linalg.solve_discrete_are(self.A.T, C.T, np.diag(q_diag), np.diag(r_diag))
-        S = C @ P @ C.T + np.diag(r_diag)
-        self.L = P @ C.T @ np.linalg.inv(S)  # (15, 10) measurement-update gain
-        self.gate = est.jump_gate * np.sqrt(np.diag(S))  # (10,) innovation bounds
+        self.Q = np.diag(
+            np.r_[
+                np.full(3, 1e-3 * vel),
+                np.full(3, vel),
+                np.full(2, 1e-3 * vel),
+                np.full(2, vel),
+                drift if est.enabled else np.zeros(ND),
+            ]
+        )
+        self._channels = {
+            name: (np.arange(NX)[CHANNELS[name]], _variance(name, c, plant.l))
+            for name, c in sensors.measured().items()
+        }
+        self.P0 = self._steady_covariance()
+        self._gate = est.jump_gate
+        self._enabled = est.enabled
 
         # Steady state at the origin for a disturbance d: (Ad − I) x + Bd u = −B_dist d,
         # position = 0; unknowns [x; u]. Rows: 10 dynamics + 3 position pins.
@@ -81,70 +129,194 @@ class DisturbanceEstimator:
         lhs[NX:, :3] = np.eye(3)
         rhs = np.vstack([-Bd_all, np.zeros((3, ND))])
         self.steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
+        if not est.enabled:
+            self.steady[:] = 0.0
         self.z: np.ndarray | None = None
-        self.jumps = 0  # measurement updates that were taken as jumps of the state
-        self._maps: tuple | None = None
+        self.t: float | None = None  # the time of z, s
+        self.P = self.P0.copy()
+        self._history: deque[_Period] = deque(maxlen=MAX_HISTORY)
+        self.jumps = 0  # samples that were taken as jumps of the state
+        self.late_dropped = 0  # samples older than the history, not taken
 
     @property
     def disturbance(self) -> np.ndarray:
         """[d_u (3) N, d_s (2) N], the current estimate (zeros before the first update)."""
         return np.zeros(ND) if self.z is None else self.z[NX:].copy()
 
-    def reset(self, x: np.ndarray) -> None:
-        """Start from a measured state with no disturbance."""
-        self.z = np.r_[x, np.zeros(ND)]
+    @property
+    def state(self) -> np.ndarray | None:
+        """The current state estimate (10,) (None before the first update)."""
+        return None if self.z is None else self.z[:NX].copy()
 
-    def update_maps(self) -> tuple[np.ndarray, np.ndarray]:
-        """The update as linear maps of ``s = [z (15); u_applied (3); y (10); drift (10); 1]``
-        (:data:`S_SIZE`): ``(normal, jump)``, each (25, S_SIZE). Rows 0–9 of both are the
-        innovation in gate units; rows 10–24 the new estimate, ``normal``'s, or ``jump``'s
-        when an innovation is beyond ±1. The controller stacks its own maps below them,
-        so that a step multiplies once (see :meth:`update` for what they compute)."""
-        n = NX + ND
-        pred = np.zeros((n, S_SIZE))  # z_pred = A z + B u − B u_op + [drift; 0]
-        pred[:, S_Z] = self.A
-        pred[:, S_U] = self.B
-        pred[:NX, S_DRIFT] = np.eye(NX)
-        pred[:, S_ONE] = -self._B_u_op
-        innovation = -pred[:NX].copy()  # y − z_pred[:NX]
-        innovation[:, S_Y] += np.eye(NX)
-        gated = innovation / self.gate[:, None]
-        normal = pred + self.L @ innovation
-        jump = pred.copy()
-        jump[:NX] = 0.0
-        jump[:NX, S_Y] = np.eye(NX)
-        return np.vstack([gated, normal]), np.vstack([gated, jump])
+    def plant_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The model's discretisation at dt: A (10, 10), B (10, 3)."""
+        return self.A[:NX, :NX].copy(), self.B[:NX].copy()
+
+    def reset(self, x: np.ndarray) -> None:
+        """Start from state x (10,) with no disturbance and the steady covariance."""
+        self.z = np.r_[np.asarray(x, dtype=float), np.zeros(ND)]
+        self.t = None
+        self.P = self.P0.copy()
+        self._history.clear()
+
+    def continue_from(self, other: DisturbanceEstimator) -> None:
+        """Go on from another filter's estimate and time (a re-tune keeps what was
+        learnt); this one's covariance, its own model's."""
+        self.z = None if other.z is None else other.z.copy()
+        self.t = other.t
+        self.jumps = other.jumps
+
+    def initial_state(
+        self, samples: Iterable[Sample], base: np.ndarray | None = None
+    ) -> np.ndarray:
+        """A state (10,) from one period's samples: what they measure, ``base`` (10,)
+        elsewhere (default zeros: a rig starts at rest)."""
+        x = np.zeros(NX) if base is None else np.array(base, dtype=float)
+        for sample in samples:
+            if sample.channel in self._channels:
+                x[CHANNELS[sample.channel]] = sample.values
+        return x
 
     def update(
-        self, y: np.ndarray, u_applied: np.ndarray, drift: np.ndarray | None = None
+        self,
+        t: float,
+        samples: Iterable[Sample],
+        u_applied: np.ndarray,
+        drift: np.ndarray | None = None,
     ) -> np.ndarray:
-        """One predict-correct step: measurement y (10,) taken after u_applied (3,) N
-        was held for one period. Returns the filtered state (10,).
+        """Predict to time t (s) under u_applied (3,) N, held since the last update, and
+        take the samples that arrived (late ones where they were measured). Returns the
+        estimate [x (10); d (5)] at t (15,).
 
         ``drift`` (10,) is what the nonlinear plant does beyond the linear model over
         the period along a planned trajectory, ``x*ₖ₊₁ − A x*ₖ − B (u*ₖ − u_op)``: with
         it the prediction is linear about the plan, not about the equilibrium, so a
-        large planned lean is not booked as a disturbance. An innovation beyond the
-        gate is a jump: the state takes the measurement, the disturbance its prediction.
+        large planned lean is not booked as a disturbance.
         """
+        samples = [s for s in samples if s.channel in self._channels]
         if self.z is None:
-            self.reset(y)
-            return self.z[:NX]
-        if self._maps is None:
-            self._maps = self.update_maps()
-        s = np.zeros(S_SIZE)
-        s[S_Z], s[S_U], s[S_Y], s[S_ONE] = self.z, u_applied, y, 1.0
-        if drift is not None:
-            s[S_DRIFT] = drift
-        self.take(*self._maps, s)
-        return self.z[:NX]
+            self.reset(self.initial_state(samples))
+        steps = 0 if self.t is None else max(0, round((t - self.t) / self.dt))
+        u = np.asarray(u_applied, dtype=float)
+        if self._history and steps == 0:
+            pass  # the same period again: only its new samples
+        else:
+            self._history.append(self._period(t, u, drift, steps))
+            if steps:
+                self._predict(u, self._history[-1].drift, steps)
+                self._history[-1].z, self._history[-1].P = self.z.copy(), self.P.copy()
+        self.t = t
+        oldest = len(self._history)
+        for sample in samples:
+            j = self._period_of(sample.t)
+            if j is None:
+                self.late_dropped += 1
+                continue
+            self._history[j].samples.append(sample)
+            oldest = min(oldest, j)
+        if oldest < len(self._history):
+            self._replay(oldest)
+        return self.z
 
-    def take(self, normal: np.ndarray, jump: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Apply :meth:`update_maps`' maps, or maps with more rows stacked below them, to
-        s; keep the new estimate (rows 10–24) and count a jump; return the product."""
-        out = normal @ s
-        if np.abs(out[:NX]).max() > 1.0:  # a push: jump, keep d
-            out = jump @ s
-            self.jumps += 1
-        self.z = out[NX : 2 * NX + ND]
-        return out
+    def predict_ahead(self, inputs: np.ndarray, drifts=None) -> np.ndarray:
+        """The estimate (15,) after the forces ``inputs`` (n, 3) N act for one period each
+        (and the plan's drifts, n of (10,) or None), from the current one; the filter is
+        unchanged."""
+        z = self.z.copy()
+        for i, u in enumerate(inputs):
+            z = self.A @ z + self.B @ (u - self.u_op)
+            if drifts is not None and drifts[i] is not None:
+                z[:NX] += drifts[i]
+        return z
+
+    # -- internals ----------------------------------------------------------------------
+    def _period(self, t: float, u: np.ndarray, drift: np.ndarray | None, steps: int) -> _Period:
+        drift = np.zeros(NX) if drift is None else np.asarray(drift, dtype=float)
+        return _Period(t, self.z.copy(), self.P.copy(), u, drift, steps)
+
+    def _period_of(self, t: float) -> int | None:
+        """The history's period a sample measured at t belongs to (the nearest), or None
+        if it is older than the history or from the future."""
+        history = self._history
+        half = 0.5 * self.dt + 1e-9
+        if t > history[-1].t + half:
+            return len(history) - 1  # stamped a little ahead of the state: take it now
+        for j in range(len(history) - 1, -1, -1):
+            if abs(history[j].t - t) <= half:
+                return j
+            if history[j].t < t:
+                return j + 1 if j + 1 < len(history) else j
+        return None
+
+    def _predict(self, u: np.ndarray, drift: np.ndarray, steps: int) -> None:
+        A = self.A
+        du = self.B @ (u - self.u_op)
+        for _ in range(steps):
+            self.z = A @ self.z + du
+            self.z[:NX] += drift
+            self.P = A @ self.P @ A.T + self.Q
+
+    def _replay(self, j: int) -> None:
+        """Re-run the filter from period j's prior to now, taking every period's samples."""
+        history = self._history
+        period = history[j]
+        self.z, self.P = period.z.copy(), period.P.copy()
+        self._correct(period.samples)
+        for i in range(j + 1, len(history)):
+            period = history[i]
+            self._predict(period.u, period.drift, period.steps)
+            period.z, period.P = self.z.copy(), self.P.copy()
+            self._correct(period.samples)
+
+    def _correct(self, samples: list[Sample]) -> None:
+        """Take one period's samples, all at once (one gain)."""
+        if not samples:
+            return
+        rows, values, variances = [], [], []
+        for sample in samples:
+            idx, variance = self._channels[sample.channel]
+            rows.append(idx)
+            values.append(sample.values)
+            variances.append(variance)
+        idx = np.concatenate(rows)
+        y = np.concatenate(values)
+        R = np.concatenate(variances)
+        innovation = y - self.z[idx]
+        S = self.P[np.ix_(idx, idx)] + np.diag(R)
+        if np.any(np.abs(innovation) > self._gate * np.sqrt(np.diag(S))):
+            self.jumps += 1  # a push: open the state, keep the disturbance
+            P = self.P
+            P[:NX, :NX] += np.diag(JUMP_VARIANCE)
+            P[:NX, NX:] = 0.0
+            P[NX:, :NX] = 0.0
+            S = P[np.ix_(idx, idx)] + np.diag(R)
+        PC = self.P[:, idx]  # (15, m)
+        K = np.linalg.solve(S, PC.T).T  # (15, m): S is symmetric
+        self.z = self.z + K @ innovation
+        self.P = self.P - K @ PC.T
+        self.P = 0.5 * (self.P + self.P.T)
+
+    def _steady_covariance(self) -> np.ndarray:
+        """The prior covariance (15, 15) of a filter taking every measured channel each
+        period (the DARE's): where the filter starts, and stays with a perfect sensor."""
+        idx = np.concatenate([idx for idx, _ in self._channels.values()])
+        R = np.concatenate([r for _, r in self._channels.values()])
+        C = np.zeros((idx.size, NZ))
+        C[np.arange(idx.size), idx] = 1.0
+        try:
+            return scipy.linalg.solve_discrete_are(self.A.T, C.T, self.Q, np.diag(R))
+        except (np.linalg.LinAlgError, ValueError):  # not detectable from these channels
+            return np.diag(np.r_[np.full(NX, 1e-2), np.full(ND, 1.0)])
+
+
+def _variance(name: str, channel, length: float) -> np.ndarray:
+    """A channel's measurement variance in the state's units, per value: the datasheet's
+    noise and quantisation (uniform: q²/12) over the floor; the sway's angles as offsets
+    of the model's pole."""
+    scale = length if name in ("sway", "sway_rate") else 1.0
+    sensor = (scale * channel.std) ** 2 + (scale * channel.quantum) ** 2 / 12.0
+    n = CHANNELS[name].stop - CHANNELS[name].start
+    return np.full(n, FLOOR_STD[name] ** 2 + sensor)
+
+
+__all__ = ["ND", "NZ", "DisturbanceEstimator"]

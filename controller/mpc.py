@@ -16,24 +16,18 @@ first landing's controller: the end-effector's Ruckig path with a feed-forward s
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from controller.adaptation import LengthEstimator
-from controller.estimator import (
-    ND,
-    S_DRIFT,
-    S_ONE,
-    S_SIZE,
-    S_U,
-    S_Y,
-    S_Z,
-    DisturbanceEstimator,
-)
+from controller.delay import DelayIdentifier
+from controller.estimator import ND, NZ, DisturbanceEstimator
 from controller.laws import ControlLaw
 from controller.qp import NU, NX, NXI, ROW_KINDS, CondensedQP
 from controller.reference import (
@@ -46,6 +40,7 @@ from controller.settings import ControllerSettings, ReferenceLimits, SolverSetti
 from controller.solver import QPSolver
 from model import POS, SWAY, SWAY_RATE, VEL, PlantParams
 from model.flatness import flat_output, flat_states, path_point
+from model.sensors import CHANNELS, Sample, Sensors
 
 #: Velocities and sway offsets/rates beyond this are not a state of the rig, m/s or m.
 MAX_RATE = 100.0
@@ -60,6 +55,9 @@ WORKSPACE_CHECK_S = 0.005
 CORRECTION_MIN_S = 0.5
 #: Where the plan's part ξ* of ξ₀ starts in the step's vector w (after x̂, d̂, u_prev).
 W_PLAN = NX + ND + NU
+#: The step's input s = [ẑ (15); u_prev (3); 1; ξ* (13)]: its parts.
+S_Z, S_U, S_ONE, S_PLAN = slice(0, NZ), slice(NZ, NZ + NU), NZ + NU, NZ + NU + 1
+S_SIZE = S_PLAN + NXI
 #: A constraint is active when its multiplier exceeds this (OSQP's y, unscaled).
 ACTIVE_TOL = 1e-6
 
@@ -85,6 +83,7 @@ class StepStats:
         reference_done: whether the reference has reached its target.
         disturbance: the estimated [d_u (3) N on the end-effector, d_s (2) N on the
             sphere] (zeros with the estimator off).
+        delay_steps: the command delay compensated, control periods.
     """
 
     t: float
@@ -98,6 +97,7 @@ class StepStats:
     u: tuple[float, float, float]
     reference_done: bool
     disturbance: tuple[float, ...]
+    delay_steps: int = 0
 
 
 def osqp_settings(solver: SolverSettings, dt: float) -> dict:
@@ -194,34 +194,61 @@ class AntiSwayController:
     Args:
         plant: the model's plant parameters (what the controller believes).
         settings: the controller's settings.
+        sensors: the rig's sensors, as their datasheets give them (default: perfect).
+        adapt_in_step: apply the length estimate's model in :meth:`step` as soon as it
+            is trusted (the library's loop); False: the caller prepares and applies it
+            off the loop (:meth:`plant_estimate`, :meth:`prepare`, :meth:`apply`).
 
-    Use: ``set_target(position)``, then ``u = step(t, x)`` once per control period
-    with the measured state x (10,); ``stats`` describes the last step. ``solver`` is
-    the QP solver the step calls (:class:`controller.solver.QPSolver`'s methods); a
-    drop-in with the same methods may replace it (bench/codegen.py records the QPs).
+    Use: ``set_target(position)``, then ``u = step(t, y)`` once per control period with
+    what the sensors delivered: their :class:`model.sensors.Sample` s (``Simulator.measure()``)
+    or a whole measured state (10,); ``stats`` describes the last step and ``estimate``
+    the state it acted on. ``solver`` is the QP solver the step calls
+    (:class:`controller.solver.QPSolver`'s methods); a drop-in with the same methods may
+    replace it (bench/codegen.py records the QPs).
     """
 
-    def __init__(self, plant: PlantParams, settings: ControllerSettings):
+    def __init__(
+        self,
+        plant: PlantParams,
+        settings: ControllerSettings,
+        sensors: Sensors | None = None,
+        *,
+        adapt_in_step: bool = True,
+    ):
         self.plant = plant
         self.settings = settings
+        self.sensors = sensors or Sensors()
         self.qp = CondensedQP(plant, settings)
         self.solver = self._new_solver(self.qp, settings)
-        self.estimator = (
-            DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
-        )
+        self.estimator = DisturbanceEstimator(plant, settings, self.sensors)
         self.reference = build_reference(plant, settings)
+        measured = self.sensors.measured()
         self._length = (
-            LengthEstimator(plant, settings.dt)
-            if settings.plan.payload and settings.plan.adapt_length
+            LengthEstimator(plant)
+            if settings.plan.payload
+            and settings.plan.adapt_length
+            and "sway" in measured
+            and "position" in measured
             else None
         )
+        self._adapt_in_step = adapt_in_step
         self._prior_length = plant.l
         self._jumps = 0
+        delay = settings.delay
+        max_steps = max(delay.steps, math.ceil(delay.max_s / settings.dt - 1e-9))
+        self._delay = (
+            DelayIdentifier(*self.estimator.plant_matrices(), settings.dt, max_steps, delay.steps)
+            if delay.identify and _every_period(measured, settings.dt)
+            else None
+        )
+        self._delay_steps = delay.steps
+        self._sent: collections.deque[np.ndarray] = collections.deque(
+            [self.qp.u_op.copy() for _ in range(max_steps + 1)], maxlen=max_steps + 1
+        )  # the forces sent, newest first
         self._plan: _Plan | None = None  # the move's plan on the control grid
         self._plan_k = 0  # the row of the last step
         self._qp_generation = 0  # counts QPs applied (the plan terms depend on the QP)
-        self._drift: np.ndarray | None = None  # the plan's nonlinear drift (estimator)
-        self._x: np.ndarray | None = None  # the last measured state
+        self._x: np.ndarray | None = None  # the estimate the last step acted on
         #: Why the target given before the first step was refused there (None: it was not).
         self.target_error: str | None = None
         self._started = False
@@ -233,9 +260,9 @@ class AntiSwayController:
         self._zero_z = np.zeros(self.qp.A.shape[1])
         self._zero_db = np.zeros(self.qp.nb)
         self._sway_gain = _sway_gain(plant)
-        self._s = np.zeros(S_SIZE + NXI)
+        self._s = np.zeros(S_SIZE)
         self._s[S_ONE] = 1.0
-        self._z = np.zeros(NX + ND)  # the last step's ẑ
+        self._z = np.zeros(NZ)  # the last step's ẑ (at the time its force acts)
         self._buffers(self.qp)
         self._affine_maps()
         self._sane_bounds(settings)
@@ -333,70 +360,108 @@ class AntiSwayController:
         self._ff_cache: tuple | None = None
         self._zero_v = np.zeros(NU * qp.N)
 
-    def reset(self, t: float, x) -> None:
-        """Restart the reference from the measured state x (10,), e.g. after a watchdog fault.
+    def reset(self, t: float, y) -> None:
+        """Restart the reference from what the sensors show (samples, or a state (10,)),
+        e.g. after a watchdog fault: the estimator starts again from these samples (the
+        last estimate where they say nothing).
 
         Raises:
-            ValueError: x is not a state this rig can be in (see :meth:`step`).
+            ValueError: y is not a measurement of a state this rig can be in (see
+                :meth:`step`).
         """
-        x = self._checked(x)
+        samples = self._samples(t, y)
+        est = self.estimator
+        base = est.state if est.state is not None else np.zeros(NX)
+        est.reset(self._checked(est.initial_state(samples, base)))
+        est.update(t, samples, self.qp.u_op)
+        x = est.state
         self.reference.reset(t, *plan_start(self.plant, self.settings, x))
         if self._length is not None:
             self._length.reset()
-        self._drift = None
         self._plan_ahead()
         self._u_prev = self.qp.u_op.copy()  # the last force is stale after a gap
-        if self.estimator is not None:
-            self.estimator.reset(x)
+        for u in self._sent:
+            u[:] = self._u_prev
         self._solved = None
         self._active_last = False
         self._started = True
+        self._t, self._x = t, x
+
+    @property
+    def estimate(self) -> np.ndarray | None:
+        """The state estimate (10,) the last step acted on: at the time its force acts
+        (the step's t plus the compensated delay); None before the first step."""
+        return None if self._x is None else self._x.copy()
+
+    @property
+    def delay_steps(self) -> int:
+        """The command delay compensated now, control periods."""
+        return self._delay_steps
+
+    def set_delay(self, steps: int) -> None:
+        """Compensate a command delay of ``steps`` control periods (told, e.g. the link's);
+        with ``delay.identify`` the measured one replaces it when the data disagree."""
+        if steps < 0:
+            raise ValueError(f"delay steps must be >= 0 (got {steps})")
+        steps = min(steps, len(self._sent) - 1)
+        self._delay_steps = steps
+        if self._delay is not None:
+            self._delay.steps = steps
 
     # -- the step -----------------------------------------------------------------
-    def step(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for measured state x (10,) at time t s."""
-        x = self._checked(x)
+    def step(self, t: float, y) -> np.ndarray:
+        """The force (3,) N to send at time t s, for what the sensors delivered since the
+        last step: a sequence of :class:`model.sensors.Sample` (each stamped with its
+        measurement time), or a whole measured state (10,) (all channels, exact, now).
+
+        Raises:
+            ValueError: a malformed sample or state, or one this rig cannot be in.
+        """
+        samples = self._samples(t, y)
         qp = self.qp
         if not self._started:
-            self.reset(t, x)
+            self.reset(t, samples)
+            samples = ()
             if self._pending is not None:
                 try:
                     self._plan_move(t, *self._pending)
                 except TargetError as exc:  # known only now, from the measured start
                     self.target_error = str(exc)
                 self._pending = None
-        self._t = t
-        self._x = x
-        # One product gives the estimator's update, the rows' bound shift and the force:
-        # all are affine in s = [ẑ_prev (15), u_prev (3), x (10), drift (10), 1, ξ* (13)]
-        # (see _step_maps); a jump (a push) takes the other map.
-        s = self._s
-        if self.estimator is not None:
-            if self.estimator.z is None:
-                self.estimator.reset(x)
-            s[S_Z] = self.estimator.z
-        s[S_U] = self._u_prev
-        s[S_Y] = x
-        if self._drift is None:
-            s[S_DRIFT] = 0.0
-        else:
-            s[S_DRIFT] = self._drift
-        if self.settings.plan.payload:
-            v_ff, shift_ff, u_ff = self._plan_terms(t)  # sets ξ* and the next drift
-        else:
-            v_ff, shift_ff = self._feed_forward(t)
-            u_ff = None
-        maps = self._maps
-        out = maps[0] @ s if self.estimator is None else self.estimator.take(*maps, s)
-        self._z = out[NX : 2 * NX + ND]
+        dt = self.settings.dt
+        est = self.estimator
+        d = self._delay_steps
+        z = est.update(t, samples, self._sent[d], self._drift_at(t - dt))
+        if self._delay is not None:
+            velocity = self._velocity_now(t, samples)
+            d = self._delay_steps = self._delay.update(velocity, z[:NX])
         if self._length is not None:
-            jumps = self.estimator.jumps if self.estimator is not None else 0
-            if jumps != self._jumps:  # a push: not the pendulum's own motion
-                self._jumps = jumps
+            if est.jumps != self._jumps:  # a push: not the pendulum's own motion
+                self._jumps = est.jumps
                 self._length.reset()
-            self._length.update(x)
+            self._length.update(samples)
+        if d:  # the state when this force acts: the forces sent meanwhile act first
+            inputs = np.array([self._sent[i] for i in range(d - 1, -1, -1)])
+            drifts = [self._drift_at(t + i * dt) for i in range(d)]
+            z = est.predict_ahead(inputs, drifts)
+        t_act = t + d * dt
+        self._checked(z[:NX])
+        self._t = t_act
+        self._x = z[:NX].copy()
+        self._z = z
+        # One product gives the rows' bound shift and the force: both are affine in
+        # s = [ẑ (15), u_prev (3), 1, ξ* (13)] (see _step_maps).
+        s = self._s
+        s[S_Z] = z
+        s[S_U] = self._u_prev
+        if self.settings.plan.payload:
+            v_ff, shift_ff, u_ff = self._plan_terms(t_act)  # sets ξ*
+        else:
+            v_ff, shift_ff = self._feed_forward(t_act)
+            u_ff = None
+        out = self._maps @ s
         m = qp.l0.shape[0]
-        shift = out[2 * NX + ND : 2 * NX + ND + m]
+        shift = out[:m]
         shift += shift_ff
         lower = qp.l0 - shift
         upper = qp.u0 - shift
@@ -441,12 +506,15 @@ class AntiSwayController:
                 # Keep OSQP's last iterate as the next warm start: the iterations of
                 # consecutive hard steps add up instead of restarting from zero.
                 self._active_last = True
-        u = out[2 * NX + ND + m :]
+        u = out[m:]
         u += first
         if u_ff is not None:
             u += u_ff
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
         self._u_prev = u
+        self._sent.appendleft(u.copy())
+        if self._delay is not None:
+            self._delay.sent(u)
         self.stats = StepStats(
             t=t,
             law=law,
@@ -457,11 +525,68 @@ class AntiSwayController:
             active=active,
             slack=slack,
             u=tuple(u.tolist()),
-            reference_done=t
+            reference_done=t_act
             >= (self._plan.end_time if u_ff is not None else self.reference.end_time()),
-            disturbance=tuple(self._z[NX:].tolist()),
+            disturbance=tuple(z[NX:].tolist()),
+            delay_steps=d,
         )
+        if self._adapt_in_step:
+            plant = self.plant_estimate()
+            if plant is not None:
+                self.apply(self.prepare(self.settings, plant))
         return u.copy()
+
+    def _samples(self, t: float, y) -> tuple[Sample, ...]:
+        """What :meth:`step` was given, as checked samples: a state (10,) becomes one
+        exact sample per channel at t."""
+        if isinstance(y, np.ndarray) or (
+            isinstance(y, list | tuple) and len(y) and not isinstance(y[0], Sample)
+        ):
+            x = self._checked(y).tolist()
+            return tuple(Sample(name, t, tuple(x[part])) for name, part in CHANNELS.items())
+        out = []
+        for sample in y:
+            if not isinstance(sample, Sample) or sample.channel not in CHANNELS:
+                raise ValueError(f"not a sensor sample: {sample!r}")
+            n = CHANNELS[sample.channel].stop - CHANNELS[sample.channel].start
+            values = np.asarray(sample.values, dtype=float)
+            if values.shape != (n,) or not np.isfinite(values).all():
+                raise ValueError(f"{sample.channel} sample must be {n} finite numbers: {sample}")
+            if not math.isfinite(sample.t) or sample.t > t + self.settings.dt:
+                raise ValueError(f"{sample.channel} sample's time {sample.t} is not before t = {t}")
+            lo, hi = (
+                self._sane_lo[CHANNELS[sample.channel]],
+                self._sane_hi[CHANNELS[sample.channel]],
+            )
+            if not ((lo <= values) & (values <= hi)).all():
+                raise ValueError(
+                    f"{sample.channel} sample {list(sample.values)} is not one this rig can "
+                    f"give: a position beyond the workspace by more than its size, or a "
+                    f"rate or offset beyond {MAX_RATE}"
+                )
+            out.append(sample)
+        return tuple(out)
+
+    def _velocity_now(self, t: float, samples) -> np.ndarray | None:
+        """The end-effector velocity (3,) measured at t (None if no sample of it)."""
+        for sample in samples:
+            if sample.channel == "velocity" and abs(sample.t - t) < 1e-9 + 0.5 * self.settings.dt:
+                return np.asarray(sample.values, dtype=float)
+        return None
+
+    def _drift_at(self, t: float) -> np.ndarray | None:
+        """The plan's nonlinear drift over the period from t (10,), for the estimator
+        (None where the plan has none: no plan, off its grid, not filled yet)."""
+        plan = self._plan
+        if plan is None or plan.drift is None or t < plan.start_time - 1e-9:
+            return None
+        if t >= plan.end_time:
+            return plan.drift[-1]
+        j = (t - plan.start_time) / self.settings.dt
+        k = round(j)
+        if abs(j - k) > 1e-6 or k >= min(plan.filled - 1, plan.steps):
+            return None
+        return plan.drift[k]
 
     def _plan_terms(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The MPC about the plan: (v_ff = 0 (3N,), the rows' bound shift (m,), u_ff (3,)).
@@ -491,8 +616,7 @@ class AntiSwayController:
         start = plan.start(k)
         if k >= 0 and start + qp.N + 2 > plan.filled:
             self._fill(plan, start + qp.N + 2)
-        self._drift = None if plan.drift is None else plan.drift[k]
-        tail = self._s[S_SIZE:]
+        tail = self._s[S_PLAN:]
         tail[:NX] = plan.states[start]
         if k < 0:
             tail[NX:] = 0.0
@@ -526,9 +650,8 @@ class AntiSwayController:
         rows[rest:, :NX] = np.r_[self.reference.target, np.zeros(NX - 3)]
         rows[rest:, NX:] = 0.0
         drift = None
-        if self.estimator is not None:
-            drift = np.empty((steps + 1, NX))
-            drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
+        drift = np.empty((steps + 1, NX))
+        drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
         ref = self.reference
         return _Plan(self._plan_key(), rows, drift, steps, rest, ref.start_time, ref.end_time())
 
@@ -635,7 +758,7 @@ class AntiSwayController:
         horizon's size, most of a ms at 1 kHz) can run off the control path."""
         if self.stats is None:
             raise RuntimeError("no step yet")
-        w = np.r_[self._z, self._s[S_U], self._s[S_SIZE:]]
+        w = np.r_[self._z, self._s[S_U], self._s[S_PLAN:]]
         xi0 = self._T_w @ w[:W_PLAN] + self._c_xi
         offset = self._steady[:NX] @ w[NX : NX + ND]
         inputs = (self._plan_v, None) if self._plan_v is not None else self._solved
@@ -660,7 +783,7 @@ class AntiSwayController:
         u_op + Δu − K (ξ₀ − ξ*) + v₀ (+ the plan's) = K_w w + c_u + v₀.
         """
         qp = self.qp
-        S = self.estimator.steady if self.estimator is not None else np.zeros((NX + NU, ND))
+        S = self.estimator.steady
         T = np.zeros((NX + NU, W_PLAN))
         T[:NX, :NX] = np.eye(NX)
         T[:, NX : NX + ND] = -S
@@ -674,36 +797,22 @@ class AntiSwayController:
         self._c_shift = qp.G_xi @ c_xi
         self._K_w = np.hstack([-qp.K @ T + from_d[NX:], qp.K])
         self._c_u = qp.u_op - qp.K @ c_xi
-        self._s[S_SIZE:] = 0.0  # no plan until a step reads one
+        self._s[S_PLAN:] = 0.0  # no plan until a step reads one
         self._maps = self._step_maps()
 
-    def _step_maps(self) -> tuple[np.ndarray, np.ndarray]:
-        """The step's maps of s = [ẑ_prev (15), u_prev (3), x (10), drift (10), 1, ξ* (13)]
-        to [the innovation in gate units (10); ẑ (15); the rows' bound shift (m); the
-        force less v₀ and u* (3)]: the estimator's update (or ẑ = [x; 0] without it,
-        never a jump) composed with G_w and K_w; one for a normal update, one for a jump."""
-        n = S_SIZE + NXI
-        if self.estimator is not None:
-            normal, jump = (
-                np.hstack([m, np.zeros((m.shape[0], NXI))]) for m in self.estimator.update_maps()
-            )
-        else:
-            normal = np.zeros((2 * NX + ND, n))
-            normal[NX : 2 * NX, S_Y] = np.eye(NX)
-            jump = normal
-
-        def compose(update: np.ndarray) -> np.ndarray:
-            w = np.zeros((W_PLAN + NXI, n))  # w = [ẑ; u_prev; ξ*] as a map of s
-            w[: NX + ND] = update[NX:]
-            w[NX + ND : W_PLAN, S_U] = np.eye(NU)
-            w[W_PLAN:, S_SIZE:] = np.eye(NXI)
-            shift = self._G_w @ w
-            shift[:, S_ONE] += self._c_shift
-            force = self._K_w @ w
-            force[:, S_ONE] += self._c_u
-            return np.vstack([update, shift, force])
-
-        return compose(normal), compose(jump)
+    def _step_maps(self) -> np.ndarray:
+        """The step's map (m + 3, S_SIZE) of s = [ẑ (15), u_prev (3), 1, ξ* (13)] to
+        [the rows' bound shift (m); the force less v₀ and u* (3)]: G_w and K_w on
+        w = [ẑ; u_prev; ξ*], with their constants on the 1."""
+        w = np.zeros((W_PLAN + NXI, S_SIZE))  # w as a map of s
+        w[:NZ, S_Z] = np.eye(NZ)
+        w[NZ:W_PLAN, S_U] = np.eye(NU)
+        w[W_PLAN:, S_PLAN:] = np.eye(NXI)
+        shift = self._G_w @ w
+        shift[:, S_ONE] += self._c_shift
+        force = self._K_w @ w
+        force[:, S_ONE] += self._c_u
+        return np.vstack([shift, force])
 
     # -- re-tuning ----------------------------------------------------------------
     def prepare(self, settings: ControllerSettings, plant: PlantParams | None = None) -> Tuning:
@@ -719,7 +828,7 @@ class AntiSwayController:
         qp = CondensedQP(plant, settings)
         same_shape = qp.A.shape == self.qp.A.shape and qp.A.nnz == self.qp.A.nnz
         solver = None if same_shape else self._new_solver(qp, settings)
-        estimator = DisturbanceEstimator(plant, settings) if settings.estimator.enabled else None
+        estimator = DisturbanceEstimator(plant, settings, self.sensors)
         return Tuning(settings, qp, estimator, solver, plant)
 
     def apply(self, tuning: Tuning) -> None:
@@ -738,8 +847,7 @@ class AntiSwayController:
         self._active_last = False
         self.qp = tuning.qp
         self._buffers(tuning.qp)
-        if tuning.estimator is not None and self.estimator is not None:
-            tuning.estimator.z = self.estimator.z  # keep what has been learnt
+        tuning.estimator.continue_from(self.estimator)  # keep what has been learnt
         self.estimator = tuning.estimator
         self._affine_maps()
         self._qp_generation += 1  # the plan terms are the QP's: recomputed below
@@ -782,21 +890,35 @@ class AntiSwayController:
         ref.correct(self._t, actual - plan, CORRECTION_MIN_S)
         self._plan_ahead()
 
+    def length_estimate(self) -> tuple[float, float] | None:
+        """The pole length the samples show and its standard deviation, m (None before
+        the fit has any, or without plan.adapt_length, a sway or a position channel)."""
+        if self._length is None:
+            return None
+        length, std = self._length.length, self._length.std
+        return None if length is None or std is None else (length, std)
+
     def plant_estimate(self) -> PlantParams | None:
-        """The model with the pole length the sway shows, when it differs from the
-        current model's by more than plan.adapt_threshold (None otherwise, or with
-        plan.adapt_length off). Re-tune with it off the loop:
+        """The model with the pole length the samples show, once it is trusted and
+        differs from the current model's; None otherwise (or with plan.adapt_length
+        off). Trusted: its standard deviation is below plan.adapt_std of it; differs: by
+        more than plan.adapt_threshold and by more than three standard deviations.
+        :meth:`step` applies it by itself unless the controller was built with
+        ``adapt_in_step=False``; then re-tune with it off the loop:
         ``ctl.apply(ctl.prepare(ctl.settings, ctl.plant_estimate()))``.
 
         The estimate is held within [0.5, 2]× the configured length.
         """
-        if self._length is None:
+        estimate = self.length_estimate()
+        if estimate is None:
             return None
-        length = self._length.length
-        if length is None:
+        length, std = estimate
+        plan = self.settings.plan
+        if std > plan.adapt_std * length:
             return None
         length = min(max(length, 0.5 * self._prior_length), 2.0 * self._prior_length)
-        if abs(length / self.plant.l - 1.0) < self.settings.plan.adapt_threshold:
+        change = abs(length - self.plant.l)
+        if change < plan.adapt_threshold * self.plant.l or change < 3.0 * std:
             return None
         return dataclasses.replace(self.plant, l=length)
 
@@ -819,6 +941,17 @@ def _predicted(qp: CondensedQP, xi0, inputs, offset, x_plan) -> np.ndarray:
     the steady-state offset (10,) and the plan's states (N+1, 10) or None."""
     states = qp.predict(xi0, _inputs(qp, *inputs))[:, :NX] + offset
     return states if x_plan is None else states + x_plan
+
+
+def _every_period(measured: dict, dt: float) -> bool:
+    """Whether the end-effector's velocity is measured at every control period, at once
+    (what the delay's identification needs)."""
+    velocity = measured.get("velocity")
+    return (
+        velocity is not None
+        and velocity.latency_s == 0.0
+        and (velocity.rate_hz == 0.0 or velocity.rate_hz >= 1.0 / dt - 1e-9)
+    )
 
 
 def _sway_gain(plant: PlantParams) -> float:

@@ -161,22 +161,20 @@ class TelemetrySettings:
 
 @dataclass(frozen=True)
 class EstimatorSettings:
-    """The offset-free disturbance estimator (a steady-state Kalman filter).
+    """The state estimator: a Kalman filter of the sensors' samples (their noise comes
+    from ``sensors``, the datasheet) with offset-free disturbances.
 
-    It estimates constant force offsets on the end-effector's three axes and a
-    constant horizontal force on the sphere, so the MPC cancels model errors and
-    holds the equilibrium that a steady push implies.
+    It estimates the state from late, multi-rate samples, and constant force offsets
+    on the end-effector's three axes and a constant horizontal force on the sphere, so
+    the MPC cancels model errors and holds the equilibrium that a steady push implies.
 
     Attributes:
-        enabled: on by default; off, the MPC sees the measured state as it is.
+        enabled: the disturbances, on by default; off, the filter estimates the state
+            only (no offsets, no steady push).
         force_drift: random-walk density of the end-effector force offsets, N/√s.
         sphere_force_drift: random-walk density of the sphere force, N/√s. Keep it
             small for the inverted pole: the lean it implies feeds the MPC's stiff
             sway gain, so noise in it shows up in the force (the crane can take more).
-        position_std: measurement noise of the end-effector position, m.
-        velocity_std: measurement noise of its velocity, m/s.
-        sway_std: measurement noise of x_AB, y_AB, m.
-        sway_rate_std: measurement noise of their rates, m/s.
         model_std: process noise on the velocities, m/s per step (model error).
         jump_gate: an innovation beyond this many of its standard deviations is a
             jump of the state (a push), not a disturbance: the filter takes the
@@ -186,10 +184,6 @@ class EstimatorSettings:
     enabled: bool = True
     force_drift: float = 0.5
     sphere_force_drift: float = 0.003
-    position_std: float = 1e-4
-    velocity_std: float = 1e-3
-    sway_std: float = 1e-4
-    sway_rate_std: float = 1e-3
     model_std: float = 1e-4
     jump_gate: float = 20.0
 
@@ -199,10 +193,6 @@ class EstimatorSettings:
             "jump_gate",
             "force_drift",
             "sphere_force_drift",
-            "position_std",
-            "velocity_std",
-            "sway_std",
-            "sway_rate_std",
             "model_std",
         )
 
@@ -218,21 +208,47 @@ class PlanSettings:
             the end-effector's path and feed forward the sway l·a/g (the first landing's).
         smoothing_s: the moving average that bounds the payload path's snap, s;
             None: the shortest that keeps the snap's force inside the force limits.
-        adapt_length: estimate the pole length from the sway (its acceleration and
-            lean) and offer a re-tune with it (:meth:`AntiSwayController.plant_estimate`).
-        adapt_threshold: the relative change of the estimated length that offers a
-            re-tune (dimensionless).
+        adapt_length: estimate the pole length from the position and sway samples and
+            re-tune with it once trusted (:meth:`AntiSwayController.plant_estimate`).
+        adapt_threshold: the relative change of the estimated length that re-tunes
+            (dimensionless).
+        adapt_std: the estimate is trusted once its standard deviation is below this
+            share of it (dimensionless).
     """
 
     payload: bool = True
     smoothing_s: float | None = None
     adapt_length: bool = True
     adapt_threshold: float = 0.03
+    adapt_std: float = 0.05
 
     def __post_init__(self) -> None:
         if self.smoothing_s is not None:
             _check_positive(self, "smoothing_s")
-        _check_positive(self, "adapt_threshold")
+        _check_positive(self, "adapt_threshold", "adapt_std")
+
+
+@dataclass(frozen=True)
+class DelaySettings:
+    """The command delay: the periods between sending a force and its acting.
+
+    Attributes:
+        steps: the delay known beforehand (the link's, the drive's dead time), control
+            periods; the controller predicts the state that far ahead.
+        identify: measure it from the response (a sent force's effect on the measured
+            velocity, controller/delay.py) and compensate what is measured; needs the
+            velocity measured at every period.
+        max_s: the largest delay the identification considers, s.
+    """
+
+    steps: int = 0
+    identify: bool = True
+    max_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.steps >= 0:
+            raise SettingsError("steps", self.steps, "must be >= 0")
+        _check_positive(self, "max_s", allow_zero=True)
 
 
 @dataclass(frozen=True)
@@ -257,6 +273,7 @@ class ControllerSettings:
     plan: PlanSettings = field(default_factory=PlanSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    delay: DelaySettings = field(default_factory=DelaySettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
     state_timeout_s: float = 0.25
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
 from model import PlantParams, SettingsError
+from model.sensors import Sensors
 
 Vec3 = tuple[float, float, float]
 
@@ -85,19 +86,13 @@ class WindSettings:
 
 @dataclass(frozen=True)
 class NoiseSettings:
-    """Seeded Gaussian noise, standard deviations.
+    """Seeded Gaussian noise on the plant (the sensors' is theirs: ``sensors``).
 
     Attributes:
-        force: added to the applied force, N, per axis.
-        position, velocity: on the published end-effector position (m) and velocity (m/s).
-        sway, sway_rate: on the published x_AB, y_AB (m) and their rates (m/s).
+        force: added to the applied force, N, per axis (standard deviation).
     """
 
     force: Vec3 = (0.0, 0.0, 0.0)
-    position: float = 0.0
-    velocity: float = 0.0
-    sway: float = 0.0
-    sway_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -144,6 +139,8 @@ class SimSettings:
         travel_margin: how far beyond the controller's workspace the default end
             stops sit, m.
         link: faults of the command link (drops, delay).
+        sensors: the simulated rig's sensors when they differ from the ``sensors`` the
+            controller is told of (a datasheet that is wrong); None = the same.
     """
 
     mode: Literal["realtime", "lockstep"] = "realtime"
@@ -164,6 +161,7 @@ class SimSettings:
     travel_max: Vec3 | None = None
     travel_margin: float = 0.25
     link: LinkSettings = field(default_factory=LinkSettings)
+    sensors: Sensors | None = None
 
     def __post_init__(self) -> None:
         if self.rate_hz is not None and not self.rate_hz > 0:

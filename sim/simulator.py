@@ -15,10 +15,12 @@ frozen at its last good state while time goes on. The rails have end stops
 a carriage at a rail's end (its position clamped to the stop, its velocity zero),
 with a ``travel_limit`` fault, whoever commanded it.
 
+The sensors (sim/sensors.py) sample the truth after every step; :meth:`Simulator.measure`
+returns the samples that arrive at the current step.
+
 Randomness: ``SeedSequence(settings.seed)`` spawns three independent streams
 (force noise, gust, sensor noise), so the same seed gives a bit-identical run and
-reading :meth:`Simulator.measure` more or less often never changes the plant's
-trajectory.
+the sensors never change the plant's trajectory.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ import casadi as ca
 import numpy as np
 
 import model
+from model.sensors import Sample, Sensors
+from sim.sensors import SensorModel
 from sim.settings import SimSettings
 
 #: Event times within this fraction of a step of a step boundary count as on it
@@ -144,13 +148,20 @@ class Simulator:
             ``settings.plant.apply(cfg.plant)``).
         settings: actuator, disturbances, noise, faults, seed, initial state.
         dt: step, s (> 0).
+        sensors: the rig's sensors (default: perfect, the whole state every step).
 
     Raises:
         ValueError: dt not positive, or an initial state that is non-finite, outside
             the domain or already beyond the fault angle.
     """
 
-    def __init__(self, truth: model.PlantParams, settings: SimSettings, dt: float):
+    def __init__(
+        self,
+        truth: model.PlantParams,
+        settings: SimSettings,
+        dt: float,
+        sensors: Sensors | None = None,
+    ):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite number > 0 s (got {dt!r})")
         self._truth = truth
@@ -212,14 +223,12 @@ class Simulator:
         self._gust: np.ndarray | None = None
         self._gust_decay = np.exp(-self._dt / settings.wind.gust_time_s)
 
-        self._force_rng, self._gust_rng, self._sensor_rng = (
+        self._force_rng, self._gust_rng, sensor_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3)
         )
         self._force_std = np.array(settings.noise.force, dtype=float)
-        n = settings.noise
-        self._sensor_std = np.repeat(
-            [n.position, n.velocity, n.sway, n.sway_rate], [3, 3, 2, 2]
-        ).astype(float)
+        self._sensors = SensorModel(sensors or Sensors(), truth.l, self._dt, sensor_rng)
+        self._sensors.observe(0.0, self._x)
 
     # -- read-outs ------------------------------------------------------------------
     @property
@@ -254,9 +263,10 @@ class Simulator:
         """Wind force on the sphere over the last integrated step (3,), N."""
         return self._sphere_force.copy()
 
-    def measure(self) -> np.ndarray:
-        """The state plus seeded Gaussian sensor noise (10,); one draw per call."""
-        return self._x + self._sensor_std * self._sensor_rng.standard_normal(model.N_STATES)
+    def measure(self) -> tuple[Sample, ...]:
+        """The sensors' samples that arrive at the current step (each stamped with the
+        time it was measured at); the same ones however often it is called."""
+        return self._sensors.delivered
 
     def safe_force(self) -> np.ndarray:
         """The safe action for the current state (3,), N: gravity compensation
@@ -286,6 +296,7 @@ class Simulator:
         t_next = (self._k + 1) * self._dt
         if self._fault is not None:
             self._k += 1
+            self._sensors.observe(self.t, self._x)
             return
 
         delayed = self._fifo[0] if self._fifo else command
@@ -315,8 +326,10 @@ class Simulator:
         if self._fault is None:
             self._fault = self._end_stop(x_next, t_next)
         if self._fault is not None:
+            self._sensors.observe(self.t, self._x)
             return
         self._x = x_next
+        self._sensors.observe(self.t, x_next)
         if self._fifo:
             self._fifo.popleft()
             self._fifo.append(command)

@@ -1,4 +1,5 @@
-"""Disturbances on the sphere: scheduled impulses, wind (constant and gust), sensor noise."""
+"""Disturbances on the sphere: scheduled impulses, wind (constant and gust), force noise
+(the sensors: tests/sim/test_sensors.py)."""
 
 from __future__ import annotations
 
@@ -114,16 +115,6 @@ def test_gust_is_an_ornstein_uhlenbeck_process_of_the_set_std_and_time():
     lag1 = [np.corrcoef(f[:-1, i], f[1:, i])[0, 1] for i in range(2)]
     np.testing.assert_allclose(lag1, np.exp(-DT / tau), atol=0.01)
     assert abs(np.corrcoef(f[:, 0], f[:, 1])[0, 1]) < 0.1  # independent axes
-
-
-def test_sensor_noise_has_the_set_std_per_group_and_the_state_stays_true():
-    noise = NoiseSettings(position=1e-3, velocity=2e-3, sway=3e-4, sway_rate=4e-3)
-    sim = Simulator(HANGING, SimSettings(noise=noise, seed=11), DT)
-    readings = np.array([sim.measure() for _ in range(20000)])
-    np.testing.assert_array_equal(sim.state, np.zeros(NX))
-    expected = np.repeat([1e-3, 2e-3, 3e-4, 4e-3], [3, 3, 2, 2])
-    np.testing.assert_allclose(readings.std(axis=0), expected, rtol=0.03)
-    assert not np.array_equal(readings[0], readings[1])  # one fresh draw per call
 
 
 def test_force_noise_adds_to_the_applied_force_with_the_set_std():

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from model import NX, POS, SWAY, SWAY_RATE, VEL, Plant, PlantParams
+from model.sensors import Channel, Sensors
 from sim import ActuatorSettings, NoiseSettings, SimSettings, Simulator
 
 DT = 0.005
@@ -225,32 +226,38 @@ def test_bad_impulses_raise():
     np.testing.assert_array_equal(sim.state, np.zeros(NX))
 
 
-def run(settings: SimSettings, steps: int = 200) -> np.ndarray:
+NOISY_SENSORS = Sensors(
+    position=Channel(std=1e-3), sway=Channel(std=0.1, rate_hz=50.0, latency_s=0.02)
+)
+
+
+def run(settings: SimSettings, steps: int = 200) -> list[tuple]:
+    """Per step: (true state, the samples delivered, the applied force)."""
     p = PlantParams(configuration="hanging")
-    sim = Simulator(p, settings, DT)
+    sim = Simulator(p, settings, DT, NOISY_SENSORS)
     rows = []
     for k in range(steps):
         sim.step([np.sin(0.05 * k), 0.5 * np.cos(0.03 * k), 21.582])
-        rows.append(np.concatenate([sim.state, sim.measure(), sim.applied_force]))
-    return np.array(rows)
+        rows.append((tuple(sim.state), sim.measure(), tuple(sim.applied_force)))
+    return rows
 
 
 def test_same_seed_is_bit_identical_and_another_seed_differs():
     noisy = SimSettings(
         seed=7,
-        noise=NoiseSettings(force=(0.5, 0.5, 0.5), position=1e-3, sway=1e-3),
+        noise=NoiseSettings(force=(0.5, 0.5, 0.5)),
         actuator=ActuatorSettings(lag_s=0.02, delay_s=0.01),
     )
     a, b = run(noisy), run(noisy)
-    assert np.array_equal(a, b)
+    assert a == b
     c = run(SimSettings(**{**noisy.__dict__, "seed": 8}))
-    assert not np.array_equal(a[:, :10], c[:, :10])
+    assert [row[0] for row in a] != [row[0] for row in c]
 
 
 def test_reading_the_sensor_does_not_change_the_plant():
     p = PlantParams(configuration="hanging")
-    settings = SimSettings(noise=NoiseSettings(force=(0.3, 0.3, 0.3), sway=1e-3))
-    a, b = Simulator(p, settings, DT), Simulator(p, settings, DT)
+    settings = SimSettings(noise=NoiseSettings(force=(0.3, 0.3, 0.3)))
+    a, b = Simulator(p, settings, DT, NOISY_SENSORS), Simulator(p, settings, DT)
     for k in range(100):
         for _ in range(k % 3):
             a.measure()

@@ -1,0 +1,91 @@
+"""The loop's delay, measured from the commands' effect on what the sensors see.
+
+A force sent at period k acts from period k + d on (the link, the drive's dead time and
+whatever else nobody wrote down). The end-effector's acceleration answers the force
+that acts, so its change from one period to the next, less what the sway does to it,
+``Δe_k = Δ(v_{k+1} − v_k − [(A − I) x̂_k]_v)``, follows ``B_v Δu_{k−d}`` for the true d
+only. :class:`DelayIdentifier` keeps, for every candidate d up to a bound, the
+normalised correlation of the two over the last seconds (exponential forgetting) and
+names the best candidate once it is clearly better than the one in use. Needs the
+end-effector's velocity (or position) at every control period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from model import VEL
+
+#: The correlation's memory, s.
+FORGET_S = 2.0
+#: A candidate is taken when its correlation exceeds this …
+MIN_CORRELATION = 0.6
+#: … and the current one's by this much.
+MARGIN = 0.1
+
+
+class DelayIdentifier:
+    """The command delay in control periods, from measured velocities and sent forces.
+
+    Args:
+        A, B: the model's discretisation at dt (10, 10), (10, 3).
+        dt: the control period, s.
+        max_steps: the largest delay considered, control periods.
+        steps: the delay assumed until the data say otherwise, control periods.
+    """
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, dt: float, max_steps: int, steps: int):
+        self._A_v = (A - np.eye(A.shape[0]))[VEL]  # (3, 10)
+        self._B_v = B[VEL]  # (3, 3)
+        self._decay = math.exp(-dt / FORGET_S)
+        self._n = max_steps + 1
+        self.steps = min(steps, max_steps)
+        self._sent: deque[np.ndarray] = deque(maxlen=self._n + 1)  # u_{k-1}, u_{k-2}, …
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (v_k, x̂_k)
+        self._e_prev: np.ndarray | None = None
+        self._cross = np.zeros(self._n)
+        self._bb = np.zeros(self._n)
+        self._ee = 0.0
+
+    @property
+    def correlations(self) -> np.ndarray:
+        """The normalised correlation per candidate delay 0…max (max+1,), in [−1, 1]."""
+        return self._cross / np.sqrt(np.maximum(self._bb * self._ee, 1e-300))
+
+    def update(self, velocity: np.ndarray | None, x_hat: np.ndarray) -> int:
+        """Take period k's measured velocity (3,) m/s (None: not measured this period,
+        which restarts the differences) and state estimate (10,); returns the delay to
+        use, control periods. Call :meth:`sent` with the period's force."""
+        if velocity is None:
+            self._last = self._e_prev = None
+            return self.steps
+        if self._last is not None and len(self._sent) == self._sent.maxlen:
+            v_prev, x_prev = self._last
+            e = velocity - v_prev - self._A_v @ x_prev
+            if self._e_prev is not None:
+                de = e - self._e_prev
+                forces = np.array(self._sent)  # (n+1, 3): u_{k-1}, u_{k-2}, …, u_{k-n-1}
+                # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted
+                # over the last period if the delay is d
+                b = (forces[:-1] - forces[1:]) @ self._B_v.T  # (n, 3)
+                lam = self._decay
+                self._cross = lam * self._cross + b @ de
+                self._bb = lam * self._bb + (b * b).sum(axis=1)
+                self._ee = lam * self._ee + float(de @ de)
+                self._choose()
+            self._e_prev = e
+        self._last = (np.asarray(velocity, dtype=float).copy(), np.asarray(x_hat).copy())
+        return self.steps
+
+    def sent(self, u: np.ndarray) -> None:
+        """The force (3,) N sent at this period."""
+        self._sent.appendleft(np.asarray(u, dtype=float).copy())
+
+    def _choose(self) -> None:
+        rho = self.correlations
+        best = int(np.argmax(rho))
+        if rho[best] > MIN_CORRELATION and rho[best] > rho[self.steps] + MARGIN:
+            self.steps = best
