@@ -136,8 +136,8 @@ class Reference:
         position: where the path starts, at rest, (3,) m.
         t: the time it starts, s.
         max_horizontal_accel: the largest horizontal acceleration a move may ask for,
-            m/s² (None: no cap; see :func:`horizontal_accel_cap`). Each move caps x
-            and y at this times the move's direction cosines.
+            m/s² (None: no cap; see :func:`horizontal_accel_cap`). Each move shares
+            it between x and y by what the move needs (see ``_plan``).
         smoothing_s: the moving average's width τ, s (0: none).
         max_horizontal_jerk: the largest x and y jerk a move may ask for, m/s³
             (None: no cap; see :func:`payload_shaping`).
@@ -254,10 +254,7 @@ class Reference:
         target = self.check_target(position)
         t = max(float(t), self._t_start)
         p, v, a = self._path.state(t)
-        limits = self._capped(limits or self._limits, target - p)
-        inp = self._input(p, v, a, limits)
-        inp.target_position = list(target)
-        trajectory = self._run(inp, f"to {list(target)}")
+        trajectory = self._plan(p, v, a, target, limits or self._limits)
         self._check_extrema(trajectory)
         self._path.splice(t, trajectory, target)
         self._path.prune(t - self._window())
@@ -402,24 +399,45 @@ class Reference:
         scale = 1.0 / (tau1 * tau2)
         return [(x[:n] - x[n : 2 * n] - x[2 * n : 3 * n] + x[3 * n :]) * scale for x in e[:5]]
 
-    def _capped(self, limits: ReferenceLimits, move: np.ndarray) -> ReferenceLimits:
-        """``limits`` with x/y jerks capped at max_horizontal_jerk and x/y accelerations
-        capped so |a_xy| stays below max_horizontal_accel.
+    def _plan(
+        self, p: np.ndarray, v: np.ndarray, a: np.ndarray, target: np.ndarray, limits
+    ) -> Trajectory:
+        """Ruckig from (p, v, a), each (3,), to ``target`` (3,) m at rest under ``limits``,
+        the x/y jerks capped at max_horizontal_jerk and |a_xy| at max_horizontal_accel.
 
-        Per axis the cap is max_horizontal_accel·|d_i| for the move's horizontal direction d
-        (floored at 10 % of max_horizontal_accel so a replan can still brake the other axis):
-        then |a_xy| <= max_horizontal_accel whatever Ruckig's synchronisation does.
+        The acceleration cap is shared between x and y by per-axis limits whose squares
+        sum to its square, so |a_xy| stays below it whatever Ruckig's synchronisation
+        does. The shares follow what the move needs, not the line to the target: a
+        mid-move state moving across that line must brake the other axis, and a share
+        by the line's direction left it 10 % of the cap (a 3 s retarget took 9 s and
+        overshot by 0.9 m). So the move is first planned with each axis capped alone;
+        if its peak accelerations already keep |a_xy| below the cap it stands, else the
+        cap is shared in proportion to those peaks or to the line's direction, each
+        share at least 10 % of the cap, whichever arrives first.
         """
         jerk = list(limits.jerk)
         if self._max_horizontal_jerk is not None:
             jerk[0], jerk[1] = (min(jerk[i], self._max_horizontal_jerk) for i in range(2))
-        acc = list(limits.acceleration)
-        if self._max_horizontal_accel is not None:
-            horizontal = np.hypot(move[0], move[1])
-            d = np.abs(move[:2]) / horizontal if horizontal > 1e-9 else np.ones(2) / np.sqrt(2)
-            caps = np.maximum(d, 0.1) * self._max_horizontal_accel
-            acc[0], acc[1] = (min(acc[i], caps[i]) for i in range(2))
-        return ReferenceLimits(limits.velocity, tuple(acc), tuple(jerk))
+
+        def capped(caps) -> Trajectory:  # x and y accelerations capped at caps (2,)
+            acc = _horizontal(limits.acceleration, caps)
+            return self._run_to(p, v, a, target, ReferenceLimits(limits.velocity, acc, tuple(jerk)))
+
+        cap = self._max_horizontal_accel
+        if cap is None:
+            return capped((math.inf, math.inf))
+        alone = capped((cap, cap))
+        peaks = _peak_accelerations(alone)[:2]
+        if np.hypot(*peaks) <= cap:
+            return alone
+        shared = (capped(_shares(cap, d)) for d in (peaks, (target - p)[:2]))
+        return min(shared, key=lambda trajectory: trajectory.duration)
+
+    def _run_to(self, p, v, a, target: np.ndarray, limits: ReferenceLimits) -> Trajectory:
+        """Ruckig from (p, v, a) to ``target`` at rest under ``limits`` as they are."""
+        inp = self._input(p, v, a, limits)
+        inp.target_position = list(target)
+        return self._run(inp, f"to {list(target)}")
 
     @staticmethod
     def _input(p, v, a, limits: ReferenceLimits) -> InputParameter:
@@ -462,6 +480,34 @@ class Reference:
                     f"the trajectory to this target would leave the workspace on {axis}: "
                     f"it spans [{bound.min:.4g}, {bound.max:.4g}], the workspace [{low}, {high}]"
                 )
+
+
+def _horizontal(acceleration, caps) -> tuple[float, float, float]:
+    """The per-axis ``acceleration`` (3,) m/s² with x and y capped at ``caps`` (2,)."""
+    return (min(acceleration[0], caps[0]), min(acceleration[1], caps[1]), acceleration[2])
+
+
+def _shares(cap: float, direction) -> np.ndarray:
+    """Per-axis x/y acceleration limits (2,) m/s² whose squares sum to ``cap`` m/s²
+    squared, so any x/y acceleration within them is within the cap: along ``direction``
+    (2,) (a zero one shares equally), each at least 10 % of the cap."""
+    d = np.abs(np.asarray(direction, dtype=float))
+    norm = np.hypot(*d)
+    d = np.maximum(d / norm, 0.1) if norm > 1e-9 else np.ones(2)
+    return cap * d / np.hypot(*d)
+
+
+def _peak_accelerations(trajectory: Trajectory) -> np.ndarray:
+    """Each axis's largest |acceleration| over ``trajectory``, (3,) m/s²: at a phase's
+    boundary, its jerk being constant (the brake and acceleration pre-phases included)."""
+    peaks = []
+    for profile in trajectory.profiles[0]:
+        values = list(profile.a)
+        for pre in (profile.brake, profile.accel):
+            if pre.duration > 0:
+                values += list(pre.a)
+        peaks.append(max(abs(x) for x in values))
+    return np.array(peaks)
 
 
 def _smoothing(value: float) -> float:
