@@ -430,7 +430,7 @@ class Reference:
         peaks = _peak_accelerations(alone)[:2]
         if np.hypot(*peaks) <= cap:
             return alone
-        shared = (capped(_shares(cap, d)) for d in (peaks, (target - p)[:2]))
+        shared = (capped(_shares(cap, d, a[:2])) for d in (peaks, (target - p)[:2]))
         return min(shared, key=lambda trajectory: trajectory.duration)
 
     def _run_to(self, p, v, a, target: np.ndarray, limits: ReferenceLimits) -> Trajectory:
@@ -487,14 +487,27 @@ def _horizontal(acceleration, caps) -> tuple[float, float, float]:
     return (min(acceleration[0], caps[0]), min(acceleration[1], caps[1]), acceleration[2])
 
 
-def _shares(cap: float, direction) -> np.ndarray:
+def _shares(cap: float, direction, current) -> np.ndarray:
     """Per-axis x/y acceleration limits (2,) m/s² whose squares sum to ``cap`` m/s²
-    squared, so any x/y acceleration within them is within the cap: along ``direction``
-    (2,) (a zero one shares equally), each at least 10 % of the cap."""
+    squared, so any x/y acceleration within them is within the cap.
+
+    They follow ``direction`` (2,) (a zero one shares equally), each at least 10 % of
+    the cap; and at least the path's ``current`` x/y acceleration (2,) m/s² when that is
+    within the cap, the other axis then taking what is left (at least 10 %): an axis
+    started above its limit brakes to it first, and the two together could exceed
+    the cap meanwhile.
+    """
     d = np.abs(np.asarray(direction, dtype=float))
     norm = np.hypot(*d)
     d = np.maximum(d / norm, 0.1) if norm > 1e-9 else np.ones(2)
-    return cap * d / np.hypot(*d)
+    caps = cap * d / np.hypot(*d)
+    now = np.abs(np.asarray(current, dtype=float))
+    short = now > caps
+    if np.any(short) and np.hypot(*now) <= cap * (1 + 1e-9):  # then one axis: |caps| = cap
+        i = int(np.argmax(short))
+        caps[i] = now[i]
+        caps[1 - i] = max(np.sqrt(max(cap**2 - now[i] ** 2, 0.0)), 0.1 * cap)
+    return caps
 
 
 def _peak_accelerations(trajectory: Trajectory) -> np.ndarray:

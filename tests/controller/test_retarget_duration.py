@@ -1,5 +1,5 @@
 """A retarget mid-move takes about as long as Ruckig's own plan from the same state, and
-overshoots no more (issue 18, item 6).
+overshoots no more (issue 18, item 6), within the horizontal acceleration cap.
 
 The references here are the configs' own (their limits, horizontal acceleration and
 jerk caps) but unsmoothed: the plan does not depend on the smoothing, which only reads
@@ -75,7 +75,7 @@ def _overshoot(positions: np.ndarray, start, target) -> np.ndarray:
 
 def _check_retarget(name: str, ref: Reference, t: float, target, caps) -> None:
     """Retarget ``ref`` at ``t`` and compare it with plain Ruckig from its state there:
-    duration and overshoot (BOUNDS)."""
+    duration, overshoot (BOUNDS) and |a_xy| against the cap."""
     factor, allowance = BOUNDS[name]
     state = ref.at(t)
     duration = ref.set_target(t, target)
@@ -85,6 +85,8 @@ def _check_retarget(name: str, ref: Reference, t: float, target, caps) -> None:
     ruckig = np.array([plain.at_time(s)[0] for s in np.linspace(0.0, plain.duration, 600)])
     excess = _overshoot(path.position, state[0], target) - _overshoot(ruckig, state[0], target)
     assert excess.max() <= allowance
+    horizontal = np.hypot(path.acceleration[:, 0], path.acceleration[:, 1])
+    assert horizontal.max() <= caps[0] * (1.0 + 1e-9)
 
 
 def test_the_issues_retarget_on_the_crane_takes_as_long_as_plain_ruckig():
@@ -118,6 +120,14 @@ def test_the_issues_retarget_on_the_crane_takes_as_long_as_plain_ruckig():
     first=(0.1318, 0.65, 0.455),
     moment=0.5184,
     second=(0.7492, 0.3853, 0.7049),
+)
+# The old shares left y below its acceleration at the retarget: braking it to its share
+# while x rose to its own took |a_xy| 3 % past the cap.
+@example(
+    name="default.yaml",
+    first=(0.3923, -0.3984, 0.2331),
+    moment=0.6288,
+    second=(0.5061, 0.5002, 0.7923),
 )
 def test_a_retarget_mid_move_takes_about_as_long_as_plain_ruckig(name, first, moment, second):
     """From any moment of a move (``moment`` as a fraction of it) to any target."""
