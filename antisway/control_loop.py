@@ -163,6 +163,7 @@ class ControlLoop:
         self.source = source
         self.active = not standby
         self.ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors, adapt_in_step=False)
+        self.ctl.forces_act = self.active
         if delay_steps is not None:
             self.ctl.set_delay(delay_steps)
         self.counts = _Counters()
@@ -388,6 +389,7 @@ class ControlLoop:
         if self.active:
             return None, []
         self.active = True
+        self.ctl.forces_act = True
         cmd, self._shadow = self._shadow, None
         return cmd, [("event", "took_over", f"standby controller takes over: {why}", None)]
 

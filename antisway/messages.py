@@ -32,11 +32,11 @@ from functools import cache
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from antisway.metrics import spread
 from controller import ControlLaw, ReferenceLimits
-from model.sensors import CHANNELS, ChannelName, Sample
+from model.sensors import CHANNELS, Sample
 from sim import FaultKind
 
 #: The schema version every message carries.
@@ -65,32 +65,66 @@ class Message(BaseModel):
     t: Finite
 
 
-#: Values per sensor channel (model.sensors.CHANNELS).
-CHANNEL_SIZES = {name: part.stop - part.start for name, part in CHANNELS.items()}
+Vec2 = Annotated[tuple[Finite, ...], Field(min_length=2, max_length=2)]
 
 
-class SensorSample(BaseModel):
-    """One sensor sample: ``channel`` (position, velocity, sway, sway_rate), the time ``t``
-    it was measured at (s, sim time) and its ``values`` (SI: m, m/s)."""
+class _SensorSample(BaseModel):
+    """One sensor sample: its ``channel``, the time ``t`` it was measured at (s, sim time)
+    and its ``values`` (SI: m, m/s); one model per channel, so that pydantic's core
+    checks each channel's number of values."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    channel: ChannelName
     t: Finite
-    values: tuple[Finite, ...]
-
-    @model_validator(mode="after")
-    def _sized(self) -> SensorSample:
-        if len(self.values) != CHANNEL_SIZES[self.channel]:
-            raise ValueError(
-                f"values: a {self.channel} sample has {CHANNEL_SIZES[self.channel]} values, "
-                f"not {len(self.values)}"
-            )
-        return self
 
     def sample(self) -> Sample:
         """As the controller takes it (model.sensors.Sample)."""
         return Sample(self.channel, self.t, self.values)
+
+
+class PositionSample(_SensorSample):
+    """``position``: the end-effector's [x, y, z], m."""
+
+    channel: Literal["position"]
+    values: Vec3
+
+
+class VelocitySample(_SensorSample):
+    """``velocity``: the end-effector's [ẋ, ẏ, ż], m/s."""
+
+    channel: Literal["velocity"]
+    values: Vec3
+
+
+class SwaySample(_SensorSample):
+    """``sway``: the sphere's offset from the pivot [x_AB, y_AB], m."""
+
+    channel: Literal["sway"]
+    values: Vec2
+
+
+class SwayRateSample(_SensorSample):
+    """``sway_rate``: the offset's rate [ẋ_AB, ẏ_AB], m/s."""
+
+    channel: Literal["sway_rate"]
+    values: Vec2
+
+
+#: A sample of any channel, told apart by its ``channel``.
+SensorSample = Annotated[
+    PositionSample | VelocitySample | SwaySample | SwayRateSample, Field(discriminator="channel")
+]
+_SAMPLE_TYPES = {
+    "position": PositionSample,
+    "velocity": VelocitySample,
+    "sway": SwaySample,
+    "sway_rate": SwayRateSample,
+}
+
+
+def sample_message(sample: Sample) -> _SensorSample:
+    """The wire form of a sensor sample (model.sensors.Sample)."""
+    return _SAMPLE_TYPES[sample.channel](channel=sample.channel, t=sample.t, values=sample.values)
 
 
 class State(Message):
@@ -109,6 +143,16 @@ class State(Message):
     def measurement(self) -> tuple[Sample, ...]:
         """The samples as the controller takes them."""
         return tuple(s.sample() for s in self.samples)
+
+    @classmethod
+    def perfect(cls, seq: int, t: float, x, fault: FaultKind | None = None) -> State:
+        """What a perfect sensor of the whole state x (10,) sends at t: every channel,
+        exact, measured now."""
+        values = [float(v) for v in x]
+        samples = [
+            sample_message(Sample(name, t, tuple(values[part]))) for name, part in CHANNELS.items()
+        ]
+        return cls(seq=seq, t=t, samples=samples, fault=fault)
 
 
 class Truth(Message):

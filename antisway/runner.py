@@ -68,6 +68,8 @@ from model import sway_deg
 START_TIMEOUT_S = 60.0
 #: No state for this long while playing is an error, s (wall clock).
 STATE_TIMEOUT_S = 10.0
+#: How long the end waits for the truth beside the last state, s.
+FINAL_TRUTH_WAIT_S = 2.0
 #: SIGTERM, then SIGKILL after this long, s.
 STOP_TIMEOUT_S = 5.0
 #: Progress lines in a log (stderr not a terminal): one per this many seconds, wall clock.
@@ -162,6 +164,8 @@ class Run:
         self.last_state: State | None = None
         self.last_state_at: float | None = None
         self.sway_deg: float | None = None  # the last truth's, for the progress
+        self.truth_seq = -1  # the newest truth's seq
+        self.final: tuple[int, float] | None = None  # the last state's seq, and when it came
         self.state_t: dict[int, float] = {}  # seq → t of the states seen before t0
         self.targets_sent = False
         self.law = "-"
@@ -321,7 +325,12 @@ class Run:
             if topic == "state":
                 self._on_state(decode(State, payload))
             elif topic == "truth":
-                self.sway_deg = float(sway_deg(decode(Truth, payload).x, self.cfg.truth.l))
+                truth = decode(Truth, payload)
+                self.sway_deg = float(sway_deg(truth.x, self.cfg.truth.l))
+                with self.lock:
+                    self.truth_seq = max(self.truth_seq, truth.seq)
+                    if self.final is not None and self.truth_seq >= self.final[0]:
+                        self.done.set()
             elif topic == "cmd":
                 self._on_cmd(payload)
             elif topic == "status" and b'"controller"' in payload:
@@ -347,8 +356,14 @@ class Run:
                 return
             t = state.t - self.t0
             self._send_all_targets(state.t)
-            if t >= self.scenario.duration_s - 1e-9 or state.fault is not None:
-                self.done.set()
+            if self.final is None and (
+                t >= self.scenario.duration_s - 1e-9 or state.fault is not None
+            ):
+                # the end: once the truth beside this state is recorded too (its topic is
+                # not the states' real-time one), or FINAL_TRUTH_WAIT_S later without it
+                self.final = (state.seq, time.monotonic())
+                if self.truth_seq >= state.seq:
+                    self.done.set()
 
     def _send_all_targets(self, now: float) -> None:
         """Queue the scenario's targets once (call under ``lock``, t0 known), each stamped
@@ -372,6 +387,9 @@ class Run:
         """Wait for the end, showing the progress; watch the nodes and the states."""
         started = time.monotonic()
         while not self.done.wait(0.1):
+            if self.final is not None and time.monotonic() - self.final[1] > FINAL_TRUTH_WAIT_S:
+                self.done.set()  # a rig that publishes no truth
+                break
             self._check()
             with self.lock:
                 state, at, t0 = self.last_state, self.last_state_at, self.t0

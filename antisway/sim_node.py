@@ -62,11 +62,11 @@ from antisway.messages import (
     EventKind,
     FaultInfo,
     Percentiles,
-    SensorSample,
     SimStatus,
     State,
     Truth,
     encode,
+    sample_message,
 )
 from antisway.rate_limit import RateLimit
 from antisway.sim_inbox import CommandInbox
@@ -185,7 +185,7 @@ class SimNode:
         on ``truth`` (for metrics and tools), both numbered by the step."""
         sim = self.sim
         kind = sim.fault and sim.fault.kind
-        samples = [SensorSample(channel=s.channel, t=s.t, values=s.values) for s in sim.measure()]
+        samples = [sample_message(s) for s in sim.measure()]
         payload = encode(State(seq=sim.k, t=sim.t, samples=samples, fault=kind))
         self.inbox.sent(sim.k, time.perf_counter())  # a late answer is now refused,
         self.inbox.arrived.clear()  # so no older one can set this after the clear

@@ -273,10 +273,11 @@ def layout(rig: str) -> str:
         ),
     )
     sway = fl.PlotPanel(
-        title="sway: sphere offset from the pivot, m",
+        title="sway: sphere offset from the pivot, m (the sim's truth, the controller's estimate)",
         config=fl.PlotConfig(
             paths=[
-                series(f"state.x[{i}]", name)
+                series(f"{topic}.x[{i}]", f"{name} {topic}")
+                for topic in ("truth", "estimate")
                 for i, name in zip(range(NX)[SWAY], ("x_AB", "y_AB"), strict=True)
             ]
         ),

@@ -74,7 +74,7 @@ def record(cfg: Config, episodes: int):
     settings = dataclasses.replace(cfg.controller, solver=solver)
 
     def make_law():
-        ctl = AntiSwayController(cfg.plant, settings)
+        ctl = AntiSwayController(cfg.plant, settings, cfg.sensors)
         recorder = _Recorder(ctl.solver)
         ctl.solver = recorder
         last.update(recorder=recorder, qp=ctl.qp)

@@ -16,7 +16,12 @@ null``). Per case (antisway.metrics):
 * peak sway, and the peak horizontal force |u_x|, |u_y|.
 
 A case misses when the ratio exceeds 1.2, the residual 0.1°, the peak sway the sway
-limit, or the plant falls. Writes its section of bench/results.md and
+limit, or the plant falls. These cases run with perfect sensors (``sensors.preset:
+perfect``); the sensing axis runs the shipped sensor presets (the pivot encoder, the
+crane camera) × the plant variations × 0, 1 and 2 control periods of actuator delay
+that nobody told the controller (``sim.actuator.delay_s``), ours beside the shaped PDs
+(which read only the end-effector's encoders). Metrics judge the true state, never
+the measured one. Writes its section of bench/results.md and
 bench/residual_vs_length.png.
 """
 
@@ -56,6 +61,11 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).with_name("results.md")
 PLOT = Path(__file__).with_name("residual_vs_length.png")
 DETERMINISTIC = ("controller.solver.time_limit_fraction=null",)
+PERFECT = ("sensors.preset=perfect",)
+#: The sensing axis: presets, untold delays (control periods), plants.
+SENSOR_PRESETS = ("pivot_encoder", "crane_camera")
+UNTOLD_DELAYS = (0, 1, 2)
+SENSING_PLANTS = ("nominal", "l ×0.7", "l ×1.3", "m_s ×0.7", "m_s ×1.3")
 MAX_RATIO = 1.2
 MAX_RESIDUAL_DEG = 0.1
 RESIDUAL_AFTER_S = 0.5
@@ -124,9 +134,10 @@ class LQRTracker(TargetLaw):
         self._force_min = np.asarray(cfg.controller.limits.force_min)
         self._force_max = np.asarray(cfg.controller.limits.force_max)
 
-    def step(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for the state x (10,) at t s."""
+    def step(self, t: float, y) -> np.ndarray:
+        """The force (3,) N at t s for the samples y (the newest of each channel)."""
         self._start(t)
+        x = self._seen(y)
         s = self.reference.sample(t, self._dt, 0)
         a = s.acceleration[0]
         x_ref = np.r_[
@@ -155,14 +166,6 @@ def _ours(cfg: Config) -> AntiSwayController:
     return new_controller(cfg)
 
 
-def adapt(k: int, t: float, ctl: AntiSwayController) -> None:
-    """Apply the length the controller estimated, between two steps (a node does the
-    same off its control thread: ``prepare`` is the slow part)."""
-    plant = ctl.plant_estimate()
-    if plant is not None:
-        ctl.apply(ctl.prepare(ctl.settings, plant))
-
-
 def _pd(shaper):
     def make(cfg: Config) -> ServoPD:
         return ServoPD(cfg, None if shaper is None else shaper(servo_sway_frequency(cfg.plant)))
@@ -171,7 +174,7 @@ def _pd(shaper):
 
 
 CONTROLLERS = (
-    *(Controller(name, _ours, overrides, adapt) for name, overrides in VARIANTS.items()),
+    *(Controller(name, _ours, overrides) for name, overrides in VARIANTS.items()),
     Controller("PD + ZV", _pd(zv)),
     Controller("PD + ZVD", _pd(zvd)),
     Controller("PD + EI", _pd(ei)),
@@ -196,6 +199,7 @@ class Case:
     fault: str | None
     sway_limit_deg: float
     note: str = ""
+    sensing: str = "perfect"
 
     @property
     def ratio(self) -> float:
@@ -232,13 +236,25 @@ def variant_config(setup: Setup, plant_overrides, controller: Controller) -> tup
         return load(setup, plant_overrides), "overrides unknown: ran as shipped"
 
 
-def run_case(setup: Setup, move, plant, controller: Controller) -> Case:
+def run_case(
+    setup: Setup, move, plant, controller: Controller, sensing: tuple[str, int] | None = None
+) -> Case:
+    """One closed loop; ``sensing``: (sensor preset, untold delay in control periods),
+    None = perfect sensors and no delay."""
     move_name, target = move
     plant_name, field, factor = plant
     nominal = load(setup)
     plant_overrides = (
         [] if factor == 1.0 else [f"sim.plant.{field}={factor * getattr(nominal.plant, field)}"]
     )
+    if sensing is None:
+        plant_overrides += PERFECT
+    else:
+        preset, delay = sensing
+        plant_overrides += [
+            f"sensors.preset={preset}",
+            f"sim.actuator.delay_s={delay * nominal.controller.dt}",
+        ]
     cfg, note = variant_config(setup, plant_overrides, controller)
     trace = run_loop(
         cfg,
@@ -263,6 +279,7 @@ def run_case(setup: Setup, move, plant, controller: Controller) -> Case:
         fault=None if trace.fault is None else trace.fault.kind,
         sway_limit_deg=cfg.controller.limits.sway_deg,
         note=note,
+        sensing="perfect" if sensing is None else f"{sensing[0]}, delay {sensing[1]}",
     )
 
 
@@ -277,6 +294,67 @@ def run_all(quick: bool = False) -> list[Case]:
                 for controller in CONTROLLERS:
                     cases.append(run_case(setup, move, plant, controller))
     return cases
+
+
+def run_sensing(quick: bool = False) -> list[Case]:
+    """The sensing axis (module docstring): the longer single-axis move of each setup;
+    ``quick``: delays 0 and 2, lengths ×0.7, 1, 1.3 only."""
+    plants = [p for p in PLANTS if p[0] in SENSING_PLANTS]
+    delays = UNTOLD_DELAYS
+    if quick:
+        plants = [p for p in plants if p[0] in ("nominal", "l ×0.7", "l ×1.3")]
+        delays = (0, 2)
+    laws = [c for c in CONTROLLERS if c.name == "ours" or c.name in SHAPED]
+    return [
+        run_case(setup, setup.moves[1], plant, law, (preset, delay))
+        for setup in SETUPS
+        for preset in SENSOR_PRESETS
+        for delay in delays
+        for plant in plants
+        for law in laws
+    ]
+
+
+def sensing_rows(cases: list[Case]) -> list[str]:
+    """Per configuration, preset and untold delay: ours (worst over the plants) beside
+    the best shaped PD, and whether the bar is met (every case within 1.2× and 0.1°,
+    no fall, and on the crane never above the best shaper's residual)."""
+    lines = [
+        "| configuration | sensors, untold delay | ours: worst ratio | worst residual ° "
+        "| missed | best shaper's worst residual ° | ours ≤ best shaper, every case "
+        "| meets the bar |",
+        "|---|---|---:|---:|---:|---:|---|---|",
+    ]
+    for setup in SETUPS:
+        for label in dict.fromkeys(c.sensing for c in cases if c.setup == setup.name):
+            group = [c for c in cases if c.setup == setup.name and c.sensing == label]
+            ours = [c for c in group if c.controller == "ours"]
+            if not ours:
+                continue
+            ok = [c for c in ours if not c.fault]
+            worst_ratio = max((c.ratio for c in ok), default=math.inf)
+            worst_residual = max((c.residual_deg for c in ok), default=math.inf)
+            fell = len(ours) - len(ok)
+            below = True
+            best_worst = 0.0
+            for c in ours:
+                shaped = [
+                    s.residual_deg
+                    for s in group
+                    if s.controller in SHAPED and s.plant == c.plant and not s.fault
+                ]
+                if shaped:
+                    best_worst = max(best_worst, min(shaped))
+                    below &= not c.fault and c.residual_deg <= min(shaped)
+            missed = sum(bool(c.misses) for c in ours)
+            bar = missed == 0 and (below or setup.name != "crane")
+            lines.append(
+                f"| {setup.name} | {label} | {_num(worst_ratio, 2)} "
+                f"| {_num(worst_residual, 3)} | {missed}/{len(ours)}"
+                f"{f' ({fell} fell)' if fell else ''} | {best_worst:.3f} "
+                f"| {'yes' if below else '**no**'} | {'yes' if bar else '**no**'} |"
+            )
+    return lines
 
 
 # -- the report -------------------------------------------------------------------------
@@ -421,7 +499,9 @@ def plot(cases: list[Case], path: Path = PLOT) -> None:
     plt.close(fig)
 
 
-def section(cases: list[Case], seconds: float, quick: bool) -> list[str]:
+def section(
+    cases: list[Case], seconds: float, quick: bool, sensing: list[Case] | None = None
+) -> list[str]:
     """The quality section of bench/results.md, between its markers."""
     gains = (
         f"PD: ω_n = {SERVO_RATIO:g}·√(g/l), ζ = {SERVO_DAMPING:g}, Kp = (m_e+m_s)ω_n², "
@@ -453,7 +533,16 @@ def section(cases: list[Case], seconds: float, quick: bool) -> list[str]:
         "",
         *shaper_rows(cases),
         "",
-        "### Every case",
+        "### With real sensors and untold delays",
+        "",
+        f"- {len(sensing or [])} closed loops; "
+        f"{setup_moves_text()}; plants "
+        + ", ".join(SENSING_PLANTS)
+        + (" (--quick: fewer)" if quick else ""),
+        "",
+        *sensing_rows(sensing or []),
+        "",
+        "### Every case (perfect sensors)",
         "",
         *case_rows(cases),
         "<!-- quality:end -->",
@@ -471,12 +560,17 @@ def write_section(lines: list[str], path: Path = RESULTS) -> None:
     path.write_text(text)
 
 
+def setup_moves_text() -> str:
+    return ", ".join(f"{s.name} {s.moves[1][0]}" for s in SETUPS)
+
+
 def report(quick: bool = False) -> list[str]:
     """Run the benchmark, write the plot; the section's lines."""
     started = time.monotonic()
     cases = run_all(quick)
+    sensing = run_sensing(quick)
     plot(cases)
-    return section(cases, time.monotonic() - started, quick)
+    return section(cases, time.monotonic() - started, quick, sensing)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -61,7 +61,7 @@ def ints(values) -> str:
 # -- the closed loops -------------------------------------------------------------------
 def ours(cfg: Config):
     """Our controller: the runner times ctl.step(t, x); the split is measured off the clock."""
-    ctl = AntiSwayController(cfg.plant, cfg.controller)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
     extra = {"sample_ns": []}
     N, dt = cfg.controller.horizon, cfg.controller.dt
 

@@ -31,7 +31,8 @@ import numpy as np
 
 from antisway.config import Config
 from controller import ControllerSettings, Reference, build_reference
-from model import POS, VEL, PlantParams
+from model import NX, POS, VEL, PlantParams
+from model.sensors import CHANNELS
 
 #: The servo's natural frequency over the pendulum's √(g/l): stiff enough that the
 #: load's reaction (m_s·g·θ) moves the end-effector by well under a millimetre.
@@ -137,13 +138,24 @@ class ShapedReference:
 
 
 class TargetLaw:
-    """Base of the baseline laws: targets set before the first step start at its time."""
+    """Base of the baseline laws: targets set before the first step start at its time.
+    A law is stepped with the sensors' samples (or a whole state (10,)); it reads the
+    newest sample of each channel as it comes, unfiltered (:meth:`_seen`)."""
 
     def __init__(self, reference):
         self.reference = reference
         self._pending: tuple | None = None
         self._started = False
         self._t = 0.0
+        self._x = np.zeros(NX)  # the newest sample of each channel, zeros before any
+
+    def _seen(self, y) -> np.ndarray:
+        """The state (10,) the newest samples show (a state (10,) is taken as it is)."""
+        if isinstance(y, np.ndarray) and y.shape == (NX,):
+            return y
+        for sample in y:
+            self._x[CHANNELS[sample.channel]] = sample.values
+        return self._x
 
     def set_target(self, position, limits=None, t: float | None = None):
         if not self._started:
@@ -180,9 +192,10 @@ class ServoPD(TargetLaw):
         self._force_min = np.asarray(cfg.controller.limits.force_min)
         self._force_max = np.asarray(cfg.controller.limits.force_max)
 
-    def step(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for the state x (10,) at t s."""
+    def step(self, t: float, y) -> np.ndarray:
+        """The force (3,) N at t s for the samples y: the end-effector's encoders only."""
         self._start(t)
+        x = self._seen(y)
         p, v, a = self.reference.at(t)
         u = self.mass * a + self.kp * (p - x[POS]) + self.kd * (v - x[VEL]) + self._weight
         return np.clip(u, self._force_min, self._force_max)

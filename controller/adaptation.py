@@ -1,20 +1,25 @@
 """Online estimate of the pole length from the sensors' samples, with its uncertainty.
 
 The rod can only push or pull along itself, so the sphere's acceleration plus gravity
-points along the pole: horizontally, ``r̈_B = s·g·o / h`` per axis, with o = (x_AB,
-y_AB) the sway offset, h = √(l² − |o|²) and s = +1 inverted, −1 hanging (the sphere's
-vertical acceleration is neglected beside g). The sphere is at ``p_A + o``, so
-integrating twice over a window gives, per axis,
+points along the pole: horizontally, ``r̈_B = s·o·(g + z̈_B) / h`` per axis, with
+o = (x_AB, y_AB) the sway offset, h = √(l² − |o|²), z_B = z_A + s·h the sphere's height
+and s = +1 inverted, −1 hanging. The sphere is at ``p_A + o``, so integrating twice over
+a window gives, per axis,
 
-    p_A(τ) + o(τ) = a + b·τ + (1/l)·Φ(τ),    Φ = s·g·∬ o·l/h,
+    p_A(τ) + o(τ) = a + b·τ + c·τ² + (1/l)·Φ(τ),    Φ = s·∬ o·(l/h)·(g + z̈_B),
 
-linear in 1/l (l/h = 1/cos θ ≈ 1 is taken at the last estimate), with a window's own
-start position and velocity (a, b). A least-squares fit over non-overlapping windows of
-about two sway time constants needs no mass, no force and no model, and never
-differences a noisy sample: the sensors' noise sits in the left side only, and is
-integrated in Φ. Its uncertainty is the regression's (the residuals' variance over the
-information Σ Φ̃², Φ̃ being Φ with each window's line removed), so a noisy sensor gives
-a wide estimate, never a confident wrong one. A jump of the state (a push) spoils the
+linear in 1/l (l/h = 1/cos θ and z̈_B, the second difference of the sphere's height over
+the window's samples, are taken at the last estimate), with a window's own
+start position and velocity (a, b) and a steady push's acceleration 2c (wind on the
+sphere, or an offset of the sway sensor's zero: both lean the pole without accelerating
+it, and the lean would otherwise read as a length). A least-squares fit over
+non-overlapping windows of half a sway time constant √(l/g) (short, so that the first
+estimate comes early in the first move: a model corrected late costs more than it
+saves) needs no mass, no force and no model, and never differences a noisy sample in
+the regression: the sensors' noise sits in the left side, and is integrated in Φ. Its
+uncertainty is the regression's (the residuals' variance over the information Σ Φ̃²,
+Φ̃ being Φ with each window's parabola removed), so a noisy sensor gives a wide
+estimate, never a confident wrong one. A jump of the state (a push) spoils the
 window it falls in: :meth:`LengthEstimator.reset` drops it.
 """
 
@@ -29,8 +34,9 @@ from model import PlantParams
 
 #: The fewest sway samples a window is fitted with.
 MIN_WINDOW_SAMPLES = 6
-#: A window spans this many sway time constants sqrt(l/g) of the prior length.
-WINDOW_TIME_CONSTANTS = 2.0
+#: A window spans this many sway time constants sqrt(l/g) of the prior length (at least
+#: MIN_WINDOW_SAMPLES samples).
+WINDOW_TIME_CONSTANTS = 0.5
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -47,8 +53,8 @@ class LengthEstimator:
         self._g = params.g
         self._prior = params.l
         self._window_s = WINDOW_TIME_CONSTANTS * math.sqrt(params.l / params.g)
-        self._positions: deque[tuple[float, np.ndarray]] = deque(maxlen=POSITIONS_KEPT)
-        self._window: list[tuple[float, np.ndarray]] = []  # (t, o (2,)) not yet fitted
+        self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
+        self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) not yet fitted
         # the fit's sums over fitted windows and axes: Σỹ², ΣỹΦ̃, ΣΦ̃², degrees of freedom
         self._yy = self._yp = self._pp = 0.0
         self._dof = 0
@@ -83,13 +89,16 @@ class LengthEstimator:
 
     def update(self, samples) -> None:
         """Take one period's samples (any channels; position and sway are used)."""
+        window = self._window
         for sample in samples:
             if sample.channel == "position":
-                self._positions.append((sample.t, np.asarray(sample.values, dtype=float)))
+                self._positions.append((sample.t, sample.values))
             elif sample.channel == "sway":
-                self._window.append((sample.t, np.asarray(sample.values, dtype=float)))
-        window = self._window
-        window.sort(key=lambda item: item[0])
+                if window and sample.t < window[-1][0]:
+                    window.append((sample.t, sample.values))
+                    window.sort(key=lambda item: item[0])
+                else:
+                    window.append((sample.t, sample.values))
         if len(window) < MIN_WINDOW_SAMPLES or window[-1][0] - window[0][0] < self._window_s:
             return
         if not self._positions or self._positions[-1][0] < window[-1][0] - 1e-9:
@@ -97,35 +106,46 @@ class LengthEstimator:
         self._fit(window)
         self._window = []
 
-    def _fit(self, window: list[tuple[float, np.ndarray]]) -> None:
-        """Add one window's least-squares sums (both axes)."""
+    def _fit(self, window: list[tuple[float, tuple]]) -> None:
+        """Add one window's least-squares sums (both axes); the terms taken at the
+        estimate (l/h, z̈_B) are refitted with the window's own estimate, thrice."""
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window])  # (n, 2)
         positions = self._positions_at(times)
         if positions is None:
             return
-        length = self.length or self._prior
-        lean = 1.0 / np.sqrt(np.maximum(1.0 - (offsets**2).sum(axis=1) / length**2, 0.25))
         tau = times - times[0]
-        phi = self._sign * self._g * _double_integral(tau, offsets * lean[:, None])
-        y = positions + offsets
-        basis = np.column_stack([np.ones_like(tau), tau])
+        basis = np.column_stack([np.ones_like(tau), tau, tau * tau])
         projector = np.eye(tau.size) - basis @ np.linalg.pinv(basis)
-        y_t, phi_t = projector @ y, projector @ phi
+        y_t = projector @ (positions[:, :2] + offsets)
+        length = self.length or self._prior
+        for _ in range(3):
+            phi_t = projector @ self._phi(tau, offsets, positions[:, 2], length)
+            yp, pp = float((y_t * phi_t).sum()), float((phi_t * phi_t).sum())
+            if yp <= 0.0 or pp <= 0.0:
+                break
+            length = (self._pp + pp) / (self._yp + yp)
         self._yy += float((y_t * y_t).sum())
         self._yp += float((y_t * phi_t).sum())
         self._pp += float((phi_t * phi_t).sum())
-        self._dof += 2 * (tau.size - 2)
+        self._dof += 2 * (tau.size - 3)
         self.windows += 1
 
+    def _phi(self, tau, offsets, z_A, length: float) -> np.ndarray:
+        """Φ (n, 2) over a window at the pole length ``length``, m."""
+        h = length * np.sqrt(np.maximum(1.0 - (offsets**2).sum(axis=1) / length**2, 0.25))
+        height = z_A + self._sign * h  # z_B, m
+        vertical = self._g + np.gradient(np.gradient(height, tau), tau)  # g + z̈_B, m/s²
+        return self._sign * _double_integral(tau, offsets * (length / h * vertical)[:, None])
+
     def _positions_at(self, times: np.ndarray) -> np.ndarray | None:
-        """The end-effector's horizontal positions (n, 2) at ``times``, interpolated from
-        the position samples (None where they do not reach)."""
+        """The end-effector's positions (n, 3) at ``times``, interpolated from the position
+        samples (None where they do not reach)."""
         t = np.array([t for t, _ in self._positions])
         if t[0] > times[0] + 1e-9:
             return None
-        p = np.array([v[:2] for _, v in self._positions])
-        return np.column_stack([np.interp(times, t, p[:, i]) for i in range(2)])
+        p = np.array([v for _, v in self._positions])
+        return np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
 
 
 def _double_integral(tau: np.ndarray, f: np.ndarray) -> np.ndarray:

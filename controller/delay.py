@@ -13,7 +13,6 @@ end-effector's velocity (or position) at every control period.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
@@ -25,6 +24,8 @@ FORGET_S = 2.0
 MIN_CORRELATION = 0.6
 #: … and the current one's by this much.
 MARGIN = 0.1
+#: The candidates are compared every this many periods (the sums change slowly).
+CHOOSE_EVERY = 8
 
 
 class DelayIdentifier:
@@ -43,12 +44,14 @@ class DelayIdentifier:
         self._decay = math.exp(-dt / FORGET_S)
         self._n = max_steps + 1
         self.steps = min(steps, max_steps)
-        self._sent: deque[np.ndarray] = deque(maxlen=self._n + 1)  # u_{k-1}, u_{k-2}, …
+        self._sent = np.zeros((self._n + 1, 3))  # u_{k-1}, u_{k-2}, … (rows)
+        self._count = 0  # forces sent so far (the rows are valid once it reaches n + 1)
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (v_k, x̂_k)
         self._e_prev: np.ndarray | None = None
         self._cross = np.zeros(self._n)
         self._bb = np.zeros(self._n)
         self._ee = 0.0
+        self._count_since = 0  # updates since the last choice
 
     @property
     def correlations(self) -> np.ndarray:
@@ -62,12 +65,12 @@ class DelayIdentifier:
         if velocity is None:
             self._last = self._e_prev = None
             return self.steps
-        if self._last is not None and len(self._sent) == self._sent.maxlen:
+        if self._last is not None and self._count > self._n:
             v_prev, x_prev = self._last
             e = velocity - v_prev - self._A_v @ x_prev
             if self._e_prev is not None:
                 de = e - self._e_prev
-                forces = np.array(self._sent)  # (n+1, 3): u_{k-1}, u_{k-2}, …, u_{k-n-1}
+                forces = self._sent  # (n+1, 3): u_{k-1}, u_{k-2}, …, u_{k-n-1}
                 # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted
                 # over the last period if the delay is d
                 b = (forces[:-1] - forces[1:]) @ self._B_v.T  # (n, 3)
@@ -75,14 +78,19 @@ class DelayIdentifier:
                 self._cross = lam * self._cross + b @ de
                 self._bb = lam * self._bb + (b * b).sum(axis=1)
                 self._ee = lam * self._ee + float(de @ de)
-                self._choose()
+                self._count_since += 1
+                if self._count_since >= CHOOSE_EVERY:
+                    self._count_since = 0
+                    self._choose()
             self._e_prev = e
         self._last = (np.asarray(velocity, dtype=float).copy(), np.asarray(x_hat).copy())
         return self.steps
 
     def sent(self, u: np.ndarray) -> None:
         """The force (3,) N sent at this period."""
-        self._sent.appendleft(np.asarray(u, dtype=float).copy())
+        self._sent[1:] = self._sent[:-1]
+        self._sent[0] = u
+        self._count += 1
 
     def _choose(self) -> None:
         rho = self.correlations

@@ -135,6 +135,11 @@ class DisturbanceEstimator:
         self.t: float | None = None  # the time of z, s
         self.P = self.P0.copy()
         self._history: deque[_Period] = deque(maxlen=MAX_HISTORY)
+        # per pattern of channels taken each period: (prior P, gain, posterior P, the
+        # innovations' bounds) once the covariance stopped changing under it
+        self._steady: dict[tuple[str, ...], tuple[np.ndarray, ...]] = {}
+        self._last_pattern: tuple[str, ...] | None = None
+        self._last_prior: np.ndarray | None = None
         self.jumps = 0  # samples that were taken as jumps of the state
         self.late_dropped = 0  # samples older than the history, not taken
 
@@ -198,6 +203,8 @@ class DisturbanceEstimator:
             self.reset(self.initial_state(samples))
         steps = 0 if self.t is None else max(0, round((t - self.t) / self.dt))
         u = np.asarray(u_applied, dtype=float)
+        if steps == 1 and self._steady_update(t, samples, u, drift):
+            return self.z
         if self._history and steps == 0:
             pass  # the same period again: only its new samples
         else:
@@ -217,6 +224,42 @@ class DisturbanceEstimator:
         if oldest < len(self._history):
             self._replay(oldest)
         return self.z
+
+    def _steady_update(self, t: float, samples: list[Sample], u, drift) -> bool:
+        """One period on the steady gain, when the covariance has converged under this
+        period's pattern of samples (all measured now, as the last periods'): the same
+        update as the full one at a few products' cost. False: not steady, nothing done."""
+        half = 0.5 * self.dt + 1e-9
+        if any(abs(s.t - t) > half for s in samples):
+            return False
+        pattern = tuple(s.channel for s in samples)
+        steady = self._steady.get(pattern)
+        if steady is None or pattern != self._last_pattern:
+            return False
+        prior, gain, posterior, bounds, idx = steady
+        period = self._period(t, u, drift, 1)
+        z = self.A @ self.z + self.B @ (u - self.u_op)
+        z[:NX] += period.drift
+        period.z, period.P = z, prior
+        y = np.concatenate([s.values for s in samples]) if samples else np.zeros(0)
+        innovation = y - z[idx]
+        if np.any(np.abs(innovation) > bounds):
+            return False  # a jump: the full update opens the covariance
+        period.samples.extend(samples)
+        self._history.append(period)
+        self.z = z + gain @ innovation
+        self.P = posterior
+        self.t = t
+        return True
+
+    def _learn_steady(self, samples: list[Sample], prior: np.ndarray, gain, bounds, idx) -> None:
+        """Keep the gain of a pattern whose prior covariance stopped changing."""
+        pattern = tuple(s.channel for s in samples)
+        if pattern == self._last_pattern and self._last_prior is not None:
+            change = np.abs(prior - self._last_prior).max()
+            if change <= 1e-9 * np.abs(prior).max():
+                self._steady[pattern] = (prior, gain, self.P, bounds, idx)
+        self._last_pattern, self._last_prior = pattern, prior
 
     def predict_ahead(self, inputs: np.ndarray, drifts=None) -> np.ndarray:
         """The estimate (15,) after the forces ``inputs`` (n, 3) N act for one period each
@@ -260,17 +303,21 @@ class DisturbanceEstimator:
         """Re-run the filter from period j's prior to now, taking every period's samples."""
         history = self._history
         period = history[j]
+        last = len(history) - 1
         self.z, self.P = period.z.copy(), period.P.copy()
-        self._correct(period.samples)
+        self._correct(period.samples, learn=j == last)
         for i in range(j + 1, len(history)):
             period = history[i]
             self._predict(period.u, period.drift, period.steps)
             period.z, period.P = self.z.copy(), self.P.copy()
-            self._correct(period.samples)
+            self._correct(period.samples, learn=i == last)
 
-    def _correct(self, samples: list[Sample]) -> None:
-        """Take one period's samples, all at once (one gain)."""
+    def _correct(self, samples: list[Sample], learn: bool = False) -> None:
+        """Take one period's samples, all at once (one gain); ``learn``: this is the
+        newest period, whose gain may be the pattern's steady one."""
         if not samples:
+            if learn:
+                self._learn_steady(samples, self.P.copy(), np.zeros((NZ, 0)), np.zeros(0), [])
             return
         rows, values, variances = [], [], []
         for sample in samples:
@@ -282,8 +329,11 @@ class DisturbanceEstimator:
         y = np.concatenate(values)
         R = np.concatenate(variances)
         innovation = y - self.z[idx]
+        prior = self.P.copy()
         S = self.P[np.ix_(idx, idx)] + np.diag(R)
-        if np.any(np.abs(innovation) > self._gate * np.sqrt(np.diag(S))):
+        bounds = self._gate * np.sqrt(np.diag(S))
+        jump = bool(np.any(np.abs(innovation) > bounds))
+        if jump:
             self.jumps += 1  # a push: open the state, keep the disturbance
             P = self.P
             P[:NX, :NX] += np.diag(JUMP_VARIANCE)
@@ -295,6 +345,10 @@ class DisturbanceEstimator:
         self.z = self.z + K @ innovation
         self.P = self.P - K @ PC.T
         self.P = 0.5 * (self.P + self.P.T)
+        if learn and not jump:
+            self._learn_steady(samples, prior, K, bounds, idx)
+        elif learn:
+            self._last_pattern = self._last_prior = None
 
     def _steady_covariance(self) -> np.ndarray:
         """The prior covariance (15, 15) of a filter taking every measured channel each

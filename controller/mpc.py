@@ -242,6 +242,9 @@ class AntiSwayController:
             else None
         )
         self._delay_steps = delay.steps
+        #: Whether the forces this controller returns act on the rig (False: a hot standby's
+        #: do not, so they say nothing of the delay; its measurement pauses).
+        self.forces_act = True
         self._sent: collections.deque[np.ndarray] = collections.deque(
             [self.qp.u_op.copy() for _ in range(max_steps + 1)], maxlen=max_steps + 1
         )  # the forces sent, newest first
@@ -433,7 +436,7 @@ class AntiSwayController:
         d = self._delay_steps
         z = est.update(t, samples, self._sent[d], self._drift_at(t - dt))
         if self._delay is not None:
-            velocity = self._velocity_now(t, samples)
+            velocity = self._velocity_now(t, samples) if self.forces_act else None
             d = self._delay_steps = self._delay.update(velocity, z[:NX])
         if self._length is not None:
             if est.jumps != self._jumps:  # a push: not the pendulum's own motion

@@ -15,7 +15,7 @@ from collections import deque
 
 import numpy as np
 
-from model import POS, SWAY_RATE, VEL
+from model import POS, SWAY, SWAY_RATE, VEL
 from model.geometry import sway_angles, sway_offsets
 from model.sensors import Sample, Sensors
 
@@ -75,6 +75,8 @@ class SensorModel:
     def _measured(self, name: str, channel, x: np.ndarray) -> np.ndarray:
         """The channel's reading of the true state x (10,): noise, then quantisation."""
         scale = self._length if name == "sway_rate" else 1.0
+        if name == "sway" and channel.std == 0 and channel.quantum == 0:
+            return x[SWAY].copy()  # exact: no round trip through the angles
         values = {
             "position": x[POS],
             "velocity": x[VEL],

@@ -21,7 +21,7 @@ def test_a_short_move_reaches_its_target_and_the_trace_has_a_row_per_step(case):
     trace = run_loop(cfg, target, duration)
     n = round(duration / cfg.controller.dt)
     assert trace.t.shape == (n,) and trace.x.shape == (n, 10) and trace.u.shape == (n, 3)
-    assert trace.y is None and len(trace.laws) == n and trace.fault is None
+    assert len(trace.laws) == n and trace.fault is None
     np.testing.assert_allclose(np.diff(trace.t), cfg.controller.dt)
     assert trace.laws.count("mpc") > 0.95 * n
     # 0 iterations: no row could bind and OSQP was not called (its run time is then 0)
@@ -49,19 +49,19 @@ def test_a_timed_retarget_mid_move_is_set_at_its_step():
 
 
 def test_measured_state_hooks_and_a_law_override():
-    cfg = config("default.yaml", ["sim.noise.position=0.001"])
+    cfg = config("default.yaml", ["sensors.position.std=0.001"])
     after = []
     trace = run_loop(
         cfg,
         (0.0, 0.0, 0.0),
         0.1,
-        measured=True,
-        after_step=lambda k, t, ctl: after.append((k, t, ctl.stats.t)),
+        after_step=lambda k, t, ctl: after.append((k, t, ctl.stats.t, ctl.estimate)),
         law=lambda t, x, ctl: np.array([1.0, 0.0, cfg.plant.total_mass * cfg.plant.g]),
     )
-    assert trace.y is not None and np.abs(trace.y[:, POS] - trace.x[:, POS]).max() > 1e-4
+    estimates = np.array([a[3] for a in after])  # what the noisy encoder let it see
+    assert np.abs(estimates[:, POS] - trace.x[:, POS]).max() > 1e-4
     assert [a[0] for a in after] == list(range(20))
-    assert all(t == stats_t for _, t, stats_t in after)  # after each step, same step's time
+    assert all(t == stats_t for _, t, stats_t, _ in after)  # after each step, its time
     np.testing.assert_array_equal(trace.u[:, 0], 1.0)
     assert trace.x[-1, 3] > 0  # the override's force moved the end-effector
 

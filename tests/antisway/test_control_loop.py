@@ -9,10 +9,11 @@ import pytest
 
 import model
 from antisway.config import load_config
-from antisway.control_loop import ControlLoop, DelayPredictor, remote_reload_refusals
+from antisway.control_loop import ControlLoop, remote_reload_refusals
 from antisway.messages import ControllerStatus, State, Target
 from model import POS
 from sim import Simulator
+from tests.helpers import state_message
 
 DT = 0.005
 L = 0.5
@@ -23,7 +24,7 @@ def cfg_with(*overrides: str):
 
 
 def state(k: int, x=None, dt: float = DT) -> State:
-    return State(seq=k, t=k * dt, x=x if x is not None else [0.0] * 10)
+    return State.perfect(seq=k, t=k * dt, x=x if x is not None else [0.0] * 10)
 
 
 def events(out, kind=None):
@@ -42,7 +43,7 @@ def test_each_state_gets_a_command_with_its_seq_and_the_senders_identity():
     status = loop.status()
     assert status.steps == 1 and status.step_time_us.median == 120.0
     assert status.missed_deadlines == 0 and status.skipped_states == 0
-    assert [item[0] for item in out] == ["reference", "plan"]  # both due at the first state
+    assert [item[0] for item in out] == ["reference", "estimate", "plan"]  # due at the first state
 
 
 def test_telemetry_is_decimated_in_sim_time():
@@ -106,14 +107,14 @@ def test_a_move_a_gap_interrupts_goes_on_to_its_target_from_where_the_rig_is():
     cfg = cfg_with("controller.state_timeout_s=0.25", "controller.solver.time_limit_fraction=null")
     loop = ControlLoop(cfg)
     sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt)
-    loop.state(State(seq=0, t=sim.t, x=list(sim.state)), now=0.0)
+    loop.state(state_message(sim, 0), now=0.0)
     loop.target(Target(seq=0, t=0.0, position=[0.5, 0.0, 0.0]))
     now = 0.0
     for k in range(1, 1200):
         now += DT if k != 120 else 0.5  # mid-move, half a second without states
         if k == 120:
             assert events(loop.tick(now), "state_timeout")
-        cmd, out = loop.state(State(seq=k, t=sim.t, x=list(sim.state)), now=now)
+        cmd, out = loop.state(state_message(sim, k), now=now)
         if k == 120:
             assert "towards the same target" in events(out, "state_resumed")[0][2]
         sim.step(cmd.u)
@@ -154,7 +155,7 @@ def test_a_standby_steps_every_state_without_commanding_until_it_takes_over():
     for loop in (active, standby):
         assert loop.target(target) == []
     for k in range(200):
-        s = State(seq=k, t=sim.t, x=sim.measure().tolist())
+        s = state_message(sim, k)
         cmd, _ = active.state(s, now=k * DT)
         shadow, _ = standby.state(s, now=k * DT)
         assert shadow is None
@@ -166,7 +167,7 @@ def test_a_standby_steps_every_state_without_commanding_until_it_takes_over():
     pending, out = standby.take_over("test")
     assert "takes over" in events(out, "took_over")[0][2]
     assert pending.seq == 199 and pending.source == "b"  # the last state, answered at once
-    cmd, _ = standby.state(State(seq=200, t=sim.t, x=sim.measure().tolist()), now=1.0)
+    cmd, _ = standby.state(state_message(sim, 200), now=1.0)
     assert cmd.source == "b" and np.abs(np.subtract(cmd.u, u_active)).max() < 2.0
 
 
@@ -227,34 +228,21 @@ def test_a_tightened_file_limit_still_binds_a_remote_reload():
 
 
 # -- delay compensation -----------------------------------------------------------------
-def test_the_predictor_is_the_linear_model_over_the_sent_forces():
-    cfg = cfg_with()
-    p = DelayPredictor(cfg, steps=3)
-    x0 = np.array([0.1, 0, 0, 0.2, 0, 0, 0.01, 0, 0, 0])
-    forces = [p.u_op + np.array(du) for du in ([1.0, 0, 0], [2.0, 0, 0], [-1.0, 0.5, 0])]
-    for u in forces:
-        p.sent(u)
-    want = x0 - p.x_op
-    for u in forces:
-        want = p.A @ want + p.B @ (u - p.u_op)
-    assert p.predict(x0) == pytest.approx(want + p.x_op)
-    assert DelayPredictor(cfg, steps=0).predict(x0) is x0
-
-
-def single_move_with_delay(delay_steps: int, compensate: bool, drop: float = 0.0):
-    """The single move (0.5 m along x) in-process with the real plant, the command
-    reaching it ``delay_steps`` periods late and a share ``drop`` of commands lost
-    (the plant then holds the previous force). Returns (max sway °, final error m)."""
-    cfg = cfg_with()
-    loop = ControlLoop(cfg, delay_steps=delay_steps if compensate else 0)
-    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt)
+def single_move_with_delay(delay_steps: int, told: bool, identify: bool = True, drop=0.0):
+    """The single move (0.5 m along x) in-process with the real plant and its pivot
+    encoder, the command reaching it ``delay_steps`` periods late and a share ``drop`` of
+    commands lost (the plant then holds the previous force); the delay ``told`` to the
+    loop or not, measured by the controller or not. Returns (max sway °, final error m)."""
+    cfg = cfg_with(f"controller.delay.identify={str(identify).lower()}")
+    loop = ControlLoop(cfg, delay_steps=delay_steps if told else None)
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
     rng = np.random.default_rng(1)
     loop.target(Target(seq=0, t=0.2, position=[0.5, 0.0, 0.0]))
     line = [sim.safe_force()] * delay_steps
     held = sim.safe_force()
     peak = 0.0
     for k in range(int(5.0 / cfg.controller.dt)):
-        cmd, _ = loop.state(State(seq=k, t=sim.t, x=sim.measure().tolist()), now=sim.t)
+        cmd, _ = loop.state(state_message(sim, k), now=sim.t)
         line.append(np.array(cmd.u))
         arriving = line.pop(0)
         if rng.random() >= drop:
@@ -268,18 +256,21 @@ def single_move_with_delay(delay_steps: int, compensate: bool, drop: float = 0.0
 @pytest.mark.slow
 def test_delay_compensation_keeps_the_single_move_within_bounds():
     # The single move's bounds: sway < 16°, final error < 1 cm. 20 ms of command delay
-    # (4 periods of 5 ms) costs about 1.4° of sway and leaves a few mm of oscillation
-    # uncompensated; compensated, the move is as without delay, also with 10 % of the
-    # commands lost. At 40 ms the uncompensated loop fails (about 19°, oscillating).
-    sway_free, _ = single_move_with_delay(0, compensate=False)
-    sway_off, error_off = single_move_with_delay(4, compensate=False)
-    sway_on, error_on = single_move_with_delay(4, compensate=True)
+    # (4 periods of 5 ms) costs sway and leaves mm of oscillation when nobody compensates
+    # it; told, the move is as without delay, also with 10 % of the commands lost; untold,
+    # the controller measures it from the response and compensates it too. At 40 ms the
+    # uncompensated loop fails.
+    sway_free, _ = single_move_with_delay(0, told=False)
+    sway_off, error_off = single_move_with_delay(4, told=False, identify=False)
+    sway_on, error_on = single_move_with_delay(4, told=True)
     assert sway_on < 16.0 and error_on < 0.001
     assert sway_on < sway_free + 0.1 < sway_off and error_on < error_off
-    sway_drop, error_drop = single_move_with_delay(4, compensate=True, drop=0.1)
+    sway_found, error_found = single_move_with_delay(4, told=False)
+    assert sway_found < 16.0 and error_found < 0.001 and sway_found < sway_off
+    sway_drop, error_drop = single_move_with_delay(4, told=True, drop=0.1)
     assert sway_drop < 16.0 and error_drop < 0.001
-    assert single_move_with_delay(8, compensate=False)[0] > 16.0
-    sway_40, error_40 = single_move_with_delay(8, compensate=True)
+    assert single_move_with_delay(8, told=False, identify=False)[0] > 16.0
+    sway_40, error_40 = single_move_with_delay(8, told=False)
     assert sway_40 < 16.0 and error_40 < 0.001
 
 
@@ -292,6 +283,6 @@ def test_the_compensated_delay_can_change_on_the_fly():
     assert "4 control periods" in events(loop.set_delay(4, "test"), "config_applied")[0][2]
     assert loop.set_delay(4, "again") == [] and loop.status().delay_steps == 4
     loop.set_delay(0, "off")
-    assert loop.predictor is None and loop.status().delay_steps == 0
+    assert loop.ctl.delay_steps == 0 and loop.status().delay_steps == 0
     with pytest.raises(ValueError, match=">= 0"):
         loop.set_delay(-1, "bad")

@@ -23,9 +23,9 @@ from antisway.messages import (
     Event,
     Plan,
     ReferenceSample,
-    State,
     Status,
     Target,
+    Truth,
 )
 from controller import build_reference
 from model import POS
@@ -49,7 +49,7 @@ class Rig:
         self.path = write_config(**sections)
         self.cfg = load_config(self.path)
         self.spawn, self.session, self.keys = spawn, session, keys
-        self.states = Collector(session, keys.state, State)
+        self.states = Collector(session, keys.truth, Truth)  # the sim's truth beside each state
         self.cmds = Collector(session, keys.cmd, Command)
         self.references = Collector(session, keys.reference, ReferenceSample)
         self.plans = Collector(session, keys.plan, Plan)
@@ -202,8 +202,12 @@ def test_bad_targets_and_states_are_rejected_and_the_node_keeps_running(rig, too
     target_pub = tool_session.declare_publisher(r.keys.target)
     target_pub.put(b"not json")
     target_pub.put(b'{"v":1,"seq":9,"t":0,"position":[0.1,"0",0]}')
-    state_pub.put(b'{"v":1,"seq":100000,"t":0,"x":[1,2,3]}')
-    state_pub.put(b'{"v":1,"seq":100001,"t":0,"x":[0,0,0,0,0,0,NaN,0,0,0]}')
+    state_pub.put(
+        b'{"v":1,"seq":100000,"t":0,"samples":[{"channel":"sway","t":0,"values":[1,2,3]}]}'
+    )
+    state_pub.put(
+        b'{"v":1,"seq":100001,"t":0,"samples":[{"channel":"position","t":0,"values":[0,NaN,0]}]}'
+    )
     bad = wait_until(
         lambda: len(b := [e for e in r.events.snapshot() if e.kind == "bad_message"]) >= 4 and b,
         5.0,
@@ -213,7 +217,7 @@ def test_bad_targets_and_states_are_rejected_and_the_node_keeps_running(rig, too
     states = [e.reason for e in bad if e.topic == "state"]
     assert len(targets) == 2 and len(states) == 2  # in order per topic, not across topics
     assert "Invalid JSON" in targets[0] and "position.1" in targets[1]
-    assert "at least 10" in states[0] and "finite" in states[1]
+    assert "at most 2 items" in states[0] and "finite" in states[1]
 
     # No motion, no answer to the bad states, and the node still answers the sim.
     r.wait_sim_time(t0 + 0.5)

@@ -12,6 +12,7 @@ import pytest
 from antisway.messages import (
     TOPICS,
     Command,
+    Estimate,
     Event,
     EventKind,
     FaultInfo,
@@ -22,6 +23,7 @@ from antisway.messages import (
     State,
     Status,
     Target,
+    Truth,
     decode,
     encode,
 )
@@ -29,7 +31,9 @@ from antisway.messages import (
 X = [0.1, -0.2, 0.3, 1.5, -2.5, 0.0, 0.01, -0.02, 0.5, -1e-9]
 
 EXAMPLES = {
-    "state": State(seq=7, t=0.035, x=X),
+    "state": State.perfect(seq=7, t=0.035, x=X),
+    "truth": Truth(seq=7, t=0.035, x=X),
+    "estimate": Estimate(seq=7, t=0.035, x=X, acts_at=0.045, disturbance=(0.1, 0, 0, 0.02, 0)),
     "cmd": Command(seq=7, t=0.035, u=(1.0, -2.0, 21.582), law="mpc"),
     "target": Target(seq=0, t=1.0, position=(0.3, 0.0, 0.2), velocity=(0.5, 0.5, 0.5)),
     "reference": ReferenceSample(
@@ -78,8 +82,28 @@ def test_every_topic_has_an_example():
 
 def test_python_construction_accepts_lists_and_numpy_floats():
     np = pytest.importorskip("numpy")
-    msg = State(seq=np.int64(1), t=np.float64(0.5), x=np.arange(10.0).tolist())
+    msg = Truth(seq=np.int64(1), t=np.float64(0.5), x=np.arange(10.0).tolist())
     assert msg.x == tuple(float(i) for i in range(10))
+
+
+def test_a_perfect_state_is_every_channel_of_the_state_measured_now():
+    msg = decode(State, encode(State.perfect(seq=3, t=0.5, x=X)))
+    assert [s.channel for s in msg.samples] == ["position", "velocity", "sway", "sway_rate"]
+    assert all(s.t == 0.5 for s in msg.samples)
+    assert sum((s.values for s in msg.samples), ()) == tuple(X)
+
+
+def test_a_sample_has_its_channels_number_of_values():
+    good = {"channel": "sway", "t": 0.4, "values": [0.01, 0.02]}
+    state = {"v": 1, "seq": 1, "t": 0.5, "samples": [good]}
+    assert decode(State, json.dumps(state).encode()).measurement()[0].t == 0.4
+    for bad, reason in (
+        ({**good, "values": [0.01, 0.02, 0.0]}, "samples.0.sway.values: .*at most 2"),
+        ({**good, "channel": "angle"}, "samples.0: Input tag 'angle'"),
+        ({**good, "t": None}, "samples.0.sway.t"),
+    ):
+        with pytest.raises(MessageError, match=reason):
+            decode(State, json.dumps({**state, "samples": [bad]}).encode())
 
 
 def test_huge_finite_values_are_valid():
@@ -129,12 +153,12 @@ def test_command_rejections_name_the_field(payload, reason):
     assert str(info.value).startswith(reason), str(info.value)
 
 
-def test_state_needs_exactly_ten_finite_values():
+def test_truth_needs_exactly_ten_finite_values():
     with pytest.raises(MessageError, match=r"^x: Tuple should have at least 10 items"):
-        decode(State, encode(State(seq=0, t=0, x=X))[:-40] + b"]}")
+        decode(Truth, encode(Truth(seq=0, t=0, x=X))[:-40] + b"]}")
     payload = json.dumps({"v": 1, "seq": 0, "t": 0, "x": [*X, 0.0]}).encode()
     with pytest.raises(MessageError, match=r"^x: Tuple should have at most 10 items"):
-        decode(State, payload)
+        decode(Truth, payload)
 
 
 def test_several_errors_are_summarised():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from antisway import bus
-from antisway.messages import Command, Event, SimStatus, State, encode
+from antisway.messages import Command, Event, SimStatus, State, Truth, encode
 from model import sway_deg
 from tests.helpers.live import Collector, wait_alive, wait_until
 
@@ -47,7 +47,7 @@ def test_a_third_session_answering_first_is_refused_and_reported(
             pub.put(encode(cmd))
         answered.append(state)
 
-    states = Collector(tool_session, bus_keys.state, State)
+    states = Collector(tool_session, bus_keys.truth, Truth)
     _attacker = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
     wait_until(lambda: len(answered) > 400, 30.0, "2 s of attacking answers")  # 200 Hz
     x = np.array([s.x for s in states.snapshot()])

@@ -54,7 +54,24 @@ json_values = st.recursive(
 
 #: A valid example of every topic's message, as plain JSON data.
 VALID = {
-    "state": {"v": 1, "seq": 3, "t": 0.015, "x": [0.0] * 10, "fault": None},
+    "state": {
+        "v": 1,
+        "seq": 3,
+        "t": 0.015,
+        "samples": [{"channel": "sway", "t": 0.01, "values": [0.0, 0.001]}],
+        "fault": None,
+    },
+    "truth": {"v": 1, "seq": 3, "t": 0.015, "x": [0.0] * 10, "fault": None},
+    "estimate": {
+        "v": 1,
+        "seq": 3,
+        "t": 0.015,
+        "x": [0.0] * 10,
+        "acts_at": 0.025,
+        "disturbance": [0.0] * 5,
+        "length": 0.5,
+        "length_std": 0.01,
+    },
     "cmd": {"v": 1, "seq": 3, "t": 0.015, "u": [1.0, 2.0, 21.0], "law": "mpc", "source": "ab"},
     "target": {"v": 1, "seq": 0, "t": 0.0, "position": [0.1, 0.0, 0.0]},
     "reference": {
@@ -343,7 +360,7 @@ def test_the_controller_nodes_callbacks_never_raise(nodes, x, t, seq, position, 
     _, controller = nodes
     loop = controller.loop  # the node's logic: what its callbacks feed
     loop.target(Target(seq=seq, t=t, position=position))
-    loop.state(State(seq=seq, t=t, x=x), now=t)
+    loop.state(State.perfect(seq=seq, t=t, x=x), now=t)
     loop.bad_state("reason", payload, now=t)
     loop.bad_target("reason", payload, now=t)
 
@@ -357,7 +374,7 @@ def test_the_controller_answers_or_refuses_any_finite_state(nodes, x, t, seq):
     _, controller = nodes
     loop = controller.loop
     before = loop.status().states_rejected
-    cmd, _ = loop.state(State(seq=seq, t=t, x=x), now=0.0)
+    cmd, _ = loop.state(State.perfect(seq=seq, t=t, x=x), now=0.0)
     assert cmd is not None or loop.status().states_rejected == before + 1 or not loop.active
 
 

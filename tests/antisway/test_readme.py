@@ -32,7 +32,7 @@ def test_plain_zenoh_example_receives_states_from_a_running_sim(write_config, sp
     block = re.search(r"### From plain Python.*?```python\n(.*?)```", text, re.S)
     assert block, "README.md lost its plain-Python example"
     code = block.group(1)
-    assert "antisway" not in code.replace("antisway/demo/state", "")  # zenoh only
+    assert "antisway" not in code.replace("antisway/demo/", "")  # zenoh only
     code = code.replace("tcp/127.0.0.1:7447", endpoint).replace(
         "antisway/demo/", f"antisway/{rig}/"
     )

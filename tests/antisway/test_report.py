@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from antisway.config import Config, load_config
-from antisway.messages import Command, ReferenceSample, SimStatus, State, encode
+from antisway.messages import Command, ReferenceSample, SimStatus, State, Truth, encode
 from antisway.plots import MIN_SPAN, keep_span, make_plots
 from antisway.recording import Recorder, read_recording
 from antisway.report import main
@@ -58,7 +58,8 @@ def hand_made(path: Path, round_trips_us: list[float] | None = None) -> None:
             x[POS][0] = 0.2 if t >= 0.3 else 0.0
             x[SWAY][0] = L * math.sin(math.radians(sway_at(t)))
             x = x.tolist()
-            rec.add(key + "state", encode(State(seq=k, t=t, x=x)), log)
+            rec.add(key + "state", encode(State.perfect(seq=k, t=t, x=x)), log)
+            rec.add(key + "truth", encode(Truth(seq=k, t=t, x=x)), log)
             if k % 4 == 0:
                 ref = ReferenceSample(
                     seq=k // 4, t=t, position=[0.2, 0, 0], velocity=[0] * 3,
@@ -137,7 +138,9 @@ def test_the_scene_channel_draws_the_rig(tmp_path):
         ]
     state_schema = schemas["antisway/demo/state"]
     assert (state_schema.name, state_schema.encoding) == ("antisway.state", "jsonschema")
-    assert json.loads(state_schema.data)["properties"]["x"]["maxItems"] == 10
+    assert "samples" in json.loads(state_schema.data)["properties"]
+    truth_schema = json.loads(schemas["antisway/demo/truth"].data)
+    assert truth_schema["properties"]["x"]["maxItems"] == 10
     assert scenes[0][0].name == "foxglove.SceneUpdate"
     assert scenes[0][0].encoding == "protobuf"
     assert 55 <= len(scenes) <= 65  # ~30 Hz over 2 s of sim time

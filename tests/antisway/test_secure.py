@@ -13,7 +13,7 @@ import zenoh
 
 from antisway import bus
 from antisway.config import Config, Credential, Credentials, load_config
-from antisway.messages import Command, SimStatus, State, encode
+from antisway.messages import Command, SimStatus, State, Truth, encode
 from model import POS, VEL
 from tests.helpers.live import Collector, wait_alive, wait_until
 
@@ -97,9 +97,10 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
             pub.put(encode(cmd))
             answered.append(state)
 
+        truths = Collector(viewer, bus_keys.truth, Truth)
         _sub = bus.subscribe(viewer, bus_keys.state, State, on_state, lambda *_: None)
         wait_until(lambda: len(answered) > 300, 30.0, "the viewer receiving states")
-        x = np.array([s.x for s in answered])
+        x = np.array([s.x for s in truths.by_seq(s.seq for s in answered[:300])])
         assert np.abs(x[:, :3]).max() < 0.01, "the viewer's commands moved the rig"
         n = len(statuses.snapshot())
         last = wait_until(lambda: statuses.snapshot()[n + 1 :], 5.0, "a later status")[-1]
@@ -117,7 +118,7 @@ def test_antisway_target_moves_the_rig_and_only_the_operator_may_reload(
     operator = login(cfg, "operator")
     try:
         wait_alive(viewer, bus_keys.alive_controller)
-        states = Collector(viewer, bus_keys.state, State)
+        states = Collector(viewer, bus_keys.truth, Truth)
         target = spawn(["target", *site, "0.3", "0", "0"])
         assert target.popen.wait(30) == 0, target.output()
         states.wait_for(

@@ -16,7 +16,7 @@ import zenoh
 
 from antisway import bus
 from antisway.config import load_config
-from antisway.messages import Command, Event, SimStatus, State, encode
+from antisway.messages import Command, Event, SimStatus, State, Truth, encode
 from model import POS, VEL, sway_deg
 from sim import Simulator
 from tests.helpers.live import Collector, wait_alive, wait_until
@@ -50,6 +50,7 @@ class LockstepController:
     ) -> None:
         self.states: list[State] = []
         self.done = threading.Event()
+        self.truths = Collector(session, keys.truth, Truth)  # what the sim says it did
         self._pub = bus.declare_publisher(session, keys.cmd, "cmd")
 
         def on_state(state: State) -> None:
@@ -68,6 +69,10 @@ class LockstepController:
         assert self.done.wait(timeout), f"only {len(self.states)} states arrived in {timeout} s"
         return self.states
 
+    def truth(self, states: list[State]) -> list[Truth]:
+        """The truths published beside ``states`` (same seqs, same order)."""
+        return self.truths.by_seq(s.seq for s in states)
+
 
 def start_sim(spawn, write_config, **sections):
     path = write_config(**sections)
@@ -81,6 +86,7 @@ def test_realtime_publishes_consecutive_states_at_the_configured_rate(
 ):
     sim, cfg = start_sim(spawn, write_config, sim={"rate_hz": 100.0, "status_hz": 5.0})
     states = Collector(tool_session, bus_keys.state, State)
+    truths = Collector(tool_session, bus_keys.truth, Truth)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
     first = states.wait_for(lambda s: True, 10.0, "the first state")
     states.wait_for(lambda s: s.seq >= first.seq + 200, 30.0, "2 s of states")
@@ -98,7 +104,7 @@ def test_realtime_publishes_consecutive_states_at_the_configured_rate(
     assert last.mode == "realtime" and 0 < last.rate_hz <= 100.0 * 1.1
     # No controller: the safe action holds the end-effector (gravity compensated).
     assert last.safe_action and last.commands_received == 0
-    assert np.allclose(got[-1].x, 0.0, atol=1e-9)
+    assert np.allclose(truths.by_seq([got[-1].seq])[0].x, 0.0, atol=1e-9)
     assert sim.stop() == 0
 
 
@@ -140,7 +146,7 @@ def lockstep_states(spawn, write_config, tool_session, bus_keys, forces) -> list
         sim={
             "mode": "lockstep",
             "seed": 7,
-            "noise": {"force": [0.5, 0.5, 0.5], "position": 1e-4, "sway": 1e-4},
+            "noise": {"force": [0.5, 0.5, 0.5]},
             "command_timeout_s": 2.0,
         },
     )
@@ -151,18 +157,20 @@ def lockstep_states(spawn, write_config, tool_session, bus_keys, forces) -> list
         len(forces),
     )
     states = controller.wait(30.0)
+    truths = controller.truth(states)
     sim.stop()
-    return states
+    return states, truths
 
 
 def test_lockstep_is_deterministic(spawn, write_config, tool_session, bus_keys):
     k = np.arange(150)
     forces = np.stack([3 * np.sin(0.1 * k), 2 * np.cos(0.07 * k), WEIGHT + np.sin(0.2 * k)], 1)
-    first = lockstep_states(spawn, write_config, tool_session, bus_keys, forces.tolist())
-    second = lockstep_states(spawn, write_config, tool_session, bus_keys, forces.tolist())
+    first, truth_1 = lockstep_states(spawn, write_config, tool_session, bus_keys, forces.tolist())
+    second, truth_2 = lockstep_states(spawn, write_config, tool_session, bus_keys, forces.tolist())
     assert [s.seq for s in first] == list(range(150))
-    assert [s.x for s in first] == [s.x for s in second]  # bit-identical floats
-    assert first[-1].x != first[0].x  # it moved: the comparison means something
+    assert first == second  # the samples, bit-identical (the sensors' noise is seeded)
+    assert [s.x for s in truth_1] == [s.x for s in truth_2]  # bit-identical floats
+    assert truth_1[-1].x != truth_1[0].x  # it moved: the comparison means something
 
 
 def test_bad_commands_are_reported_and_never_reach_the_plant(
@@ -192,13 +200,14 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
     sim.wait_for_output("listening on")
     events = Collector(tool_session, bus_keys.events, Event)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
-    states = LockstepController(tool_session, bus_keys, answer, 40).wait(30.0)
+    controller = LockstepController(tool_session, bus_keys, answer, 40)
+    states = controller.truth(controller.wait(30.0))
 
     # The plant saw exactly the good commands: replay them here, bit for bit.
     cfg = load_config(path)
-    replica = Simulator(cfg.truth, cfg.sim, cfg.sim_dt)
+    replica = Simulator(cfg.truth, cfg.sim, cfg.sim_dt, cfg.sim_sensors)
     for state in states:
-        assert state.x == tuple(replica.measure().tolist()), f"state {state.seq}"
+        assert state.x == tuple(replica.state.tolist()), f"state {state.seq}"
         if state.seq == huge:
             replica.step([cfg.sim.actuator.force_max[0], 0.0, WEIGHT])
             expected = replica.state
@@ -248,15 +257,15 @@ def test_a_fall_is_detected_and_reported(spawn, write_config, tool_session, bus_
     fault = events.wait_for(lambda e: e.kind == "fault", 30.0, "the fault event")
     assert fault.source == "sim" and "fall" in fault.reason
 
-    def angle(state: State) -> float:
+    def angle(state: Truth) -> float:
         return float(sway_deg(state.x, 0.5))
 
-    def first_frozen() -> list[State]:
-        frozen = [s for s in list(controller.states) if s.fault == "fall"]
+    def first_frozen() -> list[Truth]:
+        frozen = [s for s in controller.truths.snapshot() if s.fault == "fall"]
         return frozen[:3] if len(frozen) >= 3 else []
 
     frozen = wait_until(first_frozen, 5.0, "three frozen states")
-    good = [s for s in controller.states if s.fault is None]
+    good = [s for s in controller.truths.snapshot() if s.fault is None]
     assert good[-1].seq + 1 == frozen[0].seq
     assert [s.x for s in frozen] == [good[-1].x] * len(frozen)  # frozen at the last good state
     assert 0.8 * fault_deg < angle(good[-1]) <= fault_deg  # it fell, and was caught in time
@@ -276,7 +285,7 @@ def test_sigterm_stops_cleanly(spawn, write_config, tool_session, bus_keys):
     )
     wait_alive(tool_session, bus_keys.alive_sim)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
-    states = Collector(tool_session, bus_keys.state, State)
+    states = Collector(tool_session, bus_keys.truth, Truth)
     states.wait_for(lambda s: True, 10.0, "a state")
     before = len(statuses.snapshot())
     signalled = time.perf_counter()
@@ -331,7 +340,7 @@ def test_a_command_beyond_travel_max_ends_at_the_end_stop(
         lambda s: [command(s.seq, [60.0, 0.0, WEIGHT], zid(tool_session))],
         400,
     )
-    states = controller.wait(30.0)
+    states = controller.truth(controller.wait(30.0))
     fault = events.wait_for(lambda e: e.kind == "fault", 5.0, "the fault event")
     assert "travel_limit" in fault.reason and "x end stop" in fault.reason
     assert max(s.x[POS][0] for s in states) == pytest.approx(0.4)

@@ -30,7 +30,8 @@ def test_echo_prints_decoded_states_and_exits_0_on_ctrl_c(sim, write_config, spa
 
     lines = wait_until(lambda: len(state_lines()) >= 3 and state_lines(), 30, "echoed states")
     state = decode(State, lines[0].removeprefix("state "))
-    assert state.x == pytest.approx((0.0,) * 10, abs=1e-9)  # at rest, pole upright
+    values = sum((sample.values for sample in state.samples), ())
+    assert values == pytest.approx((0.0,) * 10, abs=1e-9)  # at rest, pole upright
     seqs = [json.loads(line.removeprefix("state "))["seq"] for line in lines]
     assert seqs == sorted(seqs)
     assert "status" not in echo.output()  # only the topic asked for
@@ -40,7 +41,8 @@ def test_echo_prints_decoded_states_and_exits_0_on_ctrl_c(sim, write_config, spa
 def test_echo_refuses_an_unknown_topic(write_config, spawn):
     echo = spawn(["echo", "--config", write_config(), "stat"])
     assert echo.popen.wait(30) == 2
-    assert "unknown topic 'stat'; the topics are state, cmd, target" in echo.output()
+    topics = "state, truth, estimate, cmd, target"
+    assert f"unknown topic 'stat'; the topics are {topics}" in echo.output()
 
 
 def test_target_publishes_one_message_a_subscriber_sees(

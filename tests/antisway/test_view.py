@@ -33,7 +33,8 @@ def test_the_shipped_layout_is_the_demo_rigs():
     panels = json.dumps(data)
     for needed in ('"ThreeDee"', '"Plot"', '"Parameters"', "antisway/demo/scene"):
         assert needed in panels
-    assert f"antisway/demo/state.x[{SWAY.start}]" in panels and "antisway/demo/cmd.u[0]" in panels
+    assert f"antisway/demo/truth.x[{SWAY.start}]" in panels and "antisway/demo/cmd.u[0]" in panels
+    assert f"antisway/demo/estimate.x[{SWAY.start}]" in panels  # the estimate beside it
 
 
 def test_the_tunables_are_the_controllers_weights_limits_and_reference_limits():
@@ -126,7 +127,9 @@ async def watch_and_tune(url: str, rig: str) -> None:
                 c["topic"]: c for o in client.ops if o["op"] == "advertise" for c in o["channels"]
             }
 
-        topics = ("state", "cmd", "reference", "plan", "status", "events", "scene")
+        topics = (
+            "state", "truth", "estimate", "cmd", "reference", "plan", "status", "events", "scene"
+        )  # fmt: skip
         await client.until(
             lambda: all(prefix + t in channels() for t in topics), "the advertised channels"
         )
@@ -140,7 +143,7 @@ async def watch_and_tune(url: str, rig: str) -> None:
         assert (scene["schemaName"], scene["encoding"]) == ("foxglove.SceneUpdate", "protobuf")
         SceneUpdate = message_class(scene["schema"], "foxglove.SceneUpdate")
 
-        ids = {"scene": 1, "state": 2, "events": 3}
+        ids = {"scene": 1, "truth": 2, "events": 3}
         await client.send(
             op="subscribe",
             subscriptions=[
@@ -161,7 +164,7 @@ async def watch_and_tune(url: str, rig: str) -> None:
         await client.until(lambda: sim_t(-1) - t_start >= 3.0, "3 s of sim time", 60)
         span = sim_t(-1) - t_start
         rate = {i: (len(client.data.get(i, [])) - counted[i]) / span for i in (1, 2)}
-        assert 150 <= rate[2] <= 210, rate  # the states (200 Hz), a slow client may miss some
+        assert 150 <= rate[2] <= 210, rate  # the truths (200 Hz), a slow client may miss some
         assert 20 <= rate[1] <= 40, rate  # the scene at 30 Hz of sim time
         state = json.loads(client.data[2][-1][1])
         assert len(state["x"]) == 10 and state["fault"] is None

@@ -45,7 +45,9 @@ def test_sparse_osqp_peer_gives_our_controllers_force(cfg, problem):
     x = tilted(cfg)
     # The bare MPC law: the disturbance estimator (which filters the state) off.
     estimator = dataclasses.replace(cfg.controller.estimator, enabled=False)
-    ctl = AntiSwayController(cfg.plant, dataclasses.replace(cfg.controller, estimator=estimator))
+    ctl = AntiSwayController(
+        cfg.plant, dataclasses.replace(cfg.controller, estimator=estimator), cfg.sensors
+    )
     ctl.set_target(target)
     u_ours = ctl.step(0.0, x)
     assert ctl.stats.law == "mpc" and ctl.stats.active == ()

@@ -94,13 +94,13 @@ def test_a_shaped_reference_starts_a_move_only_at_rest():
 @pytest.mark.parametrize("name", ["hanging.yaml", "default.yaml"])
 def test_the_plain_reference_is_the_controllers_with_the_payload_plan_off(name):
     cfg = config(name)
-    ctl = AntiSwayController(cfg.plant, plain_settings(cfg.controller))
+    ctl = AntiSwayController(cfg.plant, plain_settings(cfg.controller), cfg.sensors)
     target = (0.4, 0.3, 0.2)
     ctl.set_target(target)
     ctl.step(0.0, np.zeros(10))
     assert reference_duration(cfg, target) == pytest.approx(ctl.reference.duration(), abs=1e-12)
     # the payload plan shapes the same move: never faster than Ruckig's own
-    shaped = AntiSwayController(cfg.plant, cfg.controller)
+    shaped = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
     shaped.set_target(target)
     shaped.step(0.0, np.zeros(10))
     assert shaped.reference.duration() > reference_duration(cfg, target)

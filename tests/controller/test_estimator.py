@@ -9,7 +9,14 @@ from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
 from controller.estimator import DisturbanceEstimator
 from model import NX, sway_deg
+from model.sensors import CHANNELS, Sample
 from tests.helpers import config
+
+
+def perfect_samples(t: float, x) -> list[Sample]:
+    """Every channel of the state x (10,), exact, measured at t."""
+    return [Sample(name, t, tuple(np.asarray(x)[part])) for name, part in CHANNELS.items()]
+
 
 TARGET = [0.5, 0.0, 0.0]
 CASES = {"inverted": ("default.yaml", 5.0), "hanging": ("hanging.yaml", 8.0)}
@@ -60,28 +67,25 @@ def test_without_the_estimator_the_offset_stays(case):
     assert err.min() > 0.1, err.min()
 
 
+#: Every channel noisy (sway: degrees of the pole's angle, 0.5 mm at 0.5 m).
 NOISE = [
-    "sim.noise.position=0.0005",
-    "sim.noise.velocity=0.005",
-    "sim.noise.sway=0.0005",
-    "sim.noise.sway_rate=0.005",
-    "controller.estimator.position_std=0.0005",
-    "controller.estimator.velocity_std=0.005",
-    "controller.estimator.sway_std=0.0005",
-    "controller.estimator.sway_rate_std=0.005",
+    "preset=perfect",
+    "position.std=0.0005",
+    "velocity.std=0.005",
+    "sway.std=0.06",
+    "sway_rate.std=0.6",
 ]
 
 
-def test_with_sensor_noise_the_move_still_passes_and_the_filter_smooths_the_force():
+def test_with_sensor_noise_the_move_still_passes_and_the_filter_told_of_it_smooths_the_force():
     runs = {}
-    for estimator in (True, False):
-        cfg = config(
-            "default.yaml", [*NOISE, f"controller.estimator.enabled={str(estimator).lower()}"]
-        )
-        runs[estimator] = (
-            cfg,
-            run_loop(cfg, TARGET, duration=3.5, x0=tilted_state(cfg, 5.0), measured=True),
-        )
+    for told in (True, False):
+        # told: the datasheet (sensors) says what the rig's sensors do; untold: the rig's
+        # (sim.sensors) are noisy, the datasheet says perfect
+        where = "sensors" if told else "sim.sensors"
+        overrides = [f"{where}.{o}" for o in NOISE] + ([] if told else ["sensors.preset=perfect"])
+        cfg = config("default.yaml", overrides)
+        runs[told] = (cfg, run_loop(cfg, TARGET, duration=3.5, x0=tilted_state(cfg, 5.0)))
     cfg, trace = runs[True]
     lim = cfg.controller.limits
     assert trace.sway_deg.max() <= lim.sway_deg
@@ -89,25 +93,26 @@ def test_with_sensor_noise_the_move_still_passes_and_the_filter_smooths_the_forc
     assert np.linalg.norm(trace.x[after, :3] - TARGET, axis=1).max() < 0.01
     assert trace.sway_deg[after].max() < 0.5
     std = {k: tr.u[tr.t >= tr.reference_end + 1.5, 0].std() for k, (_, tr) in runs.items()}
-    assert std[True] < std[False], std  # measured: about 0.18 N against 0.24 N
+    assert std[True] < 0.75 * std[False], std  # measured: 0.21 N against 0.40 N
 
 
 def test_estimator_sees_a_force_offset_and_a_sphere_force_apart():
-    cfg = config("default.yaml")
-    est = DisturbanceEstimator(cfg.plant, cfg.controller)
+    cfg = config("default.yaml", ["sensors.preset=perfect"])
+    est = DisturbanceEstimator(cfg.plant, cfg.controller, cfg.sensors)
     d_true = np.array([0.7, -0.4, 1.1, 0.05, -0.02])
     z = np.r_[np.zeros(NX), d_true]
     est.reset(np.zeros(NX))
     u = est.u_op.copy()
-    for _ in range(500):  # 2.5 s: the uncontrolled inverted model grows like exp(4.6 t)
+    dt = cfg.controller.dt
+    for k in range(1, 501):  # 2.5 s: the uncontrolled inverted model grows like exp(4.6 t)
         z = est.A @ z + est.B @ (u - est.u_op)
-        est.update(z[:10], u)
+        est.update(k * dt, perfect_samples(k * dt, z[:NX]), u)
     np.testing.assert_allclose(est.disturbance, d_true, rtol=1e-3, atol=1e-4)
 
 
 def test_stats_report_the_disturbance():
     cfg, _, _ = _mismatched("default.yaml", estimator=True)
-    ctl = AntiSwayController(cfg.plant, cfg.controller)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
     run_loop(cfg, TARGET, duration=2.0, controller=ctl)
     d = np.array(ctl.stats.disturbance)
     assert d.shape == (5,) and abs(d[3]) > 0.05  # the wind on the sphere, N
@@ -122,7 +127,7 @@ def test_a_push_is_a_jump_of_the_state_not_a_disturbance():
     for estimator in (True, False):
         cfg = config("default.yaml", [f"controller.estimator.enabled={str(estimator).lower()}"])
         cfg = replace(cfg, sim=replace(cfg.sim, impulses=(Impulse(0.5, (0.05, 0.0, 0.0)),)))
-        ctl = AntiSwayController(cfg.plant, cfg.controller)
+        ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
         trace = run_loop(cfg, [0.0, 0.0, 0.0], duration=3.0, controller=ctl)
         peaks[estimator] = trace.sway_deg.max()
         if estimator:

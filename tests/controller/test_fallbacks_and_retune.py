@@ -15,7 +15,7 @@ TARGET = [0.5, 0.0, 0.0]
 
 
 def test_osqp_failing_falls_back_to_the_shifted_plan_then_lqr_and_the_pole_stays_up(inverted):
-    ctl = AntiSwayController(inverted.plant, inverted.controller)
+    ctl = AntiSwayController(inverted.plant, inverted.controller, inverted.sensors)
     # One ADMM iteration, never checked, and a sway limit below the planned lean: once the
     # lean passes 8° the QP's correction is needed, and one iteration cannot give it.
     broken = replace(
@@ -52,7 +52,7 @@ def test_no_plan_to_shift_goes_straight_to_lqr(inverted):
         inverted.controller,
         solver=replace(inverted.controller.solver, max_iter=1, check_termination=0),
     )
-    ctl = AntiSwayController(inverted.plant, settings)
+    ctl = AntiSwayController(inverted.plant, settings, inverted.sensors)
     ctl.set_target(TARGET)
     ctl.step(
         0.0, np.r_[np.zeros(6), 0.3, 0.0, 0.0, 0.0]
@@ -66,7 +66,7 @@ def test_retuning_mid_run_changes_behaviour_with_no_missed_step(inverted):
     stiff = replace(
         soft.controller, weights=replace(soft.controller.weights, position=(300.0,) * 3)
     )
-    ctl = AntiSwayController(soft.plant, soft.controller)
+    ctl = AntiSwayController(soft.plant, soft.controller, soft.sensors)
     tuning = ctl.prepare(stiff)  # built off the loop
     switch = 40
     steps = []
@@ -89,7 +89,7 @@ def test_retuning_mid_run_changes_behaviour_with_no_missed_step(inverted):
 
 
 def test_retune_with_a_new_horizon_builds_a_new_solver(inverted):
-    ctl = AntiSwayController(inverted.plant, inverted.controller)
+    ctl = AntiSwayController(inverted.plant, inverted.controller, inverted.sensors)
     tuning = ctl.prepare(replace(inverted.controller, horizon=20))
     assert tuning.solver is not None
     same = ctl.prepare(

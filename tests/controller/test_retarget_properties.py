@@ -49,7 +49,7 @@ def _snapshot(ref: Reference) -> tuple:
 @given(plan=events)
 def test_retargets_at_random_moments_end_at_the_last_accepted_target(name, plan):
     cfg = config(name)
-    ctl = AntiSwayController(cfg.plant, cfg.controller)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
     dt = cfg.controller.dt
     schedule, k = {}, 0
     for delay, target, limits in plan:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from antisway.config import Config, load_config
+from antisway.messages import State, sample_message
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -19,3 +20,9 @@ def config(name: str, overrides=()) -> Config:
 
 #: OSQP settings for a reference solution (the peers' tests compare solvers with it).
 OSQP_TIGHT = dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)
+
+
+def state_message(sim, seq: int | None = None) -> State:
+    """The ``state`` message a sim node would publish now: its sensors' samples."""
+    samples = [sample_message(s) for s in sim.measure()]
+    return State(seq=sim.k if seq is None else seq, t=sim.t, samples=samples)

@@ -60,6 +60,16 @@ class Collector:
         with self._lock:
             return list(self._messages)
 
+    def by_seq(self, seqs, timeout: float = 10.0) -> list[Any]:
+        """The collected messages with these ``seq`` s, in their order (waits for them)."""
+        wanted = list(seqs)
+
+        def found():
+            got = {m.seq: m for m in self.snapshot()}
+            return [got[k] for k in wanted] if all(k in got for k in wanted) else None
+
+        return wait_until(found, timeout, f"the messages of seq {wanted[:3]}…")
+
     def wait_for(self, predicate: Callable[[Any], bool], timeout: float, what: str) -> Any:
         """The first collected message satisfying ``predicate`` (waits up to ``timeout`` s)."""
         return wait_until(

@@ -1,0 +1,86 @@
+"""The length estimate (controller/adaptation.py): it converges to the true length from
+noise-free and from noisy samples, carries an honest uncertainty, is not fooled by a
+steady push, and the controller applies it only once it is trusted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.adaptation import LengthEstimator
+from model import PlantParams
+from model.sensors import Sensors
+from sim import SimSettings, Simulator, WindSettings
+
+DT = 0.005
+
+
+def _swing(conf: str, l_true: float, l_model: float, sensors: Sensors, seconds=2.0, wind=0.0):
+    """The estimate of a pole swung by a horizontal force (an open-loop chirp; the
+    inverted one kept up by a PD on its sway), from the rig's samples."""
+    truth = PlantParams(l=l_true, configuration=conf)
+    settings = SimSettings(
+        initial_state=(0, 0, 0, 0, 0, 0, 0.02, 0.0, 0, 0),
+        wind=WindSettings(force=(wind, 0.0, 0.0)),
+        seed=4,
+    )
+    sim = Simulator(truth, settings, DT, sensors)
+    est = LengthEstimator(PlantParams(l=l_model, configuration=conf))
+    for k in range(round(seconds / DT)):
+        est.update(sim.measure())
+        x = sim.state
+        push = 3.0 * math.sin(7.0 * k * DT)
+        hold = 60.0 * x[6] + 8.0 * x[8] if conf == "inverted" else 0.0
+        sim.step([push + hold, 0.0, truth.total_mass * truth.g])
+        assert sim.fault is None
+    return est
+
+
+@pytest.mark.parametrize(("conf", "l_true"), [("inverted", 0.35), ("hanging", 1.3)])
+def test_from_noise_free_samples_it_finds_the_true_length(conf, l_true):
+    est = _swing(conf, l_true, l_model=1.0 if conf == "hanging" else 0.5, sensors=Sensors())
+    assert est.length == pytest.approx(l_true, rel=1e-3)
+    assert est.std < 1e-3 * l_true
+
+
+def test_from_noisy_late_samples_it_is_right_within_its_own_uncertainty():
+    camera = Sensors(preset="crane_camera")
+    est = _swing("hanging", 0.7, 1.0, camera, seconds=6.0)
+    clean = _swing("hanging", 0.7, 1.0, Sensors(), seconds=6.0)
+    assert abs(est.length - 0.7) < 3.0 * est.std  # honest: the truth within 3σ
+    assert est.std > 10 * clean.std  # and it says the camera's noise costs precision
+    assert est.std < 0.3 * 0.7  # yet six seconds of swinging say something
+
+
+def test_a_steady_wind_leans_the_pole_but_does_not_read_as_a_length():
+    est = _swing("hanging", 1.0, 1.0, Sensors(), wind=0.5)  # on 0.2 kg: a quarter of g
+    assert est.length == pytest.approx(1.0, rel=1e-3)
+
+
+def test_before_any_window_there_is_no_estimate():
+    est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"))
+    assert est.length is None and est.std is None and est.information == 0.0
+
+
+def test_the_controller_offers_only_a_trusted_estimate():
+    from antisway.closed_loop import new_controller, run_loop
+    from tests.helpers import config
+
+    seen = []
+    cfg = config("hanging.yaml", ["sim.plant.l=0.7"])  # the crane camera, 0.1° of noise
+    ctl = new_controller(cfg)
+    run_loop(cfg, [0.8, 0, 0], 3.0, controller=ctl, after_step=lambda k, t, c: seen.append(
+        (c.length_estimate(), c.plant.l)))  # fmt: skip
+    for estimate, model_l in seen:
+        if model_l != cfg.plant.l:  # applied: it was trusted
+            assert (
+                estimate is not None and estimate[1] <= cfg.controller.plan.adapt_std * estimate[0]
+            )
+    # with a perfect sensor the same move's estimate is trusted and applied
+    cfg = config("hanging.yaml", ["sim.plant.l=0.7", "sensors.preset=perfect"])
+    ctl = new_controller(cfg)
+    run_loop(cfg, [0.8, 0, 0], 3.0, controller=ctl)
+    assert ctl.plant.l == pytest.approx(0.7, rel=0.01)
+    np.testing.assert_allclose(ctl.length_estimate()[0], 0.7, rtol=1e-2)
