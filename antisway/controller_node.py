@@ -225,6 +225,7 @@ class ControllerNode:
             self.session, self.keys.target, Target, self._on_target, self._on_bad_target
         )
         self._spin = cfg.bus.receive == "spin"
+        self.token: zenoh.LivelinessToken | None = None  # no answer before it is declared
         self.sub_state = (
             self.session.declare_subscriber(self.keys.state, zenoh.handlers.FifoChannel(SPIN_QUEUE))
             if self._spin
@@ -240,6 +241,7 @@ class ControllerNode:
             if holders
             else self.keys.controller_token(self.zid)
         )
+        self._wake.set()  # the control thread answers the states queued before the token
         self._threads = [
             threading.Thread(
                 target=self._spin_loop if self._spin else self._control_loop,
@@ -299,7 +301,9 @@ class ControllerNode:
     # -- inputs (Zenoh threads) ---------------------------------------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
         now = time.perf_counter()
-        if not self._queue_state(sample.payload.to_bytes(), now, 0):
+        if not self._queue_state(sample.payload.to_bytes(), now, 0) or self.token is None:
+            # Before the token, an answer could reach the sim first and be refused as a
+            # tokenless session's; the state waits in the queue for the control thread.
             return
         # Right behind the previous inline cycle, the sample waited in Zenoh's queue (the
         # node is behind): hand it over and return, so that the newer ones come in.

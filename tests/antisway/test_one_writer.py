@@ -81,8 +81,10 @@ session = bus.open_session(cfg.bus, listen=False)
 pub = bus.declare_publisher(session, keys.cmd, "cmd")
 def on_state(s):
     bus.publish(pub, Command(seq=s.seq, t=s.t, u=(0.0, 0.0, %r), law="mpc"))
-sub = bus.subscribe(session, keys.state, State, on_state, lambda *_: None)
+# The token first: then the sim has it before any answer (the answers need the states,
+# which need the subscriber declared after it on the same link).
 token = bus.declare_controller_token(session, keys)
+sub = bus.subscribe(session, keys.state, State, on_state, lambda *_: None)
 print("zid", session.info.zid(), flush=True)
 threading.Event().wait()
 """
@@ -92,7 +94,11 @@ def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
     spawn, write_config, tool_session, bus_keys, tmp_path
 ):
     """Two controller-like sessions answer every state; the sim applies only the older
-    one's. SIGKILL it: its token goes, and the rig is handed to the other at once."""
+    one's. SIGKILL it: its token goes, and the rig is handed to the other at once.
+
+    Each declares its token before it subscribes to the states: answering first made its
+    first commands race its token, refused as "no controller token" (a flake under load).
+    """
     import signal
     import subprocess
     import sys
@@ -116,10 +122,14 @@ def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
         def on_state(state: State) -> None:
             bus.publish(pub, Command(seq=state.seq, t=state.t, u=(0.0, 0.0, WEIGHT), law="lqr"))
 
-        _sub = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
         _token = bus.declare_controller_token(tool_session, bus_keys)
-        refused = events.wait_for(lambda e: e.kind == "foreign_command", 10, "B refused")
-        assert me in refused.reason and "not the oldest" in refused.reason
+        _sub = bus.subscribe(tool_session, bus_keys.state, State, on_state, lambda *_: None)
+        refused = events.wait_for(
+            lambda e: e.kind == "foreign_command" and me in e.reason, 10, "B refused"
+        )
+        assert "not the oldest" in refused.reason and f"bound to controller {a}" in refused.reason
+        foreign = [e.reason for e in events.snapshot() if e.kind == "foreign_command"]
+        assert not [r for r in foreign if f"session {a} " in r], foreign  # A's never refused
         first.send_signal(signal.SIGKILL)
         killed = time.perf_counter()
         handed = events.wait_for(lambda e: e.kind == "controller_bound" and me in e.reason, 10, "B")
