@@ -8,10 +8,11 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sp
+from scipy.signal import cont2discrete
 
 from controller import ControllerSettings, Weights
 from controller.qp import CondensedQP, block_lengths, lqr_terms
-from model import NX, SWAY, Plant, PlantParams
+from model import NU, NX, POS, SWAY, SWAY_RATE, VEL, PlantParams
 
 PLANTS = [PlantParams(), PlantParams(m_e=10, m_s=5, l=1.0, configuration="hanging")]
 
@@ -109,10 +110,59 @@ def test_block_lengths_cover_the_horizon_and_grow():
         assert sum(lengths) == N and lengths[0] == 1 and len(lengths) <= B
 
 
-def test_discrete_model_matches_the_plant():
-    plant = PlantParams()
-    A_aug, B_aug, *_ = lqr_terms(plant, ControllerSettings())
-    Ad, Bd = Plant(plant).discretize(ControllerSettings().dt)
-    np.testing.assert_array_equal(A_aug[:10, :10], Ad)
-    np.testing.assert_array_equal(B_aug[:10], Bd)
-    assert sp.issparse(CondensedQP(plant, ControllerSettings()).A)
+def hand_linearised(plant: PlantParams) -> tuple[np.ndarray, np.ndarray]:
+    """(A (10,10), B (10,3)) at rest, derived by hand from the Lagrangian with B_z's offset
+    second order: per horizontal axis m_e·a + m_s·(a + p̈) = u and a + p̈ = s·g·p/l (a the
+    end-effector's acceleration, p its sway offset, s = ±1), and (m_e+m_s)·z̈ = δu_z."""
+    m_e, m_s, g, s, length = plant.m_e, plant.m_s, plant.g, plant.sign, plant.l
+    A, B = np.zeros((NX, NX)), np.zeros((NX, NU))
+    A[POS, VEL] = np.eye(3)
+    A[SWAY, SWAY_RATE] = np.eye(2)
+    vel, offset, rate = range(NX)[VEL], range(NX)[SWAY], range(NX)[SWAY_RATE]
+    for axis in (0, 1):
+        A[vel[axis], offset[axis]] = -s * m_s * g / (m_e * length)
+        A[rate[axis], offset[axis]] = s * g / length * (1 + m_s / m_e)
+        B[vel[axis], axis] = 1 / m_e
+        B[rate[axis], axis] = -1 / m_e
+    B[vel[2], 2] = 1 / (m_e + m_s)
+    return A, B
+
+
+@pytest.mark.parametrize("plant", PLANTS, ids=["inverted", "hanging"])
+def test_the_augmented_model_is_the_hand_derived_plant_held_over_a_step(plant):
+    """ξ = [x; u_prev]: x from scipy's zero-order hold of the hand-derived linear plant, the
+    applied force kept as the next u_prev."""
+    settings = ControllerSettings()
+    A_aug, B_aug, *_ = lqr_terms(plant, settings)
+    A, B = hand_linearised(plant)
+    Ad, Bd, *_ = cont2discrete((A, B, np.eye(NX), np.zeros((NX, NU))), settings.dt, "zoh")
+    np.testing.assert_allclose(A_aug[:NX, :NX], Ad, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(B_aug[:NX], Bd, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(A_aug[:, NX:], 0.0)
+    np.testing.assert_array_equal(A_aug[NX:], 0.0)
+    np.testing.assert_array_equal(B_aug[NX:], np.eye(NU))
+    assert sp.issparse(CondensedQP(plant, settings).A)
+
+
+@pytest.mark.parametrize("plant", PLANTS, ids=["inverted", "hanging"])
+def test_the_terminal_cost_and_gain_are_the_limit_of_the_riccati_recursion(plant):
+    """P and K against value iteration (not a DARE solver) of the stage cost
+    x'Qx + u'Ru + (u − u_prev)'S(u − u_prev) on ξ = [x; u_prev]: P ← Q̃ + A'PA −
+    (A'PB + N)(R̃ + B'PB)⁻¹(B'PA + N') from P = 0, until it stops changing."""
+    A, B, P, K, H0, Q, R, S = lqr_terms(plant, ControllerSettings())
+    Qt = np.block([[Q, np.zeros((NX, NU))], [np.zeros((NU, NX)), S]])
+    Rt, N = R + S, np.vstack([np.zeros((NX, NU)), -S])
+    X = np.zeros_like(A)
+    for _ in range(200000):
+        G = np.linalg.solve(Rt + B.T @ X @ B, B.T @ X @ A + N.T)
+        X_next = Qt + A.T @ X @ A - (A.T @ X @ B + N) @ G
+        X_next = 0.5 * (X_next + X_next.T)
+        if np.abs(X_next - X).max() <= 1e-13 * np.abs(X_next).max():
+            break
+        X = X_next
+    else:
+        pytest.fail("the Riccati recursion did not converge")
+    np.testing.assert_allclose(P, X_next, rtol=1e-7, atol=1e-9 * np.abs(P).max())
+    np.testing.assert_allclose(K, G, rtol=1e-7, atol=1e-9 * np.abs(K).max())
+    np.testing.assert_allclose(H0, Rt + B.T @ X_next @ B, rtol=1e-7, atol=1e-9 * np.abs(H0).max())
+    assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 1.0

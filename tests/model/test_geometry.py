@@ -34,12 +34,24 @@ def test_one_state_or_many_agree_with_the_plants_own(configuration):
     rng = np.random.default_rng(3)
     states = rng.normal(0.0, 0.2, (20, 10))
     for x in states:
-        assert sway_angle(x, params.l) == pytest.approx(plant.sway_angle(x), abs=1e-15)
+        # The angle between the pole A→B of the CasADi derivation's sphere and the vertical.
+        pole = plant.sphere_position(x) - x[POS]
+        expected = np.arctan2(np.hypot(pole[0], pole[1]), abs(pole[2]))
+        assert sway_angle(x, params.l) == pytest.approx(expected, abs=1e-12)
         np.testing.assert_allclose(
             sphere_position(x, params.l, params.sign), plant.sphere_position(x), atol=1e-15
         )
     np.testing.assert_allclose(sway_deg(states, params.l), np.degrees(sway_angle(states, 0.7)))
     assert sway_deg(states, params.l).shape == (20,)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 5.0, 30.0, 60.0, 89.0])
+def test_a_pole_tilted_by_an_angle_in_any_direction_has_that_sway_angle(tilt_deg):
+    """States built from a tilt and an azimuth: the offset is l·sin(tilt) along it."""
+    for azimuth in np.radians([0.0, 45.0, 120.0, 270.0]):
+        x = np.zeros(10)
+        x[SWAY] = 0.7 * np.sin(np.radians(tilt_deg)) * np.array([np.cos(azimuth), np.sin(azimuth)])
+        assert sway_deg(x, 0.7) == pytest.approx(tilt_deg, abs=1e-9)
 
 
 def test_the_payload_point_moves_with_the_sphere():
