@@ -10,8 +10,12 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
+# TinyMPC 0.0.8 (the bench's peer; tests/bench checks it solves our QPs) pins scipy<1.12
+# though it never imports scipy: installed without its dependencies so that it does not
+# downgrade the project's numpy/scipy. It builds from source (a C++ compiler and CMake).
+$(STAMP): pyproject.toml Makefile | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -25,11 +29,8 @@ test: install
 test-quick: install
 	$(BIN)/pytest -q -n 2 --dist worksteal -m 'not slow'
 
-# TinyMPC 0.0.8 pins scipy<1.12 though it never imports scipy: installed without
-# its dependencies so that the peer does not downgrade the project's numpy/scipy.
 bench: install
 	$(BIN)/pip install --quiet -e '.[test,bench]'
-	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	$(BIN)/python -m bench.run
 
 # 10 minutes realtime, pushed and retargeted; RSS growth, deadline misses, latency.

@@ -11,3 +11,16 @@ from antisway.config import load_config
 def cfg():
     # The peers pose the end-effector-tracking problem (plan.payload off), as the bench.
     return load_config("config/default.yaml", ["controller.plan.payload=false"])
+
+
+@pytest.fixture
+def tinympc():
+    """The TinyMPC module. Missing, it fails the test rather than skip it: ``make install``
+    installs it (``pip install --no-deps tinympc==0.0.8``, see the Makefile)."""
+    try:
+        import tinympc
+    except ImportError:
+        pytest.fail(
+            "tinympc is not installed: make install, or pip install --no-deps tinympc==0.0.8"
+        )
+    return tinympc

@@ -61,9 +61,9 @@ def test_sparse_osqp_peer_gives_our_controllers_force(cfg, problem):
     np.testing.assert_allclose(u_peer, u_ours, atol=1e-5)  # N
 
 
+@pytest.mark.usefixtures("tinympc")
 @pytest.mark.parametrize("rho", [0.03, 0.3])
 def test_tinympc_solves_the_same_qp_as_osqp(cfg, problem, rho):
-    pytest.importorskip("tinympc")
     # A force box of ±3.3 N on x binds on part of the horizon for this start.
     lo, hi = problem.xi_min.copy(), problem.xi_max.copy()
     lo[10:], hi[10:] = -3.3, 3.3

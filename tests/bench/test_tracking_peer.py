@@ -46,8 +46,8 @@ def test_the_problem_is_the_controllers_weights_and_limits(cfg, problem):
         TrackingProblem.build(cfg.plant, load_config("config/default.yaml").controller)
 
 
+@pytest.mark.usefixtures("tinympc")
 def test_tinympc_solves_the_plain_qp_as_osqp(cfg, problem):
-    pytest.importorskip("tinympc")
     x = tilted_state(cfg, 5.0, "y")
     reference = Reference(cfg.controller.reference, cfg.controller.limits, np.zeros(3))
     reference.set_target(0.0, (0.5, 0.0, 0.0))
@@ -87,8 +87,8 @@ def test_tinympc_solves_the_plain_qp_as_osqp(cfg, problem):
     np.testing.assert_allclose(direct.trajectory()[1], u_t, atol=1e-9)
 
 
+@pytest.mark.usefixtures("tinympc")
 def test_the_bench_loop_moves_within_its_constraints(cfg, problem):
-    pytest.importorskip("tinympc")
     target = (0.2, 0.0, 0.0)
     law, _, extra = bench_run.tinympc_law(cfg, problem)
     plans = []
