@@ -105,7 +105,7 @@ def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
 
     path = write_config(plant={"configuration": "hanging"}, sim={"status_hz": 20.0})
     sim = spawn(["sim", "--config", path])
-    sim.wait_for_output("listening on")
+    sim.wait_for_output("listening on", 60.0)  # starts: generous, a loaded machine is slow
     events = Collector(tool_session, bus_keys.events, Event)
     statuses = Collector(tool_session, bus_keys.status, SimStatus)
     log = (tmp_path / "a.log").open("w")
@@ -114,7 +114,7 @@ def test_when_the_bound_controller_is_killed_the_next_token_holder_gets_the_rig(
     )
     try:
         a = statuses.wait_for(
-            lambda s: s.controller and s.commands_received > 20, 30, "A"
+            lambda s: s.controller and s.commands_received > 20, 60, "A"
         ).controller
         me = str(tool_session.info.zid())
         pub = bus.declare_publisher(tool_session, bus_keys.cmd, "cmd")
