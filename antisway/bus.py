@@ -58,8 +58,9 @@ import zenoh
 from antisway.config import BusSettings, Credential
 from antisway.messages import Command, MessageError, decode, encode
 
-#: Who a session is, for its login (``bus.credentials``): the sim, the controller, a tool.
-Role = Literal["sim", "controller", "tools"]
+#: Who a session is, for its login (``bus.credentials``): the sim, the controller, a
+#: read-only tool (viewer) or one that sends targets and reloads (operator).
+Role = Literal["sim", "controller", "viewer", "operator"]
 
 #: Topics whose publishers skip batching and get real-time priority: the control loop.
 REALTIME_TOPICS = frozenset({"state", "cmd"})

@@ -118,7 +118,7 @@ def _view(args: argparse.Namespace) -> int:
     cfg = _config(args)
     from antisway import view
 
-    return view.main(cfg, args.host, args.port)
+    return view.main(cfg, args.host, args.port, args.tune)
 
 
 def _echo(args: argparse.Namespace) -> int:
@@ -244,11 +244,17 @@ def _parser() -> argparse.ArgumentParser:
             help=f"{text} (default: sim.mode; lockstep without --config)",
         )
     view = command(
-        "view", _view, "serve the rig live to Foxglove, its controller tunable", configured
+        "view", _view, "serve the rig live to Foxglove (--tune: its controller tunable)", configured
     )
     view.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
     view.add_argument(
         "--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)"
+    )
+    view.add_argument(
+        "--tune",
+        action="store_true",
+        help="take the panel's parameter sets (reloads): logs in as bus.credentials.operator "
+        "instead of bus.credentials.viewer (read-only)",
     )
     echo = command("echo", _echo, "print the rig's messages (all topics by default)", configured)
     echo.add_argument("topics", nargs="*", metavar="TOPIC")

@@ -77,12 +77,16 @@ class Credentials:
     Attributes:
         sim: the sim node's login.
         controller: the controller node's login.
-        tools: the login of ``echo``, ``target``, ``record`` and ``run``'s own session.
+        viewer: the read-only tools' login: ``echo``, ``record``, and ``view`` without
+            ``--tune``.
+        operator: the login of the tools that act: ``target``, ``run``'s own session (it
+            sends the targets), and ``view --tune`` (its panel reloads the controller).
     """
 
     sim: Credential | None = None
     controller: Credential | None = None
-    tools: Credential | None = None
+    viewer: Credential | None = None
+    operator: Credential | None = None
 
 
 @dataclass(frozen=True)
@@ -163,7 +167,8 @@ class BusSettings:
 _BUS_PATHS = (
     ("credentials", "sim", "password_file"),
     ("credentials", "controller", "password_file"),
-    ("credentials", "tools", "password_file"),
+    ("credentials", "viewer", "password_file"),
+    ("credentials", "operator", "password_file"),
     ("router", "users_file"),
     ("router", "zenoh_config"),
 )

@@ -4,7 +4,7 @@
    the config, the scenario's config changes, disturbances and initial state, the pacing
    mode); a problem exits 2 before anything starts.
 2. Write it to ``DIR/config.yaml`` and start ``antisway sim`` and ``antisway controller``
-   with it (and ``antisway view`` with ``--view``), each in its own process group, stderr
+   with it (and ``antisway view --tune`` with ``--view``), each in its own process group, stderr
    to ``DIR/<node>.log``.
 3. Open a Zenoh *client* session on the sim (the sim routes for its clients, so this
    session gets every message from the first one on), record ``antisway/<rig>/**`` into
@@ -193,7 +193,7 @@ class Run:
             started = time.monotonic()
             self._wait_alive(session, self.keys.alive_sim, "sim")
             if self.view_port is not None:
-                self._start("view", "--port", str(self.view_port))
+                self._start("view", "--port", str(self.view_port), "--tune")
             self._start("controller")
             self._wait_alive(session, self.keys.alive_controller, "controller")
             if self.lockstep:  # the scenario's clock is the sim's, from 0: send them now
@@ -278,7 +278,7 @@ class Run:
         while True:
             self._check()
             try:
-                return bus.open_session(settings, listen=False, role="tools")
+                return bus.open_session(settings, listen=False, role="operator")
             except zenoh.ZError as exc:
                 if time.monotonic() > give_up:
                     raise RunError(

@@ -48,9 +48,9 @@ def _until_signal(work: Callable[[threading.Event], None]) -> None:
             signal.signal(s, handler)
 
 
-def _open(cfg: Config, tool: str) -> zenoh.Session | None:
+def _open(cfg: Config, tool: str, role: bus.Role = "viewer") -> zenoh.Session | None:
     try:
-        return bus.open_session(cfg.bus, listen=False, role="tools")
+        return bus.open_session(cfg.bus, listen=False, role=role)
     except zenoh.ZError as exc:
         print(f"antisway {tool}: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return None
@@ -109,7 +109,7 @@ def echo(cfg: Config, topics: Sequence[str]) -> int:
 def target(cfg: Config, position: Sequence[float], wait_s: float = MATCH_TIMEOUT_S) -> int:
     """``antisway target X Y Z``: publish one target and return; returns the exit code.
     It waits up to ``wait_s`` s for the controller's subscriber (``--wait-s``)."""
-    session = _open(cfg, "target")
+    session = _open(cfg, "target", "operator")
     if session is None:
         return 1
     keys = bus.keys(cfg.bus.rig)

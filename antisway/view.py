@@ -7,7 +7,7 @@ recording and the live view look the same — which the Foxglove SDK's WebSocket
 serves on ``ws://HOST:PORT`` (subprotocol ``foxglove.sdk.v1``): the typed 3D scene
 ``antisway/<rig>/scene`` and every topic as a JSON-schema channel.
 
-**Tuning** (the server's Parameters capability): the controller's tunable settings,
+**Tuning** (the server's Parameters capability, with ``--tune``): the controller's tunable settings,
 ``controller.weights.*``, ``controller.limits.*`` and ``controller.reference.*``
 (:func:`tunables`), are parameters named by their config keys. A set goes to the
 controller's live reload, a query on ``antisway/<rig>/config/reload`` whose payload is
@@ -16,6 +16,11 @@ the dotted overrides as JSON; the controller applies it (its ``events`` say
 message (level error) while the parameter keeps the value in force. The values start
 from the view's config — give it the controller's, as ``antisway run --view`` does — and
 follow every ``config_applied`` event, so a reload by file or by another tool shows too.
+
+**Logins**: the view watches as ``bus.credentials.viewer``, a read-only login; its
+parameters then show the values in force but refuse a set (a status message says how to
+tune). ``--tune`` (``tune=True``) logs in as ``bus.credentials.operator`` instead, the
+login a secured router lets query the reload, and takes the sets.
 
 The view declares the liveliness token ``antisway/<rig>/alive/view``. SIGINT or SIGTERM
 stops it (exit 0); a port it cannot serve on exits 2, a Zenoh session that cannot open 1.
@@ -92,10 +97,12 @@ class Tuning(ServerListener):
     Args:
         cfg: the config whose controller settings are the values at start.
         session: the Zenoh session that sends the reload queries.
+        tune: False: read-only, every set is refused (the viewer's login may not reload).
     """
 
-    def __init__(self, cfg: Config, session: zenoh.Session) -> None:
+    def __init__(self, cfg: Config, session: zenoh.Session, tune: bool = True) -> None:
         self.session = session
+        self.tune = tune
         self.key = bus.keys(cfg.bus.rig).config_reload
         self.values = tunables(cfg)
         self.lock = threading.Lock()
@@ -119,6 +126,13 @@ class Tuning(ServerListener):
         self, client: Any, parameters: list[Parameter], request_id: str | None = None
     ) -> list[Parameter]:
         """Send the known ones to the controller as one reload; returns the values in force."""
+        if not self.tune:
+            self._say(
+                "read-only view: restart it with --tune to tune the controller (it then "
+                "logs in as bus.credentials.operator)",
+                StatusLevel.Error,
+            )
+            return self.parameters([p.name for p in parameters])
         unknown = [p.name for p in parameters if p.name not in self.values]
         wanted = {p.name: p.get_value() for p in parameters if p.name in self.values}
         if unknown:
@@ -183,19 +197,22 @@ class View:
         cfg: the rig's config (bus, simulated plant for the scene, the controller's
             settings the parameters start from).
         host, port: where the WebSocket server listens (port 0: any free one).
+        tune: take the panel's sets (log in as ``bus.credentials.operator``); else
+            read-only (``bus.credentials.viewer``).
 
     Raises ValueError when the server cannot listen there, zenoh.ZError when the
     session cannot open.
     """
 
-    def __init__(self, cfg: Config, host: str, port: int) -> None:
+    def __init__(self, cfg: Config, host: str, port: int, tune: bool = False) -> None:
         self.stop = threading.Event()
         self.prefix = f"antisway/{cfg.bus.rig}/"
         self.context = foxglove.Context()
         self.channels = RigChannels(self.context, cfg)
         self.lock = threading.Lock()  # serialises the Zenoh callbacks' channel logging
-        self.session = bus.open_session(cfg.bus, listen=False)
-        self.tuning = Tuning(cfg, self.session)
+        role = "operator" if tune else "viewer"
+        self.session = bus.open_session(cfg.bus, listen=False, role=role)
+        self.tuning = Tuning(cfg, self.session, tune)
         try:
             self.server = foxglove.start_server(
                 name=f"antisway {cfg.bus.rig}",
@@ -241,18 +258,19 @@ class View:
         self.session.close()
 
 
-def main(cfg: Config, host: str, port: int) -> int:
+def main(cfg: Config, host: str, port: int, tune: bool = False) -> int:
     """Serve the rig until SIGINT or SIGTERM; returns the exit code (module docstring)."""
 
     def describe(view: View) -> str:
         count = len(view.tuning.values)
+        how = "tunable" if tune else "read-only (--tune to tune)"
         return (
             f"rig {cfg.bus.rig!r}, serving {view.url} (Foxglove: Open connection → "
             f"Foxglove WebSocket; layout docs/foxglove_layout.json), {count} controller "
-            "settings as parameters"
+            f"settings as parameters, {how}"
         )
 
-    return serve("view", lambda: View(cfg, host, port), describe)
+    return serve("view", lambda: View(cfg, host, port, tune), describe)
 
 
 def layout(rig: str) -> str:

@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             procs[name] = subprocess.Popen(
                 [antisway, name, "--config", str(config)], stdout=log, stderr=subprocess.STDOUT
             )
-        session = bus.open_session(cfg.bus, listen=False, role="tools")
+        session = bus.open_session(cfg.bus, listen=False, role="operator")
         watch = Watch(session, keys)
         target_pub = bus.declare_publisher(session, keys.target, "target")
         give_up = time.monotonic() + 60

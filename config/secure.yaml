@@ -23,7 +23,8 @@ bus:
   credentials:
     sim: {user: sim, password_file: secure/sim.password}
     controller: {user: controller, password_file: secure/controller.password}
-    tools: {user: viewer, password_file: secure/viewer.password}
+    viewer: {user: viewer, password_file: secure/viewer.password}      # echo, record, view
+    operator: {user: operator, password_file: secure/operator.password}  # target, run, view --tune
   router:
     users_file: secure/users.txt
     zenoh_config: secure/router.json5

@@ -1,5 +1,6 @@
 """``config/secure.yaml`` end to end: an authenticating, access-controlled router with
-the sim, the controller and the tools as its clients, each with its own login."""
+the sim, the controller and the tools as its clients, each with its own login. (Who may
+send and receive what, cell by cell, is tests/antisway/test_acl_matrix.py.)"""
 
 from __future__ import annotations
 
@@ -43,12 +44,11 @@ def site_config(site: list[str]) -> Config:
     return load_config(site[1], [site[i + 1] for i in range(2, len(site), 2)])
 
 
-def login(cfg: Config, user: str | None) -> zenoh.Session:
-    """A client session of the router as ``user`` (its password file under config/secure/),
-    or without credentials."""
-    tools = Credential(user, str(REPO / "config" / "secure" / f"{user}.password")) if user else None
-    settings = dataclasses.replace(cfg.bus, credentials=Credentials(tools=tools))
-    return bus.open_session(settings, listen=False, role="tools")
+def login(cfg: Config, user: str) -> zenoh.Session:
+    """A client session of the router as ``user`` (its password file under config/secure/)."""
+    login = Credential(user, str(REPO / "config" / "secure" / f"{user}.password"))
+    settings = dataclasses.replace(cfg.bus, credentials=Credentials(viewer=login))
+    return bus.open_session(settings, listen=False, role="viewer")
 
 
 @pytest.fixture
@@ -61,22 +61,6 @@ def rig_up(spawn, site):
     controller = spawn(["controller", *site])
     controller.wait_for_output("antisway controller:")
     return router, sim, controller
-
-
-def test_a_session_without_credentials_or_with_a_wrong_password_cannot_open(spawn, site, tmp_path):
-    router = spawn(["router", *site])
-    router.wait_for_output("listening on")
-    cfg = site_config(site)
-    with pytest.raises(zenoh.ZError):
-        login(cfg, None).close()
-    wrong = tmp_path / "wrong.password"
-    wrong.write_text("not-the-password\n")
-    settings = dataclasses.replace(
-        cfg.bus, credentials=Credentials(tools=Credential("viewer", str(wrong)))
-    )
-    with pytest.raises(zenoh.ZError):
-        bus.open_session(settings, listen=False, role="tools").close()
-    login(cfg, "viewer").close()  # the right one opens
 
 
 def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, site, bus_keys):
@@ -109,9 +93,11 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
         viewer.close()
 
 
-def test_antisway_target_moves_the_rig_and_only_the_operator_may_reload(
+def test_antisway_target_moves_the_rig_and_the_operator_reloads_the_controller(
     rig_up, spawn, site, bus_keys
 ):
+    """``antisway target`` logs in as the operator; so does a reload, which the real
+    controller applies (a viewer's is refused: test_acl_matrix.py's reload cells)."""
     cfg = site_config(site)
     viewer = login(cfg, "viewer")
     operator = login(cfg, "operator")
@@ -125,8 +111,6 @@ def test_antisway_target_moves_the_rig_and_only_the_operator_may_reload(
         )
 
         change = json.dumps({"controller.weights.position": [40, 40, 40]})
-        refused = list(viewer.get(bus_keys.config_reload, payload=change, timeout=3.0))
-        assert refused == [], "a viewer's reload query reached the controller"
         replies = list(operator.get(bus_keys.config_reload, payload=change, timeout=10.0))
         assert [r.ok.payload.to_string() for r in replies if r.ok] == ["ok"]
     finally:

@@ -91,13 +91,13 @@ def test_the_single_move_passes_through_a_tls_router(spawn, tmp_path, rig):
     router.wait_for_output("listening on")
 
     cfg = load_config(SECURE, [site[i + 1] for i in range(2, len(site), 2)])
-    bus.open_session(cfg.bus, listen=False, role="tools").close()  # trusted, logged in
+    bus.open_session(cfg.bus, listen=False, role="viewer").close()  # trusted, logged in
     untrusting = dataclasses.replace(cfg.bus, zenoh_config=None)
     with pytest.raises(zenoh.ZError):
-        bus.open_session(untrusting, listen=False, role="tools").close()
+        bus.open_session(untrusting, listen=False, role="viewer").close()
     plain = dataclasses.replace(cfg.bus, connect=(f"tcp/127.0.0.1:{port}",))
     with pytest.raises(zenoh.ZError):
-        bus.open_session(plain, listen=False, role="tools").close()
+        bus.open_session(plain, listen=False, role="viewer").close()
 
     out = tmp_path / "run"
     scenario = REPO / "config" / "scenarios" / "single_move.yaml"

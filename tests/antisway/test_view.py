@@ -13,12 +13,14 @@ from pathlib import Path
 
 import pytest
 import websockets
+from foxglove import Parameter
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from antisway import view as view_module
 from antisway.bus import free_port
 from antisway.config import Config
 from antisway.messages import Event
-from antisway.view import Tuning, layout, tunables
+from antisway.view import Tuning, View, layout, tunables
 from model import SWAY
 
 REPO = Path(__file__).resolve().parents[2]
@@ -56,6 +58,28 @@ def test_the_parameters_follow_the_controllers_config_applied_events():
     assert tuning.values["controller.weights.sway"] == 150.0
     assert tuning.values["controller.limits.force_max"] == [30.0, 30.0, 60.0]
     assert "controller.horizon" not in tuning.values
+
+
+def test_a_read_only_view_refuses_a_set_without_querying(capsys):
+    tuning = Tuning(Config(), session=None, tune=False)  # a reload would need the session
+    kept = tuning.on_set_parameters(None, [Parameter("controller.weights.sway", value=250.0)])
+    assert [(p.name, p.get_value()) for p in kept] == [("controller.weights.sway", 100.0)]
+    assert tuning.values["controller.weights.sway"] == 100.0
+    assert "read-only view: restart it with --tune" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("tune", "role"), [(False, "viewer"), (True, "operator")])
+def test_the_view_logs_in_as_the_viewer_unless_it_tunes(monkeypatch, tune, role):
+    class Opened(Exception):
+        pass
+
+    def open_session(bus, *, listen, role=None):
+        raise Opened(role)
+
+    monkeypatch.setattr(view_module.bus, "open_session", open_session)
+    with pytest.raises(Opened) as opened:
+        View(Config(), "127.0.0.1", 0, tune=tune)
+    assert opened.value.args == (role,)
 
 
 def message_class(schema_b64: str, name: str):
@@ -230,7 +254,7 @@ def test_a_foxglove_client_watches_the_rig_live_and_tunes_the_controller(write_c
     sim.wait_for_output("antisway sim:")
     controller = spawn(["controller", "--config", config])
     port = free_port()
-    view = spawn(["view", "--config", config, "--port", str(port)])
+    view = spawn(["view", "--config", config, "--port", str(port), "--tune"])
     view.wait_for_output(f"serving ws://127.0.0.1:{port}")
     controller.wait_for_output("antisway controller:")
     asyncio.run(asyncio.wait_for(watch_and_tune(f"ws://127.0.0.1:{port}", rig), 120))
