@@ -354,6 +354,10 @@ class AntiSwayController:
         hi = np.asarray(settings.limits.workspace_max, dtype=float)
         self._sane_lo = np.r_[2 * lo - hi, np.full(NX - 3, -MAX_RATE)]
         self._sane_hi = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]
+        self._bounds = {  # per channel, as lists (a sample's check is plain Python)
+            name: (self._sane_lo[part].tolist(), self._sane_hi[part].tolist())
+            for name, part in CHANNELS.items()
+        }
 
     def _buffers(self, qp: CondensedQP) -> None:
         """The reference vector r̄ = [x_ref (N+1, 10), u_ref (N, 3)] and its views."""
@@ -548,20 +552,19 @@ class AntiSwayController:
             x = self._checked(y).tolist()
             return tuple(Sample(name, t, tuple(x[part])) for name, part in CHANNELS.items())
         out = []
+        latest = t + self.settings.dt
         for sample in y:
-            if not isinstance(sample, Sample) or sample.channel not in CHANNELS:
+            if not isinstance(sample, Sample) or sample.channel not in self._bounds:
                 raise ValueError(f"not a sensor sample: {sample!r}")
-            n = CHANNELS[sample.channel].stop - CHANNELS[sample.channel].start
-            values = np.asarray(sample.values, dtype=float)
-            if values.shape != (n,) or not np.isfinite(values).all():
-                raise ValueError(f"{sample.channel} sample must be {n} finite numbers: {sample}")
-            if not math.isfinite(sample.t) or sample.t > t + self.settings.dt:
+            lows, highs = self._bounds[sample.channel]
+            values = sample.values
+            if len(values) != len(lows) or not all(map(math.isfinite, values)):
+                raise ValueError(
+                    f"{sample.channel} sample must be {len(lows)} finite numbers: {sample}"
+                )
+            if not math.isfinite(sample.t) or sample.t > latest:
                 raise ValueError(f"{sample.channel} sample's time {sample.t} is not before t = {t}")
-            lo, hi = (
-                self._sane_lo[CHANNELS[sample.channel]],
-                self._sane_hi[CHANNELS[sample.channel]],
-            )
-            if not ((lo <= values) & (values <= hi)).all():
+            if not all(lo <= v <= hi for lo, v, hi in zip(lows, values, highs, strict=True)):
                 raise ValueError(
                     f"{sample.channel} sample {list(sample.values)} is not one this rig can "
                     f"give: a position beyond the workspace by more than its size, or a "

@@ -77,12 +77,10 @@ class SensorModel:
         scale = self._length if name == "sway_rate" else 1.0
         if name == "sway" and channel.std == 0 and channel.quantum == 0:
             return x[SWAY].copy()  # exact: no round trip through the angles
-        values = {
-            "position": x[POS],
-            "velocity": x[VEL],
-            "sway": sway_angles(x, self._length),
-            "sway_rate": x[SWAY_RATE],
-        }[name].copy()
+        if name == "sway":
+            values = sway_angles(x, self._length)
+        else:
+            values = x[{"position": POS, "velocity": VEL, "sway_rate": SWAY_RATE}[name]].copy()
         if channel.std > 0:
             values += scale * channel.std * self._rng.standard_normal(values.shape)
         if channel.quantum > 0:

@@ -37,12 +37,14 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[2]
 SECURE = REPO / "config" / "secure.yaml"
 ROLES = ("sim", "controller", "viewer", "operator")
-TOPICS = ("state", "cmd", "target", "reference", "plan", "status", "events")
+TOPICS = ("state", "truth", "estimate", "cmd", "target", "reference", "plan", "status", "events")
 
 #: Who may put each topic (router.json5's ingress put rules), and whose canary is used
 #: where another role's put is denied (the controller's if not listed).
 MAY_PUT = {
     "state": {"sim"},
+    "truth": {"sim"},
+    "estimate": {"controller"},
     "cmd": {"controller"},
     "target": {"operator"},
     "reference": {"controller"},
@@ -50,7 +52,7 @@ MAY_PUT = {
     "status": {"sim", "controller"},
     "events": {"sim", "controller"},
 }
-CANARY = {"state": "sim", "status": "sim", "events": "sim", "target": "operator"}
+CANARY = {"state": "sim", "truth": "sim", "status": "sim", "events": "sim", "target": "operator"}
 #: Who may subscribe to (and receive) each topic.
 MAY_SUBSCRIBE = {
     topic: {"viewer", "operator"}
