@@ -70,7 +70,7 @@ def _fifo(enabled: bool) -> None:
 def _payloads() -> tuple[bytes, bytes]:
     from antisway.messages import Command, State, encode
 
-    state = encode(State(seq=123456, t=123.456789, x=[0.1234567891234] * 10))
+    state = encode(State.perfect(seq=123456, t=123.456789, x=[0.1234567891234] * 10))
     cmd = encode(
         Command(
             seq=123456,
@@ -495,7 +495,7 @@ def _replay(cfg):
 
     trace = run_loop(cfg, (0.5, 0.0, 0.0), 3.0)
     states = [
-        State(seq=k, t=float(t), x=x.tolist())
+        State.perfect(seq=k, t=float(t), x=x.tolist())
         for k, (t, x) in enumerate(zip(trace.t, trace.x, strict=True))
     ]
     box: dict = {}

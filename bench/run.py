@@ -41,6 +41,7 @@ from bench.peers import (
     TrackingProblem,
     quiet_stdout,
 )
+from bench.shaping import NewestSamples
 from controller import AntiSwayController
 from controller.mpc import osqp_settings
 from controller.reference import Reference
@@ -92,6 +93,7 @@ class PeerLaw:
         self._pending = None
         self._started = False
         self._u_prev = problem.u_op.copy()
+        self._seen = NewestSamples().state
         self.extra = extra
 
     def set_target(self, position, limits=None, t=None):
@@ -100,8 +102,9 @@ class PeerLaw:
         else:
             self.reference.set_target(t, position, limits)
 
-    def step(self, t, x):
+    def step(self, t, y):
         problem = self._problem
+        x = self._seen(y)
         if not self._started:
             self.reference.reset(t, x[POS], x[VEL])
             if self._pending is not None:
@@ -248,7 +251,7 @@ def zenoh_rows(repeats: int) -> list[tuple]:
         session.declare_subscriber(k.cmd, lambda s: got.set())
         pub = declare_publisher(session, k.state, "state")
         x = [0.1234567891234] * 10
-        payload = encode(State(seq=123456, t=12.345, x=x))
+        payload = encode(State.perfect(seq=123456, t=12.345, x=x))
         deadline = time.monotonic() + 10.0
         while not got.is_set():  # until the route is up
             if time.monotonic() > deadline:
@@ -581,7 +584,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--episodes must be at least 1 (got {n_episodes})")
 
     started = time.monotonic()
-    cfg = load_config(CONFIG)
+    cfg = load_config(CONFIG, ["sensors.preset=perfect"])  # the peers take the whole state
     rows, notes, n_steps = step_table(cfg, n_episodes)
 
     def header() -> list[str]:

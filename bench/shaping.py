@@ -137,25 +137,33 @@ class ShapedReference:
         return p, v, a
 
 
+class NewestSamples:
+    """What a baseline law sees: the newest sample of each channel as it comes, no
+    filter (zeros before a channel's first sample)."""
+
+    def __init__(self) -> None:
+        self._x = np.zeros(NX)
+
+    def state(self, y) -> np.ndarray:
+        """The state (10,) the samples y show (a state (10,) is taken as it is)."""
+        if isinstance(y, np.ndarray) and y.shape == (NX,):
+            return y
+        for sample in y:
+            self._x[CHANNELS[sample.channel]] = sample.values
+        return self._x
+
+
 class TargetLaw:
     """Base of the baseline laws: targets set before the first step start at its time.
-    A law is stepped with the sensors' samples (or a whole state (10,)); it reads the
-    newest sample of each channel as it comes, unfiltered (:meth:`_seen`)."""
+    A law is stepped with the sensors' samples (or a whole state (10,)), read through
+    :class:`NewestSamples` (``_seen``)."""
 
     def __init__(self, reference):
         self.reference = reference
         self._pending: tuple | None = None
         self._started = False
         self._t = 0.0
-        self._x = np.zeros(NX)  # the newest sample of each channel, zeros before any
-
-    def _seen(self, y) -> np.ndarray:
-        """The state (10,) the newest samples show (a state (10,) is taken as it is)."""
-        if isinstance(y, np.ndarray) and y.shape == (NX,):
-            return y
-        for sample in y:
-            self._x[CHANNELS[sample.channel]] = sample.values
-        return self._x
+        self._seen = NewestSamples().state
 
     def set_target(self, position, limits=None, t: float | None = None):
         if not self._started:

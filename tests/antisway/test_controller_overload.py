@@ -30,7 +30,7 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
 
         def put(k: int) -> None:
             sent[k] = time.perf_counter()
-            bus.publish(pub, State(seq=k, t=k * 0.005, x=[0.0] * 10))
+            bus.publish(pub, State.perfect(seq=k, t=k * 0.005, x=[0.0] * 10))
 
         k = 0
         give_up = time.monotonic() + 30.0

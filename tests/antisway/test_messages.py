@@ -209,6 +209,7 @@ def test_building_an_invalid_message_fails_too():
         Plan(seq=0, t=0, t0=0, dt=0, end_effector=[], sphere=[])
 
 
+@pytest.mark.alone  # judged on the wall clock: the other worker waits
 @pytest.mark.parametrize("kind", [State, Command])
 def test_codec_is_fast(kind):
     """decode + encode of the control loop's messages: a few µs each (tens at most)."""

@@ -82,6 +82,7 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
             answered.append(state)
 
         truths = Collector(viewer, bus_keys.truth, Truth)
+        truths.wait_for(lambda t: True, 10.0, "the viewer receiving the truth")
         _sub = bus.subscribe(viewer, bus_keys.state, State, on_state, lambda *_: None)
         wait_until(lambda: len(answered) > 300, 30.0, "the viewer receiving states")
         x = np.array([s.x for s in truths.by_seq(s.seq for s in answered[:300])])

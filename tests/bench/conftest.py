@@ -9,8 +9,11 @@ from antisway.config import load_config
 
 @pytest.fixture(scope="module")
 def cfg():
-    # The peers pose the end-effector-tracking problem (plan.payload off), as the bench.
-    return load_config("config/default.yaml", ["controller.plan.payload=false"])
+    # The peers pose the end-effector-tracking problem (plan.payload off) on the whole
+    # state (perfect sensors), as the bench.
+    return load_config(
+        "config/default.yaml", ["controller.plan.payload=false", "sensors.preset=perfect"]
+    )
 
 
 @pytest.fixture
