@@ -13,10 +13,9 @@ the window's samples, are taken at the last estimate), with a window's own
 start position and velocity (a, b) and a steady push's acceleration 2c (wind on the
 sphere, or an offset of the sway sensor's zero: both lean the pole without accelerating
 it, and the lean would otherwise read as a length). A least-squares fit over
-non-overlapping windows of half a sway time constant √(l/g) (short, so that the first
-estimate comes early in the first move: a model corrected late costs more than it
-saves) needs no mass, no force and no model, and never differences a noisy sample in
-the regression: the sensors' noise sits in the left side, and is integrated in Φ. Its
+non-overlapping windows (of half a sway time constant √(l/g) with a fine sway sensor,
+four with a noisy one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no force and no
+model, and never differences a noisy sample in the regression: the sensors' noise sits in the left side, and is integrated in Φ. Its
 uncertainty is the regression's (the residuals' variance over the information Σ Φ̃²,
 Φ̃ being Φ with each window's parabola removed), so a noisy sensor gives a wide
 estimate, never a confident wrong one. A jump of the state (a push) spoils the
@@ -35,8 +34,13 @@ from model import PlantParams
 #: The fewest sway samples a window is fitted with.
 MIN_WINDOW_SAMPLES = 6
 #: A window spans this many sway time constants sqrt(l/g) of the prior length (at least
-#: MIN_WINDOW_SAMPLES samples).
-WINDOW_TIME_CONSTANTS = 0.5
+#: MIN_WINDOW_SAMPLES samples): short with a fine sway sensor, so that the estimate comes
+#: early in the first move (a model corrected late costs more than it saves); long with a
+#: noisy one, whose short windows say nothing.
+WINDOW_TIME_CONSTANTS = {"fine": 0.5, "noisy": 4.0}
+#: A sway sensor is fine when its noise, quantisation included (q/√12), is below this, rad
+#: (the pivot encoder's 0.05° steps are: 0.014°; the crane camera's 0.1° is not).
+FINE_SWAY_STD = math.radians(0.03)
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -46,13 +50,15 @@ class LengthEstimator:
 
     Args:
         params: the model's plant (sign of the configuration, g, the prior l).
+        sway_std: the sway sensor's noise, its quantisation included, rad (datasheet).
     """
 
-    def __init__(self, params: PlantParams):
+    def __init__(self, params: PlantParams, sway_std: float = 0.0):
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
-        self._window_s = WINDOW_TIME_CONSTANTS * math.sqrt(params.l / params.g)
+        windows = WINDOW_TIME_CONSTANTS["fine" if sway_std <= FINE_SWAY_STD else "noisy"]
+        self._window_s = windows * math.sqrt(params.l / params.g)
         self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
         self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) not yet fitted
         # the fit's sums over fitted windows and axes: Σỹ², ΣỹΦ̃, ΣΦ̃², degrees of freedom

@@ -223,8 +223,9 @@ class AntiSwayController:
         self.estimator = DisturbanceEstimator(plant, settings, self.sensors)
         self.reference = build_reference(plant, settings)
         measured = self.sensors.measured()
+        sway = measured.get("sway")
         self._length = (
-            LengthEstimator(plant)
+            LengthEstimator(plant, math.hypot(sway.std, sway.quantum / math.sqrt(12.0)))
             if settings.plan.payload
             and settings.plan.adapt_length
             and "sway" in measured
