@@ -8,18 +8,18 @@ a window gives, per axis,
 
     p_A(τ) + o(τ) = a + b·τ + c·τ² + (1/l)·Φ(τ),    Φ = s·∬ o·(l/h)·(g + z̈_B),
 
-linear in 1/l (l/h = 1/cos θ and z̈_B, the second difference of the sphere's height over
-the window's samples, are taken at the last estimate), with a window's own
-start position and velocity (a, b) and a steady push's acceleration 2c (wind on the
-sphere, or an offset of the sway sensor's zero: both lean the pole without accelerating
-it, and the lean would otherwise read as a length). A least-squares fit over
-non-overlapping windows (of half a sway time constant √(l/g) with a fine sway sensor,
-four with a noisy one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no force and no
-model, and never differences a noisy sample in the regression: the sensors' noise sits in the left side, and is integrated in Φ. Its
-uncertainty is the regression's (the residuals' variance over the information Σ Φ̃²,
-Φ̃ being Φ with each window's parabola removed), so a noisy sensor gives a wide
-estimate, never a confident wrong one. A jump of the state (a push) spoils the
-window it falls in: :meth:`LengthEstimator.reset` drops it.
+linear in 1/l (l/h = 1/cos θ and z̈_B, the second difference of the sphere's height
+over the window's samples, are taken at the last estimate), with a window's own start
+position and velocity (a, b) and a steady push's acceleration 2c (wind on the sphere,
+or an offset of the sway sensor's zero: both lean the pole without accelerating it, and
+the lean would otherwise read as a length). A least-squares fit over non-overlapping
+windows (of half a sway time constant √(l/g) with a fine sway sensor, four with a noisy
+one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no force and no model, and never
+differences a noisy sample in the regression: the sensors' noise sits in the left
+side, and is integrated in Φ. Its uncertainty is the regression's (the residuals'
+variance over the information Σ Φ̃², Φ̃ being Φ with each window's parabola removed),
+so a noisy sensor gives a wide estimate, never a confident wrong one. A jump of the
+state (a push) spoils the window it falls in: :meth:`LengthEstimator.reset` drops it.
 """
 
 from __future__ import annotations
