@@ -177,6 +177,7 @@ class ControlLoop:
         self._next_status_at: float | None = None
         self._bad_events = RateLimit(BAD_MESSAGE_EVENTS_PER_S)
         self._shadow: Command | None = None  # a standby's answer to the last state
+        self._applied: dict[int, tuple[float, ...]] = {}  # a standby's: the active's forces
 
     # -- states -----------------------------------------------------------------------
     def state(
@@ -231,6 +232,9 @@ class ControlLoop:
         )
         if not self.active:  # kept: the answer a take-over sends at once
             self._shadow, cmd = cmd, None
+            applied = self._applied.pop(state.seq, None)
+            if applied is not None:
+                self.ctl.force_applied(applied)
         self.stats, self.last_t = stats, state.t
         self.counts.steps += 1
         self.counts.solve_us.append(stats.solve_time_us)
@@ -382,6 +386,19 @@ class ControlLoop:
         )
 
     # -- roles and re-tunes -------------------------------------------------------------
+    def applied(self, cmd: Command) -> None:
+        """A standby hears the active controller's command: the force the rig holds, which
+        its estimator takes in place of its own shadow force (else it books the difference
+        as a disturbance, and its first command after a take-over jumps)."""
+        if self.active or cmd.source == self.source:
+            return
+        if self._shadow is not None and cmd.seq == self._shadow.seq:
+            self.ctl.force_applied(cmd.u)
+        elif self.last_t is None or self._shadow is None or cmd.seq > self._shadow.seq:
+            self._applied[cmd.seq] = cmd.u  # ahead of the state it answers
+            for seq in sorted(self._applied)[:-8]:  # a few ahead at most
+                del self._applied[seq]
+
     def take_over(self, why: str) -> tuple[Command | None, list[Telemetry]]:
         """A standby becomes the active controller. Returns its answer to the last
         state (the active one may have died before answering it: a lockstep sim waits

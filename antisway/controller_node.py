@@ -85,7 +85,7 @@ from antisway.control_loop import (
     telemetry_message,
 )
 from antisway.daemon import Refused, serve
-from antisway.messages import MessageError, State, Target, decode, encode
+from antisway.messages import Command, MessageError, State, Target, decode, encode
 
 __all__ = ["ControllerNode", "RigTaken", "main", "overrides_from_payload"]
 
@@ -224,6 +224,12 @@ class ControllerNode:
         self.sub_target = bus.subscribe(
             self.session, self.keys.target, Target, self._on_target, self._on_bad_target
         )
+        # A standby follows the active controller's commands: the forces its estimator takes
+        self.sub_cmd: zenoh.Subscriber | None = (
+            bus.subscribe(self.session, self.keys.cmd, Command, self._on_cmd, lambda *_: None)
+            if holders
+            else None
+        )
         self._spin = cfg.bus.receive == "spin"
         self.token: zenoh.LivelinessToken | None = None  # no answer before it is declared
         self.sub_state = (
@@ -349,6 +355,10 @@ class ControllerNode:
             self._inbox.append(("delay", steps, f"the sim reports sim.link.delay_s = {delay} s"))
             self._wake.set()
 
+    def _on_cmd(self, cmd: Command) -> None:
+        self._inbox.append(("applied", cmd))
+        self._wake.set()
+
     def _on_target(self, target: Target) -> None:
         self._inbox.append(("target", target))
         self._wake.set()
@@ -414,9 +424,11 @@ class ControllerNode:
         """Step the newest of ``items`` (a standby: each of them, in order), publish the
         command (first) and queue the telemetry."""
         loop, outbox = self.loop, self._outbox
-        if loop.active and len(items) > 1:  # answer the newest: the older ones are stale
-            skipped += len(items) - 1
-            items = items[-1:]
+        if loop.active and len(items) > 1:  # answer the newest: the older ones are stale,
+            skipped += len(items) - 1  # but their samples are measurements: it takes them
+            samples = tuple(sample for state, _ in items for sample in state.samples)
+            newest, arrived = items[-1]
+            items = [(newest.model_copy(update={"samples": samples}), arrived)]
         for state, arrived in items:
             cmd, telemetry = loop.state(state, arrived, skipped)
             skipped = 0
@@ -444,6 +456,9 @@ class ControllerNode:
             out = self.loop.bad_state(*rest)
         elif kind == "delay":
             out = self.loop.set_delay(*rest)
+        elif kind == "applied":
+            self.loop.applied(*rest)
+            return
         elif kind == "take_over":
             if self.loop.active:
                 return
@@ -453,6 +468,9 @@ class ControllerNode:
                 self.keys.controller_token(self.zid)
             )
             cmd, out = self.loop.take_over(*rest)
+            if self.sub_cmd is not None:
+                self.sub_cmd.undeclare()
+                self.sub_cmd = None
             if cmd is not None:
                 self.pub_cmd.put(encode(cmd))
         else:  # "apply"
@@ -614,6 +632,8 @@ class ControllerNode:
         self.sub_state.undeclare()
         self.sub_target.undeclare()
         self.sub_alive.undeclare()
+        if self.sub_cmd is not None:
+            self.sub_cmd.undeclare()
         if self.sub_status is not None:
             self.sub_status.undeclare()
         self.stop.set()

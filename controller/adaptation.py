@@ -41,6 +41,9 @@ WINDOW_TIME_CONSTANTS = {"fine": 0.5, "noisy": 4.0}
 #: A sway sensor is fine when its noise, quantisation included (q/√12), is below this, rad
 #: (the pivot encoder's 0.05° steps are: 0.014°; the crane camera's 0.1° is not).
 FINE_SWAY_STD = math.radians(0.03)
+#: A window with a gap between two sway samples longer than this many times their
+#: usual spacing is not fitted.
+GAP = 1.5
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -116,6 +119,9 @@ class LengthEstimator:
         """Add one window's least-squares sums (both axes); the terms taken at the
         estimate (l/h, z̈_B) are refitted with the window's own estimate, thrice."""
         times = np.array([t for t, _ in window])
+        steps = np.diff(times)
+        if steps.max() > GAP * np.median(steps):
+            return  # samples lost (skipped states, dropouts): the integral would be coarse
         offsets = np.array([o for _, o in window])  # (n, 2)
         positions = self._positions_at(times)
         if positions is None:

@@ -416,6 +416,13 @@ class AntiSwayController:
         if self._delay is not None:
             self._delay.steps = steps
 
+    def force_applied(self, u) -> None:
+        """The force (3,) N the rig held in place of the one the last step returned (a
+        hot standby's: the active controller's), for the estimator's next prediction."""
+        u = np.asarray(u, dtype=float)
+        self._u_prev = u.copy()
+        self._sent[0] = u.copy()
+
     # -- the step -----------------------------------------------------------------
     def step(self, t: float, y) -> np.ndarray:
         """The force (3,) N to send at time t s, for what the sensors delivered since the

@@ -56,7 +56,7 @@ CANARY = {"state": "sim", "truth": "sim", "status": "sim", "events": "sim", "tar
 #: Who may subscribe to (and receive) each topic.
 MAY_SUBSCRIBE = {
     topic: {"viewer", "operator"}
-    | ({"sim"} if topic == "cmd" else set())
+    | ({"sim", "controller"} if topic == "cmd" else set())  # a standby follows the cmds
     | ({"controller"} if topic in ("state", "target") else set())
     for topic in TOPICS
 }
