@@ -425,10 +425,20 @@ class ControllerNode:
         command (first) and queue the telemetry."""
         loop, outbox = self.loop, self._outbox
         if loop.active and len(items) > 1:  # answer the newest: the older ones are stale,
-            skipped += len(items) - 1  # but their samples are measurements: it takes them
-            samples = tuple(sample for state, _ in items for sample in state.samples)
+            skipped += len(items) - 1
             newest, arrived = items[-1]
-            items = [(newest.model_copy(update={"samples": samples}), arrived)]
+            # ... but a channel the newest state does not carry (a slow or late sensor's
+            # sample) is a measurement the estimator would not see again: it goes along
+            have = {sample.channel for sample in newest.samples}
+            older = tuple(
+                sample
+                for state, _ in items[:-1]
+                for sample in state.samples
+                if sample.channel not in have
+            )
+            if older:
+                newest = newest.model_copy(update={"samples": older + newest.samples})
+            items = [(newest, arrived)]
         for state, arrived in items:
             cmd, telemetry = loop.state(state, arrived, skipped)
             skipped = 0

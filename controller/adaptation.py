@@ -117,7 +117,7 @@ class LengthEstimator:
 
     def _fit(self, window: list[tuple[float, tuple]]) -> None:
         """Add one window's least-squares sums (both axes); the terms taken at the
-        estimate (l/h, z̈_B) are refitted with the window's own estimate, thrice."""
+        estimate (l/h, z̈_B) are refitted with the window's own estimate until it holds."""
         times = np.array([t for t, _ in window])
         steps = np.diff(times)
         if steps.max() > GAP * np.median(steps):
@@ -127,16 +127,19 @@ class LengthEstimator:
         if positions is None:
             return
         tau = times - times[0]
-        basis = np.column_stack([np.ones_like(tau), tau, tau * tau])
-        projector = np.eye(tau.size) - basis @ np.linalg.pinv(basis)
+        q, _ = np.linalg.qr(np.column_stack([np.ones_like(tau), tau, tau * tau]))
+        projector = np.eye(tau.size) - q @ q.T  # off the window's parabolas
         y_t = projector @ (positions[:, :2] + offsets)
         length = self.length or self._prior
-        for _ in range(3):
+        for _ in range(3):  # until the length the terms are taken at holds (once, mostly)
             phi_t = projector @ self._phi(tau, offsets, positions[:, 2], length)
             yp, pp = float((y_t * phi_t).sum()), float((phi_t * phi_t).sum())
             if yp <= 0.0 or pp <= 0.0:
                 break
-            length = (self._pp + pp) / (self._yp + yp)
+            refit = (self._pp + pp) / (self._yp + yp)
+            if abs(refit / length - 1.0) < 1e-3:
+                break
+            length = refit
         self._yy += float((y_t * y_t).sum())
         self._yp += float((y_t * phi_t).sum())
         self._pp += float((phi_t * phi_t).sum())
@@ -153,10 +156,16 @@ class LengthEstimator:
     def _positions_at(self, times: np.ndarray) -> np.ndarray | None:
         """The end-effector's positions (n, 3) at ``times``, interpolated from the position
         samples (None where they do not reach)."""
-        t = np.array([t for t, _ in self._positions])
-        if t[0] > times[0] + 1e-9:
+        recent = []
+        for t, p in reversed(self._positions):  # the window's own, newest first
+            recent.append((t, p))
+            if t <= times[0] + 1e-9:
+                break
+        else:
             return None
-        p = np.array([v for _, v in self._positions])
+        recent.reverse()
+        t = np.array([t for t, _ in recent])
+        p = np.array([v for _, v in recent])
         return np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
 
 
