@@ -48,35 +48,12 @@ def sway_angles(x, length: float) -> np.ndarray:
     return np.stack([np.arctan2(x[..., 6], h), np.arctan2(x[..., 7], h)], axis=-1)
 
 
-def sway_angle_rates(x, length: float) -> np.ndarray:
-    """The rates of :func:`sway_angles`, rad/s, shape (..., 2)."""
-    x = np.asarray(x, dtype=float)
-    o_x, o_y, r_x, r_y = x[..., 6], x[..., 7], x[..., 8], x[..., 9]
-    h = np.sqrt(np.maximum(length**2 - o_x**2 - o_y**2, 1e-12 * length**2))
-    h_dot = -(o_x * r_x + o_y * r_y) / h
-    return np.stack(
-        [(r_x * h - o_x * h_dot) / (o_x**2 + h**2), (r_y * h - o_y * h_dot) / (o_y**2 + h**2)],
-        axis=-1,
-    )
-
-
 def sway_offsets(angles, length: float) -> np.ndarray:
     """The offsets (x_AB, y_AB), m, shape (..., 2), of a pole of length l at the projected
     angles (α_x, α_y) rad (..., 2): the inverse of :func:`sway_angles`."""
     tan = np.tan(np.asarray(angles, dtype=float))
     h = length / np.sqrt(1.0 + (tan**2).sum(axis=-1, keepdims=True))
     return h * tan
-
-
-def sway_offset_rates(angles, angle_rates, length: float) -> np.ndarray:
-    """The offsets' rates (ẋ_AB, ẏ_AB), m/s, shape (..., 2), at projected angles (..., 2)
-    rad moving at ``angle_rates`` (..., 2) rad/s: the inverse of :func:`sway_angle_rates`."""
-    tan = np.tan(np.asarray(angles, dtype=float))
-    tan_dot = (1.0 + tan**2) * np.asarray(angle_rates, dtype=float)  # d tan α / dt
-    n = 1.0 + (tan**2).sum(axis=-1, keepdims=True)
-    h = length / np.sqrt(n)
-    h_dot = -length * (tan * tan_dot).sum(axis=-1, keepdims=True) / n**1.5
-    return h_dot * tan + h * tan_dot
 
 
 def sphere_position(x, length: float, sign: float) -> np.ndarray:

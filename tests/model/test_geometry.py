@@ -65,3 +65,18 @@ def test_the_payload_point_moves_with_the_sphere():
     c_next, _ = payload_point(x_next, params.l, params.sign)
     np.testing.assert_allclose((c_next - c) / h, v, atol=1e-6)
     np.testing.assert_allclose(c, sphere_position(x, 1.0, -1.0) + np.array([0, 0, 1.0]), atol=1e-15)
+
+
+def test_the_projected_sway_angles_are_the_poles_direction_seen_along_each_axis():
+    """A pole tilted by θ in a vertical plane at azimuth φ: seen along y, its angle from
+    the vertical is atan(tan θ cos φ); along x, atan(tan θ sin φ). The offsets return."""
+    from model.geometry import sway_angles, sway_offsets
+
+    length = 0.8
+    for theta, phi in ((0.3, 0.0), (0.2, 0.7), (0.5, -2.0), (1e-3, 1.0)):
+        x = np.zeros(10)
+        x[6] = length * np.sin(theta) * np.cos(phi)
+        x[7] = length * np.sin(theta) * np.sin(phi)
+        expected = np.arctan(np.tan(theta) * np.array([np.cos(phi), np.sin(phi)]))
+        np.testing.assert_allclose(sway_angles(x, length), expected, atol=1e-12)
+        np.testing.assert_allclose(sway_offsets(expected, length), x[6:8], atol=1e-12)
