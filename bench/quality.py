@@ -153,13 +153,11 @@ class LQRTracker(TargetLaw):
 @dataclass(frozen=True)
 class Controller:
     """A benchmarked law: ``make(cfg)`` builds it on the model's config; ``overrides``
-    are config overrides of our variants; ``after_step(k, t, law)`` runs after each step
-    (antisway.closed_loop.run_loop's hook, e.g. to apply a re-tune the law prepared)."""
+    are config overrides of our variants (ours re-tunes itself in its step)."""
 
     name: str
     make: Callable[[Config], object]
     overrides: tuple[str, ...] = ()
-    after_step: Callable[[int, float, object], None] | None = None
 
 
 def _ours(cfg: Config) -> AntiSwayController:
@@ -261,7 +259,6 @@ def run_case(
         target,
         setup.duration,
         controller=controller.make(cfg),
-        after_step=controller.after_step,
         allow_fault=True,
     )
     sway = trace.sway_deg
@@ -536,7 +533,8 @@ def section(
         "### With real sensors and untold delays",
         "",
         f"- {len(sensing or [])} closed loops; "
-        f"{setup_moves_text()}; plants "
+        + ", ".join(f"{s.name} {s.moves[1][0]}" for s in SETUPS)
+        + "; plants "
         + ", ".join(SENSING_PLANTS)
         + (" (--quick: fewer)" if quick else ""),
         "",
@@ -558,10 +556,6 @@ def write_section(lines: list[str], path: Path = RESULTS) -> None:
     else:
         text = text.rstrip("\n") + ("\n\n" if text else "") + block
     path.write_text(text)
-
-
-def setup_moves_text() -> str:
-    return ", ".join(f"{s.name} {s.moves[1][0]}" for s in SETUPS)
 
 
 def report(quick: bool = False) -> list[str]:

@@ -44,8 +44,7 @@ class DelayIdentifier:
         self._decay = math.exp(-dt / FORGET_S)
         self._n = max_steps + 1
         self.steps = min(steps, max_steps)
-        self._sent = np.zeros((self._n + 1, 3))  # u_{k-1}, u_{k-2}, … (rows)
-        self._count = 0  # forces sent so far (the rows are valid once it reaches n + 1)
+        self._updates = 0  # periods seen (the forces' differences are valid after n + 1)
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (v_k, x̂_k)
         self._e_prev: np.ndarray | None = None
         self._cross = np.zeros(self._n)
@@ -58,19 +57,21 @@ class DelayIdentifier:
         """The normalised correlation per candidate delay 0…max (max+1,), in [−1, 1]."""
         return self._cross / np.sqrt(np.maximum(self._bb * self._ee, 1e-300))
 
-    def update(self, velocity: np.ndarray | None, x_hat: np.ndarray) -> int:
+    def update(self, velocity: np.ndarray | None, x_hat: np.ndarray, sent) -> int:
         """Take period k's measured velocity (3,) m/s (None: not measured this period,
-        which restarts the differences) and state estimate (10,); returns the delay to
-        use, control periods. Call :meth:`sent` with the period's force."""
+        which restarts the differences), state estimate (10,) and the forces sent before
+        it, newest first (u_{k-1}, u_{k-2}, …: at least max_steps + 2 of them, N);
+        returns the delay to use, control periods."""
+        self._updates += 1
         if velocity is None:
             self._last = self._e_prev = None
             return self.steps
-        if self._last is not None and self._count > self._n:
+        if self._last is not None and self._updates > self._n + 1:
             v_prev, x_prev = self._last
             e = velocity - v_prev - self._A_v @ x_prev
             if self._e_prev is not None:
                 de = e - self._e_prev
-                forces = self._sent  # (n+1, 3): u_{k-1}, u_{k-2}, …, u_{k-n-1}
+                forces = np.array([sent[i] for i in range(self._n + 1)])  # (n+1, 3)
                 # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted
                 # over the last period if the delay is d
                 b = (forces[:-1] - forces[1:]) @ self._B_v.T  # (n, 3)
@@ -85,12 +86,6 @@ class DelayIdentifier:
             self._e_prev = e
         self._last = (np.asarray(velocity, dtype=float).copy(), np.asarray(x_hat).copy())
         return self.steps
-
-    def sent(self, u: np.ndarray) -> None:
-        """The force (3,) N sent at this period."""
-        self._sent[1:] = self._sent[:-1]
-        self._sent[0] = u
-        self._count += 1
 
     def _choose(self) -> None:
         rho = self.correlations

@@ -91,7 +91,6 @@ class DisturbanceEstimator:
         est = settings.estimator
         dt = settings.dt
         self.dt = dt
-        self.length = plant.l
         model = Plant(plant)
         A, B = model.linearize()
         B_s = model.sphere_force_matrix()[:, :2]
@@ -119,7 +118,6 @@ class DisturbanceEstimator:
         }
         self.P0 = self._steady_covariance()
         self._gate = est.jump_gate
-        self._enabled = est.enabled
 
         # Steady state at the origin for a disturbance d: (Ad − I) x + Bd u = −B_dist d,
         # position = 0; unknowns [x; u]. Rows: 10 dynamics + 3 position pins.
@@ -141,7 +139,6 @@ class DisturbanceEstimator:
         self._last_pattern: tuple[str, ...] | None = None
         self._last_prior: np.ndarray | None = None
         self.jumps = 0  # samples that were taken as jumps of the state
-        self.late_dropped = 0  # samples older than the history, not taken
 
     @property
     def disturbance(self) -> np.ndarray:
@@ -216,8 +213,7 @@ class DisturbanceEstimator:
         oldest = len(self._history)
         for sample in samples:
             j = self._period_of(sample.t)
-            if j is None:
-                self.late_dropped += 1
+            if j is None:  # older than the history: too late to take
                 continue
             self._history[j].samples.append(sample)
             oldest = min(oldest, j)
@@ -237,10 +233,10 @@ class DisturbanceEstimator:
         if steady is None or pattern != self._last_pattern:
             return False
         prior, gain, posterior, bounds, idx = steady
-        period = self._period(t, u, drift, 1)
+        drift = np.zeros(NX) if drift is None else np.asarray(drift, dtype=float)
         z = self.A @ self.z + self.B @ (u - self.u_op)
-        z[:NX] += period.drift
-        period.z, period.P = z, prior
+        z[:NX] += drift
+        period = _Period(t, z, prior, u, drift, 1)  # the converged prior, shared
         y = np.concatenate([s.values for s in samples]) if samples else np.zeros(0)
         innovation = y - z[idx]
         if np.any(np.abs(innovation) > bounds):

@@ -246,9 +246,11 @@ class AntiSwayController:
         #: Whether the forces this controller returns act on the rig (False: a hot standby's
         #: do not, so they say nothing of the delay; its measurement pauses).
         self.forces_act = True
+        # the forces sent, newest first: the estimator's input, the prediction over the
+        # delay and the delay's measurement read them (max_steps + 2 of them)
         self._sent: collections.deque[np.ndarray] = collections.deque(
-            [self.qp.u_op.copy() for _ in range(max_steps + 1)], maxlen=max_steps + 1
-        )  # the forces sent, newest first
+            [self.qp.u_op.copy() for _ in range(max_steps + 2)], maxlen=max_steps + 2
+        )
         self._plan: _Plan | None = None  # the move's plan on the control grid
         self._plan_k = 0  # the row of the last step
         self._qp_generation = 0  # counts QPs applied (the plan terms depend on the QP)
@@ -257,7 +259,6 @@ class AntiSwayController:
         self.target_error: str | None = None
         self._started = False
         self._pending: tuple[np.ndarray, ReferenceLimits | None] | None = None
-        self._u_prev = self.qp.u_op.copy()
         self._t = 0.0
         self._solved: tuple[np.ndarray, np.ndarray] | None = None  # last solve's (v_ff, δb)
         self._plan_v: np.ndarray | None = None  # the plan's v when not the solved one
@@ -387,9 +388,8 @@ class AntiSwayController:
         if self._length is not None:
             self._length.reset()
         self._plan_ahead()
-        self._u_prev = self.qp.u_op.copy()  # the last force is stale after a gap
-        for u in self._sent:
-            u[:] = self._u_prev
+        for u in self._sent:  # the last forces are stale after a gap
+            u[:] = self.qp.u_op
         self._solved = None
         self._active_last = False
         self._started = True
@@ -411,7 +411,7 @@ class AntiSwayController:
         with ``delay.identify`` the measured one replaces it when the data disagree."""
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
-        steps = min(steps, len(self._sent) - 1)
+        steps = min(steps, len(self._sent) - 2)
         self._delay_steps = steps
         if self._delay is not None:
             self._delay.steps = steps
@@ -419,9 +419,7 @@ class AntiSwayController:
     def force_applied(self, u) -> None:
         """The force (3,) N the rig held in place of the one the last step returned (a
         hot standby's: the active controller's), for the estimator's next prediction."""
-        u = np.asarray(u, dtype=float)
-        self._u_prev = u.copy()
-        self._sent[0] = u.copy()
+        self._sent[0] = np.array(u, dtype=float)
 
     # -- the step -----------------------------------------------------------------
     def step(self, t: float, y) -> np.ndarray:
@@ -449,7 +447,7 @@ class AntiSwayController:
         z = est.update(t, samples, self._sent[d], self._drift_at(t - dt))
         if self._delay is not None:
             velocity = self._velocity_now(t, samples) if self.forces_act else None
-            d = self._delay_steps = self._delay.update(velocity, z[:NX])
+            d = self._delay_steps = self._delay.update(velocity, z[:NX], self._sent)
         if self._length is not None:
             if est.jumps != self._jumps:  # a push: not the pendulum's own motion
                 self._jumps = est.jumps
@@ -468,7 +466,7 @@ class AntiSwayController:
         # s = [ẑ (15), u_prev (3), 1, ξ* (13)] (see _step_maps).
         s = self._s
         s[S_Z] = z
-        s[S_U] = self._u_prev
+        s[S_U] = self._sent[0]
         if self.settings.plan.payload:
             v_ff, shift_ff, u_ff = self._plan_terms(t_act)  # sets ξ*
         else:
@@ -526,10 +524,7 @@ class AntiSwayController:
         if u_ff is not None:
             u += u_ff
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
-        self._u_prev = u
         self._sent.appendleft(u.copy())
-        if self._delay is not None:
-            self._delay.sent(u)
         self.stats = StepStats(
             t=t,
             law=law,
@@ -900,7 +895,7 @@ class AntiSwayController:
         plan = np.array(
             [now.position[0], now.velocity[0], now.acceleration[0], now.jerk[0], now.snap[0]]
         )
-        actual = flat_output(self.plant, self._x, self._u_prev, plan[2:, 2])
+        actual = flat_output(self.plant, self._x, self._sent[0], plan[2:, 2])
         ref.correct(self._t, actual - plan, CORRECTION_MIN_S)
         self._plan_ahead()
 
