@@ -22,6 +22,14 @@ augmentation, no bigger state, whatever the latencies and rates, and a lost samp
 costs nothing. The sway sensors' noise is an angle: the model's length turns it into
 the offsets' variance.
 
+The covariance's recursion does not depend on the measured values, only on which
+channels each period took: under a periodic pattern (a 25 Hz camera at 200 Hz) it
+settles on a cycle of a few matrices. :class:`_Covariances` memoises it: a posterior
+that matches (within :data:`SAME_COVARIANCE`) one of the last few computed is kept as a
+node, and from a node each prediction and each pattern's gain is computed once; the
+filter then costs a few products per period, replays included. A jump, a dropout or a
+new pattern leaves the cycle and is computed in full until it is back on it.
+
 A push on the sphere changes its velocity at once, which in one step looks just
 like a large sphere force; booked as a disturbance it would shift the lean the MPC
 aims for (measured: the push scenario's peak sway doubled, 4.2° → 8.9°). An
@@ -53,6 +61,14 @@ FLOOR_STD = {"position": 1e-4, "velocity": 1e-3, "sway": 1e-4, "sway_rate": 1e-3
 JUMP_VARIANCE = np.r_[np.full(3, 1e-4), np.full(3, 1e-2), np.full(2, 1e-4), np.full(2, 1e-1)]
 #: How far back a late sample may be taken, control periods (older ones are dropped).
 MAX_HISTORY = 64
+#: Two covariances are the same when they differ by at most this fraction of the
+#: largest entry (the gains then differ by about as little).
+SAME_COVARIANCE = 1e-8
+#: Posteriors computed in full that a new one is compared with (a cycle of the sample
+#: pattern up to this many periods long is found).
+RECENT_POSTERIORS = 32
+#: The most covariances memoised; beyond it the memo starts again.
+MAX_NODES = 256
 
 
 @dataclass
@@ -61,7 +77,9 @@ class _Period:
 
     Attributes:
         t: its time, s.
-        z, P: the prior at t (15,), (15, 15) (before its samples).
+        z, P: the prior at t (15,), (15, 15) (before its samples; P is never changed
+            in place: it may be shared with the memo).
+        node: P's node in the memo (None: not memoised).
         u: the force applied over the period that led to t (3,), N.
         drift: the plan's drift over that period (10,) (zeros: none).
         steps: how many control periods that was (> 1 after skipped states).
@@ -71,10 +89,68 @@ class _Period:
     t: float
     z: np.ndarray
     P: np.ndarray
+    node: int | None
     u: np.ndarray
     drift: np.ndarray
     steps: int
     samples: list[Sample] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class _Gain:
+    """One pattern's correction from one prior: the gain K (15, m), the measured
+    components idx (m,), the jump gate's bounds on the innovation (m,), the posterior
+    (15, 15) and its node (None: not memoised)."""
+
+    K: np.ndarray
+    idx: np.ndarray
+    bounds: np.ndarray
+    P: np.ndarray
+    node: int | None
+
+
+class _Covariances:
+    """The memo of the filter's covariance recursion (see the module's doc).
+
+    Nodes are covariances kept by number; ``prior[(node, steps)]`` is the node of the
+    prediction over ``steps`` periods from a node, ``gain[(node, pattern)]`` the
+    correction of a prior node by a pattern of channels (:class:`_Gain`).
+    """
+
+    def __init__(self) -> None:
+        self._count = 0  # node numbers are never reused
+        self._recent = np.full((RECENT_POSTERIORS, NZ, NZ), np.inf)
+        self._recent_node: list[int | None] = [None] * RECENT_POSTERIORS
+        self._slot = 0
+        self._clear()
+
+    def _clear(self) -> None:
+        self.nodes: dict[int, np.ndarray] = {}
+        self.prior: dict[tuple[int, int], int] = {}
+        self.gain: dict[tuple[int, tuple[str, ...]], _Gain] = {}
+
+    def node(self, P: np.ndarray) -> int:
+        """Keep P (15, 15) as a new node; returns its number."""
+        if len(self.nodes) >= MAX_NODES:  # patterns that never repeat: start again
+            self._clear()
+        self._count += 1
+        self.nodes[self._count] = P
+        return self._count
+
+    def intern(self, P: np.ndarray) -> int | None:
+        """The node of a posterior P (15, 15) computed in full: that of the recent one it
+        matches (made a node if it was none), else None, and P joins the recent ones."""
+        diff = np.abs(self._recent - P).max(axis=(1, 2))
+        j = int(np.argmin(diff))
+        if diff[j] <= SAME_COVARIANCE * np.abs(P).max():
+            found = self._recent_node[j]
+            if found is None or found not in self.nodes:
+                found = self._recent_node[j] = self.node(self._recent[j].copy())
+            return found
+        self._recent[self._slot] = P
+        self._recent_node[self._slot] = None
+        self._slot = (self._slot + 1) % RECENT_POSTERIORS
+        return None
 
 
 class DisturbanceEstimator:
@@ -131,13 +207,11 @@ class DisturbanceEstimator:
             self.steady[:] = 0.0
         self.z: np.ndarray | None = None
         self.t: float | None = None  # the time of z, s
-        self.P = self.P0.copy()
+        self._memo = _Covariances()
+        self.P = self.P0
+        self._node: int | None = self._memo.node(self.P0)  # P's node in the memo
         self._history: deque[_Period] = deque(maxlen=MAX_HISTORY)
-        # per pattern of channels taken each period: (prior P, gain, posterior P, the
-        # innovations' bounds) once the covariance stopped changing under it
-        self._steady: dict[tuple[str, ...], tuple[np.ndarray, ...]] = {}
-        self._last_pattern: tuple[str, ...] | None = None
-        self._last_prior: np.ndarray | None = None
+        self._rows: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}  # idx, R
         self.jumps = 0  # samples that were taken as jumps of the state
 
     @property
@@ -158,7 +232,8 @@ class DisturbanceEstimator:
         """Start from state x (10,) with no disturbance and the steady covariance."""
         self.z = np.r_[np.asarray(x, dtype=float), np.zeros(ND)]
         self.t = None
-        self.P = self.P0.copy()
+        self.P = self.P0
+        self._node = self._memo.node(self.P0)
         self._history.clear()
 
     def continue_from(self, other: DisturbanceEstimator) -> None:
@@ -199,16 +274,12 @@ class DisturbanceEstimator:
         if self.z is None:
             self.reset(self.initial_state(samples))
         steps = 0 if self.t is None else max(0, round((t - self.t) / self.dt))
-        u = np.asarray(u_applied, dtype=float)
-        if steps == 1 and self._steady_update(t, samples, u, drift):
-            return self.z
-        if self._history and steps == 0:
-            pass  # the same period again: only its new samples
-        else:
-            self._history.append(self._period(t, u, drift, steps))
+        if not (self._history and steps == 0):  # else the same period again: its new samples
+            u = np.asarray(u_applied, dtype=float)
+            drift = np.zeros(NX) if drift is None else np.asarray(drift, dtype=float)
             if steps:
-                self._predict(u, self._history[-1].drift, steps)
-                self._history[-1].z, self._history[-1].P = self.z.copy(), self.P.copy()
+                self._predict(u, drift, steps)
+            self._history.append(_Period(t, self.z.copy(), self.P, self._node, u, drift, steps))
         self.t = t
         oldest = len(self._history)
         for sample in samples:
@@ -220,42 +291,6 @@ class DisturbanceEstimator:
         if oldest < len(self._history):
             self._replay(oldest)
         return self.z
-
-    def _steady_update(self, t: float, samples: list[Sample], u, drift) -> bool:
-        """One period on the steady gain, when the covariance has converged under this
-        period's pattern of samples (all measured now, as the last periods'): the same
-        update as the full one at a few products' cost. False: not steady, nothing done."""
-        half = 0.5 * self.dt + 1e-9
-        if any(abs(s.t - t) > half for s in samples):
-            return False
-        pattern = tuple(s.channel for s in samples)
-        steady = self._steady.get(pattern)
-        if steady is None or pattern != self._last_pattern:
-            return False
-        prior, gain, posterior, bounds, idx = steady
-        drift = np.zeros(NX) if drift is None else np.asarray(drift, dtype=float)
-        z = self.A @ self.z + self.B @ (u - self.u_op)
-        z[:NX] += drift
-        period = _Period(t, z, prior, u, drift, 1)  # the converged prior, shared
-        y = np.concatenate([s.values for s in samples]) if samples else np.zeros(0)
-        innovation = y - z[idx]
-        if np.any(np.abs(innovation) > bounds):
-            return False  # a jump: the full update opens the covariance
-        period.samples.extend(samples)
-        self._history.append(period)
-        self.z = z + gain @ innovation
-        self.P = posterior
-        self.t = t
-        return True
-
-    def _learn_steady(self, samples: list[Sample], prior: np.ndarray, gain, bounds, idx) -> None:
-        """Keep the gain of a pattern whose prior covariance stopped changing."""
-        pattern = tuple(s.channel for s in samples)
-        if pattern == self._last_pattern and self._last_prior is not None:
-            change = np.abs(prior - self._last_prior).max()
-            if change <= 1e-9 * np.abs(prior).max():
-                self._steady[pattern] = (prior, gain, self.P, bounds, idx)
-        self._last_pattern, self._last_prior = pattern, prior
 
     def predict_ahead(self, inputs: np.ndarray, drifts=None) -> np.ndarray:
         """The estimate (15,) after the forces ``inputs`` (n, 3) N act for one period each
@@ -269,10 +304,6 @@ class DisturbanceEstimator:
         return z
 
     # -- internals ----------------------------------------------------------------------
-    def _period(self, t: float, u: np.ndarray, drift: np.ndarray | None, steps: int) -> _Period:
-        drift = np.zeros(NX) if drift is None else np.asarray(drift, dtype=float)
-        return _Period(t, self.z.copy(), self.P.copy(), u, drift, steps)
-
     def _period_of(self, t: float) -> int | None:
         """The history's period a sample measured at t belongs to (the nearest), or None
         if it is older than the history or from the future."""
@@ -288,63 +319,87 @@ class DisturbanceEstimator:
         return None
 
     def _predict(self, u: np.ndarray, drift: np.ndarray, steps: int) -> None:
+        """Predict the estimate and its covariance over ``steps`` periods of u (3,) N and
+        the plan's drift (10,)."""
         A = self.A
         du = self.B @ (u - self.u_op)
         for _ in range(steps):
             self.z = A @ self.z + du
             self.z[:NX] += drift
-            self.P = A @ self.P @ A.T + self.Q
+        memo, node = self._memo, self._node
+        prior = None if node is None else memo.prior.get((node, steps))
+        if prior is not None and prior in memo.nodes:
+            self.P, self._node = memo.nodes[prior], prior
+            return
+        P = self.P
+        for _ in range(steps):
+            P = A @ P @ A.T + self.Q
+        self.P = P
+        if node is not None:  # from a node, the prediction is one too
+            self._node = memo.prior[(node, steps)] = memo.node(P)
 
     def _replay(self, j: int) -> None:
         """Re-run the filter from period j's prior to now, taking every period's samples."""
         history = self._history
         period = history[j]
-        last = len(history) - 1
-        self.z, self.P = period.z.copy(), period.P.copy()
-        self._correct(period.samples, learn=j == last)
+        self.z, self.P, self._node = period.z.copy(), period.P, period.node
+        self._correct(period.samples)
         for i in range(j + 1, len(history)):
             period = history[i]
             self._predict(period.u, period.drift, period.steps)
-            period.z, period.P = self.z.copy(), self.P.copy()
-            self._correct(period.samples, learn=i == last)
+            period.z, period.P, period.node = self.z.copy(), self.P, self._node
+            self._correct(period.samples)
 
-    def _correct(self, samples: list[Sample], learn: bool = False) -> None:
-        """Take one period's samples, all at once (one gain); ``learn``: this is the
-        newest period, whose gain may be the pattern's steady one."""
+    def _correct(self, samples: list[Sample]) -> None:
+        """Take one period's samples, all at once (one gain)."""
         if not samples:
-            if learn:
-                self._learn_steady(samples, self.P.copy(), np.zeros((NZ, 0)), np.zeros(0), [])
             return
-        rows, values, variances = [], [], []
-        for sample in samples:
-            idx, variance = self._channels[sample.channel]
-            rows.append(idx)
-            values.append(sample.values)
-            variances.append(variance)
-        idx = np.concatenate(rows)
-        y = np.concatenate(values)
-        R = np.concatenate(variances)
+        pattern = tuple(s.channel for s in samples)
+        y = np.concatenate([s.values for s in samples])
+        memo, prior_node = self._memo, self._node
+        gain = None if prior_node is None else memo.gain.get((prior_node, pattern))
+        if gain is not None:
+            innovation = y - self.z[gain.idx]
+            if not np.any(np.abs(innovation) > gain.bounds):
+                self.z = self.z + gain.K @ innovation
+                self.P, self._node = gain.P, gain.node
+                return
+        idx, R = self._rows_of(pattern)
         innovation = y - self.z[idx]
-        prior = self.P.copy()
-        S = self.P[np.ix_(idx, idx)] + np.diag(R)
+        P = self.P
+        S = P[np.ix_(idx, idx)] + np.diag(R)
         bounds = self._gate * np.sqrt(np.diag(S))
         jump = bool(np.any(np.abs(innovation) > bounds))
         if jump:
             self.jumps += 1  # a push: open the state, keep the disturbance
-            P = self.P
+            P = P.copy()
             P[:NX, :NX] += np.diag(JUMP_VARIANCE)
             P[:NX, NX:] = 0.0
             P[NX:, :NX] = 0.0
             S = P[np.ix_(idx, idx)] + np.diag(R)
-        PC = self.P[:, idx]  # (15, m)
+        PC = P[:, idx]  # (15, m)
         K = np.linalg.solve(S, PC.T).T  # (15, m): S is symmetric
         self.z = self.z + K @ innovation
-        self.P = self.P - K @ PC.T
-        self.P = 0.5 * (self.P + self.P.T)
-        if learn and not jump:
-            self._learn_steady(samples, prior, K, bounds, idx)
-        elif learn:
-            self._last_pattern = self._last_prior = None
+        P = P - K @ PC.T
+        P = 0.5 * (P + P.T)
+        node = None if jump else memo.intern(P)
+        if node is not None:
+            P = memo.nodes[node]
+            if prior_node is not None:
+                memo.gain[(prior_node, pattern)] = _Gain(K, idx, bounds, P, node)
+        self.P, self._node = P, node
+
+    def _rows_of(self, pattern: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The state components (m,) a pattern of channels measures and their variances
+        (m,)."""
+        rows = self._rows.get(pattern)
+        if rows is None:
+            channels = [self._channels[name] for name in pattern]
+            rows = self._rows[pattern] = (
+                np.concatenate([idx for idx, _ in channels]),
+                np.concatenate([variance for _, variance in channels]),
+            )
+        return rows
 
     def _steady_covariance(self) -> np.ndarray:
         """The prior covariance (15, 15) of a filter taking every measured channel each
