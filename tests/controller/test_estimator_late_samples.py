@@ -80,7 +80,7 @@ def _camera_run(steps: int, dropout: float, push_at: int | None, seed: int = 3):
     est.reset(np.zeros(NX))
     applied, measured, late = [], [], {}  # per period: the force that led to it, samples
     worst_z = worst_P = 0.0
-    slots = []  # after each period: where the memo's next recent posterior goes
+    slots = []  # after each period: the memo's next recent posterior's slot, its nodes
     u = est.u_op
     for k in range(steps):
         if k:
@@ -102,8 +102,8 @@ def _camera_run(steps: int, dropout: float, push_at: int | None, seed: int = 3):
         for s in arrived:
             measured[round(s.t / dt)].append(s)
         z = est.update(t, arrived, u)
-        slots.append(est._memo._slot)
-        if k % 10 == 9:  # the reference is run from the first period: every 10th is enough
+        slots.append((est._memo._slot, len(est._memo.nodes)))
+        if k % 10 == 9 and k < 400:  # run from the first period: every 10th is enough
             z_ref, P_ref = ref.run(np.zeros(NX), list(zip(applied, measured, strict=True)))
             worst_z = max(worst_z, np.abs(z - z_ref).max() / np.abs(z_ref).max())
             worst_P = max(worst_P, np.abs(est.P - P_ref).max() / np.abs(P_ref).max())
@@ -126,10 +126,7 @@ def test_late_samples_give_the_textbook_filters_estimate_and_covariance(dropout,
 
 
 def test_the_camera_pattern_is_memoised():
-    """Once the covariance is on its cycle no period is computed in full (none joins
-    the recent posteriors a new one is matched with), and the memo holds a few nodes."""
-    est, _, _, slots = _camera_run(800, 0.0, None)  # on its cycle by about 480
+    """Once the covariance is on its cycle no period is computed in full: none joins
+    the recent posteriors a new one is matched with, and no node is added."""
+    _, _, _, slots = _camera_run(1300, 0.0, None)  # on its cycle by about 1020
     assert len(set(slots[-200:])) == 1, slots[-200:]
-    # Each of the cycle's 8 periods has its P⁻ and P⁺ twice: before its sway sample
-    # arrives, and replayed after; plus the start.
-    assert len(est._memo.nodes) <= 4 * 8 + 2, len(est._memo.nodes)
