@@ -255,8 +255,9 @@ class ControlLoop:
         if rates.reference_hz > 0 and state.t >= self._next_reference_t:
             self._next_reference_t = max(self._next_reference_t, state.t - settings.dt)
             self._next_reference_t += 1.0 / rates.reference_hz
-            p, v, a = self.ctl.reference.at(state.t)
-            out.append(("reference", state.t, p, v, a, stats.reference_done))
+            now = self.ctl.reference.sample(state.t, settings.dt, 0)  # on the grid: a slice
+            p, v, a = now.position[0], now.velocity[0], now.acceleration[0]
+            out.append(("reference", state.t, p.copy(), v.copy(), a.copy(), stats.reference_done))
             length = self.ctl.length_estimate()
             out.append(("estimate", state.t, t, self.ctl.estimate, stats.disturbance, length))
         if rates.plan_hz > 0 and state.t >= self._next_plan_t:

@@ -45,8 +45,9 @@ class DelayIdentifier:
         self._n = max_steps + 1
         self.steps = min(steps, max_steps)
         self._updates = 0  # periods seen (the forces' differences are valid after n + 1)
-        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (v_k, x̂_k)
+        self._expected: np.ndarray | None = None  # v_k + (A − I)_v x̂_k: v_{k+1} without a force change
         self._e_prev: np.ndarray | None = None
+        self._b = np.zeros((self._n, 3))  # B_v (u_{k-1-d} − u_{k-2-d}) per candidate d
         self._cross = np.zeros(self._n)
         self._bb = np.zeros(self._n)
         self._ee = 0.0
@@ -60,22 +61,21 @@ class DelayIdentifier:
     def update(self, velocity: np.ndarray | None, x_hat: np.ndarray, sent) -> int:
         """Take period k's measured velocity (3,) m/s (None: not measured this period,
         which restarts the differences), state estimate (10,) and the forces sent before
-        it, newest first (u_{k-1}, u_{k-2}, …: at least max_steps + 2 of them, N);
-        returns the delay to use, control periods."""
+        it, newest first (u_{k-1}, u_{k-2}, …, N; call it every period: it keeps the
+        forces' differences); returns the delay to use, control periods."""
         self._updates += 1
+        # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted over the
+        # last period if the delay is d; the newest is d = 0, the others shift down
+        self._b[1:] = self._b[:-1]
+        self._b[0] = self._B_v @ (sent[0] - sent[1])
         if velocity is None:
-            self._last = self._e_prev = None
+            self._expected = self._e_prev = None
             return self.steps
-        if self._last is not None and self._updates > self._n + 1:
-            v_prev, x_prev = self._last
-            e = velocity - v_prev - self._A_v @ x_prev
+        if self._expected is not None and self._updates > self._n + 1:
+            e = velocity - self._expected
             if self._e_prev is not None:
                 de = e - self._e_prev
-                forces = np.array([sent[i] for i in range(self._n + 1)])  # (n+1, 3)
-                # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted
-                # over the last period if the delay is d
-                b = (forces[:-1] - forces[1:]) @ self._B_v.T  # (n, 3)
-                lam = self._decay
+                b, lam = self._b, self._decay
                 self._cross = lam * self._cross + b @ de
                 self._bb = lam * self._bb + (b * b).sum(axis=1)
                 self._ee = lam * self._ee + float(de @ de)
@@ -84,7 +84,7 @@ class DelayIdentifier:
                     self._count_since = 0
                     self._choose()
             self._e_prev = e
-        self._last = (np.asarray(velocity, dtype=float).copy(), np.asarray(x_hat).copy())
+        self._expected = velocity + self._A_v @ x_hat
         return self.steps
 
     def _choose(self) -> None:
