@@ -54,9 +54,15 @@ class LengthEstimator:
     Args:
         params: the model's plant (sign of the configuration, g, the prior l).
         sway_std: the sway sensor's noise, its quantisation included, rad (datasheet).
+        deferred: a complete window waits for :meth:`fit_pending` (a fit is a few
+            milliseconds of numpy: a realtime loop calls it off its control thread; the
+            windows are handed over in a thread-safe queue); else :meth:`update` fits
+            it at once.
     """
 
-    def __init__(self, params: PlantParams, sway_std: float = 0.0):
+    def __init__(self, params: PlantParams, sway_std: float = 0.0, deferred: bool = False):
+        self._deferred = deferred
+        self._ready: deque[tuple[list, list]] = deque()  # (window, its positions) to fit
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
@@ -112,20 +118,30 @@ class LengthEstimator:
             return
         if not self._positions or self._positions[-1][0] < window[-1][0] - 1e-9:
             return  # the positions of the window's end have not arrived yet
-        self._fit(window)
+        recent = self._positions_since(window[0][0])
         self._window = []
+        if recent is not None:
+            self._ready.append((window, recent))
+        if not self._deferred:
+            self.fit_pending()
 
-    def _fit(self, window: list[tuple[float, tuple]]) -> None:
-        """Add one window's least-squares sums (both axes); the terms taken at the
-        estimate (l/h, z̈_B) are refitted with the window's own estimate until it holds."""
+    def fit_pending(self) -> None:
+        """Fit the complete windows not fitted yet."""
+        while self._ready:
+            self._fit(*self._ready.popleft())
+
+    def _fit(self, window: list[tuple[float, tuple]], recent: list[tuple[float, tuple]]) -> None:
+        """Add one window's least-squares sums (both axes), from its sway samples and the
+        position samples that span it; the terms taken at the estimate (l/h, z̈_B) are
+        refitted with the window's own estimate until it holds."""
         times = np.array([t for t, _ in window])
         steps = np.diff(times)
         if steps.max() > GAP * np.median(steps):
             return  # samples lost (skipped states, dropouts): the integral would be coarse
         offsets = np.array([o for _, o in window])  # (n, 2)
-        positions = self._positions_at(times)
-        if positions is None:
-            return
+        t = np.array([t for t, _ in recent])
+        p = np.array([v for _, v in recent])
+        positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
         tau = times - times[0]
         q, _ = np.linalg.qr(np.column_stack([np.ones_like(tau), tau, tau * tau]))
         projector = np.eye(tau.size) - q @ q.T  # off the window's parabolas
@@ -153,20 +169,18 @@ class LengthEstimator:
         vertical = self._g + np.gradient(np.gradient(height, tau), tau)  # g + z̈_B, m/s²
         return self._sign * _double_integral(tau, offsets * (length / h * vertical)[:, None])
 
-    def _positions_at(self, times: np.ndarray) -> np.ndarray | None:
-        """The end-effector's positions (n, 3) at ``times``, interpolated from the position
-        samples (None where they do not reach)."""
+    def _positions_since(self, start: float) -> list[tuple[float, tuple]] | None:
+        """The position samples (t, p (3,)) from the last one at or before ``start`` on,
+        oldest first (None where they do not reach back to it)."""
         recent = []
         for t, p in reversed(self._positions):  # the window's own, newest first
             recent.append((t, p))
-            if t <= times[0] + 1e-9:
+            if t <= start + 1e-9:
                 break
         else:
             return None
         recent.reverse()
-        t = np.array([t for t, _ in recent])
-        p = np.array([v for _, v in recent])
-        return np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
+        return recent
 
 
 def _double_integral(tau: np.ndarray, f: np.ndarray) -> np.ndarray:

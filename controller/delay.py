@@ -45,7 +45,7 @@ class DelayIdentifier:
         self._n = max_steps + 1
         self.steps = min(steps, max_steps)
         self._updates = 0  # periods seen (the forces' differences are valid after n + 1)
-        self._expected: np.ndarray | None = None  # v_k + (A − I)_v x̂_k: v_{k+1} without a force change
+        self._expected: np.ndarray | None = None  # v_k + (A − I)_v x̂_k (v_{k+1} if u held)
         self._e_prev: np.ndarray | None = None
         self._b = np.zeros((self._n, 3))  # B_v (u_{k-1-d} − u_{k-2-d}) per candidate d
         self._cross = np.zeros(self._n)

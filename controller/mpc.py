@@ -197,7 +197,8 @@ class AntiSwayController:
         sensors: the rig's sensors, as their datasheets give them (default: perfect).
         adapt_in_step: apply the length estimate's model in :meth:`step` as soon as it
             is trusted (the library's loop); False: the caller prepares and applies it
-            off the loop (:meth:`plant_estimate`, :meth:`prepare`, :meth:`apply`).
+            off the loop (:meth:`plant_estimate`, which also fits the length's windows
+            there, :meth:`prepare`, :meth:`apply`).
 
     Use: ``set_target(position)``, then ``u = step(t, y)`` once per control period with
     what the sensors delivered: their :class:`model.sensors.Sample` s (``Simulator.measure()``)
@@ -225,7 +226,11 @@ class AntiSwayController:
         measured = self.sensors.measured()
         sway = measured.get("sway")
         self._length = (
-            LengthEstimator(plant, math.hypot(sway.std, sway.quantum / math.sqrt(12.0)))
+            LengthEstimator(
+                plant,
+                math.hypot(sway.std, sway.quantum / math.sqrt(12.0)),
+                deferred=not adapt_in_step,
+            )
             if settings.plan.payload
             and settings.plan.adapt_length
             and "sway" in measured
@@ -916,8 +921,11 @@ class AntiSwayController:
         ``adapt_in_step=False``; then re-tune with it off the loop:
         ``ctl.apply(ctl.prepare(ctl.settings, ctl.plant_estimate()))``.
 
-        The estimate is held within [0.5, 2]× the configured length.
+        The estimate is held within [0.5, 2]× the configured length. Fits the windows
+        the samples completed since the last call (in step's own call, or off the loop).
         """
+        if self._length is not None:
+            self._length.fit_pending()
         estimate = self.length_estimate()
         if estimate is None:
             return None

@@ -17,7 +17,15 @@ from sim import SimSettings, Simulator, WindSettings
 DT = 0.005
 
 
-def _swing(conf: str, l_true: float, l_model: float, sensors: Sensors, seconds=2.0, wind=0.0):
+def _swing(
+    conf: str,
+    l_true: float,
+    l_model: float,
+    sensors: Sensors,
+    seconds=2.0,
+    wind=0.0,
+    deferred=False,
+):
     """The estimate of a pole swung by a horizontal force (an open-loop chirp; the
     inverted one kept up by a PD on its sway), from the rig's samples."""
     truth = PlantParams(l=l_true, configuration=conf)
@@ -27,7 +35,7 @@ def _swing(conf: str, l_true: float, l_model: float, sensors: Sensors, seconds=2
         seed=4,
     )
     sim = Simulator(truth, settings, DT, sensors)
-    est = LengthEstimator(PlantParams(l=l_model, configuration=conf))
+    est = LengthEstimator(PlantParams(l=l_model, configuration=conf), deferred=deferred)
     for k in range(round(seconds / DT)):
         est.update(sim.measure())
         x = sim.state
@@ -57,6 +65,16 @@ def test_from_noisy_late_samples_it_is_right_within_its_own_uncertainty():
 def test_a_steady_wind_leans_the_pole_but_does_not_read_as_a_length():
     est = _swing("hanging", 1.0, 1.0, Sensors(), wind=0.5)  # on 0.2 kg: a quarter of g
     assert est.length == pytest.approx(1.0, rel=1e-3)
+
+
+def test_a_deferred_fit_waits_for_its_call_and_then_gives_the_same_estimate():
+    """A realtime loop gathers the windows on its control thread and fits them off it."""
+    at_once = _swing("inverted", 0.35, 0.5, Sensors())
+    deferred = _swing("inverted", 0.35, 0.5, Sensors(), deferred=True)
+    assert deferred.length is None and deferred.windows == 0
+    deferred.fit_pending()
+    assert deferred.windows == at_once.windows > 0
+    assert deferred.length == at_once.length and deferred.std == at_once.std
 
 
 def test_before_any_window_there_is_no_estimate():
