@@ -57,6 +57,9 @@ NZ = NX + ND
 #: The noise a perfect channel is taken to have (its samples are still a model's
 #: state, not the plant's): position m, velocity m/s, sway offset m, its rate m/s.
 FLOOR_STD = {"position": 1e-4, "velocity": 1e-3, "sway": 1e-4, "sway_rate": 1e-3}
+#: The drift of a period without a plan (read only).
+_NO_DRIFT = np.zeros(NX)
+_NO_DRIFT.flags.writeable = False
 #: A jump (a push) opens the state's variance by this much, per component: m², (m/s)².
 JUMP_VARIANCE = np.r_[np.full(3, 1e-4), np.full(3, 1e-2), np.full(2, 1e-4), np.full(2, 1e-1)]
 #: How far back a late sample may be taken, control periods (older ones are dropped).
@@ -270,13 +273,14 @@ class DisturbanceEstimator:
         it the prediction is linear about the plan, not about the equilibrium, so a
         large planned lean is not booked as a disturbance.
         """
-        samples = [s for s in samples if s.channel in self._channels]
+        channels = self._channels
+        samples = [s for s in samples if s.channel in channels]
         if self.z is None:
             self.reset(self.initial_state(samples))
         steps = 0 if self.t is None else max(0, round((t - self.t) / self.dt))
         if not (self._history and steps == 0):  # else the same period again: its new samples
             u = np.asarray(u_applied, dtype=float)
-            drift = np.zeros(NX) if drift is None else np.asarray(drift, dtype=float)
+            drift = _NO_DRIFT if drift is None else np.asarray(drift, dtype=float)
             if steps:
                 self._predict(u, drift, steps)
             self._history.append(_Period(t, self.z.copy(), self.P, self._node, u, drift, steps))
@@ -309,8 +313,8 @@ class DisturbanceEstimator:
         if it is older than the history or from the future."""
         history = self._history
         half = 0.5 * self.dt + 1e-9
-        if t > history[-1].t + half:
-            return len(history) - 1  # stamped a little ahead of the state: take it now
+        if t > history[-1].t - half:
+            return len(history) - 1  # now (or stamped a little ahead of the state: now)
         for j in range(len(history) - 1, -1, -1):
             if abs(history[j].t - t) <= half:
                 return j
@@ -360,7 +364,7 @@ class DisturbanceEstimator:
         gain = None if prior_node is None else memo.gain.get((prior_node, pattern))
         if gain is not None:
             innovation = y - self.z[gain.idx]
-            if not np.any(np.abs(innovation) > gain.bounds):
+            if not (np.abs(innovation) > gain.bounds).any():
                 self.z = self.z + gain.K @ innovation
                 self.P, self._node = gain.P, gain.node
                 return
@@ -369,7 +373,7 @@ class DisturbanceEstimator:
         P = self.P
         S = P[np.ix_(idx, idx)] + np.diag(R)
         bounds = self._gate * np.sqrt(np.diag(S))
-        jump = bool(np.any(np.abs(innovation) > bounds))
+        jump = bool((np.abs(innovation) > bounds).any())
         if jump:
             self.jumps += 1  # a push: open the state, keep the disturbance
             P = P.copy()

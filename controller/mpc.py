@@ -766,6 +766,18 @@ class AntiSwayController:
         """The last step's predicted states over the horizon, (N+1, 10)."""
         return self.plan_later()()
 
+    def prefill(self) -> None:
+        """Fill the plan's next chunk of stages now if the coming steps would need it
+        within PLAN_CHUNK steps: a loop calls it once the force it sent is on its way, so
+        that the chunk (a burst of about a millisecond here) is not on the state-to-
+        command path. Without it :meth:`step` fills the chunks itself when it reaches them."""
+        plan = self._plan
+        if plan is None or self._plan_k < 0:
+            return
+        need = plan.start(self._plan_k) + self.qp.N + 2 + PLAN_CHUNK
+        if plan.filled < min(need, plan.rest):
+            self._fill(plan, need)
+
     def plan_later(self) -> Callable[[], np.ndarray]:
         """:meth:`plan`, deferred: takes the last step's inputs now (a few µs) and returns
         the function that predicts the states, so that the prediction (products of the
