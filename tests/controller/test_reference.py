@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from controller import Limits, Reference, ReferenceLimits, TargetError
 
@@ -15,21 +16,40 @@ def _reference(**kw) -> Reference:
     return Reference(LIMITS, WORKSPACE, np.zeros(3), **kw)
 
 
+def _ruckig(start, target, t):
+    """Ruckig's own profile from ``start`` = (p, v, a) to ``target`` at rest under
+    LIMITS, at time t from its start: (p, v, a)."""
+    inp = InputParameter(3)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = start
+    inp.target_position = target
+    inp.max_velocity = LIMITS.velocity
+    inp.max_acceleration = LIMITS.acceleration
+    inp.max_jerk = LIMITS.jerk
+    trajectory = Trajectory(3)
+    assert Ruckig(3).calculate(inp, trajectory) == Result.Working
+    return [np.array(x) for x in trajectory.at_time(min(t, trajectory.duration))]
+
+
 def test_samples_equal_ruckig_on_and_off_the_grid():
+    """Samples of a move retargeted mid-way, on its grid and off it, against Ruckig's
+    profiles computed here: the first from rest, the second from the first's state at
+    the retarget."""
     ref = _reference()
-    ref.set_target(0.0, [0.5, -0.3, 0.2])
-    ref.set_target(0.4, [-0.2, 0.3, 0.1])  # mid-move
-    times = np.r_[np.arange(0.4, 3.0, 0.005), [0.4013, 1.2345, 2.0001]]
+    first, second = [0.5, -0.3, 0.2], [-0.2, 0.3, 0.1]
+    ref.set_target(0.0, first)
+    ref.set_target(0.4, second)  # mid-move
+    at_retarget = _ruckig(([0.0] * 3, [0.0] * 3, [0.0] * 3), first, 0.4)
+    times = np.r_[np.arange(0.4, 3.0, 0.05), [0.4013, 1.2345, 2.0001]]
     for t0 in times:
         s = ref.sample(t0, 0.005, 40)
         for k in (0, 7, 40):
-            p, v, a = ref.at(t0 + 0.005 * k)
-            np.testing.assert_allclose(s.position[k], p, atol=1e-12)
-            np.testing.assert_allclose(s.velocity[k], v, atol=1e-12)
-            np.testing.assert_allclose(s.acceleration[k], a, atol=1e-12)
-    # jerk: the profile's own, the derivative of the acceleration
+            p, v, a = _ruckig(at_retarget, second, t0 + 0.005 * k - 0.4)
+            np.testing.assert_allclose(s.position[k], p, atol=1e-9)
+            np.testing.assert_allclose(s.velocity[k], v, atol=1e-9)
+            np.testing.assert_allclose(s.acceleration[k], a, atol=1e-9)
+    # jerk: the derivative of Ruckig's acceleration
     s = ref.sample(0.5, 0.001, 10)
-    acc = np.array([ref.at(0.5 + 1e-4 * i)[2] for i in range(3)])
+    acc = np.array([_ruckig(at_retarget, second, 0.1 + 1e-4 * i)[2] for i in range(3)])
     assert np.all(np.abs((acc[2] - acc[0]) / 2e-4 - s.jerk[0]) < 1e-6 + 1e-3 * np.abs(s.jerk[0]))
 
 

@@ -1,0 +1,57 @@
+"""The README's quality promises at their stated bounds, on a few cases of the bench's
+grid (bench/quality.py runs all of them): with perfect sensors the load arrives still
+within 1.2× the plain Ruckig move's duration with under 0.1° of sway left at the pole
+length and the sphere's mass ±30 %, and on the crane with less residual sway than the
+best input shaper at a wrong length."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.quality import (
+    CONTROLLERS,
+    MAX_RATIO,
+    MAX_RESIDUAL_DEG,
+    PLANTS,
+    SETUPS,
+    Controller,
+    _ours,
+    run_case,
+)
+
+OURS = Controller("ours", _ours)
+SHAPED = [c for c in CONTROLLERS if c.name in ("PD + ZV", "PD + ZVD", "PD + EI")]
+MISMATCHES = [p for p in PLANTS if p[0] in ("l ×0.7", "l ×1.3", "m_s ×0.7", "m_s ×1.3")]
+CRANE, INVERTED = SETUPS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", MISMATCHES, ids=[p[0] for p in MISMATCHES])
+@pytest.mark.parametrize("setup", [CRANE, INVERTED], ids=["crane", "inverted"])
+def test_with_a_perfect_sensor_the_load_arrives_still_within_the_bar(setup, plant):
+    case = run_case(setup, setup.moves[1], plant, OURS)  # the longer single-axis move
+    assert case.fault is None, case
+    assert case.ratio <= MAX_RATIO, case
+    assert case.residual_deg <= MAX_RESIDUAL_DEG, case
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", MISMATCHES[:2], ids=[p[0] for p in MISMATCHES[:2]])
+def test_on_the_crane_ours_leaves_less_sway_than_the_best_shaper(plant):
+    ours = run_case(CRANE, CRANE.moves[1], plant, OURS)
+    best = min(run_case(CRANE, CRANE.moves[1], plant, c).residual_deg for c in SHAPED)
+    assert ours.residual_deg <= best, (ours, best)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0, 2])
+@pytest.mark.parametrize("preset", ["pivot_encoder", "crane_camera"])
+def test_on_the_crane_a_real_sensor_and_an_untold_delay_meet_the_bar_at_the_models_length(
+    preset, delay
+):
+    """The sensing table's rows that hold: the model's length, the shipped presets, up to
+    two control periods of actuator delay nobody configured."""
+    case = run_case(CRANE, CRANE.moves[1], PLANTS[0], OURS, sensing=(preset, delay))
+    assert case.fault is None, case
+    assert case.ratio <= MAX_RATIO, case
+    assert case.residual_deg <= MAX_RESIDUAL_DEG, case
