@@ -155,7 +155,7 @@ def compare(qp, steps, settings: dict, cg_settings: dict, module) -> dict:
         public.update(l=lo, u=hi)
         if reset:
             public.warm_start(x=zero, y=qp.y_rest)
-        res = public.solve()
+        res = public.solve(raise_error=False)
         t1 = time.perf_counter_ns()
         ours.update_bounds(lo, hi)
         if reset:

@@ -305,7 +305,7 @@ class SparseOSQPPeer:
         self._l[:n] = -xi0
         self._u[:n] = -xi0
         self.solver.update(q=q, l=self._l, u=self._u)
-        self.result = self.solver.solve()
+        self.result = self.solver.solve(raise_error=False)
         return self.result.x[self._n_xi : self._n_xi + NU]
 
     def trajectory(self) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-SOLVED = (osqp.constant("OSQP_SOLVED"), osqp.constant("OSQP_SOLVED_INACCURATE"))
+SOLVED = (int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
 
 
 @dataclass(frozen=True)

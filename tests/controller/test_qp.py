@@ -88,7 +88,7 @@ def test_constrained_solution_respects_every_row():
         max_iter=200000,
         polishing=True,
     )
-    res = solver.solve()
+    res = solver.solve(raise_error=False)
     assert res.info.status == "solved"
     z = res.x
     Az = qp.A @ z
