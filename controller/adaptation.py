@@ -13,13 +13,14 @@ over the window's samples, are taken at the last estimate), with a window's own 
 position and velocity (a, b) and a steady push's acceleration 2c (wind on the sphere,
 or an offset of the sway sensor's zero: both lean the pole without accelerating it, and
 the lean would otherwise read as a length). A least-squares fit over non-overlapping
-windows (of half a sway time constant √(l/g) with a fine sway sensor, four with a noisy
-one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no force and no model, and never
-differences a noisy sample in the regression: the sensors' noise sits in the left
-side, and is integrated in Φ. Its uncertainty is the regression's (the residuals'
-variance over the information Σ Φ̃², Φ̃ being Φ with each window's parabola removed),
-so a noisy sensor gives a wide estimate, never a confident wrong one. A jump of the
-state (a push) spoils the window it falls in: :meth:`LengthEstimator.reset` drops it.
+windows (of half a sway time constant √(l/g) with an exact sway sensor, two with a
+fine one, four with a noisy one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no
+force and no model, and never differences a noisy sample in the regression: the
+sensors' noise sits in the left side, and is integrated in Φ. Its uncertainty is the
+regression's (the residuals' variance over the information Σ Φ̃², Φ̃ being Φ with each
+window's parabola removed), so a noisy sensor gives a wide estimate, never a confident
+wrong one. A jump of the state (a push) spoils the window it falls in:
+:meth:`LengthEstimator.reset` drops it.
 """
 
 from __future__ import annotations
@@ -34,10 +35,12 @@ from model import PlantParams
 #: The fewest sway samples a window is fitted with.
 MIN_WINDOW_SAMPLES = 6
 #: A window spans this many sway time constants sqrt(l/g) of the prior length (at least
-#: MIN_WINDOW_SAMPLES samples): short with a fine sway sensor, so that the estimate comes
-#: early in the first move (a model corrected late costs more than it saves); long with a
-#: noisy one, whose short windows say nothing.
-WINDOW_TIME_CONSTANTS = {"fine": 0.5, "noisy": 4.0}
+#: MIN_WINDOW_SAMPLES samples): short with an exact sway sensor, so that the estimate
+#: comes early in the first move (a model corrected late costs more than it saves);
+#: longer with a fine one (the pivot encoder's steps: its half-constant windows gave
+#: 0.4-1.0 ± 0.3-1.0 m for 0.65 m on the inverted pole, two constants within 15 %),
+#: longest with a noisy one, whose short windows say nothing.
+WINDOW_TIME_CONSTANTS = {"exact": 0.5, "fine": 2.0, "noisy": 4.0}
 #: A sway sensor is fine when its noise, quantisation included (q/√12), is below this, rad
 #: (the pivot encoder's 0.05° steps are: 0.014°; the crane camera's 0.1° is not).
 FINE_SWAY_STD = math.radians(0.03)
@@ -66,7 +69,8 @@ class LengthEstimator:
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
-        windows = WINDOW_TIME_CONSTANTS["fine" if sway_std <= FINE_SWAY_STD else "noisy"]
+        grain = "exact" if sway_std == 0.0 else "fine" if sway_std <= FINE_SWAY_STD else "noisy"
+        windows = WINDOW_TIME_CONSTANTS[grain]
         self._window_s = windows * math.sqrt(params.l / params.g)
         self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
         self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) not yet fitted
@@ -109,6 +113,8 @@ class LengthEstimator:
             if sample.channel == "position":
                 self._positions.append((sample.t, sample.values))
             elif sample.channel == "sway":
+                if not self._positions or sample.t < self._positions[0][0] - 1e-9:
+                    continue  # before the first position: the window could not be fitted
                 if window and sample.t < window[-1][0]:
                     window.append((sample.t, sample.values))
                     window.sort(key=lambda item: item[0])

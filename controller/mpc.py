@@ -903,11 +903,18 @@ class AntiSwayController:
         The flat map of the new model reads the last measured state as a payload
         point, velocity, acceleration and jerk; the plan gets a smooth correction
         from that deviation to none by the move's end (reference.correct), so the
-        new model's plan has no jump for the feedback to chase.
+        new model's plan has no jump for the feedback to chase. After the move's end
+        both models' plans are the target at rest: the payload's swing about it is the
+        feedback's to damp, and a correction read from it (its acceleration, jerk and
+        snap, noisy with a real sensor) would only kick the rig (the crane camera's
+        re-tune at rest sent the force limit, 60 N).
         """
         if not (self.settings.plan.payload and self._started and self._x is not None):
             return
         ref = self.reference
+        if self._t >= ref.end_time():
+            self._plan_ahead()
+            return
         now = ref.sample(self._t, self.settings.dt, 0)
         plan = np.array(
             [now.position[0], now.velocity[0], now.acceleration[0], now.jerk[0], now.snap[0]]

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.adaptation import LengthEstimator
+from controller.adaptation import WINDOW_TIME_CONSTANTS, LengthEstimator
 from model import PlantParams
 from model.sensors import Sensors
 from sim import SimSettings, Simulator, WindSettings
@@ -75,6 +75,22 @@ def test_a_deferred_fit_waits_for_its_call_and_then_gives_the_same_estimate():
     deferred.fit_pending()
     assert deferred.windows == at_once.windows > 0
     assert deferred.length == at_once.length and deferred.std == at_once.std
+
+
+def test_a_sway_sample_from_before_the_first_position_does_not_lose_the_first_window():
+    """The controller's first step starts its filter and hands the length none of its
+    samples; the camera's sample measured then arrives a period later, before any
+    position: the window starts at the next one instead of being dropped whole."""
+    truth = PlantParams(l=0.7, configuration="hanging")
+    sim = Simulator(truth, SimSettings(seed=4), 0.02, Sensors(preset="crane_camera"))
+    est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"), math.radians(0.1))
+    window_s = WINDOW_TIME_CONSTANTS["noisy"] * math.sqrt(1.0 / truth.g)
+    for k in range(round((window_s + 0.2) / 0.02)):  # one window, its latency, a margin
+        samples = sim.measure()
+        if k:
+            est.update(samples)
+        sim.step([3.0 * math.sin(7.0 * k * 0.02), 0.0, truth.total_mass * truth.g])
+    assert est.windows == 1
 
 
 def test_before_any_window_there_is_no_estimate():

@@ -8,7 +8,8 @@ import numpy as np
 
 from antisway.closed_loop import run_loop, tilted_state
 from controller import AntiSwayController
-from model import NX, POS
+from model import NX, POS, sway_deg
+from sim import Simulator
 from tests.helpers import config
 
 TARGET = [0.5, 0.0, 0.0]
@@ -122,3 +123,27 @@ def test_osqp_is_called_exactly_when_a_row_could_bind(inverted):
     assert called, "the lowered limit never made OSQP run"
     assert any("sway" in kinds or slack > 0 for _, kinds, slack in called)
     assert all(kinds == () and slack == 0.0 for n, kinds, slack in active if n == 0)
+
+
+def test_a_new_model_at_rest_after_the_move_sends_no_kick():
+    """Re-tuned to another pole length once its move is over, the crane's controller
+    goes on damping the swing it has: the plan stays the target at rest, and the force
+    moves as little as in the steps before (a correction read from the swing's
+    derivatives sent the force limit)."""
+    cfg = config("hanging.yaml", ["sim.plant.l=1.3", "controller.plan.adapt_length=false"])
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    ctl.set_target([0.8, 0.0, 0.0])
+    forces = []
+    while sim.t < ctl.reference.end_time() + 0.2:
+        forces.append(ctl.step(sim.t, sim.measure()))
+        sim.step(forces[-1])
+    assert sway_deg(sim.state, cfg.truth.l) > 0.3  # the wrong model left it swinging
+    ctl.apply(ctl.prepare(ctl.settings, replace(ctl.plant, l=1.3)))
+    before = np.abs(np.diff(np.array(forces[-10:])[:, 0])).max()
+    after = []
+    for _ in range(10):
+        after.append(ctl.step(sim.t, sim.measure()))
+        sim.step(after[-1])
+    jump = np.abs(np.diff(np.array([forces[-1], *after])[:, 0])).max()
+    assert jump < 3.0 * before + 1.0, (jump, before)
