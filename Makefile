@@ -13,9 +13,13 @@ $(BIN)/python:
 # TinyMPC 0.0.8 (the bench's peer; tests/bench checks it solves our QPs) pins scipy<1.12
 # though it never imports scipy: installed without its dependencies so that it does not
 # downgrade the project's numpy/scipy. It builds from source (a C++ compiler and CMake).
+# The simulator's compiled step (sim/integrator.py) is built for both configurations with
+# the machine's C compiler (into ~/.cache/antisway, or $ANTISWAY_CACHE); without one the
+# simulator runs the same step in CasADi, and anything else is built at first use.
 $(STAMP): pyproject.toml Makefile | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test]'
 	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
+	$(BIN)/python -c 'from sim.integrator import main; main()'
 	touch $(STAMP)
 
 install: $(STAMP)

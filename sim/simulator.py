@@ -6,6 +6,9 @@ force held over the step. What happens to the command, in order:
     u ─► transport delay (FIFO of whole steps) ─► per-axis saturation
       ─► first-order lag ─► + force noise ─► plant (RK4, ``substeps`` per step)
 
+The plant's step is CasADi's generated C, compiled on this machine, or CasADi's own
+evaluation where no C compiler is found: the same bits either way (sim/integrator.py).
+
 The sphere feels the wind (constant force plus an Ornstein-Uhlenbeck gust) over
 each step and the scheduled impulses at the start of the step they fall in.
 After each step the state is checked; a fall, a state outside the coordinates'
@@ -35,6 +38,7 @@ import numpy as np
 
 import model
 from model.sensors import Sample, Sensors
+from sim.integrator import Backend, step_function
 from sim.sensors import SensorModel
 from sim.settings import SimSettings
 
@@ -90,28 +94,6 @@ def fault_of(x: np.ndarray, t: float, length: float, fault_angle: float) -> Faul
             f"{np.degrees(fault_angle):.2f}° at t = {t:.4f} s",
         )
     return None
-
-
-@cache
-def _step_function(truth: model.PlantParams, substeps: int, dt: float) -> ca.Function:
-    """(x (10,), u (3,), f_s (3,)) -> x after dt: ``substeps`` RK4 substeps, unrolled.
-
-    The truth's parameters are baked in as constants, which lets CasADi fold them.
-    """
-    f = model.casadi_functions(truth.configuration).dynamics
-    p = ca.DM(truth.as_vector())
-    x = ca.SX.sym("x", model.N_STATES)
-    u = ca.SX.sym("u", model.N_INPUTS)
-    f_s = ca.SX.sym("f_s", 3)
-    h = dt / substeps
-    xi = x
-    for _ in range(substeps):
-        k1 = f(xi, u, f_s, p)
-        k2 = f(xi + h / 2 * k1, u, f_s, p)
-        k3 = f(xi + h / 2 * k2, u, f_s, p)
-        k4 = f(xi + h * k3, u, f_s, p)
-        xi = xi + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("sim_step", [x, u, f_s], [xi], ["x", "u", "f_s"], ["x_next"], {"cse": True})
 
 
 @cache
@@ -189,13 +171,20 @@ class Simulator:
             )
 
         # Zero-copy evaluation of the step: the buffer reads and writes these arrays.
-        self._step_fn = _step_function(truth, settings.substeps, self._dt)
+        step_fn, self._integrator = step_function(truth.configuration, settings.substeps)
         self._x_in = np.zeros(model.N_STATES)
         self._u_in = np.zeros(model.N_INPUTS)
         self._fs_in = np.zeros(3)
         self._x_out = np.zeros(model.N_STATES)
-        self._buffer, self._evaluate = self._step_fn.buffer()
-        for i, array in enumerate((self._x_in, self._u_in, self._fs_in)):
+        self._step_args = (
+            self._x_in,
+            self._u_in,
+            self._fs_in,
+            np.array(truth.as_vector()),
+            np.array([self._dt]),
+        )
+        self._buffer, self._evaluate = step_fn.buffer()
+        for i, array in enumerate(self._step_args):
             self._buffer.set_arg(i, memoryview(array))
         self._buffer.set_res(0, memoryview(self._x_out))
         self._impulse_fn = _impulse_function(truth)
@@ -245,6 +234,13 @@ class Simulator:
     def state(self) -> np.ndarray:
         """Copy of the true state (10,); after a fault, the last good state."""
         return self._x.copy()
+
+    @property
+    def integrator(self) -> Backend:
+        """Where the plant's step runs: ``"compiled"`` (C built on this machine) or
+        ``"casadi"`` (CasADi's virtual machine, where no C compiler is found); both give
+        the same bits (sim/integrator.py)."""
+        return self._integrator
 
     @property
     def fault(self) -> Fault | None:
