@@ -228,9 +228,8 @@ def _chosen(
     return casadi_step(configuration, substeps), "casadi"
 
 
-def main() -> int:
+def main() -> None:
     """Build (or find in the cache) the default step of both configurations."""
     for configuration in ("inverted", "hanging"):
         function, backend = step_function(configuration, SimSettings().substeps)
         print(f"sim step {function.name()}: {backend} (cache {cache_dir()})")
-    return 0

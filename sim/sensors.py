@@ -11,16 +11,66 @@ offset with the true length; the sway rate's, to the offset's rate as l·(rad/s)
 
 from __future__ import annotations
 
+import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
-from model import POS, SWAY, SWAY_RATE, VEL
 from model.geometry import sway_angles, sway_offsets
-from model.sensors import Sample, Sensors
+from model.sensors import CHANNELS, Channel, Sample, Sensors
 
 #: Times within this fraction of a step of a sample or delivery time count as on it.
 _TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class _Reading:
+    """How one channel reads the state, fixed for the run.
+
+    Attributes:
+        name: the channel.
+        start, stop: its entries of the state.
+        period: between samples, s.
+        latency: from measurement to arrival, s.
+        noise: standard deviation of the noise in the reading's unit (m, m/s, rad, or
+            l·rad/s for the sway rate), 0 = none.
+        quantum: resolution in the same unit, 0 = none.
+        dropout: share of the samples lost.
+        angular: the noise and the quantum are the pole's projected angles' (the sway).
+    """
+
+    name: str
+    start: int
+    stop: int
+    period: float
+    latency: float
+    noise: float
+    quantum: float
+    dropout: float
+    angular: bool
+
+    @classmethod
+    def of(cls, name: str, channel: Channel, length: float, dt: float) -> _Reading:
+        scale = length if name == "sway_rate" else 1.0
+        part = CHANNELS[name]
+        return cls(
+            name=name,
+            start=part.start,
+            stop=part.stop,
+            period=1.0 / channel.rate_hz if channel.rate_hz > 0 else dt,
+            latency=channel.latency_s,
+            noise=scale * channel.std,
+            quantum=scale * channel.quantum,
+            dropout=channel.dropout,
+            angular=name == "sway" and (channel.std > 0 or channel.quantum > 0),
+        )
+
+
+def _rounded(values: list[float], quantum: float) -> list[float]:
+    """``values`` rounded to multiples of ``quantum``, halves to even, a zero keeping its
+    sign: numpy's ``round(values / quantum) * quantum``, in Python floats."""
+    return [math.copysign(round(v / quantum), v) * quantum for v in values]
 
 
 class SensorModel:
@@ -34,32 +84,37 @@ class SensorModel:
     """
 
     def __init__(self, sensors: Sensors, length: float, dt: float, rng: np.random.Generator):
-        self._channels = sensors.measured()
+        self._readings = [
+            _Reading.of(name, channel, length, dt) for name, channel in sensors.measured().items()
+        ]
         self._length = length
-        self._dt = dt
+        self._eps = _TOLERANCE * dt
         self._rng = rng
-        self._next = dict.fromkeys(self._channels, 0.0)  # next sample time per channel, s
+        self._next = [0.0] * len(self._readings)  # next sample time per channel, s
         self._in_flight: deque[tuple[float, Sample]] = deque()  # (arrival, sample)
         self.delivered: tuple[Sample, ...] = ()
 
     def observe(self, t: float, x: np.ndarray) -> tuple[Sample, ...]:
         """Sample the true state x (10,) at time t where a channel is due, and return
         (and keep as :attr:`delivered`) the samples that arrive at t."""
-        eps = _TOLERANCE * self._dt
-        for name, channel in self._channels.items():
-            if t < self._next[name] - eps:
+        eps = self._eps
+        values = x.tolist()
+        for i, reading in enumerate(self._readings):
+            if t < self._next[i] - eps:
                 continue
-            period = 1.0 / channel.rate_hz if channel.rate_hz > 0 else self._dt
-            self._next[name] = max(self._next[name] + period, t + period - eps)
-            values = self._measured(name, channel, x)
-            if channel.dropout > 0 and self._rng.random() < channel.dropout:
+            self._next[i] = max(self._next[i] + reading.period, t + reading.period - eps)
+            measured = self._measured(reading, x, values)
+            if reading.dropout > 0 and self._rng.random() < reading.dropout:
                 continue
-            sample = Sample(name, t, tuple(values.tolist()))
-            self._insert(t + channel.latency_s, sample)
-        out = []
-        while self._in_flight and self._in_flight[0][0] <= t + eps:
-            out.append(self._in_flight.popleft()[1])
-        self.delivered = tuple(out)
+            self._insert(t + reading.latency, Sample(reading.name, t, measured))
+        queue = self._in_flight
+        if queue and queue[0][0] <= t + eps:
+            out = []
+            while queue and queue[0][0] <= t + eps:
+                out.append(queue.popleft()[1])
+            self.delivered = tuple(out)
+        else:
+            self.delivered = ()
         return self.delivered
 
     def _insert(self, arrival: float, sample: Sample) -> None:
@@ -72,20 +127,24 @@ class SensorModel:
         queue.clear()
         queue.extend(items)
 
-    def _measured(self, name: str, channel, x: np.ndarray) -> np.ndarray:
-        """The channel's reading of the true state x (10,): noise, then quantisation."""
-        scale = self._length if name == "sway_rate" else 1.0
-        if name == "sway" and channel.std == 0 and channel.quantum == 0:
-            return x[SWAY].copy()  # exact: no round trip through the angles
-        if name == "sway":
-            values = sway_angles(x, self._length)
-        else:
-            values = x[{"position": POS, "velocity": VEL, "sway_rate": SWAY_RATE}[name]].copy()
-        if channel.std > 0:
-            values += scale * channel.std * self._rng.standard_normal(values.shape)
-        if channel.quantum > 0:
-            step = scale * channel.quantum
-            values = np.round(values / step) * step
-        if name == "sway":
-            values = sway_offsets(values, self._length)
-        return values
+    def _measured(self, reading: _Reading, x: np.ndarray, values: list[float]) -> tuple:
+        """The channel's reading of the true state x (10,) (``values``: the same as
+        floats): noise, then quantisation; the sway's on its angles."""
+        if reading.angular:
+            return self._measured_sway(reading, x)
+        out = values[reading.start : reading.stop]
+        if reading.noise > 0:
+            noise = self._rng.standard_normal(len(out)).tolist()
+            out = [v + reading.noise * n for v, n in zip(out, noise, strict=True)]
+        if reading.quantum > 0:
+            out = _rounded(out, reading.quantum)
+        return tuple(out)
+
+    def _measured_sway(self, reading: _Reading, x: np.ndarray) -> tuple:
+        """The sway's reading: its projected angles, noisy and quantised, as offsets."""
+        angles = sway_angles(x, self._length)
+        if reading.noise > 0:
+            angles += reading.noise * self._rng.standard_normal(angles.shape)
+        if reading.quantum > 0:
+            angles = np.round(angles / reading.quantum) * reading.quantum
+        return tuple(sway_offsets(angles, self._length).tolist())

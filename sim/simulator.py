@@ -28,6 +28,7 @@ the sensors never change the plant's trajectory.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from functools import cache
@@ -46,6 +47,10 @@ from sim.settings import SimSettings
 #: (k·dt is not exact in binary: 100 · 0.005 must be 0.5).
 _TIME_TOLERANCE = 1e-9
 
+
+#: The sphere's force on a windless step, N (never written to).
+_NO_FORCE = np.zeros(3)
+_NO_FORCE.flags.writeable = False
 
 #: Why the simulator can stop integrating (see :class:`Fault`).
 FaultKind = Literal["fall", "domain", "non_finite", "travel_limit"]
@@ -117,7 +122,7 @@ def _vector(value, n: int, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be {n} numbers (got {value!r})") from e
     if v.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},) (got shape {v.shape})")
-    if not np.all(np.isfinite(v)):
+    if not all(map(math.isfinite, v.tolist())):  # a tenth of np.isfinite(v).all() here
         raise ValueError(f"{name} has a non-finite entry: {v.tolist()}")
     return v
 
@@ -188,6 +193,12 @@ class Simulator:
             self._buffer.set_arg(i, memoryview(array))
         self._buffer.set_res(0, memoryview(self._x_out))
         self._impulse_fn = _impulse_function(truth)
+        # Cheap per-step checks; the exact ones run only when these cannot rule a fault
+        # out. A sway offset below l·sin(fault angle), by a margin far above rounding, is
+        # neither a fall nor outside the domain.
+        self._clear_offset2 = (truth.l * math.sin(self._fault_angle) * (1 - 1e-9)) ** 2
+        self._travel = tuple(zip(self._travel_min.tolist(), self._travel_max.tolist(), strict=True))
+        self._bounded = any(math.isfinite(v) for limits in self._travel for v in limits)
 
         act = settings.actuator
         self._force_min = np.array(act.force_min, dtype=float)
@@ -208,14 +219,19 @@ class Simulator:
             (imp.t, _vector(imp.impulse, 3, f"impulses[{i}].impulse"))
             for i, imp in sorted(enumerate(settings.impulses), key=lambda e: e[1].t)
         ]
-        self._wind = np.array(settings.wind.force, dtype=float)
+        self._event_tolerance = _TIME_TOLERANCE * self._dt
+        wind = settings.wind
+        self._wind = np.array(wind.force, dtype=float)
+        self._windy = bool(self._wind.any() or wind.gust_std > 0)
+        self._wind_from = wind.start_s - self._event_tolerance
         self._gust: np.ndarray | None = None
-        self._gust_decay = np.exp(-self._dt / settings.wind.gust_time_s)
+        self._gust_decay = np.exp(-self._dt / wind.gust_time_s)
 
         self._force_rng, self._gust_rng, sensor_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3)
         )
         self._force_std = np.array(settings.noise.force, dtype=float)
+        self._noisy_force = bool(self._force_std.any())
         self._sensors = SensorModel(sensors or Sensors(), truth.l, self._dt, sensor_rng)
         self._sensors.observe(0.0, self._x)
 
@@ -289,43 +305,29 @@ class Simulator:
         non-finite or wrong-shaped u; huge finite values are saturated.
         """
         command = _vector(u, model.N_INPUTS, "force command u")
-        t_next = (self._k + 1) * self._dt
         if self._fault is not None:
             self._k += 1
             self._sensors.observe(self.t, self._x)
             return
+        t_next = (self._k + 1) * self._dt
+        applied, lag_end = self._actuate(self._fifo[0] if self._fifo else command)
+        sphere_force = self._sphere_force_now()
 
-        delayed = self._fifo[0] if self._fifo else command
-        target = np.clip(delayed, self._force_min, self._force_max)
-        y0 = self._lag_state
-        lag_end = target + (y0 - target) * self._lag_decay
-        applied = target + (y0 - target) * self._lag_mean
-        if self._force_std.any():
-            applied = applied + self._force_std * self._force_rng.standard_normal(3)
-
-        sphere_force = np.zeros(3)
-        if self.t >= self._settings.wind.start_s - _TIME_TOLERANCE * self._dt:
-            sphere_force = self._wind + self._gust_now()
-
-        x = self._x
-        while self._pending and self._pending[0][0] <= t_next + _TIME_TOLERANCE * self._dt:
-            x = self._kick(x, self._pending.pop(0)[1])
-
-        self._x_in[:] = x
+        x_in = self._x_in
+        x_in[:] = self._x
+        while self._pending and self._pending[0][0] <= t_next + self._event_tolerance:
+            x_in[:] = self._kick(x_in, self._pending.pop(0)[1])
         self._u_in[:] = applied
         self._fs_in[:] = sphere_force
         self._evaluate()
-        x_next = self._x_out.copy()
 
         self._k += 1
-        self._fault = fault_of(x_next, t_next, self._truth.l, self._fault_angle)
-        if self._fault is None:
-            self._fault = self._end_stop(x_next, t_next)
+        self._fault = self._fault_of(self._x_out, t_next)
         if self._fault is not None:
             self._sensors.observe(self.t, self._x)
             return
-        self._x = x_next
-        self._sensors.observe(self.t, x_next)
+        self._x = self._x_out.copy()
+        self._sensors.observe(self.t, self._x)
         if self._fifo:
             self._fifo.popleft()
             self._fifo.append(command)
@@ -336,6 +338,39 @@ class Simulator:
             self._advance_gust()
 
     # -- internals ------------------------------------------------------------------
+    def _actuate(self, delayed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(applied, lag_end) (3,), N, for the force ``delayed`` that leaves the delay line
+        now: saturated, lagged (the lag's mean over the step and its end) and noisy."""
+        target = delayed.clip(self._force_min, self._force_max)
+        gap = self._lag_state - target
+        lag_end = target + gap * self._lag_decay
+        applied = target + gap * self._lag_mean
+        if self._noisy_force:
+            applied = applied + self._force_std * self._force_rng.standard_normal(3)
+        return applied, lag_end
+
+    def _sphere_force_now(self) -> np.ndarray:
+        """The wind on the sphere over this step (3,), N."""
+        if self._windy and self.t >= self._wind_from:
+            return self._wind + self._gust_now()
+        return _NO_FORCE
+
+    def _fault_of(self, x_next: np.ndarray, t: float) -> Fault | None:
+        """:func:`fault_of` and then the end stops for the step's end state ``x_next``,
+        by cheap comparisons of its floats first."""
+        v = x_next.tolist()
+        x_ab, y_ab = v[model.SWAY]
+        clear = all(map(math.isfinite, v)) and x_ab * x_ab + y_ab * y_ab < self._clear_offset2
+        if not clear:
+            fault = fault_of(x_next, t, self._truth.l, self._fault_angle)
+            if fault is not None:
+                return fault
+        if self._bounded and not all(
+            low <= p <= high for p, (low, high) in zip(v[model.POS], self._travel, strict=True)
+        ):
+            return self._end_stop(x_next, t)
+        return None
+
     def _end_stop(self, x_next: np.ndarray, t: float) -> Fault | None:
         """A ``travel_limit`` fault if ``x_next`` is beyond an end stop; the plant then
         rests at the stop (position clamped, end-effector velocity zero)."""
