@@ -32,11 +32,15 @@ wrong types or lengths, NaN, inf) is *rejected* the same way. Neither reaches th
 plant; a huge finite force does, and the actuator saturates it.
 
 Without a fresh command for ``sim.command_timeout_s`` (in realtime also before the
-first one) the node applies ``Simulator.safe_force()``: ``status.safe_action`` is
-true, and one ``command_timeout`` event marks each episode after commands had
-started. A simulator fault is reported once on ``events``; the frozen state (with
-``fault`` set) and the status keep coming. SIGINT or SIGTERM stops the node: its
-liveliness token is dropped, a final status published, the session closed, exit 0.
+first one) the node steps the plant under the rig's own safe action
+(``Simulator.step_safe``: the inverted pole held upright by the drive's LQR about where
+the end-effector was when the commands stopped, the hanging load braked; see
+sim/safe_action.py): ``status.safe_action`` is true, and one ``command_timeout`` event
+marks each episode after commands had started. The first valid command after it
+replaces the safe action at the next step. A simulator fault is reported once on
+``events``; the frozen state (with ``fault`` set) and the status keep coming. SIGINT or
+SIGTERM stops the node: its liveliness token is dropped, a final status published, the
+session closed, exit 0.
 
 The decisions about each command (binding, lateness, the link's drops and delay) are
 the inbox's (:class:`antisway.sim_inbox.CommandInbox`); this module holds the loop,
@@ -231,7 +235,7 @@ class SimNode:
 
     # -- the loop ---------------------------------------------------------------------
     def _step(self, u: np.ndarray | None) -> None:
-        """Step the plant with ``u`` (3,) N, or the safe action if None."""
+        """Step the plant with ``u`` (3,) N, or under the safe action if None."""
         if u is None:
             if not self.safe_action and self._commands_started:
                 self._event(
@@ -241,11 +245,11 @@ class SimNode:
                     topic="cmd",
                 )
             self.safe_action = True
-            u = self.sim.safe_force()
+            self.sim.step_safe()
         else:
             self._commands_started = True
             self.safe_action = False
-        self.sim.step(u)
+            self.sim.step(u)
         if self.sim.fault is not None and not self._fault_reported:
             self._fault_reported = True
             self._event("fault", f"{self.sim.fault.kind}: {self.sim.fault.reason}")
@@ -322,7 +326,8 @@ def main(cfg: Config) -> int:
     def describe(node: SimNode) -> str:
         return (
             f"rig {cfg.bus.rig!r}, mode {cfg.sim.mode}, {1.0 / node.dt:.1f} Hz "
-            f"(dt {node.dt} s), listening on {', '.join(cfg.bus.listen)}"
+            f"(dt {node.dt} s, {node.sim.integrator} step), "
+            f"listening on {', '.join(cfg.bus.listen)}"
         )
 
     return serve("sim", lambda: SimNode(cfg), describe)

@@ -2,6 +2,7 @@
 
 from sim.settings import (
     ActuatorSettings,
+    HoldSettings,
     Impulse,
     NoiseSettings,
     PlantOverrides,
@@ -14,6 +15,7 @@ __all__ = [
     "ActuatorSettings",
     "Fault",
     "FaultKind",
+    "HoldSettings",
     "Impulse",
     "NoiseSettings",
     "PlantOverrides",

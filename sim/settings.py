@@ -116,6 +116,34 @@ class LinkSettings:
 
 
 @dataclass(frozen=True)
+class HoldSettings:
+    """The inverted pole's safe action: the rig's own LQR that holds it upright at rest
+    (sim/safe_action.py), weighted by Bryson's rule: each value is the deviation that
+    costs as much as each other one, Q = diag(1/position², 1/velocity², 1/(l·sin sway)²)
+    on the end-effector's position and velocity and the sphere's offset (its rate
+    unweighted), R = I/force².
+
+    Attributes:
+        position: the hold's end-effector distance from the hold point of unit cost, m.
+        velocity: the hold's end-effector speed of unit cost, m/s.
+        sway_deg: the hold's sway angle of unit cost, degrees.
+        force: the hold's force beyond gravity compensation of unit cost, N.
+    """
+
+    position: float = 0.05
+    velocity: float = 0.5
+    sway_deg: float = 1.0
+    force: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("position", "velocity", "force"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(name, getattr(self, name), "must be > 0")
+        if not 0 < self.sway_deg < 90:
+            raise SettingsError("sway_deg", self.sway_deg, "must be in (0, 90) degrees")
+
+
+@dataclass(frozen=True)
 class SimSettings:
     """Everything the simulator needs besides the plant.
 
@@ -128,8 +156,9 @@ class SimSettings:
             rest at the origin, pole vertical.
         fault_angle_deg: a sway beyond this is a fall: the sim stops integrating, degrees.
         command_timeout_s: no fresh command for this long → the safe action, s.
-        brake_gain: the safe action's velocity feedback, N·s/m (the safe action holds
+        brake_gain: the hanging load's safe action's velocity feedback, N·s/m (it holds
             gravity compensation and brakes the end-effector).
+        hold: the inverted pole's safe action (an LQR that holds it upright).
         status_hz: how often the sim node publishes its status, Hz.
         seed: seeds every random process; the same seed gives the same run.
         travel_min, travel_max: the end stops of the end-effector's rails, m per axis:
@@ -155,6 +184,7 @@ class SimSettings:
     fault_angle_deg: float = 60.0
     command_timeout_s: float = 0.1
     brake_gain: float = 20.0
+    hold: HoldSettings = field(default_factory=HoldSettings)
     status_hz: float = 5.0
     seed: int = 0
     travel_min: Vec3 | None = None

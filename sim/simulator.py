@@ -8,6 +8,8 @@ force held over the step. What happens to the command, in order:
 
 The plant's step is CasADi's generated C, compiled on this machine, or CasADi's own
 evaluation where no C compiler is found: the same bits either way (sim/integrator.py).
+When no command comes, :meth:`Simulator.step_safe` steps under the rig's own safe
+action (sim/safe_action.py): the inverted pole held upright, the hanging load braked.
 
 The sphere feels the wind (constant force plus an Ornstein-Uhlenbeck gust) over
 each step and the scheduled impulses at the start of the step they fall in.
@@ -40,6 +42,7 @@ import numpy as np
 import model
 from model.sensors import Sample, Sensors
 from sim.integrator import Backend, step_function
+from sim.safe_action import SafeAction
 from sim.sensors import SensorModel
 from sim.settings import SimSettings
 
@@ -203,6 +206,8 @@ class Simulator:
         act = settings.actuator
         self._force_min = np.array(act.force_min, dtype=float)
         self._force_max = np.array(act.force_max, dtype=float)
+        self._safe = SafeAction(truth, settings, self._dt)
+        self._hold: np.ndarray | None = None
         initial_force = self.safe_force()  # the delay line and the lag start from it
         self._fifo = deque(
             [initial_force.copy() for _ in range(round(act.delay_s / self._dt))],
@@ -280,11 +285,20 @@ class Simulator:
         time it was measured at); the same ones however often it is called."""
         return self._sensors.delivered
 
+    @property
+    def hold_point(self) -> np.ndarray | None:
+        """Where the safe action holds the end-effector (3,), m: its position at the first
+        of the current run of :meth:`step_safe` calls; None outside such a run."""
+        return None if self._hold is None else self._hold.copy()
+
     def safe_force(self) -> np.ndarray:
-        """The safe action for the current state (3,), N: gravity compensation
-        (m_e+m_s)·g on z (truth params) minus brake_gain · end-effector velocity."""
-        gravity = np.array([0.0, 0.0, self._truth.total_mass * self._truth.g])
-        return gravity - self._settings.brake_gain * self._x[model.VEL]
+        """The safe action for the current state (3,), N (sim/safe_action.py): the
+        inverted pole's LQR about the upright rest at :attr:`hold_point` (at the current
+        position outside a run of safe steps), saturated at the actuator's limits; for the
+        hanging load, gravity compensation (m_e+m_s)·g on z (truth params) minus
+        brake_gain · end-effector velocity."""
+        hold = self._x[model.POS] if self._hold is None else self._hold
+        return self._safe.force(self._x, hold)
 
     # -- actions --------------------------------------------------------------------
     def push(self, impulse) -> None:
@@ -305,6 +319,22 @@ class Simulator:
         non-finite or wrong-shaped u; huge finite values are saturated.
         """
         command = _vector(u, model.N_INPUTS, "force command u")
+        self._hold = None
+        self._advance(command)
+
+    def step_safe(self) -> None:
+        """Advance by dt under the safe action (:meth:`safe_force`), what the rig's drive
+        does on its own while no command comes. The first of a run of these fixes the hold
+        point at the end-effector's position then; the next :meth:`step` ends the run, its
+        command simply replacing the safe action (nothing in the plant, the lag or the
+        delay line is reset, and the safe action keeps no state to unwind)."""
+        if self._hold is None:
+            self._hold = self._x[model.POS].copy()
+        self._advance(self.safe_force())
+
+    # -- internals ------------------------------------------------------------------
+    def _advance(self, command: np.ndarray) -> None:
+        """Advance by dt with ``command`` (3,), N, entering the delay line (see :meth:`step`)."""
         if self._fault is not None:
             self._k += 1
             self._sensors.observe(self.t, self._x)
@@ -337,7 +367,6 @@ class Simulator:
         if self._gust is not None:
             self._advance_gust()
 
-    # -- internals ------------------------------------------------------------------
     def _actuate(self, delayed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(applied, lag_end) (3,), N, for the force ``delayed`` that leaves the delay line
         now: saturated, lagged (the lag's mean over the step and its end) and noisy."""

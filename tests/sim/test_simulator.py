@@ -122,8 +122,8 @@ def test_horizontal_momentum_is_conserved_and_an_impulse_adds_exactly_p():
     np.testing.assert_allclose(momentum() - m0, impulse[:2], rtol=0, atol=1e-12)
 
 
-def test_safe_force_is_gravity_compensation_minus_velocity_braking():
-    p = PlantParams(m_e=1.5, m_s=0.3)
+def test_the_hanging_load_s_safe_force_is_gravity_compensation_minus_velocity_braking():
+    p = PlantParams(m_e=1.5, m_s=0.3, configuration="hanging")
     x = np.zeros(NX)
     x[VEL] = [0.2, -0.1, 0.05]
     sim = Simulator(p, SimSettings(initial_state=tuple(x), brake_gain=10.0), DT)
