@@ -1,6 +1,6 @@
 """What the rig's drive does on its own when commands stop (``Simulator.safe_force``).
 
-- **Inverted pole**: braking cannot hold it (it falls within about 0.1 s of a cut), so
+- **Inverted pole**: braking cannot hold it (cut mid-move, it falls within 0.4 s), so
   the drive runs a local stabilising law, as balancing rigs do: an LQR about the upright
   rest at a *hold point*, the end-effector's position when the safe action began. The
   gain is computed once, from the plant linearised about that rest (``model.Plant``;

@@ -121,7 +121,10 @@ class HoldSettings:
     (sim/safe_action.py), weighted by Bryson's rule: each value is the deviation that
     costs as much as each other one, Q = diag(1/position², 1/velocity², 1/(l·sin sway)²)
     on the end-effector's position and velocity and the sphere's offset (its rate
-    unweighted), R = I/force².
+    unweighted), R = I/force². The defaults favour a gentle stop over a quick return to
+    the hold point: cut anywhere in the single move (up to 1.2 m/s), the pole never
+    leans further than at the cut, 1° more behind 25 ms of drive lag; with position
+    weighted 0.05 m it falls behind that lag or 20 ms of delay.
 
     Attributes:
         position: the hold's end-effector distance from the hold point of unit cost, m.
@@ -130,10 +133,10 @@ class HoldSettings:
         force: the hold's force beyond gravity compensation of unit cost, N.
     """
 
-    position: float = 0.05
-    velocity: float = 0.5
+    position: float = 0.1
+    velocity: float = 0.15
     sway_deg: float = 1.0
-    force: float = 30.0
+    force: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("position", "velocity", "force"):

@@ -47,14 +47,13 @@ STARTS = {
         disturbed((0.6, -0.4, 0.3), 5.0, 135.0, rate=0.05),
         5.5,
     ),
-    "3° while moving at 0.5 m/s": (disturbed((-0.5, 0.2, 0.0), 3.0, -60.0, (0.5, 0.0, 0.0)), 12.0),
+    "3° while moving at 0.5 m/s": (disturbed((-0.5, 0.2, 0.0), 3.0, -60.0, (0.5, 0.0, 0.0)), 8.0),
 }
 
 
 @pytest.mark.parametrize(("start", "sway_bound"), STARTS.values(), ids=STARTS.keys())
 def test_the_inverted_pole_stays_upright_through_1_5_s_of_safe_action(start, sway_bound):
-    """It stays within the workspace, and within 0.25 m of the hold point (the default end
-    stops sit 0.25 m beyond the workspace: a hold inside it never reaches them)."""
+    """It stays within the workspace and within 0.35 m of the hold point, and settles."""
     settings = SimSettings(initial_state=start)
     sim = Simulator(INVERTED, settings, DT)
     hold = np.array(start)[POS]
@@ -71,8 +70,8 @@ def test_the_inverted_pole_stays_upright_through_1_5_s_of_safe_action(start, swa
         peak_offset = max(peak_offset, float(np.linalg.norm(x[POS] - hold)))
     np.testing.assert_array_equal(sim.hold_point, hold)
     assert peak_sway < sway_bound
-    assert peak_offset < 0.25
-    assert sway(sim.state) < 1.0 and np.linalg.norm(sim.state[VEL]) < 0.2  # settling
+    assert peak_offset < 0.35
+    assert sway(sim.state) < 0.5 and np.linalg.norm(sim.state[VEL]) < 0.2
 
 
 def test_braking_alone_drops_the_same_pole():
