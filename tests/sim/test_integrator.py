@@ -3,6 +3,8 @@ bits, both are RK4 of the derived dynamics, the cache, and the fallback without 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -20,6 +22,12 @@ PLANTS = [
     PlantParams(m_e=1.3, m_s=0.45, l=0.8, g=9.7, configuration="inverted"),
     PlantParams(m_e=3.0, m_s=0.7, l=0.3, g=9.81, configuration="hanging"),
 ]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """One cache for the module: a library per configuration, built once."""
+    return tmp_path_factory.mktemp("cache")
 
 
 def needs_compiler() -> tuple[str, ...]:
@@ -47,10 +55,10 @@ def evaluate(function, args) -> np.ndarray:
 
 
 @pytest.mark.parametrize("p", PLANTS, ids=lambda p: f"{p.configuration}-{p.m_e}")
-def test_the_compiled_step_gives_the_bits_of_casadis(p, tmp_path):
+def test_the_compiled_step_gives_the_bits_of_casadis(p, cache):
     """Same IEEE operations in the same order (no fused multiply-add): equal bits, which is
     stronger than the 1e-12 a run's reproducibility needs."""
-    compiled = compiled_step(p.configuration, SUBSTEPS, needs_compiler(), tmp_path)
+    compiled = compiled_step(p.configuration, SUBSTEPS, needs_compiler(), cache)
     reference = casadi_step(p.configuration, SUBSTEPS)
     rng = np.random.default_rng(20)
     for _ in range(300):
