@@ -107,7 +107,8 @@ def casadi_step(configuration: Configuration, substeps: int) -> ca.Function:
 
 def _looped_step(configuration: Configuration, substeps: int) -> ca.Function:
     """The step for code generation: one substep's code in a loop (``mapaccum``), so the C
-    is ``substeps`` times smaller than the unrolled function's and builds in about a second."""
+    is about ``substeps`` times smaller than the unrolled function's and builds in about
+    a second."""
     loop = _substep(configuration).mapaccum("substeps", substeps, [0], [0])
     x = ca.MX.sym("x", model.N_STATES)
     u = ca.MX.sym("u", model.N_INPUTS)
@@ -198,7 +199,7 @@ def compiled_step(
         try:
             _build(source, list(compiler), library)
         except OSError as e:
-            raise CompileError(f"the compiled step could not be written to {library}: {e}") from e
+            raise CompileError(f"the compiled step could not be built at {library}: {e}") from e
     try:
         return ca.external(function.name(), str(library))
     except RuntimeError as e:
