@@ -6,6 +6,11 @@ force held over the step. What happens to the command, in order:
     u ─► transport delay (FIFO of whole steps) ─► per-axis saturation
       ─► first-order lag ─► + force noise ─► plant (RK4, ``substeps`` per step)
 
+The plant's step is CasADi's generated C, compiled on this machine, or CasADi's own
+evaluation where no C compiler is found: the same bits either way (sim/integrator.py).
+When no command comes, :meth:`Simulator.step_safe` steps under the rig's own safe
+action (sim/safe_action.py): the inverted pole held upright, the hanging load braked.
+
 The sphere feels the wind (constant force plus an Ornstein-Uhlenbeck gust) over
 each step and the scheduled impulses at the start of the step they fall in.
 After each step the state is checked; a fall, a state outside the coordinates'
@@ -25,6 +30,7 @@ the sensors never change the plant's trajectory.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from functools import cache
@@ -35,6 +41,8 @@ import numpy as np
 
 import model
 from model.sensors import Sample, Sensors
+from sim.integrator import Backend, step_function
+from sim.safe_action import SafeAction
 from sim.sensors import SensorModel
 from sim.settings import SimSettings
 
@@ -42,6 +50,10 @@ from sim.settings import SimSettings
 #: (k·dt is not exact in binary: 100 · 0.005 must be 0.5).
 _TIME_TOLERANCE = 1e-9
 
+
+#: The sphere's force on a windless step, N (never written to).
+_NO_FORCE = np.zeros(3)
+_NO_FORCE.flags.writeable = False
 
 #: Why the simulator can stop integrating (see :class:`Fault`).
 FaultKind = Literal["fall", "domain", "non_finite", "travel_limit"]
@@ -93,28 +105,6 @@ def fault_of(x: np.ndarray, t: float, length: float, fault_angle: float) -> Faul
 
 
 @cache
-def _step_function(truth: model.PlantParams, substeps: int, dt: float) -> ca.Function:
-    """(x (10,), u (3,), f_s (3,)) -> x after dt: ``substeps`` RK4 substeps, unrolled.
-
-    The truth's parameters are baked in as constants, which lets CasADi fold them.
-    """
-    f = model.casadi_functions(truth.configuration).dynamics
-    p = ca.DM(truth.as_vector())
-    x = ca.SX.sym("x", model.N_STATES)
-    u = ca.SX.sym("u", model.N_INPUTS)
-    f_s = ca.SX.sym("f_s", 3)
-    h = dt / substeps
-    xi = x
-    for _ in range(substeps):
-        k1 = f(xi, u, f_s, p)
-        k2 = f(xi + h / 2 * k1, u, f_s, p)
-        k3 = f(xi + h / 2 * k2, u, f_s, p)
-        k4 = f(xi + h * k3, u, f_s, p)
-        xi = xi + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("sim_step", [x, u, f_s], [xi], ["x", "u", "f_s"], ["x_next"], {"cse": True})
-
-
-@cache
 def _impulse_function(truth: model.PlantParams) -> ca.Function:
     """(x (10,), P (3,) N·s on the sphere) -> x with q̇ += M⁻¹ J_Bᵀ P."""
     functions = model.casadi_functions(truth.configuration)
@@ -135,7 +125,7 @@ def _vector(value, n: int, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be {n} numbers (got {value!r})") from e
     if v.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},) (got shape {v.shape})")
-    if not np.all(np.isfinite(v)):
+    if not all(map(math.isfinite, v.tolist())):  # a tenth of np.isfinite(v).all() here
         raise ValueError(f"{name} has a non-finite entry: {v.tolist()}")
     return v
 
@@ -189,20 +179,35 @@ class Simulator:
             )
 
         # Zero-copy evaluation of the step: the buffer reads and writes these arrays.
-        self._step_fn = _step_function(truth, settings.substeps, self._dt)
+        step_fn, self._integrator = step_function(truth.configuration, settings.substeps)
         self._x_in = np.zeros(model.N_STATES)
         self._u_in = np.zeros(model.N_INPUTS)
         self._fs_in = np.zeros(3)
         self._x_out = np.zeros(model.N_STATES)
-        self._buffer, self._evaluate = self._step_fn.buffer()
-        for i, array in enumerate((self._x_in, self._u_in, self._fs_in)):
+        self._step_args = (
+            self._x_in,
+            self._u_in,
+            self._fs_in,
+            np.array(truth.as_vector()),
+            np.array([self._dt]),
+        )
+        self._buffer, self._evaluate = step_fn.buffer()
+        for i, array in enumerate(self._step_args):
             self._buffer.set_arg(i, memoryview(array))
         self._buffer.set_res(0, memoryview(self._x_out))
         self._impulse_fn = _impulse_function(truth)
+        # Cheap per-step checks; the exact ones run only when these cannot rule a fault
+        # out. A sway offset below l·sin(fault angle), by a margin far above rounding, is
+        # neither a fall nor outside the domain.
+        self._clear_offset2 = (truth.l * math.sin(self._fault_angle) * (1 - 1e-9)) ** 2
+        self._travel = tuple(zip(self._travel_min.tolist(), self._travel_max.tolist(), strict=True))
+        self._bounded = any(math.isfinite(v) for limits in self._travel for v in limits)
 
         act = settings.actuator
         self._force_min = np.array(act.force_min, dtype=float)
         self._force_max = np.array(act.force_max, dtype=float)
+        self._safe = SafeAction(truth, settings, self._dt)
+        self._hold: np.ndarray | None = None
         initial_force = self.safe_force()  # the delay line and the lag start from it
         self._fifo = deque(
             [initial_force.copy() for _ in range(round(act.delay_s / self._dt))],
@@ -219,14 +224,19 @@ class Simulator:
             (imp.t, _vector(imp.impulse, 3, f"impulses[{i}].impulse"))
             for i, imp in sorted(enumerate(settings.impulses), key=lambda e: e[1].t)
         ]
-        self._wind = np.array(settings.wind.force, dtype=float)
+        self._event_tolerance = _TIME_TOLERANCE * self._dt
+        wind = settings.wind
+        self._wind = np.array(wind.force, dtype=float)
+        self._windy = bool(self._wind.any() or wind.gust_std > 0)
+        self._wind_from = wind.start_s - self._event_tolerance
         self._gust: np.ndarray | None = None
-        self._gust_decay = np.exp(-self._dt / settings.wind.gust_time_s)
+        self._gust_decay = np.exp(-self._dt / wind.gust_time_s)
 
         self._force_rng, self._gust_rng, sensor_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3)
         )
         self._force_std = np.array(settings.noise.force, dtype=float)
+        self._noisy_force = bool(self._force_std.any())
         self._sensors = SensorModel(sensors or Sensors(), truth.l, self._dt, sensor_rng)
         self._sensors.observe(0.0, self._x)
 
@@ -245,6 +255,13 @@ class Simulator:
     def state(self) -> np.ndarray:
         """Copy of the true state (10,); after a fault, the last good state."""
         return self._x.copy()
+
+    @property
+    def integrator(self) -> Backend:
+        """Where the plant's step runs: ``"compiled"`` (C built on this machine) or
+        ``"casadi"`` (CasADi's virtual machine, where no C compiler is found); both give
+        the same bits (sim/integrator.py)."""
+        return self._integrator
 
     @property
     def fault(self) -> Fault | None:
@@ -268,11 +285,20 @@ class Simulator:
         time it was measured at); the same ones however often it is called."""
         return self._sensors.delivered
 
+    @property
+    def hold_point(self) -> np.ndarray | None:
+        """Where the safe action holds the end-effector (3,), m: its position at the first
+        of the current run of :meth:`step_safe` calls; None outside such a run."""
+        return None if self._hold is None else self._hold.copy()
+
     def safe_force(self) -> np.ndarray:
-        """The safe action for the current state (3,), N: gravity compensation
-        (m_e+m_s)·g on z (truth params) minus brake_gain · end-effector velocity."""
-        gravity = np.array([0.0, 0.0, self._truth.total_mass * self._truth.g])
-        return gravity - self._settings.brake_gain * self._x[model.VEL]
+        """The safe action for the current state (3,), N (sim/safe_action.py): the
+        inverted pole's LQR about the upright rest at :attr:`hold_point` (at the current
+        position outside a run of safe steps), saturated at the actuator's limits; for the
+        hanging load, gravity compensation (m_e+m_s)·g on z (truth params) minus
+        brake_gain · end-effector velocity."""
+        hold = self._x[model.POS] if self._hold is None else self._hold
+        return self._safe.force(self._x, hold)
 
     # -- actions --------------------------------------------------------------------
     def push(self, impulse) -> None:
@@ -293,43 +319,45 @@ class Simulator:
         non-finite or wrong-shaped u; huge finite values are saturated.
         """
         command = _vector(u, model.N_INPUTS, "force command u")
-        t_next = (self._k + 1) * self._dt
+        self._hold = None
+        self._advance(command)
+
+    def step_safe(self) -> None:
+        """Advance by dt under the safe action (:meth:`safe_force`), what the rig's drive
+        does on its own while no command comes. The first of a run of these fixes the hold
+        point at the end-effector's position then; the next :meth:`step` ends the run, its
+        command simply replacing the safe action (nothing in the plant, the lag or the
+        delay line is reset, and the safe action keeps no state to unwind)."""
+        if self._hold is None:
+            self._hold = self._x[model.POS].copy()
+        self._advance(self.safe_force())
+
+    # -- internals ------------------------------------------------------------------
+    def _advance(self, command: np.ndarray) -> None:
+        """Advance by dt with ``command`` (3,), N, entering the delay line (see :meth:`step`)."""
         if self._fault is not None:
             self._k += 1
             self._sensors.observe(self.t, self._x)
             return
+        t_next = (self._k + 1) * self._dt
+        applied, lag_end = self._actuate(self._fifo[0] if self._fifo else command)
+        sphere_force = self._sphere_force_now()
 
-        delayed = self._fifo[0] if self._fifo else command
-        target = np.clip(delayed, self._force_min, self._force_max)
-        y0 = self._lag_state
-        lag_end = target + (y0 - target) * self._lag_decay
-        applied = target + (y0 - target) * self._lag_mean
-        if self._force_std.any():
-            applied = applied + self._force_std * self._force_rng.standard_normal(3)
-
-        sphere_force = np.zeros(3)
-        if self.t >= self._settings.wind.start_s - _TIME_TOLERANCE * self._dt:
-            sphere_force = self._wind + self._gust_now()
-
-        x = self._x
-        while self._pending and self._pending[0][0] <= t_next + _TIME_TOLERANCE * self._dt:
-            x = self._kick(x, self._pending.pop(0)[1])
-
-        self._x_in[:] = x
+        x_in = self._x_in
+        x_in[:] = self._x
+        while self._pending and self._pending[0][0] <= t_next + self._event_tolerance:
+            x_in[:] = self._kick(x_in, self._pending.pop(0)[1])
         self._u_in[:] = applied
         self._fs_in[:] = sphere_force
         self._evaluate()
-        x_next = self._x_out.copy()
 
         self._k += 1
-        self._fault = fault_of(x_next, t_next, self._truth.l, self._fault_angle)
-        if self._fault is None:
-            self._fault = self._end_stop(x_next, t_next)
+        self._fault = self._fault_of(self._x_out, t_next)
         if self._fault is not None:
             self._sensors.observe(self.t, self._x)
             return
-        self._x = x_next
-        self._sensors.observe(self.t, x_next)
+        self._x = self._x_out.copy()
+        self._sensors.observe(self.t, self._x)
         if self._fifo:
             self._fifo.popleft()
             self._fifo.append(command)
@@ -339,7 +367,39 @@ class Simulator:
         if self._gust is not None:
             self._advance_gust()
 
-    # -- internals ------------------------------------------------------------------
+    def _actuate(self, delayed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(applied, lag_end) (3,), N, for the force ``delayed`` that leaves the delay line
+        now: saturated, lagged (the lag's mean over the step and its end) and noisy."""
+        target = delayed.clip(self._force_min, self._force_max)
+        gap = self._lag_state - target
+        lag_end = target + gap * self._lag_decay
+        applied = target + gap * self._lag_mean
+        if self._noisy_force:
+            applied = applied + self._force_std * self._force_rng.standard_normal(3)
+        return applied, lag_end
+
+    def _sphere_force_now(self) -> np.ndarray:
+        """The wind on the sphere over this step (3,), N."""
+        if self._windy and self.t >= self._wind_from:
+            return self._wind + self._gust_now()
+        return _NO_FORCE
+
+    def _fault_of(self, x_next: np.ndarray, t: float) -> Fault | None:
+        """:func:`fault_of` and then the end stops for the step's end state ``x_next``,
+        by cheap comparisons of its floats first."""
+        v = x_next.tolist()
+        x_ab, y_ab = v[model.SWAY]
+        clear = all(map(math.isfinite, v)) and x_ab * x_ab + y_ab * y_ab < self._clear_offset2
+        if not clear:
+            fault = fault_of(x_next, t, self._truth.l, self._fault_angle)
+            if fault is not None:
+                return fault
+        if self._bounded and not all(
+            low <= p <= high for p, (low, high) in zip(v[model.POS], self._travel, strict=True)
+        ):
+            return self._end_stop(x_next, t)
+        return None
+
     def _end_stop(self, x_next: np.ndarray, t: float) -> Fault | None:
         """A ``travel_limit`` fault if ``x_next`` is beyond an end stop; the plant then
         rests at the stop (position clamped, end-effector velocity zero)."""
