@@ -5,6 +5,7 @@ left no process behind."""
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import yaml
@@ -51,3 +52,14 @@ def diagnosis(run, out: Path) -> str:
 
 def no_processes_left(marker: str) -> None:
     wait_until(lambda: not processes_mentioning(marker), 5.0, f"no process mentioning {marker}")
+
+
+def kill_processes_mentioning(marker: str) -> None:
+    """SIGKILL, by pid, every process whose command line contains ``marker`` (the nodes
+    of a run whose runner was killed: in their own sessions, they outlive it)."""
+    for line in processes_mentioning(marker):
+        try:
+            os.kill(int(line.split(":", 1)[0]), signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    no_processes_left(marker)
