@@ -24,7 +24,11 @@ the tools open sessions in ``bus.mode`` that **connect** to ``bus.connect``.
 
 Start order does not matter in peer mode (a peer keeps retrying its connect
 endpoints); a client fails to open while nothing listens at ``bus.connect``.
-A router session is not needed for either.
+A router session is not needed for either. A session that loses its meeting point (a
+router killed and restarted on the same endpoint) retries it with the same
+``connect/retry`` periods, 0.1 s growing to 0.5 s, and re-declares its subscribers and
+tokens: the nodes and tools are back 0.1–0.5 s after the new router listens, none
+restarted (tests/antisway/test_router_restart.py).
 
 ``state`` and ``cmd`` use congestion control BLOCK, not Zenoh's default DROP: on a
 loaded machine DROP loses states in bursts (a put drops when the queue stays full for a

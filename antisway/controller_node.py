@@ -40,7 +40,10 @@ One writer per rig: the node declares the liveliness token
 ``antisway/<rig>/alive/controller/<zid>``. Started where another controller's token
 exists, it refuses (exit 2), or with ``--standby`` it waits as a hot standby (token
 ``alive/standby/<zid>``): it steps every state, sends no ``cmd``, and when the active
-controller's token goes away the standby with the smallest id takes over.
+controller's token goes away the standby with the smallest id takes over. Not when
+every token went because the standby's own link did (a router restart: the active
+controller is most likely still there): it takes over only if no controller token is
+back :data:`REJOIN_GRACE_S` after its link is.
 
 Reload: the file (``--config``) with the command line's ``--set`` overrides, plus
 those of every accepted reload query (they stay, so a later file edit does not
@@ -110,6 +113,17 @@ SPIN_QUEUE = 64
 #: The most states a hot standby holds to step in order (1 s at 200 Hz); beyond it
 #: the oldest are skipped.
 STANDBY_BACKLOG = 200
+
+#: How long after the active controller's token went a standby looks whether its own
+#: link went too (a router restart) before it takes over, s: Zenoh may deliver a closed
+#: link's token deletions before it drops the link's transport, 4 ms later at most here
+#: (24 deletions measured); each ms of it delays a take-over.
+LINK_LOSS_CONFIRM_S = 0.01
+
+#: A standby whose own link dropped the active controller's token takes over only if
+#: that token is not back this long after its link is (the nodes' reconnection after
+#: a router restart takes up to 2 s, tests/antisway/test_router_restart.py), s.
+REJOIN_GRACE_S = 2.0
 
 #: The reload thread's poll of the query channel, s.
 _QUERY_POLL_S = 0.05
@@ -202,6 +216,7 @@ class ControllerNode:
         self._controllers: set[str] = set()  # other controllers' tokens seen
         self._standbys: set[str] = set()
         self._presence_lock = threading.Lock()
+        self._orphaned_at: float | None = None  # our link lost the active's token then
         self.sub_alive = self.session.liveliness().declare_subscriber(
             f"antisway/{cfg.bus.rig}/alive/**", self._on_token, history=True
         )
@@ -279,8 +294,52 @@ class ControllerNode:
             last_gone = kind is self._controllers and not self._controllers
             first = min([self.zid, *self._standbys])
         if last_gone and first == self.zid:
-            self._inbox.append(("take_over", f"the active controller {zid}'s token went away"))
-            self._wake.set()
+            # Decided a moment later: when our own link drops, Zenoh may deliver the
+            # tokens' deletions before it drops the link's transport (measured).
+            timer = threading.Timer(LINK_LOSS_CONFIRM_S, self._after_token_gone, (zid,))
+            timer.daemon = True
+            timer.start()
+
+    def _after_token_gone(self, zid: str) -> None:
+        """The active controller's token went :data:`LINK_LOSS_CONFIRM_S` ago (timer
+        thread): take over, unless our own link went (then :meth:`_check_rejoin`)."""
+        if self._link_down():
+            with self._presence_lock:
+                self._orphaned_at = time.perf_counter()
+            return
+        with self._presence_lock:
+            if self._controllers or min([self.zid, *self._standbys]) != self.zid:
+                return
+        self._take_over(f"the active controller {zid}'s token went away")
+
+    def _link_down(self) -> bool:
+        """This session reaches neither a router nor a peer (every token it saw is gone)."""
+        info = self.session.info
+        return not list(info.routers_zid()) and not list(info.peers_zid())
+
+    def _take_over(self, why: str) -> None:
+        self._inbox.append(("take_over", why))
+        self._wake.set()
+
+    def _check_rejoin(self) -> None:
+        """After our own link lost the active controller's token: take over once the link
+        has been back :data:`REJOIN_GRACE_S` with no controller token (main thread)."""
+        now = time.perf_counter()
+        with self._presence_lock:
+            if self._orphaned_at is None:
+                return
+            if self._controllers:  # the active one is back
+                self._orphaned_at = None
+                return
+            first = min([self.zid, *self._standbys]) == self.zid
+            if self._link_down():
+                self._orphaned_at = now  # the grace counts from the link's return
+                return
+            if now - self._orphaned_at < REJOIN_GRACE_S:
+                return
+            self._orphaned_at = None
+        if first:
+            self._take_over(f"no controller token {REJOIN_GRACE_S:g} s after the link came back")
 
     def _wait_for_presence(self) -> list[str]:
         """Other controllers' ids, after listening up to :data:`PRESENCE_WAIT_S` (the
@@ -635,7 +694,7 @@ class ControllerNode:
         """:meth:`start`, then wait until :attr:`stop` is set."""
         self.start()
         while not self.stop.wait(0.2):
-            pass
+            self._check_rejoin()
 
     def close(self) -> None:
         """Stop the threads, drop the liveliness token, publish a final status, close."""

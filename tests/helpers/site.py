@@ -1,0 +1,39 @@
+"""Helpers for tests of a site: ``antisway router`` as the meeting point, every node and
+tool its client (``bus.topology: router``), each process maybe reaching it through its
+own endpoint (a fault-injecting proxy's)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import zenoh
+
+from antisway import bus
+from antisway.config import BusSettings
+from tests.helpers import ROOT
+
+#: The crane: its safe action (braking) is safe, so a cut link tests the network only.
+HANGING = ROOT / "config" / "hanging.yaml"
+
+
+def site_args(
+    config: Path, rig: str, listen: str, connect: str | None = None, sets: tuple[str, ...] = ()
+) -> list[str]:
+    """``antisway`` arguments for ``config`` on a site: rig ``rig``, the router listening
+    on ``listen``, this process connecting to ``connect`` (default: ``listen``), plus
+    ``sets`` (KEY.PATH=VALUE)."""
+    overrides = (
+        "bus.topology=router",
+        "bus.mode=client",
+        f"bus.rig={rig}",
+        f"bus.listen=[{listen}]",
+        f"bus.connect=[{connect or listen}]",
+        *sets,
+    )
+    return ["--config", str(config), *(a for o in overrides for a in ("--set", o))]
+
+
+def client_session(rig: str, connect: str) -> zenoh.Session:
+    """A tool's session: a client of the router at ``connect``, with no login."""
+    settings = BusSettings(rig=rig, mode="client", connect=(connect,), topology="router")
+    return bus.open_session(settings, listen=False, role="viewer")
