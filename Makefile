@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-quick bench soak lint format readme clean
+.PHONY: install toxiproxy demo test test-quick bench soak lint format readme clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,10 +20,19 @@ $(STAMP): pyproject.toml Makefile | $(BIN)/python
 
 install: $(STAMP)
 
+# Toxiproxy (Shopify's fault-injecting TCP proxy), built from its Go module with the
+# machine's Go (about 2 minutes): the binary `server` that tests/helpers/toxiproxy.py runs
+# between the controller and the router (tests/antisway/test_faults_proxy.py, docs/faults.md).
+TOXIPROXY := $(VENV)/toxiproxy/server
+$(TOXIPROXY): | $(BIN)/python
+	GOBIN=$(abspath $(VENV))/toxiproxy go install github.com/Shopify/toxiproxy/v2/cmd/server@v2.11.0
+
+toxiproxy: $(TOXIPROXY)
+
 demo: install
 	$(BIN)/antisway run --config config/default.yaml --scenario config/scenarios/single_move.yaml --lockstep
 
-test: install
+test: install toxiproxy
 	$(BIN)/pytest -q -n 2 --dist worksteal
 
 test-quick: install

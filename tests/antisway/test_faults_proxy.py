@@ -1,0 +1,193 @@
+"""Faults of a real network between the controller and the site's router: Toxiproxy
+(tests/helpers/toxiproxy.py) carries the controller's link, the sim and the test's tool
+reach the router directly. The crane (config/hanging.yaml: its safe action, braking,
+is safe) makes one move per fault, each injected mid-move:
+
+- latency 10 ms ± 5 ms each way: the sim measures 20 ms more round trip, no command
+  times out, the move completes;
+- a bandwidth limit of the controller's link, above what it sends: the move completes;
+- a partition (the ``timeout`` toxic with timeout 0, both ways) for 1.5 s: the sim
+  says ``command_timeout`` and holds its safe action, the controller says
+  ``state_timeout``; healed, it says ``state_resumed`` and the move completes;
+- a reset (``reset_peer``): the sim loses the controller's token (``controller_bound``:
+  gone), then rebinds to the same controller once the proxy passes connections again,
+  and the move completes.
+
+No node crashes; the sim never faults. docs/faults.md has what each side reports."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from antisway import bus
+from antisway.messages import ControllerStatus, Event, SimStatus, Target, Truth
+from model import POS
+from tests.helpers.live import Collector, wait_until
+from tests.helpers.site import HANGING, client_session, site_args
+from tests.helpers.toxiproxy import SERVER, Toxiproxy
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.alone,  # no command may time out under latency or the bandwidth limit
+    pytest.mark.skipif(not SERVER.exists(), reason="no Toxiproxy: run `make toxiproxy`"),
+]
+
+#: Node start-up and a move on a loaded 2-core machine, s.
+START_S = 60.0
+MOVE_S = 30.0
+#: A move is complete when the trolley is this close to its target, m.
+ARRIVED_M = 0.02
+#: The partition's length, s (sim time).
+CUT_S = 1.5
+
+
+class Site:
+    """The router, the sim, the controller behind the proxy, and the tool's collectors."""
+
+    def __init__(self, spawn, rig: str, endpoint: str, proxy_port: int) -> None:
+        sets = ("sim.status_hz=20", "controller.telemetry.status_hz=20")
+        direct = site_args(HANGING, rig, endpoint, sets=sets)
+        self.router = spawn(["router", *direct])
+        self.router.wait_for_output("listening on", START_S)
+        self.sim = spawn(["sim", *direct])
+        self.sim.wait_for_output("listening on", START_S)
+        proxied = f"tcp/127.0.0.1:{proxy_port}"
+        self.controller = spawn(["controller", *site_args(HANGING, rig, endpoint, proxied, sets)])
+        self.keys = bus.keys(rig)
+        self.tool = client_session(rig, endpoint)
+        self.sim_statuses = Collector(self.tool, self.keys.status, SimStatus)
+        self.statuses = Collector(self.tool, self.keys.status, ControllerStatus)
+        self.events = Collector(self.tool, self.keys.events, Event)
+        self.truth = Collector(self.tool, self.keys.truth, Truth)
+        self.targets = bus.declare_publisher(self.tool, self.keys.target, "target")
+        self.bound = self.sim_statuses.wait_for(
+            lambda s: s.controller is not None and s.commands_received > 20,
+            START_S,
+            "the rig bound to the controller",
+        ).controller
+
+    def sim_status(self, what: str, predicate, timeout: float = MOVE_S) -> SimStatus:
+        """The first sim status after now that satisfies ``predicate``."""
+        after = len(self.sim_statuses.snapshot())
+        return wait_until(
+            lambda: next((s for s in self.sim_statuses.snapshot()[after:] if predicate(s)), None),
+            timeout,
+            what,
+        )
+
+    def round_trips_ms(self, count: int = 50) -> list[float]:
+        """The next ``count`` round trips the sim measures (state put → its command), ms."""
+        after = len(self.sim_statuses.snapshot())
+
+        def taken() -> list[float]:
+            found = [r for s in self.sim_statuses.snapshot()[after:] for r in s.round_trips_us]
+            return [r / 1000 for r in found] if len(found) >= count else []
+
+        return wait_until(taken, MOVE_S, f"{count} round trips")
+
+    def event(self, source: str, kind: str, after: int, timeout: float = MOVE_S) -> Event:
+        """The first ``kind`` event of ``source`` among the events from index ``after``."""
+        return wait_until(
+            lambda: next(
+                (e for e in self.events.snapshot()[after:] if (e.source, e.kind) == (source, kind)),
+                None,
+            ),
+            timeout,
+            f"the {source}'s {kind} event",
+        )
+
+    def start_move(self, position: tuple[float, float, float]) -> None:
+        """Send a target; return once the controller has started moving towards it."""
+        seq = time.time_ns() // 1000 % 2**53
+        bus.publish(self.targets, Target(seq=seq, t=0.0, position=position))
+        self.statuses.wait_for(
+            lambda s: s.target == position and not s.reference_done, MOVE_S, f"move to {position}"
+        )
+
+    def wait_arrived(self, position: tuple[float, float, float]) -> None:
+        """The controller's reference is done at ``position`` and the trolley is there."""
+        self.statuses.wait_for(
+            lambda s: s.target == position and s.reference_done, MOVE_S, f"reference at {position}"
+        )
+        wait_until(
+            lambda: (
+                np.linalg.norm(np.asarray(self.truth.snapshot()[-1].x)[POS] - position) < ARRIVED_M
+            ),
+            MOVE_S,
+            f"the trolley at {position}",
+        )
+
+    def check_alive(self) -> None:
+        for proc in (self.router, self.sim, self.controller):
+            assert proc.popen.poll() is None, proc.output()
+        assert self.sim_statuses.snapshot()[-1].fault is None
+
+
+@pytest.fixture
+def site(spawn, rig, endpoint, tmp_path):
+    """A :class:`Site` and its proxy (``site.proxy``, named ``ctl``)."""
+    with Toxiproxy.start(tmp_path) as proxy:
+        port = bus.free_port()
+        proxy.proxy("ctl", port, upstream=endpoint.removeprefix("tcp/"))
+        s = Site(spawn, rig, endpoint, port)
+        s.proxy = proxy
+        yield s
+        s.tool.close()
+
+
+def no_command_timeout(site: Site, seen: int) -> None:
+    """No ``command_timeout`` from the sim among the events from index ``seen``."""
+    kinds = [(e.source, e.kind) for e in site.events.snapshot()[seen:]]
+    assert ("sim", "command_timeout") not in kinds, kinds
+
+
+def test_latency_a_bandwidth_limit_a_partition_and_a_reset_on_the_controllers_link(site):
+    base = np.median(site.round_trips_ms())
+    seen = len(site.events.snapshot())
+
+    # Latency with jitter, both ways.
+    for stream in ("upstream", "downstream"):
+        site.proxy.add("ctl", f"late_{stream}", "latency", stream, latency=10, jitter=5)
+    site.start_move((0.3, 0.0, 0.0))
+    more_ms = np.median(site.round_trips_ms()) - base
+    print(f"round trip: {base:.2f} ms, with the latency {more_ms:+.1f} ms")
+    assert more_ms > 15.0  # 20 ms more, less the jitter's spread
+    site.wait_arrived((0.3, 0.0, 0.0))
+    for stream in ("upstream", "downstream"):
+        site.proxy.remove("ctl", f"late_{stream}")
+
+    # The controller's link at 50 kB/s, half of what it sends (its telemetry: the plan
+    # alone is 55 kB/s): the commands, express and real-time, still get through.
+    site.proxy.add("ctl", "narrow", "bandwidth", "upstream", rate=50)
+    site.start_move((0.0, 0.2, 0.0))
+    site.wait_arrived((0.0, 0.2, 0.0))
+    site.proxy.remove("ctl", "narrow")
+    no_command_timeout(site, seen)
+    # A partition mid-move: nothing passes, the connection stays.
+    site.start_move((0.0, 0.0, 0.0))
+    seen = len(site.events.snapshot())
+    for stream in ("upstream", "downstream"):
+        site.proxy.add("ctl", f"cut_{stream}", "timeout", stream, timeout=0)
+    site.event("sim", "command_timeout", seen)
+    cut = site.sim_status("the safe action", lambda s: s.safe_action)
+    site.sim_status(f"{CUT_S} s of it", lambda s: s.safe_action and s.t > cut.t + CUT_S)
+    for stream in ("upstream", "downstream"):
+        site.proxy.remove("ctl", f"cut_{stream}")
+    site.event("controller", "state_resumed", seen)
+    assert "state_timeout" in site.controller.output()
+    site.sim_status("commands again", lambda s: not s.safe_action and s.controller == site.bound)
+    site.wait_arrived((0.0, 0.0, 0.0))
+
+    # A reset of the controller's connection (and of each new one while it lasts).
+    site.start_move((0.2, 0.2, 0.0))
+    seen = len(site.events.snapshot())
+    site.proxy.add("ctl", "reset", "reset_peer", "downstream", timeout=0)
+    gone = site.event("sim", "controller_bound", seen)
+    assert "gone" in gone.reason
+    site.proxy.remove("ctl", "reset")
+    site.sim_status("the same controller", lambda s: s.controller == site.bound)
+    site.wait_arrived((0.2, 0.2, 0.0))
+    site.check_alive()
