@@ -32,8 +32,17 @@ from tests.helpers.toxiproxy import SERVER, Toxiproxy
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.alone,  # no command may time out under latency or the bandwidth limit
-    pytest.mark.skipif(not SERVER.exists(), reason="no Toxiproxy: run `make toxiproxy`"),
+    pytest.mark.usefixtures("toxiproxy_built"),
 ]
+
+
+@pytest.fixture
+def toxiproxy_built():
+    """Fail, not skip, without the proxy: ``make test`` builds it (a check that never
+    runs in CI is none)."""
+    if not SERVER.exists():
+        pytest.fail(f"no Toxiproxy at {SERVER}: run `make toxiproxy` (make test does)")
+
 
 #: Node start-up and a move on a loaded 2-core machine, s.
 START_S = 60.0
