@@ -623,6 +623,9 @@ def main(argv: list[str] | None = None) -> int:
         from bench import latency
 
         latency_lines = ["", *latency.table(args.latency_duration)]
+    from bench import node_phases
+
+    latency_lines += ["", *node_phases.table()]
     codegen_lines: list[str] = []
     if args.codegen:
         from bench import codegen

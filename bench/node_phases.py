@@ -1,0 +1,204 @@
+"""The controller node's cost per state, phase by phase: ``python -m bench.node_phases``
+(also in ``make bench``).
+
+The node's control path for one ``state`` is: decode the payload, the control loop's
+bookkeeping around the step (timed targets, telemetry items), the step itself (the
+Kalman filter's update, the delay's measurement, the length's sample gathering, then
+the MPC's maps and the plan's gather), encode the ``cmd`` and put it on a real Zenoh
+publisher (a subscriber in a second session on the loopback, so that the put has a
+route); after it, off the state's path, the plan's next chunk (``prefill``) and the
+telemetry (built and put by the telemetry thread). Here every phase runs in one thread
+of one process, timed with the thread's CPU clock, on the default configuration (the
+inverted pole at 200 Hz, its pivot encoder) and the crane's (the camera's late
+samples), in a loop that sends a new target every 2 s: what the node pays before any
+GIL hand-off or scheduling delay, which the loop-latency table (bench/latency.py)
+measures between processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from antisway.bus import declare_publisher, free_port, keys, open_session
+from antisway.config import BusSettings, load_config
+from antisway.control_loop import ControlLoop, telemetry_message
+from antisway.messages import State, Target, decode, encode, sample_message
+from sim import Simulator
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = (
+    ("inverted, pivot encoder", "config/default.yaml"),
+    ("crane, camera", "config/hanging.yaml"),
+)
+#: A new target this often, s (sim time), alternating between two.
+RETARGET_S = 2.0
+TARGETS = ((0.5, 0.2, 0.0), (0.0, 0.0, 0.0))
+#: The phases, in the order the node runs them.
+PHASES = (
+    "decode",
+    "estimator",
+    "delay",
+    "length samples",
+    "step, the rest",
+    "loop, around the step",
+    "encode cmd",
+    "put cmd",
+    "prefill (after the put)",
+    "telemetry (its thread)",
+)
+ON_PATH = PHASES[:8]
+
+
+class _Clock:
+    """Adds each wrapped call's thread CPU time to its phase's total for this state."""
+
+    def __init__(self) -> None:
+        self.now: dict[str, float] = collections.defaultdict(float)
+
+    def wrap(self, owner, name: str, phase: str) -> None:
+        call: Callable = getattr(owner, name)
+
+        def timed(*args, **kwargs):
+            t0 = time.thread_time()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                self.now[phase] += time.thread_time() - t0
+
+        setattr(owner, name, timed)
+
+
+def _sessions(rig: str):
+    """A publishing and a subscribing Zenoh session on the loopback (the subscriber
+    takes every topic of ``rig``, so that each put has a route); returns the publishing
+    session and the closer of both."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusSettings(rig=rig, listen=(endpoint,), connect=(endpoint,))
+    publishing = open_session(bus, listen=True)
+    subscribing = open_session(bus, listen=False)
+    subscribing.declare_subscriber(f"antisway/{rig}/**", lambda _sample: None)
+
+    def close() -> None:
+        subscribing.close()
+        publishing.close()
+
+    return publishing, close
+
+
+def run(path: str, states: int) -> dict[str, np.ndarray]:
+    """Per phase, its cost for each of ``states`` states (µs), after a 1 s warm-up, on
+    the config at ``path``."""
+    cfg = load_config(ROOT / path)
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    loop = ControlLoop(cfg)
+    ctl = loop.ctl
+    clock = _Clock()
+    clock.wrap(ctl, "step", "step")
+    clock.wrap(ctl.estimator, "update", "estimator")
+    if ctl._delay is not None:
+        clock.wrap(ctl._delay, "update", "delay")
+    if ctl._length is not None:
+        clock.wrap(ctl._length, "update", "length samples")
+    rig = f"phases{os.getpid()}"
+    session, close = _sessions(rig)
+    k = keys(rig)
+    pubs = {
+        name: declare_publisher(session, k.topic(name), name)
+        for name in ("cmd", "reference", "estimate", "plan", "status", "events")
+    }
+    dt = cfg.controller.dt
+    warm, every = round(1.0 / dt), round(RETARGET_S / dt)
+    out: dict[str, list[float]] = {phase: [] for phase in PHASES}
+    seqs: collections.Counter = collections.Counter()
+    try:
+        for i in range(warm + states):
+            if i % every == 0:
+                target = TARGETS[(i // every) % 2]
+                loop.target(Target(seq=i, t=sim.t, position=list(target)))
+            samples = [sample_message(s) for s in sim.measure()]
+            payload = encode(State(seq=i, t=sim.t, samples=samples))
+            clock.now.clear()
+            t0 = time.thread_time()
+            state = decode(State, payload)
+            t1 = time.thread_time()
+            cmd, telemetry = loop.state(state, 0.0)
+            t2 = time.thread_time()
+            wire = encode(cmd)
+            t3 = time.thread_time()
+            pubs["cmd"].put(wire)
+            t4 = time.thread_time()
+            ctl.prefill()
+            t5 = time.thread_time()
+            for item in telemetry:
+                topic = {"event": "events"}.get(item[0], item[0])
+                message = telemetry_message(item, seqs[topic], sim.t, cfg)
+                seqs[topic] += 1
+                pubs[topic].put(encode(message))
+            t6 = time.thread_time()
+            sim.step(cmd.u)
+            if i < warm:
+                continue
+            now = clock.now
+            inner = now["estimator"] + now["delay"] + now["length samples"]
+            for phase, seconds in zip(
+                PHASES,
+                (
+                    t1 - t0,
+                    now["estimator"],
+                    now["delay"],
+                    now["length samples"],
+                    now["step"] - inner,
+                    (t2 - t1) - now["step"],
+                    t3 - t2,
+                    t4 - t3,
+                    t5 - t4,
+                    t6 - t5,
+                ),
+                strict=True,
+            ):
+                out[phase].append(seconds * 1e6)
+    finally:
+        close()
+    return {phase: np.array(v) for phase, v in out.items()}
+
+
+def table(states: int = 2000) -> list[str]:
+    """The breakdown's markdown table (both configurations), with the state's path's
+    sum per configuration."""
+    lines = [
+        f"**The node's control path, phase by phase** (`bench/node_phases.py`: {states} "
+        "states per configuration, one thread, thread CPU time, a new target every 2 s; "
+        "median / p99 µs):",
+        "",
+        "| phase | " + " | ".join(name for name, _ in CONFIGS) + " |",
+        "|---|" + "---:|" * len(CONFIGS),
+    ]
+    results = [run(path, states) for _, path in CONFIGS]
+    for phase in PHASES:
+        cells = [f"{np.median(r[phase]):.0f} / {np.percentile(r[phase], 99):.0f}" for r in results]
+        lines.append(f"| {phase} | " + " | ".join(cells) + " |")
+    sums = []
+    for r in results:
+        path = sum(r[phase] for phase in ON_PATH)
+        sums.append(f"**{np.median(path):.0f} / {np.percentile(path, 99):.0f}**")
+    lines.append("| state to put, sum | " + " | ".join(sums) + " |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--states", type=int, default=2000, help="timed states per config")
+    args = parser.parse_args(argv)
+    print("\n".join(table(args.states)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
