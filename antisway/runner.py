@@ -46,16 +46,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import zenoh
+from pydantic import BaseModel, ConfigDict
 
 from antisway import bus
 from antisway.config import Config, ConfigError, dump_yaml
 from antisway.messages import (
-    Command,
     ControllerStatus,
     MessageError,
-    State,
+    StateVector,
     Target,
-    Truth,
     decode,
 )
 from antisway.recording import Recorder, read_recording
@@ -63,6 +62,35 @@ from antisway.report import write_report
 from antisway.run_metrics import summary
 from antisway.scenario import Scenario, effective_config, load_scenario
 from model import sway_deg
+
+
+class _Heard(BaseModel):
+    """The fields of a rig's message this process acts on; the rest of the payload is
+    skipped, not validated (it is recorded as it came, and the report decodes the
+    recording): the run reads every ``state``, ``truth`` and ``cmd`` beside the loop,
+    at a fifth of a full decode's cost."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+    seq: int
+    t: float = 0.0
+    fault: str | None = None
+
+
+class _HeardTruth(_Heard):
+    x: StateVector
+
+
+class _HeardCommand(_Heard):
+    law: str
+
+
+def _heard(kind: type[_Heard], payload: bytes) -> _Heard:
+    try:
+        return kind.model_validate_json(payload)
+    except ValueError as exc:  # pydantic's ValidationError is one
+        raise MessageError(str(exc)) from None
+
 
 #: How long a node may take to start (its liveliness token visible), s.
 START_TIMEOUT_S = 60.0
@@ -161,7 +189,7 @@ class Run:
         self.interrupted = threading.Event()
         self.lock = threading.Lock()
         self.t0: float | None = 0.0 if self.lockstep else None
-        self.last_state: State | None = None
+        self.last_state: _Heard | None = None
         self.last_state_at: float | None = None
         self.sway_deg: float | None = None  # the last truth's, for the progress
         self.truth_seq = -1  # the newest truth's seq
@@ -323,9 +351,9 @@ class Run:
         topic = key.rsplit("/", 1)[-1]
         try:
             if topic == "state":
-                self._on_state(decode(State, payload))
+                self._on_state(_heard(_Heard, payload))
             elif topic == "truth":
-                truth = decode(Truth, payload)
+                truth = _heard(_HeardTruth, payload)
                 self.sway_deg = float(sway_deg(truth.x, self.cfg.truth.l))
                 with self.lock:
                     self.truth_seq = max(self.truth_seq, truth.seq)
@@ -341,14 +369,14 @@ class Run:
             pass  # recorded as it came; the report counts what does not decode
 
     def _on_cmd(self, payload: bytes) -> None:
-        cmd = decode(Command, payload)
+        cmd = _heard(_HeardCommand, payload)
         self.law = cmd.law
         with self.lock:
             if self.t0 is None and cmd.seq in self.state_t:  # realtime: the scenario starts
                 self.t0 = self.state_t[cmd.seq]
                 self.state_t.clear()
 
-    def _on_state(self, state: State) -> None:
+    def _on_state(self, state: _Heard) -> None:
         with self.lock:
             self.last_state, self.last_state_at = state, time.monotonic()
             if self.t0 is None:
@@ -406,7 +434,7 @@ class Run:
         if self.last_state is not None and self.last_state.fault:
             print(f"antisway run: the sim stopped: {self.last_state.fault}", file=sys.stderr)
 
-    def _progress(self, state: State, t0: float | None, final: bool = False) -> None:
+    def _progress(self, state: _Heard, t0: float | None, final: bool = False) -> None:
         """On a terminal, the progress bar redrawn in place; in a log, a line per
         :data:`LOG_PROGRESS_PERIOD_S` (and the last one)."""
         now = time.monotonic()
@@ -415,7 +443,7 @@ class Run:
         self.next_progress = max(self.next_progress + LOG_PROGRESS_PERIOD_S, now)
         print(self._progress_text(state, t0), end="", file=sys.stderr, flush=True)
 
-    def _progress_text(self, state: State, t0: float | None) -> str:
+    def _progress_text(self, state: _Heard, t0: float | None) -> str:
         sway = "  -  " if self.sway_deg is None else f"{self.sway_deg:5.2f}"
         duration = self.scenario.duration_s
         solve = "-" if self.solve_us is None else f"{self.solve_us:.0f}"
