@@ -419,3 +419,24 @@ def test_one_controller_per_rig_and_a_hot_standby_takes_over_a_killed_one(rig, s
     assert max(sway_deg(s.x) for s in states) < 16.0
     final = states[-1].x
     assert abs(final[POS][0] - 0.5) < 0.01 and sway_deg(final) < 0.5
+
+
+@pytest.mark.slow
+def test_of_two_standbys_the_one_with_the_smallest_session_id_takes_over(rig, spawn):
+    r = rig()
+    standbys = [spawn(["controller", "--config", r.path, "--standby"]) for _ in range(2)]
+    for standby in standbys:
+        standby.wait_for_output("hot standby")
+    zids = [re.search(r"session ([0-9a-f]+)", s.output()).group(1) for s in standbys]
+    wait_until(
+        lambda: sum(1 for s in r.controller_statuses() if s.standby and s.steps > 0) >= 2,
+        30.0,
+        "both standbys following the states",
+    )
+    active = r.cmds.snapshot()[-1].source
+    r.controller.stop(signal.SIGKILL)
+    r.cmds.wait_for(lambda c: c.source != active, 30.0, "a standby's first command")
+    first_seq = next(c.seq for c in r.cmds.snapshot() if c.source != active)
+    r.wait_sim_time(r.states.snapshot()[-1].t + 0.5)
+    after = {c.source for c in r.cmds.snapshot() if c.seq >= first_seq}
+    assert after == {min(zids)}, (after, zids)
