@@ -31,8 +31,7 @@ from antisway.config import Config, load_config
 from antisway.metrics import spread
 from bench.episode import CONFIG, run_episode, us
 from controller import AntiSwayController
-from controller.mpc import osqp_settings
-from controller.solver import QPSolver
+from controller.solver import QPSolver, osqp_settings
 
 RESULTS = Path(__file__).with_name("codegen.md")
 FIXED_RHOS = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)

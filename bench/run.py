@@ -43,8 +43,8 @@ from bench.peers import (
 )
 from bench.shaping import NewestSamples
 from controller import AntiSwayController
-from controller.mpc import osqp_settings
 from controller.reference import Reference
+from controller.solver import osqp_settings
 from model import POS, SWAY, VEL
 
 EPISODES = 4  # timed episodes per MPC

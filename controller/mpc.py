@@ -36,8 +36,8 @@ from controller.reference import (
     horizontal_accel_cap,
     payload_shaping,
 )
-from controller.settings import ControllerSettings, ReferenceLimits, SolverSettings
-from controller.solver import QPSolver
+from controller.settings import ControllerSettings, ReferenceLimits
+from controller.solver import UPDATABLE, QPSolver, osqp_settings
 from model import POS, SWAY, SWAY_RATE, VEL, PlantParams
 from model.flatness import flat_output, flat_states, path_point
 from model.sensors import CHANNELS, Sample, Sensors
@@ -98,35 +98,6 @@ class StepStats:
     reference_done: bool
     disturbance: tuple[float, ...]
     delay_steps: int = 0
-
-
-def osqp_settings(solver: SolverSettings, dt: float) -> dict:
-    """OSQP settings for warm-started MPC.
-
-    * ``adaptive_rho_interval`` fixed: OSQP's default times rho updates from the
-      factorisation time, so iteration counts would vary from run to run and
-      machine to machine; a fixed interval keeps them deterministic.
-    * ``check_termination`` 1: OSQP runs only when a constraint can bind, from a
-      zero correction and zero duals (or its last iterate while rows keep binding),
-      and most such solves end after a few iterations; checking each one ends them
-      at the first that converges (measured against 5 in bench/README.md).
-    * ``polishing`` off: it costs a second factorisation per solve.
-    * ``time_limit`` a fraction of the control period, so a hard QP never
-      delays the command; the controller then falls back.
-    """
-    return dict(
-        verbose=False,
-        eps_abs=solver.eps_abs,
-        eps_rel=solver.eps_rel,
-        max_iter=solver.max_iter,
-        rho=solver.rho,
-        adaptive_rho=solver.adaptive_rho_interval > 0,
-        adaptive_rho_interval=solver.adaptive_rho_interval,
-        check_termination=solver.check_termination,
-        polishing=False,
-        warm_starting=True,
-        time_limit=1e10 if solver.time_limit_fraction is None else solver.time_limit_fraction * dt,
-    )
 
 
 @dataclass
@@ -861,9 +832,8 @@ class AntiSwayController:
         """Switch to a prepared re-tune before the next step (cheap: values in place)."""
         if tuning.solver is None:
             s = osqp_settings(tuning.settings.solver, tuning.settings.dt)
-            updatable = ("eps_abs", "eps_rel", "max_iter", "check_termination", "time_limit")
             self.solver.update_values(
-                tuning.qp.P.data, tuning.qp.A.data, {k: s[k] for k in updatable}
+                tuning.qp.P.data, tuning.qp.A.data, {k: s[k] for k in UPDATABLE}
             )
         else:
             self.solver = tuning.solver
@@ -1037,6 +1007,5 @@ __all__ = [
     "TargetError",
     "Tuning",
     "build_reference",
-    "osqp_settings",
     "plan_start",
 ]
