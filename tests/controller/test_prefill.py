@@ -15,7 +15,7 @@ def _move(prefill: bool):
     sim = Simulator(cfg.plant, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
     ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
     fills_in_step = []
-    fill = ctl._fill
+    fill = ctl._plan._fill
     in_step = [False]
 
     def counted(plan, end):
@@ -23,7 +23,7 @@ def _move(prefill: bool):
             fills_in_step.append(end)
         fill(plan, end)
 
-    ctl._fill = counted
+    ctl._plan._fill = counted
     ctl.set_target([0.5, 0.2, 0.0])
     forces = []
     for k in range(500):  # 2.5 s: the move (1.3 s) and its rest

@@ -1,0 +1,105 @@
+"""The forces sent and the command delay the step compensates.
+
+A force sent at period k acts from period k + d on. The step therefore feeds the
+estimator the force that acts now (sent d periods ago) and predicts the state over the
+d forces still in flight, so that its own force is computed for the state in which it
+will act. d is told (``delay.steps``, :meth:`CommandDelay.set_steps`) or, with
+``delay.identify`` and a velocity measured at every period, measured
+(controller/delay.py).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+
+from controller.delay import DelayIdentifier
+from controller.settings import ControllerSettings
+from model.sensors import Channel, Sample
+
+
+class CommandDelay:
+    """The forces sent, newest first, and the delay in control periods.
+
+    Args:
+        settings: the controller's settings (its ``delay`` and ``dt``).
+        measured: the rig's measured channels by name (``Sensors.measured()``).
+        A, B: the model's discretisation at dt (10, 10), (10, 3), for the identification.
+        u_op: the force at equilibrium (3,) N: the forces "sent" before the first step.
+
+    Attributes:
+        sent: the last max_steps + 2 forces sent (3,) N each, newest first: the
+            estimator's input, the prediction over the delay and its measurement read them.
+        steps: the delay compensated now, control periods.
+    """
+
+    def __init__(
+        self,
+        settings: ControllerSettings,
+        measured: dict[str, Channel],
+        A: np.ndarray,
+        B: np.ndarray,
+        u_op: np.ndarray,
+    ):
+        delay, dt = settings.delay, settings.dt
+        max_steps = max(delay.steps, math.ceil(delay.max_s / dt - 1e-9))
+        self._identifier = (
+            DelayIdentifier(A, B, dt, max_steps, delay.steps)
+            if delay.identify and _every_period(measured, dt)
+            else None
+        )
+        self.steps = delay.steps
+        self.sent: collections.deque[np.ndarray] = collections.deque(
+            [u_op.copy() for _ in range(max_steps + 2)], maxlen=max_steps + 2
+        )
+
+    def set_steps(self, steps: int) -> None:
+        """Compensate ``steps`` control periods (at most the longest delay kept); with
+        ``delay.identify`` the measured delay replaces it when the data disagree."""
+        if steps < 0:
+            raise ValueError(f"delay steps must be >= 0 (got {steps})")
+        steps = min(steps, len(self.sent) - 2)
+        self.steps = steps
+        if self._identifier is not None:
+            self._identifier.steps = steps
+
+    def update(self, t: float, dt: float, samples, x: np.ndarray, forces_act: bool) -> int:
+        """The delay to compensate in the step at t s (control period dt s), measured from
+        its samples and its state estimate x (10,) when it is identified; a force that
+        does not act on the rig (``forces_act`` False) says nothing of the delay."""
+        if self._identifier is None:
+            return self.steps
+        velocity = _velocity_at(t, dt, samples) if forces_act else None
+        self.steps = self._identifier.update(velocity, x, self.sent)
+        return self.steps
+
+    def in_flight(self) -> np.ndarray:
+        """The forces (d, 3) N sent in the last d = steps periods, oldest first: they act
+        before the one the step computes."""
+        return np.array([self.sent[i] for i in range(self.steps - 1, -1, -1)])
+
+    def restart(self, u: np.ndarray) -> None:
+        """Forget the forces sent (stale after a gap): each becomes u (3,) N."""
+        for sent in self.sent:
+            sent[:] = u
+
+
+def _every_period(measured: dict[str, Channel], dt: float) -> bool:
+    """Whether the end-effector's velocity is measured at every control period, at once
+    (what the delay's identification needs)."""
+    velocity = measured.get("velocity")
+    return (
+        velocity is not None
+        and velocity.latency_s == 0.0
+        and (velocity.rate_hz == 0.0 or velocity.rate_hz >= 1.0 / dt - 1e-9)
+    )
+
+
+def _velocity_at(t: float, dt: float, samples: tuple[Sample, ...]) -> np.ndarray | None:
+    """The end-effector velocity (3,) m/s measured at t (None if no sample of it)."""
+    for sample in samples:
+        if sample.channel == "velocity" and abs(sample.t - t) < 1e-9 + 0.5 * dt:
+            return np.asarray(sample.values, dtype=float)
+    return None

@@ -1,0 +1,88 @@
+"""The model the pole length estimate offers, and when it is to be trusted.
+
+The length estimate (controller/adaptation.py) fits the sensors' samples; this part
+feeds it, drops its window at a push (a jump of the state is not the pendulum's own
+motion), and offers the model with the estimated length once the estimate is trusted
+and differs from the model in use. The controller re-tunes with what it offers
+(in its step, or off the loop: :meth:`controller.mpc.AntiSwayController.plant_estimate`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from controller.adaptation import LengthEstimator
+from controller.settings import ControllerSettings, PlanSettings
+from model import PlantParams
+from model.sensors import Channel, Sample
+
+
+class LengthModel:
+    """The pole length the samples show, offered as a model.
+
+    Args:
+        plant: the configured model: its length is the prior the estimate is held to.
+        sway: the sway sensor's datasheet (its noise and quantisation set the fit's windows).
+        deferred: a complete window waits for :meth:`offer` to fit it (a fit is a few
+            milliseconds: a realtime loop offers off its control thread); else
+            :meth:`update` fits it at once.
+    """
+
+    def __init__(self, plant: PlantParams, sway: Channel, deferred: bool):
+        std = math.hypot(sway.std, sway.quantum / math.sqrt(12.0))
+        self._estimator = LengthEstimator(plant, std, deferred=deferred)
+        self._prior_length = plant.l
+        self._jumps = 0  # the state estimate's jumps seen
+
+    @classmethod
+    def for_rig(
+        cls,
+        plant: PlantParams,
+        settings: ControllerSettings,
+        measured: dict[str, Channel],
+        deferred: bool,
+    ) -> LengthModel | None:
+        """The length model of a controller with these settings on a rig that measures
+        ``measured`` (``Sensors.measured()``); None without ``plan.payload`` and
+        ``plan.adapt_length``, or without a sway and a position channel."""
+        plan = settings.plan
+        if plan.payload and plan.adapt_length and "sway" in measured and "position" in measured:
+            return cls(plant, measured["sway"], deferred)
+        return None
+
+    def update(self, samples: tuple[Sample, ...], jumps: int) -> None:
+        """Take a step's samples; ``jumps`` counts the state estimate's jumps so far (a
+        new one drops the window it falls in)."""
+        if jumps != self._jumps:
+            self._jumps = jumps
+            self._estimator.reset()
+        self._estimator.update(samples)
+
+    def reset(self) -> None:
+        """Drop the window under way (a restart: the samples before it do not continue)."""
+        self._estimator.reset()
+
+    def estimate(self) -> tuple[float, float] | None:
+        """The length and its standard deviation, m (None before the fit has any)."""
+        length, std = self._estimator.length, self._estimator.std
+        return None if length is None or std is None else (length, std)
+
+    def offer(self, plant: PlantParams, plan: PlanSettings) -> PlantParams | None:
+        """``plant`` with the estimated length, once it is trusted and differs from
+        ``plant``'s; None otherwise. Trusted: its standard deviation is below
+        plan.adapt_std of it; differs: by more than plan.adapt_threshold and by more than
+        three standard deviations. The length is held within [0.5, 2]× the prior. Fits
+        the windows completed since the last call first."""
+        self._estimator.fit_pending()
+        estimate = self.estimate()
+        if estimate is None:
+            return None
+        length, std = estimate
+        if std > plan.adapt_std * length:
+            return None
+        length = min(max(length, 0.5 * self._prior_length), 2.0 * self._prior_length)
+        change = abs(length - plant.l)
+        if change < plan.adapt_threshold * plant.l or change < 3.0 * std:
+            return None
+        return dataclasses.replace(plant, l=length)

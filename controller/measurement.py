@@ -1,0 +1,82 @@
+"""What the controller is given, checked before it acts on it.
+
+A measured state (10,) or sensor samples must be finite numbers the rig can give: a
+position within the workspace extended by its own size on each side, velocities and
+sway offsets and rates below MAX_RATE. Anything else is refused with a ValueError that
+names what and where, before it reaches the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller.settings import ControllerSettings
+from model import NX
+from model.sensors import CHANNELS, Sample
+
+#: Velocities and sway offsets/rates beyond this are not a state of the rig, m/s or m.
+MAX_RATE = 100.0
+
+
+class MeasurementCheck:
+    """The box a measured state must lie in, for one controller's settings.
+
+    Args:
+        settings: the controller's settings (its workspace and its control period).
+    """
+
+    def __init__(self, settings: ControllerSettings):
+        lo = np.asarray(settings.limits.workspace_min, dtype=float)
+        hi = np.asarray(settings.limits.workspace_max, dtype=float)
+        self._dt = settings.dt
+        self._lo = np.r_[2 * lo - hi, np.full(NX - 3, -MAX_RATE)]
+        self._hi = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]
+        self._bounds = {  # per channel, as lists (a sample's check is plain Python)
+            name: (self._lo[part].tolist(), self._hi[part].tolist())
+            for name, part in CHANNELS.items()
+        }
+
+    def state(self, x) -> np.ndarray:
+        """x as a (10,) array if it is a state this rig can be in; ValueError otherwise."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape == (NX,) and ((self._lo <= x) & (x <= self._hi)).all():
+            return x  # NaN fails every comparison, inf the box
+        if x.shape != (NX,) or not np.isfinite(x).all():
+            raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
+        raise ValueError(
+            f"state {x.tolist()} is not one this rig can be in: its position is beyond "
+            f"the workspace by more than the workspace's size, or a rate beyond {MAX_RATE}"
+        )
+
+    def samples(self, t: float, y) -> tuple[Sample, ...]:
+        """What a step at time t s was given, as checked samples: a sequence of
+        :class:`model.sensors.Sample`, or a state (10,), which becomes one exact sample
+        per channel at t. A sample may be stamped up to one control period after t."""
+        if isinstance(y, np.ndarray) or (
+            isinstance(y, list | tuple) and len(y) and not isinstance(y[0], Sample)
+        ):
+            x = self.state(y).tolist()
+            return tuple(Sample(name, t, tuple(x[part])) for name, part in CHANNELS.items())
+        out = []
+        latest = t + self._dt
+        for sample in y:
+            if not isinstance(sample, Sample) or sample.channel not in self._bounds:
+                raise ValueError(f"not a sensor sample: {sample!r}")
+            lows, highs = self._bounds[sample.channel]
+            values = sample.values
+            if len(values) != len(lows) or not all(map(math.isfinite, values)):
+                raise ValueError(
+                    f"{sample.channel} sample must be {len(lows)} finite numbers: {sample}"
+                )
+            if not math.isfinite(sample.t) or sample.t > latest:
+                raise ValueError(f"{sample.channel} sample's time {sample.t} is not before t = {t}")
+            if not all(lo <= v <= hi for lo, v, hi in zip(lows, values, highs, strict=True)):
+                raise ValueError(
+                    f"{sample.channel} sample {list(sample.values)} is not one this rig can "
+                    f"give: a position beyond the workspace by more than its size, or a "
+                    f"rate or offset beyond {MAX_RATE}"
+                )
+            out.append(sample)
+        return tuple(out)

@@ -1,0 +1,349 @@
+"""The payload plan: the state and force trajectory that brings the load in still.
+
+Each move is planned for the payload (controller/reference.py: Ruckig, then two moving
+averages); the pendulum's flat output (model/flatness.py) turns that path into the
+state and force trajectory the plant can follow with the load arriving still. The MPC
+works in deviation coordinates about it: its unconstrained optimum is the plan's force
+plus the DARE gain on the deviation, and its QP only adds what the constraints need.
+A move's plan is filled on the control grid in chunks as the steps reach it
+(:class:`_Stages`, :meth:`PayloadPlan.prefill`), so a replan costs no flat map of the
+whole move. A move whose end-effector path would leave the workspace (the inverted
+pole's end-effector leads its payload) is replanned gentler or refused; a new model
+bends the plan so it starts from where the payload is (:meth:`PayloadPlan.restart_from`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.estimator import DisturbanceEstimator
+from controller.qp import NU, NX, NXI, CondensedQP
+from controller.reference import Reference, ReferenceSamples, TargetError
+from controller.settings import ControllerSettings, ReferenceLimits
+from model import PlantParams
+from model.flatness import flat_output, flat_states
+
+#: Replans at half the acceleration before a move that leaves the workspace is refused.
+WORKSPACE_RETRIES = 4
+#: The fewest plan stages filled at once (see _Stages).
+PLAN_CHUNK = 64
+#: The spacing of the samples on which a move's end-effector path is checked against
+#: the workspace, s (the control period if longer).
+WORKSPACE_CHECK_S = 0.005
+#: The shortest correction of the plan after the model changed, s.
+CORRECTION_MIN_S = 0.5
+
+
+@dataclass
+class _Stages:
+    """A move's plan on the control grid, which each step reads its terms from.
+
+    Step k (0 ≤ k < steps; k = −1: at rest at the path's end) reads its window of
+    N+1 stages from ``start(k)``; its terms cost a gather of two entries per QP row
+    and a few small products (:meth:`PayloadPlan.terms`). The move's stages are filled
+    from the start in chunks of at least PLAN_CHUNK as the steps reach them
+    (:meth:`PayloadPlan._fill`); the rest stages are filled at once.
+
+    Attributes:
+        key: what it was computed for (:meth:`PayloadPlan._key`).
+        stage_rows (n, 13): the stages [x*_i; u*_i − u_op], n = steps + 2N + 1: the
+            move's steps + N, then N+1 at rest.
+        states (n, 10), du (n, 3), stages (13n,): views of them (states, held forces
+            less u_op; flattened, for the QP's plan_index).
+        drift (steps + 1, 10): the plan's nonlinear drift per step (the last row: at
+            rest), for the estimator.
+        steps: the steps on the move's grid.
+        rest: the first stage of the rest window (n − N − 1).
+        start_time, end_time: the reference's move, s (when it was planned).
+        filled: the move's stages [0, filled) are filled (rest ones always).
+    """
+
+    key: tuple
+    stage_rows: np.ndarray
+    drift: np.ndarray
+    steps: int
+    rest: int
+    start_time: float
+    end_time: float
+    filled: int = 0
+
+    states: np.ndarray = field(init=False)
+    du: np.ndarray = field(init=False)
+    stages: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.states = self.stage_rows[:, :NX]
+        self.du = self.stage_rows[:, NX:]
+        self.stages = self.stage_rows.reshape(-1)
+
+    def start(self, k: int) -> int:
+        """The first stage of step k's window (k = −1: the rest window)."""
+        return k if k >= 0 else self.rest
+
+
+class PayloadPlan:
+    """The MPC's plan about the payload's path (``plan.payload``).
+
+    Args:
+        plant: the model the flat map reads.
+        settings: the controller's settings (dt, the reference's limits, the workspace).
+        reference: the payload's reference (shared with the controller).
+        qp: the condensed QP (its horizon N, u_op and the rows' plan gather).
+        estimator: the estimator, whose discretisation gives the plan's drift.
+    """
+
+    def __init__(
+        self,
+        plant: PlantParams,
+        settings: ControllerSettings,
+        reference: Reference,
+        qp: CondensedQP,
+        estimator: DisturbanceEstimator,
+    ):
+        self._plant = plant
+        self._settings = settings
+        self._reference = reference
+        self._qp = qp
+        self._estimator = estimator
+        self._zero_v = np.zeros(NU * qp.N)
+        self._generation = 0  # counts QPs applied (the plan's terms depend on the QP)
+        self._plan: _Stages | None = None  # the move's plan on the control grid
+        self._k = 0  # the row of the last step
+
+    # -- what the step reads ----------------------------------------------------------
+    def terms(self, t: float, xi_star: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The MPC about the plan at t s: (v_ff = 0 (3N,), the rows' bound shift (m,),
+        u_ff = u* (3,) N); the plan's part ξ* of the MPC's initial state goes into
+        ``xi_star`` (13,).
+
+        In deviation coordinates δx = x − x*, δu = u − u* about the planned trajectory
+        (x*, u*) the reference is zero, so the unconstrained optimum is δv = 0 and the
+        force u* − K (ξ₀ − ξ*): the plan's own force plus the LQR gain on the deviation.
+        The rows bound absolute values, so they shift by their value on the plan (a
+        gather from the window's stages) and by G_ξ (ξ₀ − ξ*) (controller/step_maps.py).
+        """
+        dt, qp = self._settings.dt, self._qp
+        plan = self._plan
+        if plan is None or plan.key != self._key():
+            plan = self.replan()
+        if t >= plan.end_time:
+            k = -1  # at rest: the target's equilibrium
+        else:
+            j = (t - plan.start_time) / dt
+            k = round(j)
+            if abs(j - k) > 1e-6 or k < 0:  # off the grid: this step's own window
+                plan = self._plan = self._window_plan(t)
+                k = 0
+            elif k >= plan.steps:
+                plan = self.replan(k + 1)
+        self._k = k
+        start = plan.start(k)
+        if k >= 0 and start + qp.N + 2 > plan.filled:
+            self._fill(plan, start + qp.N + 2)
+        xi_star[:NX] = plan.states[start]
+        if k < 0:
+            xi_star[NX:] = 0.0
+        else:
+            xi_star[NX:] = plan.du[max(start - 1, 0)]
+        values = plan.stages[NXI * start :].take(qp.plan_index)
+        values *= qp.plan_coef
+        return self._zero_v, values[:, 0] + values[:, 1], plan.du[start]
+
+    def done(self, t: float) -> bool:
+        """Whether the plan the last step read has reached its target at t s."""
+        return t >= self._plan.end_time
+
+    def drift_at(self, t: float) -> np.ndarray | None:
+        """The plan's nonlinear drift over the period from t (10,), for the estimator
+        (None where the plan has none: no plan, off its grid, not filled yet)."""
+        plan = self._plan
+        if plan is None or t < plan.start_time - 1e-9:
+            return None
+        if t >= plan.end_time:
+            return plan.drift[-1]
+        j = (t - plan.start_time) / self._settings.dt
+        k = round(j)
+        if abs(j - k) > 1e-6 or k >= min(plan.filled - 1, plan.steps):
+            return None
+        return plan.drift[k]
+
+    def window_states(self) -> np.ndarray:
+        """The planned states (N+1, 10) of the last step's window."""
+        start = self._plan.start(self._k)
+        return self._plan.states[start : start + self._qp.N + 1]
+
+    def prefill(self) -> None:
+        """Fill the plan's next chunk of stages now if the coming steps would need it
+        within PLAN_CHUNK steps (see :meth:`controller.mpc.AntiSwayController.prefill`)."""
+        plan = self._plan
+        if plan is None or self._k < 0:
+            return
+        need = plan.start(self._k) + self._qp.N + 2 + PLAN_CHUNK
+        if plan.filled < min(need, plan.rest):
+            self._fill(plan, need)
+
+    # -- planning -------------------------------------------------------------------
+    def move(self, t: float, target: np.ndarray, limits: ReferenceLimits | None) -> float:
+        """Plan a move of the reference at t s to ``target`` (3,) m; returns its duration,
+        s. The end-effector's path must stay in the workspace too (the inverted pole's
+        end-effector overshoots its payload by up to l·a/g when braking, and backs off as
+        much when starting). A move that would leave it is replanned with half the
+        acceleration and jerk, up to WORKSPACE_RETRIES times, then refused (TargetError);
+        a refusal leaves the reference as it was.
+        """
+        ref = self._reference
+        before = ref.snapshot()
+        move = limits or self._settings.reference
+        for _ in range(WORKSPACE_RETRIES + 1):
+            duration = ref.set_target(t, target, move)
+            outside = self._outside_workspace(self._checked_path())
+            if outside is None:
+                return duration
+            ref.restore(before)  # its version too: the plan it had is current again
+            move = ReferenceLimits(
+                move.velocity,
+                tuple(0.5 * a for a in move.acceleration),
+                tuple(0.5 * j for j in move.jerk),
+            )
+        raise TargetError(
+            f"the end-effector's path to this target would leave the workspace ({outside}), "
+            f"even at 1/{2**WORKSPACE_RETRIES} of the acceleration: the pole's lead needs room"
+        )
+
+    def replan(self, min_steps: int = 0) -> _Stages:
+        """A new plan for the reference's move (its stages filled as the steps reach
+        them): when a move is planned or the model changes, not in a step's routine."""
+        ref, dt = self._reference, self._settings.dt
+        steps = max(int(np.ceil((ref.end_time() - ref.start_time) / dt)) + 2, min_steps)
+        self._plan = self._new_plan(steps)
+        self._k = 0
+        return self._plan
+
+    def retuned(
+        self, settings: ControllerSettings, qp: CondensedQP, estimator: DisturbanceEstimator
+    ) -> None:
+        """Plan with a re-tuned QP and estimator from now on (the plan is then stale)."""
+        self._settings, self._qp, self._estimator = settings, qp, estimator
+        self._zero_v = np.zeros(NU * qp.N)
+        self._generation += 1
+
+    def model_changed(self, plant: PlantParams) -> None:
+        """Plan with a new model from now on (then :meth:`restart_from` the state)."""
+        self._plant = plant
+
+    def restart_from(self, t: float, x: np.ndarray, u: np.ndarray) -> None:
+        """After a new model, bend the plan so it starts from where the payload is: at
+        t s, in the state x (10,) under the force u (3,) N last sent.
+
+        The flat map of the new model reads that state as a payload point, velocity,
+        acceleration and jerk; the plan gets a smooth correction from that deviation to
+        none by the move's end (reference.correct), so the new model's plan has no jump
+        for the feedback to chase. After the move's end both models' plans are the
+        target at rest: the payload's swing about it is the feedback's to damp, and a
+        correction read from it (its acceleration, jerk and snap, noisy with a real
+        sensor) would only kick the rig (the crane camera's re-tune at rest sent the
+        force limit, 60 N).
+        """
+        ref = self._reference
+        if t >= ref.end_time():
+            self.replan()
+            return
+        now = ref.sample(t, self._settings.dt, 0)
+        plan = np.array(
+            [now.position[0], now.velocity[0], now.acceleration[0], now.jerk[0], now.snap[0]]
+        )
+        actual = flat_output(self._plant, x, u, plan[2:, 2])
+        ref.correct(t, actual - plan, CORRECTION_MIN_S)
+        self.replan()
+
+    # -- the stages -----------------------------------------------------------------
+    def _key(self) -> tuple[int, int]:
+        """What a plan was computed for: the reference's version and the QP's generation
+        (a new model, dt or QP is applied as a new QP)."""
+        return (self._reference.version, self._generation)
+
+    def _new_plan(self, steps: int) -> _Stages:
+        """A plan of ``steps`` steps with its rest stages and rest drift filled."""
+        N = self._qp.N
+        rest = steps + N
+        rows = np.empty((steps + 2 * N + 1, NXI))
+        rows[rest:, :NX] = np.r_[self._reference.target, np.zeros(NX - 3)]
+        rows[rest:, NX:] = 0.0
+        drift = np.empty((steps + 1, NX))
+        drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
+        ref = self._reference
+        return _Stages(self._key(), rows, drift, steps, rest, ref.start_time, ref.end_time())
+
+    def _fill(self, plan: _Stages, end: int) -> None:
+        """Fill the plan's move stages up to ``end`` (at least PLAN_CHUNK more), and the
+        drift of every step whose next stage is filled."""
+        lo = plan.filled
+        hi = min(plan.rest, max(end, lo + PLAN_CHUNK))
+        if hi <= lo:
+            return
+        dt = self._settings.dt
+        samples = self._reference.sample(plan.start_time + lo * dt, dt, hi - lo)
+        X, U = self._flat(samples)
+        plan.stage_rows[lo:hi, :NX] = X
+        plan.stage_rows[lo:hi, NX:] = U - self._qp.u_op
+        plan.filled = hi
+        a, b = max(lo - 1, 0), min(hi - 1, plan.steps)
+        if b > a:
+            plan.drift[a:b] = self._drift_of(plan.stage_rows[a : b + 1])
+
+    def _window_plan(self, t: float) -> _Stages:
+        """A plan of one step whose window starts at t (off the control grid)."""
+        plan = self._new_plan(1)
+        X, U = self._flat(self._reference.sample(t, self._settings.dt, self._qp.N + 1))
+        plan.stage_rows[: plan.rest, :NX] = X[: plan.rest]
+        plan.stage_rows[: plan.rest, NX:] = U[: plan.rest] - self._qp.u_op
+        plan.filled = plan.rest
+        plan.drift[0] = self._drift_of(plan.stage_rows[:2])[0]
+        return plan
+
+    def _drift_of(self, rows: np.ndarray) -> np.ndarray:
+        """The plan's nonlinear drift x*_{i+1} − A x*_i − B (u*_i − u_op) over stages
+        ``rows`` (n, 13): (n − 1, 10)."""
+        A, B = self._estimator.A[:NX, :NX], self._estimator.B[:NX]
+        return rows[1:, :NX] - rows[:-1, :NX] @ A.T - rows[:-1, NX:] @ B.T
+
+    def _outside_workspace(self, states: np.ndarray) -> str | None:
+        """Where the planned end-effector positions (n, 10) leave the workspace, or None."""
+        lim = self._settings.limits
+        lo, hi = states[:, :3].min(axis=0), states[:, :3].max(axis=0)
+        out = [
+            f"{axis} spans [{a:.4g}, {b:.4g}], the workspace [{low}, {high}]"
+            for axis, a, b, low, high in zip(
+                "xyz", lo, hi, lim.workspace_min, lim.workspace_max, strict=True
+            )
+            if a < low - 1e-6 or b > high + 1e-6
+        ]
+        return "; ".join(out) or None
+
+    def _checked_path(self) -> np.ndarray:
+        """The planned end-effector's states (n, 10) along the reference's move every
+        WORKSPACE_CHECK_S (or dt if longer), and at its end: what the workspace check
+        reads (between two samples a braking end-effector passes its sampled peak by at
+        most a·Δt²/8, 0.03 mm at 10 m/s²)."""
+        ref = self._reference
+        spacing = max(self._settings.dt, WORKSPACE_CHECK_S)
+        duration = ref.end_time() - ref.start_time
+        times = np.r_[
+            ref.start_time + spacing * np.arange(int(duration / spacing) + 1), ref.end_time()
+        ]
+        return self._flat(ref.samples_at(times), held=False)[0]
+
+    def _flat(self, s: ReferenceSamples, held: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """States (n, 10) and held forces (n, 3) along n + 1 samples of the payload path
+        (``held`` False: states and forces at all the samples).
+
+        The force held over a period is the mean of the plan's at its two ends: the
+        plan's force changes within a period, and holding its start value would lag
+        the plan by half a period (second-order accurate instead of first).
+        """
+        X, U = flat_states(self._plant, s.position, s.velocity, s.acceleration, s.jerk, s.snap)
+        if not held:
+            return X, U
+        return X[:-1], 0.5 * (U[:-1] + U[1:])

@@ -1,0 +1,87 @@
+"""The reference a controller plans with, and the plan its MPC follows.
+
+``plan.payload`` (the default) plans the payload's path and follows the state and
+force trajectory the flat map gives (:class:`controller.payload_plan.PayloadPlan`);
+``plan.payload: false`` plans the end-effector's path and feeds the sway forward
+(:class:`controller.end_effector_plan.EndEffectorPlan`). Both offer the step the same
+methods: ``terms`` (its feed-forward, its bounds' shift and its plan force), ``done``,
+``drift_at``, ``window_states``, ``prefill``, ``move``, ``replan``, ``retuned``,
+``model_changed`` and ``restart_from``. The reference's shaping (its moving averages
+and horizontal caps) follows from the same settings and model, here only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controller.end_effector_plan import EndEffectorPlan
+from controller.estimator import DisturbanceEstimator
+from controller.payload_plan import PayloadPlan
+from controller.qp import CondensedQP
+from controller.reference import Reference, horizontal_accel_cap, payload_shaping
+from controller.settings import ControllerSettings
+from model import POS, VEL, PlantParams
+from model.flatness import path_point
+
+
+def new_plan(
+    plant: PlantParams,
+    settings: ControllerSettings,
+    reference: Reference,
+    qp: CondensedQP,
+    estimator: DisturbanceEstimator,
+) -> PayloadPlan | EndEffectorPlan:
+    """The plan these settings follow, along ``reference`` (not yet planned: see its
+    ``replan``)."""
+    if settings.plan.payload:
+        return PayloadPlan(plant, settings, reference, qp, estimator)
+    return EndEffectorPlan(plant, settings, reference, qp)
+
+
+def build_reference(plant: PlantParams, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):
+    """The reference a controller of these settings plans with, at rest at ``position``
+    (3,) m: its limits, its caps and its smoothing (no controller needed)."""
+    smoothing, jerk_cap = _shaping(plant, settings)
+    return Reference(
+        settings.reference,
+        settings.limits,
+        np.asarray(position, dtype=float),
+        max_horizontal_accel=horizontal_accel_cap(settings.limits, settings.reference, plant),
+        smoothing_s=smoothing,
+        max_horizontal_jerk=jerk_cap,
+    )
+
+
+def retune_reference(reference: Reference, plant: PlantParams, settings: ControllerSettings):
+    """Give ``reference`` the limits, caps and smoothing of new settings: the limits and
+    caps for the next target, a new smoothing at once (``Reference.retune``)."""
+    smoothing, jerk_cap = _shaping(plant, settings)
+    reference.retune(
+        settings.reference,
+        settings.limits,
+        horizontal_accel_cap(settings.limits, settings.reference, plant),
+        smoothing,
+        jerk_cap,
+    )
+
+
+def plan_start(
+    plant: PlantParams, settings: ControllerSettings, x
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where a reference restarted from the state x (10,) starts: position and velocity
+    (3,) each, of the payload path's point (plan.payload) or of the end-effector."""
+    x = np.asarray(x, dtype=float)
+    if settings.plan.payload:
+        return path_point(plant, x)
+    return x[POS].copy(), x[VEL].copy()
+
+
+def _shaping(plant: PlantParams, settings: ControllerSettings) -> tuple[float, float | None]:
+    """The payload path's moving-average width, s, and horizontal jerk cap, m/s³
+    ((0, None) without the payload plan)."""
+    plan = settings.plan
+    if not plan.payload:
+        return 0.0, None
+    if plan.smoothing_s is not None:
+        return plan.smoothing_s, None
+    return payload_shaping(settings.limits, settings.reference, plant, settings.dt)
