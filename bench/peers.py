@@ -54,7 +54,7 @@ from model import NU, NX, SWAY, Plant, PlantParams
 def state_reference(plant: PlantParams, ref: ReferenceSamples) -> np.ndarray:
     """x̄ (N+1, 10) from the reference samples, with the controller's feed-forward.
 
-    Like controller/mpc.py: the end-effector's position and velocity, the sway
+    Like controller/end_effector_plan.py: the end-effector's position and velocity, the sway
     offset (l/g)·a and its rate (l/g)·jerk (signed by the configuration).
     """
     gain = plant.sign * plant.l / plant.g
