@@ -76,7 +76,9 @@ def write_config(tmp_path: Path, rig: str, endpoint: str) -> Callable[..., Path]
 class Process:
     """A running ``antisway`` command; stderr goes to a file that the test can read."""
 
-    def __init__(self, args: list[str], stderr_path: Path, cwd: Path) -> None:
+    def __init__(
+        self, args: list[str], stderr_path: Path, cwd: Path, env: dict[str, str] | None = None
+    ) -> None:
         self.args = args
         self.stderr_path = stderr_path
         self._stderr = stderr_path.open("wb")
@@ -86,6 +88,7 @@ class Process:
             stdin=subprocess.DEVNULL,
             stdout=self._stderr,
             stderr=subprocess.STDOUT,
+            env=None if env is None else {**os.environ, **env},
         )
 
     def output(self) -> str:
@@ -121,12 +124,13 @@ class Process:
 
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Callable[[list[str]], Process]]:
-    """``spawn(["sim", "--config", path]) -> Process``; every one is stopped at teardown."""
+    """``spawn(["sim", "--config", path], env=None) -> Process`` (``env``: variables
+    added to this process's environment); every one is stopped at teardown."""
     started: list[Process] = []
 
-    def start(args: list[str]) -> Process:
+    def start(args: list[str], env: dict[str, str] | None = None) -> Process:
         name = f"{args[0]}-{len(started)}.log"
-        proc = Process([str(a) for a in args], tmp_path / name, tmp_path)
+        proc = Process([str(a) for a in args], tmp_path / name, tmp_path, env)
         started.append(proc)
         return proc
 

@@ -19,7 +19,7 @@ import json
 import pytest
 
 from antisway.recording import read_recording
-from tests.helpers.runs import diagnosis, no_processes_left, shortened
+from tests.helpers.runs import REALTIME_ENV, diagnosis, no_processes_left, shortened
 
 pytestmark = pytest.mark.slow
 
@@ -41,7 +41,8 @@ def test_the_single_move_passes_in_realtime_with_a_tenth_of_the_commands_dropped
             "--out",
             out,
             "--no-plots",
-        ]
+        ],
+        env=REALTIME_ENV,
     )
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))

@@ -18,6 +18,7 @@ from antisway.recording import read_recording
 from antisway.scenario import load_scenario
 from tests.helpers.live import ANTISWAY, wait_until
 from tests.helpers.runs import (
+    REALTIME_ENV,
     SCENARIOS,
     diagnosis,
     no_processes_left,
@@ -78,7 +79,7 @@ def test_the_single_move_passes_in_realtime(tmp_path, write_config, spawn):
     out = tmp_path / "run"
     scenario = shortened("single_move", 3.0, tmp_path)
     args = ["run", "--config", write_config(), "--scenario", scenario, "--realtime"]
-    run = spawn([*args, "--out", out, "--no-plots"])
+    run = spawn([*args, "--out", out, "--no-plots"], env=REALTIME_ENV)
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["mode"] == "realtime"

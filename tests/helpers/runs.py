@@ -10,10 +10,19 @@ from pathlib import Path
 
 import yaml
 
+from antisway.daemon import RT_PRIORITY_ENV
 from tests.helpers import ROOT
 from tests.helpers.live import wait_until
 
 SCENARIOS = ROOT / "config" / "scenarios"
+
+#: The environment of a realtime run whose control quality a test judges: the sim and
+#: the controller under SCHED_FIFO (antisway.daemon.RT_PRIORITY_ENV), as a rig runs them,
+#: so that the run's own recorder and the machine's other work do not delay the loop
+#: (where the machine refuses, the nodes say so and run normally). Without it, on this
+#: 2-core machine with a benchmark beside it, the single move missed 1 run in 2 (loop
+#: latency median 2.1 ms, p99 12-16 ms, at 200 Hz); with it 1.4 ms and 3.9 ms.
+REALTIME_ENV = {RT_PRIORITY_ENV: "10"}
 
 
 def shortened(name: str, duration_s: float, directory: Path) -> Path:
