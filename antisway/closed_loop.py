@@ -138,7 +138,10 @@ def run_loop(
         ClosedLoopFault: the plant faulted and ``allow_fault`` is False.
     """
     dt = cfg.controller.dt
-    sim_settings = cfg.sim if x0 is None else replace(cfg.sim, initial_state=tuple(map(float, x0)))
+    low, high = cfg.sim_travel  # the rig's end stops, as the sim node has them
+    sim_settings = replace(cfg.sim, travel_min=low, travel_max=high)
+    if x0 is not None:
+        sim_settings = replace(sim_settings, initial_state=tuple(map(float, x0)))
     simulator = Simulator(cfg.truth, sim_settings, dt, cfg.sim_sensors)
     ctl = controller if controller is not None else new_controller(cfg)
     pending = timed_targets(targets)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -59,6 +61,8 @@ def test_estimator_removes_the_offset_and_holds_the_true_lean(case):
 def test_without_the_estimator_the_offset_stays(case):
     name, duration = CASES[case]
     cfg, _, _ = _mismatched(name, estimator=False)
+    # long rails: the crane's trolley swings past the end stops on its way to its offset
+    cfg = replace(cfg, sim=replace(cfg.sim, travel_margin=100.0))
     trace = run_loop(cfg, TARGET, duration=duration)
     after = trace.t >= trace.reference_end + 3.0
     err = np.linalg.norm(trace.x[after, :3] - TARGET, axis=1)
