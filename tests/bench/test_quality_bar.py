@@ -25,11 +25,18 @@ MISMATCHES = [p for p in PLANTS if p[0] in ("l ×0.7", "l ×1.3", "m_s ×0.7", "
 CRANE, INVERTED = SETUPS
 
 
+#: The longer single-axis move of each, and the crane's 3D move (lift and travel: its
+#: length fit reads the sphere's vertical acceleration).
+MOVES = [(CRANE, 1), (CRANE, 2), (INVERTED, 1)]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("plant", MISMATCHES, ids=[p[0] for p in MISMATCHES])
-@pytest.mark.parametrize("setup", [CRANE, INVERTED], ids=["crane", "inverted"])
-def test_with_a_perfect_sensor_the_load_arrives_still_within_the_bar(setup, plant):
-    case = run_case(setup, setup.moves[1], plant, OURS)  # the longer single-axis move
+@pytest.mark.parametrize(
+    ("setup", "move"), MOVES, ids=[f"{s.name}-{s.moves[m][0]}" for s, m in MOVES]
+)
+def test_with_a_perfect_sensor_the_load_arrives_still_within_the_bar(setup, move, plant):
+    case = run_case(setup, setup.moves[move], plant, OURS)
     assert case.fault is None, case
     assert case.ratio <= MAX_RATIO, case
     assert case.residual_deg <= MAX_RESIDUAL_DEG, case
