@@ -27,21 +27,13 @@ from antisway.messages import ControllerStatus, Event, SimStatus, Target, Truth
 from model import POS
 from tests.helpers.live import Collector, wait_until
 from tests.helpers.site import HANGING, client_session, site_args
-from tests.helpers.toxiproxy import SERVER, Toxiproxy
+from tests.helpers.toxiproxy import Toxiproxy, toxiproxy_built  # noqa: F401 (a fixture)
 
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.alone,  # no command may time out under latency or the bandwidth limit
     pytest.mark.usefixtures("toxiproxy_built"),
 ]
-
-
-@pytest.fixture
-def toxiproxy_built():
-    """Fail, not skip, without the proxy: ``make test`` builds it (a check that never
-    runs in CI is none)."""
-    if not SERVER.exists():
-        pytest.fail(f"no Toxiproxy at {SERVER}: run `make toxiproxy` (make test does)")
 
 
 #: Node start-up and a move on a loaded 2-core machine, s.

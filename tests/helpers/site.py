@@ -33,7 +33,15 @@ def site_args(
     return ["--config", str(config), *(a for o in overrides for a in ("--set", o))]
 
 
-def client_session(rig: str, connect: str) -> zenoh.Session:
-    """A tool's session: a client of the router at ``connect``, with no login."""
+def client_session(rig: str, connect: str, *, remote: bool = False) -> zenoh.Session:
+    """A tool's session: a client of the router at ``connect``, with no login.
+
+    ``remote``: as from another machine, with Zenoh's shared memory off. On one host Zenoh
+    moves every payload of 3 kB or more (``transport/shared_memory/transport_optimization``)
+    through shared memory and only a descriptor through the link, so a proxy's bandwidth
+    limit would not hold back the controller's plans (5.5 kB each)."""
     settings = BusSettings(rig=rig, mode="client", connect=(connect,), topology="router")
-    return bus.open_session(settings, listen=False, role="viewer")
+    config = bus.session_config(settings, listen=False, role="viewer")
+    if remote:
+        config.insert_json5("transport/shared_memory/enabled", "false")
+    return zenoh.open(config)

@@ -17,12 +17,22 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from antisway.bus import free_port
 from tests.helpers import ROOT
 from tests.helpers.live import wait_until
 
 #: The binary ``make toxiproxy`` builds.
 SERVER = ROOT / ".venv" / "toxiproxy" / "server"
+
+
+@pytest.fixture
+def toxiproxy_built() -> None:
+    """Fail, not skip, without the proxy: ``make test`` builds it (a check that never
+    runs in CI is none). Import it into a test module and use it there."""
+    if not SERVER.exists():
+        pytest.fail(f"no Toxiproxy at {SERVER}: run `make toxiproxy` (make test does)")
 
 
 class Toxiproxy:
