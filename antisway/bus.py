@@ -35,6 +35,15 @@ loaded machine DROP loses states in bursts (a put drops when the queue stays ful
 moment; bench/README.md has the numbers), and a lost state or command costs a lockstep
 run its determinism. On loopback a put blocks for microseconds.
 
+A router forwards a message with the congestion control it was put with, and a BLOCK
+message it cannot queue for one link holds up everything behind it from the same
+sender, for every receiver: one viewer on a slow link then stalled the loop of every
+rig for up to 5 s (Zenoh's ``wait_before_close``; docs/faults.md has the numbers). So
+``antisway router`` (:func:`router_config`) forwards ``state`` and ``cmd`` with DROP
+and queues up to :data:`ROUTER_REALTIME_BATCHES` of them per link: a link that keeps up
+never loses one (each is its own batch, and a lockstep loop has one in flight), a link
+that does not gets the newest it can take. The nodes' own puts stay BLOCK.
+
 Key expressions are ``antisway/<rig>/<topic>``; payloads are the compact JSON of
 :mod:`antisway.messages`, sent with Zenoh encoding ``application/json``.
 
@@ -68,6 +77,16 @@ Role = Literal["sim", "controller", "viewer", "operator"]
 
 #: Topics whose publishers skip batching and get real-time priority: the control loop.
 REALTIME_TOPICS = frozenset({"state", "cmd"})
+
+#: The router's TCP send buffer per link, bytes: a link slower than what the router sends
+#: it (a viewer on a slow network) backs up into Zenoh's priority queues, where telemetry
+#: is dropped and the control topics go first, not into a kernel buffer of megabytes
+#: (Linux autotunes up to 4 MiB) where neither happens and its data grows seconds old.
+ROUTER_SEND_BUFFER_BYTES = 65536
+
+#: How many ``state``/``cmd`` messages (express: one batch each) the router queues per
+#: link before it drops the next one for that link (Zenoh's maximum; its default is 2).
+ROUTER_REALTIME_BATCHES = 16
 
 _LOOPBACK = re.compile(r"^(?:tcp|udp|quic|tls)/(127\.\d+\.\d+\.\d+|localhost|\[::1\]):\d+$")
 
@@ -194,7 +213,10 @@ def session_config(bus: BusSettings, *, listen: bool, role: Role | None = None) 
 def router_config(bus: BusSettings) -> zenoh.Config:
     """The Zenoh config of ``antisway router``: ``bus.router.zenoh_config`` (access
     control, TLS) with ours merged over it: router mode listening on ``bus.listen``,
-    no scouting, ``usrpwd`` authentication against ``bus.router.users_file`` if set."""
+    no scouting, ``usrpwd`` authentication against ``bus.router.users_file`` if set, and
+    the forwarding that no slow link can stall (module doc): :func:`never_wait_qos`
+    appended to the file's ``qos/network`` rules, :data:`ROUTER_REALTIME_BATCHES` and
+    :data:`ROUTER_SEND_BUFFER_BYTES`."""
     router = bus.router
     config = zenoh.Config.from_file(router.zenoh_config) if router.zenoh_config else zenoh.Config()
     settings: dict[str, Any] = {
@@ -203,12 +225,27 @@ def router_config(bus: BusSettings) -> zenoh.Config:
         "connect/endpoints": [],
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
+        "transport/link/tcp/so_sndbuf": ROUTER_SEND_BUFFER_BYTES,
+        "transport/link/tx/queue/size/real_time": ROUTER_REALTIME_BATCHES,
+        "qos/network": [*json.loads(config.get_json("qos/network")), never_wait_qos()],
     }
     if router.users_file:
         settings["transport/auth/usrpwd/dictionary_file"] = router.users_file
     for key, value in settings.items():
         config.insert_json5(key, json.dumps(value))
     return config
+
+
+def never_wait_qos() -> dict[str, Any]:
+    """The router's ``qos/network`` rule that forwards the control topics
+    (:data:`REALTIME_TOPICS`) with congestion control DROP on every link (module doc)."""
+    return {
+        "id": "antisway_control_never_waits",
+        "messages": ["put"],
+        "flows": ["egress"],
+        "key_exprs": [f"antisway/*/{topic}" for topic in sorted(REALTIME_TOPICS)],
+        "overwrite": {"congestion_control": "drop"},
+    }
 
 
 def _ephemeral_endpoint(connect: tuple[str, ...]) -> str:
