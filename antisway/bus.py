@@ -88,6 +88,11 @@ ROUTER_SEND_BUFFER_BYTES = 65536
 #: link before it drops the next one for that link (Zenoh's maximum; its default is 2).
 ROUTER_REALTIME_BATCHES = 16
 
+#: How often a session retries its connect endpoints: every 0.1–0.5 s, not Zenoh's 1–4 s,
+#: so a tool started before the sim hears it within half a second of its start, and a
+#: router links again to another within as long of its restart.
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
+
 _LOOPBACK = re.compile(r"^(?:tcp|udp|quic|tls)/(127\.\d+\.\d+\.\d+|localhost|\[::1\]):\d+$")
 
 
@@ -189,16 +194,10 @@ def session_config(bus: BusSettings, *, listen: bool, role: Role | None = None) 
             "scouting/gossip/enabled": True,
         }
     else:
-        # Retry the meeting point every 0.1–0.5 s, not Zenoh's 1–4 s: a tool started
-        # before the sim then hears it within half a second of its start.
         settings |= {
             "mode": bus.mode,
             "connect/endpoints": list(bus.connect),
-            "connect/retry": {
-                "period_init_ms": 100,
-                "period_max_ms": 500,
-                "period_increase_factor": 1.5,
-            },
+            "connect/retry": CONNECT_RETRY,
         }
         if bus.mode == "peer":
             settings |= {
@@ -212,7 +211,8 @@ def session_config(bus: BusSettings, *, listen: bool, role: Role | None = None) 
 
 def router_config(bus: BusSettings) -> zenoh.Config:
     """The Zenoh config of ``antisway router``: ``bus.router.zenoh_config`` (access
-    control, TLS) with ours merged over it: router mode listening on ``bus.listen``,
+    control, TLS) with ours merged over it: router mode listening on ``bus.listen`` and
+    linking to the routers of ``bus.router.connect`` (logging in as ``bus.router.login``),
     no scouting, ``usrpwd`` authentication against ``bus.router.users_file`` if set, and
     the forwarding that no slow link can stall (module doc): :func:`never_wait_qos`
     appended to the file's ``qos/network`` rules, :data:`ROUTER_REALTIME_BATCHES` and
@@ -222,7 +222,8 @@ def router_config(bus: BusSettings) -> zenoh.Config:
     settings: dict[str, Any] = {
         "mode": "router",
         "listen/endpoints": list(bus.listen),
-        "connect/endpoints": [],
+        "connect/endpoints": list(router.connect),
+        "connect/retry": CONNECT_RETRY,
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
         "transport/link/tcp/so_sndbuf": ROUTER_SEND_BUFFER_BYTES,
@@ -231,6 +232,11 @@ def router_config(bus: BusSettings) -> zenoh.Config:
     }
     if router.users_file:
         settings["transport/auth/usrpwd/dictionary_file"] = router.users_file
+    if router.login is not None:
+        settings |= {
+            "transport/auth/usrpwd/user": router.login.user,
+            "transport/auth/usrpwd/password": read_password(router.login),
+        }
     for key, value in settings.items():
         config.insert_json5(key, json.dumps(value))
     return config

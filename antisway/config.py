@@ -99,10 +99,23 @@ class RouterSettings:
             the YAML file; null = no authentication.
         zenoh_config: a raw Zenoh JSON5 config for the router only (access control,
             TLS), merged under ours; relative to the YAML file; null = none.
+        connect: Zenoh endpoints of other routers (``antisway router``) this one links to,
+            router to router (cells of one site: docs/faults.md); empty = none.
+        login: the login this router uses on the routers of ``connect`` (their users
+            file lists it, and their access-control rules say what may cross the link).
     """
 
     users_file: str | None = None
     zenoh_config: str | None = None
+    connect: tuple[str, ...] = ()
+    login: Credential | None = None
+
+    def __post_init__(self) -> None:
+        for endpoint in self.connect:
+            if not _ENDPOINT.fullmatch(endpoint):
+                raise SettingsError(
+                    "connect", self.connect, f"endpoint {endpoint!r} is not like 'tcp/HOST:PORT'"
+                )
 
 
 @dataclass(frozen=True)
@@ -172,6 +185,7 @@ _BUS_PATHS = (
     ("credentials", "operator", "password_file"),
     ("router", "users_file"),
     ("router", "zenoh_config"),
+    ("router", "login", "password_file"),
 )
 
 

@@ -4,8 +4,10 @@ A Python Zenoh session in router mode (no ``zenohd`` binary needed) listening on
 ``bus.listen``, with the authentication (``usrpwd`` against ``bus.router.users_file``)
 and access-control rules (``bus.router.zenoh_config``) of :func:`antisway.bus.router_config`.
 Every node and tool of a ``topology: router`` config is a client of it; it enforces the
-rules on their links. It holds no rig state: it can be restarted, and the clients
-reconnect. SIGINT or SIGTERM stops it (exit 0).
+rules on their links. With ``bus.router.connect`` it also links to other routers, one a
+cell of the site (config/site/), and enforces the rules on those links too. It holds no
+rig state: it can be restarted, and the clients reconnect. SIGINT or SIGTERM stops it
+(exit 0).
 """
 
 from __future__ import annotations
@@ -48,12 +50,15 @@ def main(cfg: Config) -> int:
         return 2
 
     def describe(node: RouterNode) -> str:
-        auth = cfg.bus.router.users_file
-        rules = cfg.bus.router.zenoh_config
-        return (
+        router = cfg.bus.router
+        auth = f"usrpwd, {router.users_file}" if router.users_file else "none"
+        text = (
             f"zid {node.session.info.zid()}, listening on {', '.join(cfg.bus.listen)}; "
-            f"authentication: {'usrpwd, ' + auth if auth else 'none'}; "
-            f"Zenoh config: {rules or 'none'}"
+            f"authentication: {auth}; Zenoh config: {router.zenoh_config or 'none'}"
         )
+        if router.connect:
+            login = router.login.user if router.login else "no login"
+            text += f"; linking to {', '.join(router.connect)} as {login}"
+        return text
 
     return serve("router", lambda: RouterNode(cfg), describe)

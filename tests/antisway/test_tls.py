@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -17,6 +16,7 @@ import zenoh
 from antisway import bus
 from antisway.bus import free_port
 from antisway.config import load_config
+from tests.helpers.site import make_certificates
 
 pytestmark = [
     pytest.mark.slow,
@@ -25,25 +25,6 @@ pytestmark = [
 
 REPO = Path(__file__).resolve().parents[2]
 SECURE = REPO / "config" / "secure.yaml"
-
-
-def make_certificates(folder: Path) -> dict[str, Path]:
-    """A site CA and a router certificate for localhost signed by it (PEM files)."""
-
-    def openssl(command: str) -> None:
-        subprocess.run(["openssl", *command.split()], cwd=folder, check=True, capture_output=True)
-
-    openssl(
-        "req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=antisway-test-CA "
-        "-keyout ca.key -out ca.pem"
-    )
-    openssl("req -newkey rsa:2048 -nodes -subj /CN=localhost -keyout router.key -out router.csr")
-    (folder / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    openssl(
-        "x509 -req -in router.csr -CA ca.pem -CAkey ca.key -CAcreateserial -days 2 "
-        "-extfile san.ext -out router.pem"
-    )
-    return {name: folder / f"{name}" for name in ("ca.pem", "router.key", "router.pem")}
 
 
 def test_the_single_move_passes_through_a_tls_router(spawn, tmp_path, rig):

@@ -4,6 +4,7 @@ own endpoint (a fault-injecting proxy's)."""
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import zenoh
@@ -45,3 +46,23 @@ def client_session(rig: str, connect: str, *, remote: bool = False) -> zenoh.Ses
     if remote:
         config.insert_json5("transport/shared_memory/enabled", "false")
     return zenoh.open(config)
+
+
+def make_certificates(folder: Path, name: str = "localhost") -> dict[str, Path]:
+    """A site CA and a router certificate for localhost signed by it, with common name
+    ``name`` (PEM files in ``folder``: ``ca.pem``, ``router.key``, ``router.pem``)."""
+
+    def openssl(command: str) -> None:
+        subprocess.run(["openssl", *command.split()], cwd=folder, check=True, capture_output=True)
+
+    openssl(
+        "req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=antisway-test-CA "
+        "-keyout ca.key -out ca.pem"
+    )
+    openssl(f"req -newkey rsa:2048 -nodes -subj /CN={name} -keyout router.key -out router.csr")
+    (folder / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    openssl(
+        "x509 -req -in router.csr -CA ca.pem -CAkey ca.key -CAcreateserial -days 2 "
+        "-extfile san.ext -out router.pem"
+    )
+    return {file: folder / file for file in ("ca.pem", "router.key", "router.pem")}
