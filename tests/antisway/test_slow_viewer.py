@@ -8,7 +8,9 @@ both are compared. The viewer is a session of this process with shared memory of
 from another machine (tests/helpers/site.py: ``client_session(remote=True)``).
 
 The measurement in docs/faults.md is this test with more windows:
-``ANTISWAY_VIEWER_WINDOWS=8 .venv/bin/pytest -q -p no:xdist -s tests/antisway/test_slow_viewer.py``.
+``ANTISWAY_VIEWER_WINDOWS=8 .venv/bin/pytest -q -p no:xdist -s tests/antisway/test_slow_viewer.py``;
+``ANTISWAY_VIEWER_SETS`` adds overrides to every node (e.g. ``controller.telemetry.plan_hz=50``
+for a heavier flood).
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ LINK_KB_S = 50
 #: window's length in sim statuses (at ``sim.status_hz``: 20 Hz, so 4 s).
 WINDOWS = int(os.environ.get("ANTISWAY_VIEWER_WINDOWS", "3"))
 WINDOW_STATUSES = 80
+#: More overrides for every node (KEY.PATH=VALUE, space-separated).
+EXTRA_SETS = tuple(os.environ.get("ANTISWAY_VIEWER_SETS", "").split())
 #: The issue's bound on the round trip's p99 with the slow viewer: 10 % over without it,
 #: plus this much for a machine shared with other work, ms. It guards against the failure
 #: (a router held up by the viewer's link stalls every loop for 0.1-5 s); the 10 % itself
@@ -120,7 +124,7 @@ class Site:
     direct: statuses, events and the bytes offered) and the viewer behind the proxy."""
 
     def __init__(self, spawn, rig: str, endpoint: str, proxy_port: int) -> None:
-        sets = ("sim.status_hz=20", "controller.telemetry.status_hz=20")
+        sets = ("sim.status_hz=20", "controller.telemetry.status_hz=20", *EXTRA_SETS)
         direct = site_args(HANGING, rig, endpoint, sets=sets)
         self.router = spawn(["router", *direct])
         self.router.wait_for_output("listening on", START_S)
@@ -167,13 +171,14 @@ class Site:
         )
         if slow:
             self.seen.unsubscribe()
-        controller = self.statuses.snapshot()[ctls:]
+        # the controller's statuses of the window, the one before it included (none: a stall)
+        controller = self.statuses.snapshot()[max(ctls - 1, 0) :] or [None]
         kinds = [(e.source, e.kind) for e in self.events.snapshot()[events:]]
         return Window(
             slow=slow,
             round_trips_ms=[r / 1000 for s in window for r in s.round_trips_us],
-            steps=controller[-1].steps - controller[0].steps,
-            missed=controller[-1].missed_deadlines - controller[0].missed_deadlines,
+            steps=growth(controller, "steps"),
+            missed=growth(controller, "missed_deadlines"),
             timeouts=sum(kind in TIMEOUTS for kind in kinds),
             viewer_kb_s=seen,
             offered_kb_s=offered,
@@ -182,6 +187,12 @@ class Site:
     def close(self) -> None:
         self.viewer.close()
         self.tool.close()
+
+
+def growth(statuses: list, counter: str) -> int:
+    """How much ``counter`` grew from the first of ``statuses`` to the last (0 for a
+    list of one)."""
+    return getattr(statuses[-1], counter, 0) - getattr(statuses[0], counter, 0)
 
 
 @pytest.fixture
