@@ -42,7 +42,9 @@ rig for up to 5 s (Zenoh's ``wait_before_close``; docs/faults.md has the numbers
 ``antisway router`` (:func:`router_config`) forwards ``state`` and ``cmd`` with DROP
 and queues up to :data:`ROUTER_REALTIME_BATCHES` of them per link: a link that keeps up
 never loses one (each is its own batch, and a lockstep loop has one in flight), a link
-that does not gets the newest it can take. The nodes' own puts stay BLOCK.
+that does not loses those it has no room for. Its TCP send buffers are small
+(:data:`ROUTER_SEND_BUFFER_BYTES`), so that a slow link's backlog is in those queues. The
+nodes' own puts stay BLOCK.
 
 Key expressions are ``antisway/<rig>/<topic>``; payloads are the compact JSON of
 :mod:`antisway.messages`, sent with Zenoh encoding ``application/json``.
