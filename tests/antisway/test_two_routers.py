@@ -38,15 +38,17 @@ START_S = 60.0
 LOCAL_COMMANDS = 20
 
 
-def cell_overrides(cell: str, port: int, *extra: str) -> list[str]:
+def cell_overrides(cell: str, port: int, *extra: str, link: str | None = None) -> list[str]:
     """Overrides of config/site/cell_<cell>.yaml: a rig of its own, the router and its
-    nodes on 127.0.0.1:``port``, plus ``extra`` (KEY.PATH=VALUE)."""
+    nodes on 127.0.0.1:``port``, the router also listening on ``link`` if given (for the
+    other cell's router), plus ``extra`` (KEY.PATH=VALUE)."""
     endpoint = f"tcp/127.0.0.1:{port}"
+    listen = ", ".join(f'"{e}"' for e in (endpoint, link) if e)
     return [
         f"bus.rig=cell-{cell}-{uuid.uuid4().hex[:8]}",
+        f"bus.listen=[{listen}]",
         f"bus.connect=[{endpoint}]",
         *extra,
-        *(() if any(o.startswith("bus.listen=") for o in extra) else (f"bus.listen=[{endpoint}]",)),
     ]
 
 
@@ -99,8 +101,8 @@ def test_a_viewer_on_one_cell_sees_both_and_the_far_router_refuses_the_link_comm
     a = cell_overrides(
         "a",
         port_a,
-        f'bus.listen=[tcp/127.0.0.1:{port_a}, "tls/localhost:{link_port}#{tls}"]',
         f"bus.router.zenoh_config={forwarding_everything(tmp_path)}",
+        link=f"tls/localhost:{link_port}#{tls}",
     )
     link = f"tls/localhost:{link_port}#root_ca_certificate_file={certs['ca.pem']}"
     b = cell_overrides("b", port_b, f'bus.router.connect=["{link}"]')
