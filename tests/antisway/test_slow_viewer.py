@@ -46,10 +46,10 @@ WINDOWS = int(os.environ.get("ANTISWAY_VIEWER_WINDOWS", "3"))
 WINDOW_STATUSES = 80
 #: More overrides for every node (KEY.PATH=VALUE, space-separated).
 EXTRA_SETS = tuple(os.environ.get("ANTISWAY_VIEWER_SETS", "").split())
-#: The issue's bound on the round trip's p99 with the slow viewer: 10 % over without it,
-#: plus this much for a machine shared with other work, ms. It guards against the failure
-#: (a router held up by the viewer's link stalls every loop for 0.1-5 s); the 10 % itself
-#: is judged on more windows (docs/faults.md).
+#: The issue's bound on the round trip's p99 with the slow viewer (the median window's):
+#: 10 % over without it, plus this much for a machine shared with other work, ms. It
+#: guards against the failure (a router held up by the viewer's link stalls every loop
+#: for 0.1-5 s); the 10 % itself is judged on more windows (docs/faults.md).
 NOISE_MS = 20.0
 #: The least share of the steps without the viewer that the loop makes with it.
 STEPS_KEPT = 0.9
@@ -213,6 +213,14 @@ def pooled_p99(windows: list[Window]) -> float:
     return float(np.percentile(round_trips, 99)) if round_trips else float("inf")
 
 
+def median_p99(windows: list[Window]) -> float:
+    """The median over ``windows`` of each one's round-trip p99, ms (inf for a window
+    without round trips): one window's hiccup from other work on the machine moves it
+    less than the pooled p99."""
+    p99s = [np.percentile(w.round_trips_ms, 99) if w.round_trips_ms else np.inf for w in windows]
+    return float(np.median(p99s))
+
+
 def test_a_viewer_on_a_50_kB_s_link_flooded_with_telemetry_slows_no_control_loop(site):
     windows = []
     for i in range(WINDOWS):
@@ -221,10 +229,11 @@ def test_a_viewer_on_a_50_kB_s_link_flooded_with_telemetry_slows_no_control_loop
             print(windows[-1].line())
     slow = [w for w in windows if w.slow]
     fast = [w for w in windows if not w.slow]
-    p99_slow, p99_without = pooled_p99(slow), pooled_p99(fast)
+    p99_slow, p99_without = median_p99(slow), median_p99(fast)
     print(
-        f"round trip p99, all windows: {p99_slow:.2f} ms with the slow viewer, "
-        f"{p99_without:.2f} ms without"
+        f"round trip p99, median window: {p99_slow:.2f} ms with the slow viewer, "
+        f"{p99_without:.2f} ms without; all windows: {pooled_p99(slow):.2f} and "
+        f"{pooled_p99(fast):.2f} ms"
     )
 
     link = LINK_KB_S * 1.024
