@@ -13,8 +13,8 @@ over the window's samples, are taken at the last estimate), with a window's own 
 position and velocity (a, b) and a steady push's acceleration 2c (wind on the sphere,
 or an offset of the sway sensor's zero: both lean the pole without accelerating it, and
 the lean would otherwise read as a length). A least-squares fit over non-overlapping
-windows (of half a sway time constant √(l/g) with an exact sway sensor, two with a
-fine one, four with a noisy one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no
+windows (of half a sway time constant √(l/g) with a fine sway sensor, four with a
+noisy one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no
 force and no model, and never differences a noisy sample in the regression: the
 sensors' noise sits in the left side, and is integrated in Φ. Its uncertainty is the
 regression's (the residuals' variance over the information Σ Φ̃², Φ̃ being Φ with each
@@ -38,12 +38,13 @@ from model import PlantParams
 #: standard deviation (applied: 1.20× where 1.05× without adaptation).
 MIN_WINDOW_SAMPLES = 16
 #: A window spans this many sway time constants sqrt(l/g) of the prior length (at least
-#: MIN_WINDOW_SAMPLES samples): short with an exact sway sensor, so that the estimate
-#: comes early in the first move (a model corrected late costs more than it saves);
-#: longer with a fine one (the pivot encoder's steps: its half-constant windows gave
-#: 0.4-1.0 ± 0.3-1.0 m for 0.65 m on the inverted pole, two constants within 15 %),
-#: longest with a noisy one, whose short windows say nothing.
-WINDOW_TIME_CONSTANTS = {"exact": 0.5, "fine": 2.0, "noisy": 4.0}
+#: MIN_WINDOW_SAMPLES samples): short with a fine sway sensor, so that the estimate comes
+#: early in the first move (a model corrected late costs more than it saves); long with a
+#: noisy one, whose short windows say nothing. (Two constants for the pivot encoder's
+#: steps gave 0.645 ± 0.009 m for 0.65 m in the library's loop, and the bench's pivot
+#: rows gained, but in a realtime run that skipped states it applied 0.561 m to a 0.5 m
+#: pole: not taken until that is understood.)
+WINDOW_TIME_CONSTANTS = {"fine": 0.5, "noisy": 4.0}
 #: A sway sensor is fine when its noise, quantisation included (q/√12), is below this, rad
 #: (the pivot encoder's 0.05° steps are: 0.014°; the crane camera's 0.1° is not).
 FINE_SWAY_STD = math.radians(0.03)
@@ -72,8 +73,7 @@ class LengthEstimator:
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
-        grain = "exact" if sway_std == 0.0 else "fine" if sway_std <= FINE_SWAY_STD else "noisy"
-        windows = WINDOW_TIME_CONSTANTS[grain]
+        windows = WINDOW_TIME_CONSTANTS["fine" if sway_std <= FINE_SWAY_STD else "noisy"]
         self._window_s = windows * math.sqrt(params.l / params.g)
         self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
         self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) not yet fitted
