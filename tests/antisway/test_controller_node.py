@@ -350,8 +350,9 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
     r.path.write_text(r.path.read_text() + "controller:\n  horizn: 3\n", encoding="utf-8")
     assert "did you mean 'horizon'" in r.event("config_rejected", after=n).reason
     n = len(r.events.snapshot())
-    r.path.write_text(r.path.read_text().replace("horizn: 3", "dt: 0.004"), encoding="utf-8")
-    r.path.write_text(r.path.read_text() + "plant:\n  m_s: 0.3\n", encoding="utf-8")
+    # one write: the watcher polls at 2 Hz and could read a first write alone
+    edited = r.path.read_text().replace("horizn: 3", "dt: 0.004") + "plant:\n  m_s: 0.3\n"
+    r.path.write_text(edited, encoding="utf-8")
     restart = r.event("restart_required", after=n)
     assert "plant" in restart.reason and "sim's step" in restart.reason
     applied = r.event("config_applied", after=n)
