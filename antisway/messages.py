@@ -307,8 +307,9 @@ class SimStatus(Message):
         commands_rejected: malformed commands (bad JSON, types, values, lengths).
         commands_late: well-formed commands whose ``seq`` was stale or unknown.
         fault: the simulator's fault, None while it integrates.
-        safe_action: the safe action (gravity compensation + braking) is applied
-            because commands timed out or have not started yet.
+        safe_action: the safe action is applied (the inverted pole held upright by the
+            rig's own LQR, the hanging load braked: sim/safe_action.py) because commands
+            timed out or have not started yet.
         controller: the Zenoh session id of the controller the rig is bound to (the
             oldest live ``alive/controller/<zid>`` token), None while there is none.
         commands_foreign: well-formed commands from any other source, refused.

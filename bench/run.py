@@ -530,7 +530,7 @@ def step_table(cfg: Config, n_episodes: int) -> tuple[list[tuple], list[str], in
     sim_ns = us([v for eps in episodes.values() for e in eps for v in e.trace.sim_ns])
     rows.append(
         (
-            "Simulator.step (default: RK4, 10 substeps, CasADi)",
+            "Simulator.step (default: RK4, 10 substeps, compiled C; with the sensors)",
             *spread(sim_ns),
             "",
             f"{len(sim_ns)} steps, all loops",
