@@ -138,8 +138,7 @@ def run_loop(
         ClosedLoopFault: the plant faulted and ``allow_fault`` is False.
     """
     dt = cfg.controller.dt
-    low, high = cfg.sim_travel  # the rig's end stops, as the sim node has them
-    sim_settings = replace(cfg.sim, travel_min=low, travel_max=high)
+    sim_settings = cfg.rig_sim  # the rig's end stops, as the sim node has them
     if x0 is not None:
         sim_settings = replace(sim_settings, initial_state=tuple(map(float, x0)))
     simulator = Simulator(cfg.truth, sim_settings, dt, cfg.sim_sensors)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -249,6 +249,13 @@ class Config:
         low = self.sim.travel_min or tuple(v - margin for v in limits.workspace_min)
         high = self.sim.travel_max or tuple(v + margin for v in limits.workspace_max)
         return low, high
+
+    @property
+    def rig_sim(self) -> SimSettings:
+        """``sim`` with its end stops filled in (:attr:`sim_travel`): the rig the sim node
+        and the library's closed loop simulate."""
+        low, high = self.sim_travel
+        return replace(self.sim, travel_min=low, travel_max=high)
 
     @property
     def sim_dt(self) -> float:

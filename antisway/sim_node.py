@@ -49,7 +49,6 @@ the pacing and the publishing.
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import threading
 import time
@@ -92,9 +91,7 @@ class SimNode:
         self.settings = cfg.sim
         self.dt = cfg.sim_dt
         self.lockstep = cfg.sim.mode == "lockstep"
-        low, high = cfg.sim_travel
-        travel = dataclasses.replace(cfg.sim, travel_min=low, travel_max=high)
-        self.sim = Simulator(cfg.truth, travel, self.dt, cfg.sim_sensors)
+        self.sim = Simulator(cfg.truth, cfg.rig_sim, self.dt, cfg.sim_sensors)
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
         self.inbox = CommandInbox(

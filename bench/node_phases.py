@@ -102,8 +102,7 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
     clock = _Clock()
     clock.wrap(ctl, "step", "step")
     clock.wrap(ctl.estimator, "update", "estimator")
-    if ctl._delay is not None:
-        clock.wrap(ctl._delay, "update", "delay")
+    clock.wrap(ctl._delay, "update", "delay")
     if ctl._length is not None:
         clock.wrap(ctl._length, "update", "length samples")
     rig = f"phases{os.getpid()}"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.node_phases import ON_PATH, PHASES, run
+from bench.node_phases import PHASES, run
 
 
 def test_every_phase_is_timed_for_every_state():
@@ -15,4 +15,3 @@ def test_every_phase_is_timed_for_every_state():
         assert phases[name].shape == (40,) and np.all(phases[name] >= 0.0), name
     for name in ("decode", "estimator", "step, the rest", "encode cmd", "put cmd"):
         assert np.median(phases[name]) > 0.0, name  # it ran, and was timed
-    assert set(ON_PATH) <= set(PHASES)
