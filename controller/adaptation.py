@@ -10,17 +10,25 @@ a window gives, per axis,
 
 linear in 1/l (l/h = 1/cos θ and z̈_B, the second difference of the sphere's height
 over the window's samples, are taken at the last estimate), with a window's own start
-position and velocity (a, b) and a steady push's acceleration 2c (wind on the sphere,
-or an offset of the sway sensor's zero: both lean the pole without accelerating it, and
-the lean would otherwise read as a length). A least-squares fit over non-overlapping
-windows (of half a sway time constant √(l/g) with a fine sway sensor, four with a
-noisy one: :data:`WINDOW_TIME_CONSTANTS`) needs no mass, no
-force and no model, and never differences a noisy sample in the regression: the
-sensors' noise sits in the left side, and is integrated in Φ. Its uncertainty is the
-regression's (the residuals' variance over the information Σ Φ̃², Φ̃ being Φ with each
-window's parabola removed), so a noisy sensor gives a wide estimate, never a confident
-wrong one. A jump of the state (a push) spoils the window it falls in:
-:meth:`LengthEstimator.reset` drops it.
+position and velocity (a, b) and a steady push's acceleration 2c per axis (wind on the
+sphere, or an offset of the sway sensor's zero: both lean the pole without accelerating
+it, and the lean would otherwise read as a length). The push is steady, so c is one
+unknown per axis for the whole fit, not one per window: a window's own parabola would
+take most of what a short window shows (the lean during an acceleration), and a
+noisy sensor's short windows would then say nothing.
+
+A window grows from its first sway sample: it is fitted once it spans
+:data:`FIRST_FIT_TIME_CONSTANTS` sway time constants √(l/g) of the prior length (and
+:data:`MIN_WINDOW_SAMPLES` samples), refitted as it grows (every
+:data:`REFIT_SAMPLES` samples), and closed at :data:`WINDOW_TIME_CONSTANTS`; then the
+next one starts. So the estimate comes early in the first move (a model corrected late
+costs more than it saves) and grows as precise as a long window's. The least-squares
+fit needs no mass, no force and no model, and never differences a noisy sample in the
+regression: the sensors' noise sits in the left side, and is integrated in Φ. Its
+uncertainty is the regression's (the residuals' variance times the inverse of the
+normal matrix), so a noisy sensor gives a wide estimate, never a confident wrong one. A
+jump of the state (a push) spoils the window it falls in: :meth:`LengthEstimator.reset`
+drops it; a gap in the sway samples closes it.
 """
 
 from __future__ import annotations
@@ -37,20 +45,20 @@ from model import PlantParams
 #: half constant at 50 Hz) a 3D move's lift read as a length 3.5 % short, with a 0.6 %
 #: standard deviation (applied: 1.20× where 1.05× without adaptation).
 MIN_WINDOW_SAMPLES = 16
-#: A window spans this many sway time constants sqrt(l/g) of the prior length (at least
-#: MIN_WINDOW_SAMPLES samples): short with a fine sway sensor, so that the estimate comes
-#: early in the first move (a model corrected late costs more than it saves); long with a
-#: noisy one, whose short windows say nothing. (Two constants for the pivot encoder's
-#: steps gave 0.645 ± 0.009 m for 0.65 m in the library's loop, and the bench's pivot
-#: rows gained, but in a realtime run that skipped states it applied 0.561 m to a 0.5 m
-#: pole: not taken until that is understood.)
-WINDOW_TIME_CONSTANTS = {"fine": 0.5, "noisy": 4.0}
-#: A sway sensor is fine when its noise, quantisation included (q/√12), is below this, rad
-#: (the pivot encoder's 0.05° steps are: 0.014°; the crane camera's 0.1° is not).
-FINE_SWAY_STD = math.radians(0.03)
-#: A window with a gap between two sway samples longer than this many times their
-#: usual spacing is not fitted.
-GAP = 1.5
+#: A window is first fitted once it spans this many sway time constants sqrt(l/g) of the
+#: prior length (and MIN_WINDOW_SAMPLES samples) ...
+FIRST_FIT_TIME_CONSTANTS = 0.5
+#: ... refitted each time it has gained this many sway samples ...
+REFIT_SAMPLES = 8
+#: ... and closed (its sums kept for good) once it spans this many.
+WINDOW_TIME_CONSTANTS = 4.0
+#: A gap between two sway samples longer than this many times the window's usual
+#: spacing closes the window before it (skipped states, dropouts: the integral over a
+#: longer gap would be coarse; one lost sample is not).
+GAP = 2.5
+#: The steady push's acceleration (wind on the load, a sway sensor's zero offset) the
+#: fit expects, m/s²: the standard deviation of its zero-mean prior.
+PUSH_STD = 0.05
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -60,116 +68,182 @@ class LengthEstimator:
 
     Args:
         params: the model's plant (sign of the configuration, g, the prior l).
-        sway_std: the sway sensor's noise, its quantisation included, rad (datasheet).
-        deferred: a complete window waits for :meth:`fit_pending` (a fit is a few
-            milliseconds of numpy: a realtime loop calls it off its control thread; the
-            windows are handed over in a thread-safe queue); else :meth:`update` fits
-            it at once.
+        sway_std: the sway sensor's noise, its quantisation included, rad (datasheet):
+            weighs the prior on the push against the data.
+        deferred: a window due for a fit waits for :meth:`fit_pending` (a fit is a
+            few milliseconds of numpy: a realtime loop calls it off its control thread;
+            the windows are handed over in a thread-safe queue); else :meth:`update`
+            fits it at once.
     """
 
     def __init__(self, params: PlantParams, sway_std: float = 0.0, deferred: bool = False):
         self._deferred = deferred
-        self._ready: deque[tuple[list, list]] = deque()  # (window, its positions) to fit
+        # the push's prior, as a ridge on c = push/2 in the normal equations, in the units
+        # of the sway samples' noise (none with an exact sensor: its data need no prior)
+        self._prior_ridge = (params.l * sway_std / (PUSH_STD / 2.0)) ** 2
+        # (window, its positions, whether it is closed) to fit, oldest first
+        self._ready: deque[tuple[list, list, bool]] = deque()
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
-        windows = WINDOW_TIME_CONSTANTS["fine" if sway_std <= FINE_SWAY_STD else "noisy"]
-        self._window_s = windows * math.sqrt(params.l / params.g)
+        time_constant = math.sqrt(params.l / params.g)
+        self._first_fit_s = FIRST_FIT_TIME_CONSTANTS * time_constant
+        self._window_s = WINDOW_TIME_CONSTANTS * time_constant
         self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
-        self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) not yet fitted
-        # the fit's sums over fitted windows and axes: Σỹ², ΣỹΦ̃, ΣΦ̃², degrees of freedom
-        self._yy = self._yp = self._pp = 0.0
-        self._dof = 0
-        self.windows = 0  # windows fitted
+        self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) of the open window
+        self._fitted_samples = 0  # the open window's samples at its last fit
+        # the fit's normal equations over the closed windows and both axes, in the
+        # unknowns θ = (1/l, c_x, c_y): Σ r rᵀ (3, 3), Σ r ỹ (3,), Σ ỹ², degrees of
+        # freedom; and the open window's own, replaced at each of its fits
+        self._closed = _Sums()
+        self._open = _Sums()
+        self.windows = 0  # windows closed
 
     @property
     def information(self) -> float:
         """Σ Φ̃², m²: how much the fit has seen."""
-        return self._pp
+        return float(self._closed.normal[0, 0] + self._open.normal[0, 0])
+
+    def _solution(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """θ = (1/l, c_x, c_y) and its covariance (3, 3) (None before any information)."""
+        sums = self._closed.plus(self._open)
+        if sums.normal[0, 0] <= 0.0 or sums.dof <= 3:
+            return None
+        try:
+            inverse = np.linalg.inv(sums.normal + self._ridge())
+        except np.linalg.LinAlgError:
+            return None
+        theta = inverse @ sums.rhs
+        rss = max(sums.yy - float(theta @ sums.rhs), 0.0)
+        return theta, inverse * (rss / (sums.dof - 3))
 
     @property
     def length(self) -> float | None:
         """The estimated length, m (None before any information)."""
-        if self._pp <= 0.0 or self._yp <= 0.0:
+        solution = self._solution()
+        if solution is None or solution[0][0] <= 0.0:
             return None
-        return self._pp / self._yp
+        return float(1.0 / solution[0][0])
 
     @property
     def std(self) -> float | None:
         """The estimate's standard deviation, m (None without an estimate)."""
-        length = self.length
-        if length is None or self._dof <= 1:
+        solution = self._solution()
+        if solution is None or solution[0][0] <= 0.0:
             return None
-        inverse = 1.0 / length
-        rss = self._yy - inverse * self._yp
-        inverse_std = math.sqrt(max(rss, 0.0) / (self._dof - 1) / self._pp)
-        return inverse_std * length * length
+        theta, covariance = solution
+        return float(math.sqrt(covariance[0, 0]) / theta[0] ** 2)
+
+    def _ridge(self) -> np.ndarray:
+        """The push's prior in the normal equations (3, 3)."""
+        return np.diag([0.0, self._prior_ridge, self._prior_ridge])
 
     def reset(self) -> None:
-        """Forget the window being gathered (after a jump or a gap); keep the fit."""
-        self._window.clear()
+        """Forget the window being gathered (after a jump); keep the fit."""
+        self._window = []
+        self._fitted_samples = 0
+        self._open = _Sums()
 
     def update(self, samples) -> None:
         """Take one period's samples (any channels; position and sway are used)."""
-        window = self._window
         for sample in samples:
             if sample.channel == "position":
                 self._positions.append((sample.t, sample.values))
             elif sample.channel == "sway":
                 if not self._positions or sample.t < self._positions[0][0] - 1e-9:
                     continue  # before the first position: the window could not be fitted
-                if window and sample.t < window[-1][0]:
-                    window.append((sample.t, sample.values))
-                    window.sort(key=lambda item: item[0])
-                else:
-                    window.append((sample.t, sample.values))
-        if len(window) < MIN_WINDOW_SAMPLES or window[-1][0] - window[0][0] < self._window_s:
+                self._add_sway(sample.t, sample.values)
+        window = self._window
+        if len(window) < MIN_WINDOW_SAMPLES:
             return
-        if not self._positions or self._positions[-1][0] < window[-1][0] - 1e-9:
+        span = window[-1][0] - window[0][0]
+        closed = span >= self._window_s
+        if span < self._first_fit_s or (
+            not closed and len(window) - self._fitted_samples < REFIT_SAMPLES
+        ):
+            return
+        if self._positions[-1][0] < window[-1][0] - 1e-9:
             return  # the positions of the window's end have not arrived yet
-        recent = self._positions_since(window[0][0])
-        self._window = []
-        if recent is not None:
-            self._ready.append((window, recent))
+        self._hand_over(closed)
         if not self._deferred:
             self.fit_pending()
 
     def fit_pending(self) -> None:
-        """Fit the complete windows not fitted yet."""
+        """Fit the windows handed over since the last call (of an open window, only its
+        latest)."""
         while self._ready:
-            self._fit(*self._ready.popleft())
+            window, recent, closed = self._ready.popleft()
+            if closed or not self._ready:
+                self._fit(window, recent, closed)
 
-    def _fit(self, window: list[tuple[float, tuple]], recent: list[tuple[float, tuple]]) -> None:
-        """Add one window's least-squares sums (both axes), from its sway samples and the
-        position samples that span it; the terms taken at the estimate (l/h, z̈_B) are
-        refitted with the window's own estimate until it holds."""
+    def _add_sway(self, t: float, offset: tuple) -> None:
+        """One sway sample into the open window (in time order); a gap closes the window
+        before it, and the sample starts the next."""
+        window = self._window
+        if window and t < window[-1][0]:  # a late sample among the window's
+            window.append((t, offset))
+            window.sort(key=lambda item: item[0])
+            return
+        if len(window) >= 3:
+            steps = np.diff([item[0] for item in window[-8:]])
+            if t - window[-1][0] > GAP * float(np.median(steps)):
+                span = window[-1][0] - window[0][0]
+                if len(window) >= MIN_WINDOW_SAMPLES and span >= self._first_fit_s:
+                    self._hand_over(closed=True)
+                else:
+                    self.reset()
+                window = self._window
+        window.append((t, offset))
+
+    def _hand_over(self, closed: bool) -> None:
+        """Queue the open window for a fit (a copy of it while it stays open)."""
+        window = self._window
+        recent = self._positions_since(window[0][0])
+        if closed:
+            self._window = []
+            self._fitted_samples = 0
+        else:
+            self._fitted_samples = len(window)
+            window = list(window)
+        if recent is not None:
+            self._ready.append((window, recent, closed))
+
+    def _fit(self, window: list, recent: list, closed: bool) -> None:
+        """One window's least-squares sums (both axes), from its sway samples and the
+        position samples that span it, kept for good if it is ``closed``, else as the
+        open window's; the terms taken at the estimate (l/h, z̈_B) are refitted with the
+        window's own estimate until it holds."""
         times = np.array([t for t, _ in window])
-        steps = np.diff(times)
-        if steps.max() > GAP * np.median(steps):
-            return  # samples lost (skipped states, dropouts): the integral would be coarse
         offsets = np.array([o for _, o in window])  # (n, 2)
         t = np.array([t for t, _ in recent])
         p = np.array([v for _, v in recent])
         positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
         tau = times - times[0]
-        q, _ = np.linalg.qr(np.column_stack([np.ones_like(tau), tau, tau * tau]))
-        projector = np.eye(tau.size) - q @ q.T  # off the window's parabolas
-        y_t = projector @ (positions[:, :2] + offsets)
+        q, _ = np.linalg.qr(np.column_stack([np.ones_like(tau), tau]))
+
+        def detrended(f):  # off the window's own start and speed
+            return f - q @ (q.T @ f)
+
+        y_t = detrended(positions[:, :2] + offsets)  # (n, 2)
+        push_t = detrended(tau * tau)  # the regressor of a steady push's c, (n,)
+        self._open = _Sums()
         length = self.length or self._prior
         for _ in range(3):  # until the length the terms are taken at holds (once, mostly)
-            phi_t = projector @ self._phi(tau, offsets, positions[:, 2], length)
-            yp, pp = float((y_t * phi_t).sum()), float((phi_t * phi_t).sum())
-            if yp <= 0.0 or pp <= 0.0:
+            phi_t = detrended(self._phi(tau, offsets, positions[:, 2], length))
+            sums = _Sums.of_window(phi_t, push_t, y_t)
+            try:
+                total = self._closed.plus(sums)
+                theta = np.linalg.solve(total.normal + self._ridge(), total.rhs)
+            except np.linalg.LinAlgError:
                 break
-            refit = (self._pp + pp) / (self._yp + yp)
-            if abs(refit / length - 1.0) < 1e-3:
+            if theta[0] <= 0.0 or abs(1.0 / theta[0] / length - 1.0) < 1e-3:
                 break
-            length = refit
-        self._yy += float((y_t * y_t).sum())
-        self._yp += float((y_t * phi_t).sum())
-        self._pp += float((phi_t * phi_t).sum())
-        self._dof += 2 * (tau.size - 3)
-        self.windows += 1
+            length = 1.0 / theta[0]
+        if closed:
+            self._closed = self._closed.plus(sums)
+            self.windows += 1
+        else:
+            self._open = sums
 
     def _phi(self, tau, offsets, z_A, length: float) -> np.ndarray:
         """Φ (n, 2) over a window at the pole length ``length``, m."""
@@ -190,6 +264,39 @@ class LengthEstimator:
             return None
         recent.reverse()
         return recent
+
+
+class _Sums:
+    """A fit's normal equations in θ = (1/l, c_x, c_y): ``normal`` Σ r rᵀ (3, 3),
+    ``rhs`` Σ r ỹ (3,), ``yy`` Σ ỹ² (m²) and its degrees of freedom ``dof``."""
+
+    def __init__(self, normal=None, rhs=None, yy: float = 0.0, dof: int = 0):
+        self.normal = np.zeros((3, 3)) if normal is None else normal
+        self.rhs = np.zeros(3) if rhs is None else rhs
+        self.yy = yy
+        self.dof = dof
+
+    @classmethod
+    def of_window(cls, phi_t, push_t, y_t) -> _Sums:
+        """One window's: the x axis' regressors are (Φ̃_x, τ̃², 0), the y axis'
+        (Φ̃_y, 0, τ̃²); Φ̃ (n, 2), τ̃² (n,), ỹ (n, 2), detrended."""
+        sums = cls(yy=float((y_t * y_t).sum()), dof=2 * (push_t.size - 2))
+        for axis in range(2):
+            rows = np.zeros((push_t.size, 3))
+            rows[:, 0] = phi_t[:, axis]
+            rows[:, 1 + axis] = push_t
+            sums.normal += rows.T @ rows
+            sums.rhs += rows.T @ y_t[:, axis]
+        return sums
+
+    def plus(self, other: _Sums) -> _Sums:
+        """Both fits' sums together."""
+        return _Sums(
+            self.normal + other.normal,
+            self.rhs + other.rhs,
+            self.yy + other.yy,
+            self.dof + other.dof,
+        )
 
 
 def _double_integral(tau: np.ndarray, f: np.ndarray) -> np.ndarray:

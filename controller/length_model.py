@@ -23,7 +23,8 @@ class LengthModel:
 
     Args:
         plant: the configured model: its length is the prior the estimate is held to.
-        sway: the sway sensor's datasheet (its noise and quantisation set the fit's windows).
+        sway: the sway sensor's datasheet (its noise and quantisation weigh the fit's
+            prior on a steady push).
         deferred: a complete window waits for :meth:`offer` to fit it (a fit is a few
             milliseconds: a realtime loop offers off its control thread); else
             :meth:`update` fits it at once.

@@ -84,7 +84,7 @@ def test_a_sway_sample_from_before_the_first_position_does_not_lose_the_first_wi
     truth = PlantParams(l=0.7, configuration="hanging")
     sim = Simulator(truth, SimSettings(seed=4), 0.02, Sensors(preset="crane_camera"))
     est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"), math.radians(0.1))
-    window_s = WINDOW_TIME_CONSTANTS["noisy"] * math.sqrt(1.0 / truth.g)
+    window_s = WINDOW_TIME_CONSTANTS * math.sqrt(1.0 / truth.g)
     for k in range(round((window_s + 0.2) / 0.02)):  # one window, its latency, a margin
         samples = sim.measure()
         if k:
@@ -118,3 +118,24 @@ def test_the_controller_offers_only_a_trusted_estimate():
     run_loop(cfg, [0.8, 0, 0], 3.0, controller=ctl)
     assert ctl.plant.l == pytest.approx(0.7, rel=0.01)
     np.testing.assert_allclose(ctl.length_estimate()[0], 0.7, rtol=1e-2)
+
+
+def test_a_window_gives_its_estimate_while_it_grows():
+    """The first move needs the length early: a window is fitted from half a time
+    constant on and refitted as it grows, long before it closes."""
+    seconds = 0.75 * WINDOW_TIME_CONSTANTS * math.sqrt(1.0 / 9.81)
+    est = _swing("hanging", 1.3, 1.0, Sensors(preset="pivot_encoder"), seconds=seconds)
+    assert est.windows == 0
+    assert est.length == pytest.approx(1.3, rel=0.01)
+    assert abs(est.length - 1.3) < 3.0 * est.std
+
+
+def test_lost_sway_samples_close_a_window_and_the_fit_goes_on():
+    """A tenth of the camera's samples lost: a gap of two or more closes the window
+    before it (an integral across it would be coarse) instead of spoiling it whole."""
+    from model.sensors import Channel
+
+    camera = Sensors(preset="crane_camera", sway=Channel(dropout=0.1))
+    est = _swing("hanging", 0.7, 1.0, camera, seconds=6.0)
+    assert est.windows > 3
+    assert abs(est.length - 0.7) < 3.0 * est.std < 0.1 * 0.7
