@@ -24,5 +24,13 @@ plant:
 sensors:
   preset: pivot_encoder
 
+# The sway rate is not measured, so the filter's is a difference of encoder steps: a
+# heavier weight on its error (20 for the default 5) damps the sway the steps dither
+# (0.11° residual at rest with two untold periods, 0.06° with it; bench/quality.py's
+# sensing rows, python -m bench.quality).
+controller:
+  weights:
+    sway_rate: 20.0
+
 bus:
   rig: demo

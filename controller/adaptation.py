@@ -56,9 +56,6 @@ WINDOW_TIME_CONSTANTS = 4.0
 #: spacing closes the window before it (skipped states, dropouts: the integral over a
 #: longer gap would be coarse; one lost sample is not).
 GAP = 2.5
-#: The steady push's acceleration (wind on the load, a sway sensor's zero offset) the
-#: fit expects, m/s²: the standard deviation of its zero-mean prior.
-PUSH_STD = 0.05
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -68,19 +65,14 @@ class LengthEstimator:
 
     Args:
         params: the model's plant (sign of the configuration, g, the prior l).
-        sway_std: the sway sensor's noise, its quantisation included, rad (datasheet):
-            weighs the prior on the push against the data.
         deferred: a window due for a fit waits for :meth:`fit_pending` (a fit is a
             few milliseconds of numpy: a realtime loop calls it off its control thread;
             the windows are handed over in a thread-safe queue); else :meth:`update`
             fits it at once.
     """
 
-    def __init__(self, params: PlantParams, sway_std: float = 0.0, deferred: bool = False):
+    def __init__(self, params: PlantParams, deferred: bool = False):
         self._deferred = deferred
-        # the push's prior, as a ridge on c = push/2 in the normal equations, in the units
-        # of the sway samples' noise (none with an exact sensor: its data need no prior)
-        self._prior_ridge = (params.l * sway_std / (PUSH_STD / 2.0)) ** 2
         # (window, its positions, whether it is closed) to fit, oldest first
         self._ready: deque[tuple[list, list, bool]] = deque()
         self._sign = params.sign
@@ -110,7 +102,7 @@ class LengthEstimator:
         if sums.normal[0, 0] <= 0.0 or sums.dof <= 3:
             return None
         try:
-            inverse = np.linalg.inv(sums.normal + self._ridge())
+            inverse = np.linalg.inv(sums.normal)
         except np.linalg.LinAlgError:
             return None
         theta = inverse @ sums.rhs
@@ -133,10 +125,6 @@ class LengthEstimator:
             return None
         theta, covariance = solution
         return float(math.sqrt(covariance[0, 0]) / theta[0] ** 2)
-
-    def _ridge(self) -> np.ndarray:
-        """The push's prior in the normal equations (3, 3)."""
-        return np.diag([0.0, self._prior_ridge, self._prior_ridge])
 
     def reset(self) -> None:
         """Forget the window being gathered (after a jump); keep the fit."""
@@ -233,7 +221,7 @@ class LengthEstimator:
             sums = _Sums.of_window(phi_t, push_t, y_t)
             try:
                 total = self._closed.plus(sums)
-                theta = np.linalg.solve(total.normal + self._ridge(), total.rhs)
+                theta = np.linalg.solve(total.normal, total.rhs)
             except np.linalg.LinAlgError:
                 break
             if theta[0] <= 0.0 or abs(1.0 / theta[0] / length - 1.0) < 1e-3:

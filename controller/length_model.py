@@ -10,7 +10,6 @@ and differs from the model in use. The controller re-tunes with what it offers
 from __future__ import annotations
 
 import dataclasses
-import math
 
 from controller.adaptation import LengthEstimator
 from controller.settings import ControllerSettings, PlanSettings
@@ -23,16 +22,13 @@ class LengthModel:
 
     Args:
         plant: the configured model: its length is the prior the estimate is held to.
-        sway: the sway sensor's datasheet (its noise and quantisation weigh the fit's
-            prior on a steady push).
         deferred: a complete window waits for :meth:`offer` to fit it (a fit is a few
             milliseconds: a realtime loop offers off its control thread); else
             :meth:`update` fits it at once.
     """
 
-    def __init__(self, plant: PlantParams, sway: Channel, deferred: bool):
-        std = math.hypot(sway.std, sway.quantum / math.sqrt(12.0))
-        self._estimator = LengthEstimator(plant, std, deferred=deferred)
+    def __init__(self, plant: PlantParams, deferred: bool):
+        self._estimator = LengthEstimator(plant, deferred=deferred)
         self._prior_length = plant.l
         self._jumps = 0  # the state estimate's jumps seen
 
@@ -49,7 +45,7 @@ class LengthModel:
         ``plan.adapt_length``, or without a sway and a position channel."""
         plan = settings.plan
         if plan.payload and plan.adapt_length and "sway" in measured and "position" in measured:
-            return cls(plant, measured["sway"], deferred)
+            return cls(plant, deferred)
         return None
 
     def update(self, samples: tuple[Sample, ...], jumps: int) -> None:

@@ -18,7 +18,7 @@ from antisway.config import (
     dump_yaml,
     load_config,
 )
-from controller import ControllerSettings, Limits
+from controller import ControllerSettings, Limits, Weights
 from model import PlantParams, SettingsError
 from sim import Impulse, SimSettings
 
@@ -208,9 +208,11 @@ def test_shipped_default_is_the_inverted_demo_rig():
     cfg = load_config(CONFIG_DIR / "default.yaml")
     assert cfg.plant.configuration == "inverted"
     assert cfg.bus.rig == "demo"
-    # it overrides only what it must: everything else is the types' defaults
+    # it overrides only what it must: everything else is the types' defaults, but for
+    # the weight on the sway rate its pivot encoder needs
     assert cfg.plant == PlantParams()
-    assert (cfg.controller, cfg.sim) == (ControllerSettings(), SimSettings())
+    pivot_encoder = ControllerSettings(weights=Weights(sway_rate=20.0))
+    assert (cfg.controller, cfg.sim) == (pivot_encoder, SimSettings())
 
 
 def test_shipped_hanging_crane():

@@ -83,7 +83,7 @@ def test_a_sway_sample_from_before_the_first_position_does_not_lose_the_first_wi
     position: the window starts at the next one instead of being dropped whole."""
     truth = PlantParams(l=0.7, configuration="hanging")
     sim = Simulator(truth, SimSettings(seed=4), 0.02, Sensors(preset="crane_camera"))
-    est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"), math.radians(0.1))
+    est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"))
     window_s = WINDOW_TIME_CONSTANTS * math.sqrt(1.0 / truth.g)
     for k in range(round((window_s + 0.2) / 0.02)):  # one window, its latency, a margin
         samples = sim.measure()
