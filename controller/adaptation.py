@@ -56,6 +56,10 @@ WINDOW_TIME_CONSTANTS = 4.0
 #: spacing closes the window before it (skipped states, dropouts: the integral over a
 #: longer gap would be coarse; one lost sample is not).
 GAP = 2.5
+#: A start at rest is refuted when fitting it so raises the window's residual sum by
+#: more than this many of its residual variances (the four rest terms fixed: χ²₄ is
+#: above 18.5 one time in a thousand).
+REST_REFUTED = 18.5
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -84,6 +88,8 @@ class LengthEstimator:
         self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
         self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) of the open window
         self._fitted_samples = 0  # the open window's samples at its last fit
+        self._rest_next = False  # the next window starts with the rig at rest
+        self._window_at_rest = False  # the open window started with the rig at rest
         # the fit's normal equations over the closed windows and both axes, in the
         # unknowns θ = (1/l, c_x, c_y): Σ r rᵀ (3, 3), Σ r ỹ (3,), Σ ỹ², degrees of
         # freedom; and the open window's own, replaced at each of its fits
@@ -126,11 +132,20 @@ class LengthEstimator:
         theta, covariance = solution
         return float(math.sqrt(covariance[0, 0]) / theta[0] ** 2)
 
-    def reset(self) -> None:
-        """Forget the window being gathered (after a jump); keep the fit."""
+    def reset(self, at_rest: bool = False) -> None:
+        """Forget the window being gathered (after a jump); keep the fit.
+
+        Args:
+            at_rest: the rig is at rest (the trolley and the pole still) as the next
+                window starts, as a controller's first step assumes: that window's
+                sphere starts still and its first sway sample is the steady push's
+                lean, which the fit takes where the data do not refute it.
+        """
         self._window = []
         self._fitted_samples = 0
         self._open = _Sums()
+        self._rest_next = at_rest
+        self._window_at_rest = False
 
     def update(self, samples) -> None:
         """Take one period's samples (any channels; position and sway are used)."""
@@ -160,9 +175,9 @@ class LengthEstimator:
         """Fit the windows handed over since the last call (of an open window, only its
         latest)."""
         while self._ready:
-            window, recent, closed = self._ready.popleft()
+            window, recent, closed, at_rest = self._ready.popleft()
             if closed or not self._ready:
-                self._fit(window, recent, closed)
+                self._fit(window, recent, closed, at_rest)
 
     def _add_sway(self, t: float, offset: tuple) -> None:
         """One sway sample into the open window (in time order); a gap closes the window
@@ -181,44 +196,71 @@ class LengthEstimator:
                 else:
                     self.reset()
                 window = self._window
+        if not window:
+            self._window_at_rest, self._rest_next = self._rest_next, False
         window.append((t, offset))
 
     def _hand_over(self, closed: bool) -> None:
         """Queue the open window for a fit (a copy of it while it stays open)."""
-        window = self._window
+        window, at_rest = self._window, self._window_at_rest
         recent = self._positions_since(window[0][0])
         if closed:
             self._window = []
             self._fitted_samples = 0
+            self._window_at_rest = False
         else:
             self._fitted_samples = len(window)
             window = list(window)
         if recent is not None:
-            self._ready.append((window, recent, closed))
+            self._ready.append((window, recent, closed, at_rest))
 
-    def _fit(self, window: list, recent: list, closed: bool) -> None:
+    def _fit(self, window: list, recent: list, closed: bool, at_rest: bool) -> None:
         """One window's least-squares sums (both axes), from its sway samples and the
         position samples that span it, kept for good if it is ``closed``, else as the
-        open window's; the terms taken at the estimate (l/h, z̈_B) are refitted with the
-        window's own estimate until it holds."""
+        open window's. A window ``at_rest`` at its start is fitted as such (its sphere
+        still, its push the first sample's lean) unless its residuals refute that
+        (:data:`REST_REFUTED`)."""
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window])  # (n, 2)
         t = np.array([t for t, _ in recent])
         p = np.array([v for _, v in recent])
         positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
         tau = times - times[0]
-        q, _ = np.linalg.qr(np.column_stack([np.ones_like(tau), tau]))
+        sums = self._window_sums(tau, offsets, positions, at_rest=False)
+        if at_rest:
+            rested = self._window_sums(tau, offsets, positions, at_rest=True)
+            if not _refutes(sums, rested):
+                sums = rested
+        if closed:
+            self._closed = self._closed.plus(sums)
+            self.windows += 1
+        else:
+            self._open = sums
 
-        def detrended(f):  # off the window's own start and speed
+    def _window_sums(self, tau, offsets, positions, at_rest: bool) -> _Sums:
+        """A window's sums; the terms taken at the estimate (l/h, z̈_B) are refitted with
+        the window's own estimate until it holds. At rest the sphere's start velocity is
+        none (only its start position is a nuisance) and a row per axis says its start
+        acceleration is none: 2c + Φ̈(0)/l = 0, Φ̈(0) = s·o₀·g, weighed as the data
+        (its noise, that of o₀ times g/l, over the samples' own)."""
+        columns = [np.ones_like(tau)] if at_rest else [np.ones_like(tau), tau]
+        q, _ = np.linalg.qr(np.column_stack(columns))
+
+        def detrended(f):  # off the window's own start (and speed)
             return f - q @ (q.T @ f)
 
         y_t = detrended(positions[:, :2] + offsets)  # (n, 2)
         push_t = detrended(tau * tau)  # the regressor of a steady push's c, (n,)
-        self._open = _Sums()
         length = self.length or self._prior
         for _ in range(3):  # until the length the terms are taken at holds (once, mostly)
             phi_t = detrended(self._phi(tau, offsets, positions[:, 2], length))
-            sums = _Sums.of_window(phi_t, push_t, y_t)
+            sums = _Sums.of_window(phi_t, push_t, y_t, len(columns))
+            if at_rest:
+                for axis in range(2):
+                    row = np.zeros(3)
+                    row[0] = length * self._sign * offsets[0, axis]
+                    row[1 + axis] = 2.0 * length / self._g
+                    sums = sums.plus(_Sums(np.outer(row, row), np.zeros(3), 0.0, 1))
             try:
                 total = self._closed.plus(sums)
                 theta = np.linalg.solve(total.normal, total.rhs)
@@ -227,11 +269,7 @@ class LengthEstimator:
             if theta[0] <= 0.0 or abs(1.0 / theta[0] / length - 1.0) < 1e-3:
                 break
             length = 1.0 / theta[0]
-        if closed:
-            self._closed = self._closed.plus(sums)
-            self.windows += 1
-        else:
-            self._open = sums
+        return sums
 
     def _phi(self, tau, offsets, z_A, length: float) -> np.ndarray:
         """Φ (n, 2) over a window at the pole length ``length``, m."""
@@ -265,10 +303,11 @@ class _Sums:
         self.dof = dof
 
     @classmethod
-    def of_window(cls, phi_t, push_t, y_t) -> _Sums:
+    def of_window(cls, phi_t, push_t, y_t, nuisances: int) -> _Sums:
         """One window's: the x axis' regressors are (Φ̃_x, τ̃², 0), the y axis'
-        (Φ̃_y, 0, τ̃²); Φ̃ (n, 2), τ̃² (n,), ỹ (n, 2), detrended."""
-        sums = cls(yy=float((y_t * y_t).sum()), dof=2 * (push_t.size - 2))
+        (Φ̃_y, 0, τ̃²); Φ̃ (n, 2), τ̃² (n,), ỹ (n, 2), detrended off ``nuisances``
+        terms per axis."""
+        sums = cls(yy=float((y_t * y_t).sum()), dof=2 * (push_t.size - nuisances))
         for axis in range(2):
             rows = np.zeros((push_t.size, 3))
             rows[:, 0] = phi_t[:, axis]
@@ -285,6 +324,26 @@ class _Sums:
             self.yy + other.yy,
             self.dof + other.dof,
         )
+
+
+def _refutes(free: _Sums, rested: _Sums) -> bool:
+    """Whether a window's own residuals refute its start at rest: the rest fit's
+    residual sum exceeds the free fit's by more than :data:`REST_REFUTED` of the free
+    fit's residual variance (each fitted alone: a least-squares fit of its sums)."""
+    rss_free, dof_free = _residuals(free)
+    rss_rest, _ = _residuals(rested)
+    if dof_free <= 0:
+        return True
+    return rss_rest - rss_free > REST_REFUTED * max(rss_free, 1e-30) / dof_free
+
+
+def _residuals(sums: _Sums) -> tuple[float, int]:
+    """The residual sum of squares of the least-squares fit of ``sums`` alone, and its
+    degrees of freedom (its normal matrix may be singular: a window alone cannot part
+    a lean from a push)."""
+    theta = np.linalg.lstsq(sums.normal, sums.rhs, rcond=None)[0]
+    rank = np.linalg.matrix_rank(sums.normal)
+    return max(sums.yy - float(theta @ sums.rhs), 0.0), sums.dof - int(rank)
 
 
 def _double_integral(tau: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -53,6 +53,7 @@ from model import NU, NX, Plant, PlantParams, zoh
 from model.sensors import CHANNELS, Sample, Sensors
 
 ND = 5  # disturbances: d_u (3), d_s (2)
+SWAY_START = CHANNELS["sway"].start  # the sway's and its rate's components follow
 NZ = NX + ND
 #: The noise a perfect channel is taken to have (its samples are still a model's
 #: state, not the plant's): position m, velocity m/s, sway offset m, its rate m/s.
@@ -216,6 +217,7 @@ class DisturbanceEstimator:
         self._history: deque[_Period] = deque(maxlen=MAX_HISTORY)
         self._rows: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}  # idx, R
         self.jumps = 0  # samples that were taken as jumps of the state
+        self.sway_jumps = 0  # those of them that the sway samples showed (a push)
 
     @property
     def disturbance(self) -> np.ndarray:
@@ -245,6 +247,7 @@ class DisturbanceEstimator:
         self.z = None if other.z is None else other.z.copy()
         self.t = other.t
         self.jumps = other.jumps
+        self.sway_jumps = other.sway_jumps
 
     def initial_state(
         self, samples: Iterable[Sample], base: np.ndarray | None = None
@@ -373,9 +376,11 @@ class DisturbanceEstimator:
         P = self.P
         S = P[np.ix_(idx, idx)] + np.diag(R)
         bounds = self._gate * np.sqrt(np.diag(S))
-        jump = bool((np.abs(innovation) > bounds).any())
+        beyond = np.abs(innovation) > bounds
+        jump = bool(beyond.any())
         if jump:
             self.jumps += 1  # a push: open the state, keep the disturbance
+            self.sway_jumps += bool(beyond[idx >= SWAY_START].any())
             P = P.copy()
             P[:NX, :NX] += np.diag(JUMP_VARIANCE)
             P[:NX, NX:] = 0.0

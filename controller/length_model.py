@@ -30,7 +30,7 @@ class LengthModel:
     def __init__(self, plant: PlantParams, deferred: bool):
         self._estimator = LengthEstimator(plant, deferred=deferred)
         self._prior_length = plant.l
-        self._jumps = 0  # the state estimate's jumps seen
+        self._jumps = 0  # the state estimate's jumps the sway showed, seen
 
     @classmethod
     def for_rig(
@@ -49,16 +49,20 @@ class LengthModel:
         return None
 
     def update(self, samples: tuple[Sample, ...], jumps: int) -> None:
-        """Take a step's samples; ``jumps`` counts the state estimate's jumps so far (a
-        new one drops the window it falls in)."""
+        """Take a step's samples; ``jumps`` counts the state estimate's jumps the sway
+        samples showed so far (a push on the pole: a new one drops the window it falls
+        in; a jump of the end-effector alone, such as a delay nobody told, does not
+        touch the fit, which takes the positions as they come)."""
         if jumps != self._jumps:
             self._jumps = jumps
             self._estimator.reset()
         self._estimator.update(samples)
 
-    def reset(self) -> None:
-        """Drop the window under way (a restart: the samples before it do not continue)."""
-        self._estimator.reset()
+    def reset(self, at_rest: bool) -> None:
+        """Drop the window under way (a restart: the samples before it do not continue);
+        ``at_rest``: the rig is still as the next window starts (a first step's
+        assumption, :meth:`controller.adaptation.LengthEstimator.reset`)."""
+        self._estimator.reset(at_rest)
 
     def estimate(self) -> tuple[float, float] | None:
         """The length and its standard deviation, m (None before the fit has any)."""

@@ -196,8 +196,8 @@ class AntiSwayController:
         est.update(t, samples, self.qp.u_op)
         x = est.state
         self.reference.reset(t, *plan_start(self.plant, self.settings, x))
-        if self._length is not None:
-            self._length.reset()
+        if self._length is not None:  # a first step starts still, as its filter does
+            self._length.reset(at_rest=not self._started)
         self._plan.replan()
         self._delay.restart(self.qp.u_op)  # the last forces are stale after a gap
         self._correction.forget()
@@ -250,7 +250,7 @@ class AntiSwayController:
         z = est.update(t, samples, delay.sent[delay.steps], plan.drift_at(t - dt))
         d = delay.update(t, dt, samples, z[:NX], self.forces_act)
         if self._length is not None:
-            self._length.update(samples, est.jumps)
+            self._length.update(samples, est.sway_jumps)
         if d:  # the state when this force acts: the forces sent meanwhile act first
             drifts = [plan.drift_at(t + i * dt) for i in range(d)]
             z = est.predict_ahead(delay.in_flight(), drifts)

@@ -25,17 +25,21 @@ def _swing(
     seconds=2.0,
     wind=0.0,
     deferred=False,
+    initial_sway=0.02,
+    at_rest=False,
 ):
     """The estimate of a pole swung by a horizontal force (an open-loop chirp; the
-    inverted one kept up by a PD on its sway), from the rig's samples."""
+    inverted one kept up by a PD on its sway), from the rig's samples; released from a
+    sway offset ``initial_sway`` m, the estimator told the rig starts at rest or not."""
     truth = PlantParams(l=l_true, configuration=conf)
     settings = SimSettings(
-        initial_state=(0, 0, 0, 0, 0, 0, 0.02, 0.0, 0, 0),
+        initial_state=(0, 0, 0, 0, 0, 0, initial_sway, 0.0, 0, 0),
         wind=WindSettings(force=(wind, 0.0, 0.0)),
         seed=4,
     )
     sim = Simulator(truth, settings, DT, sensors)
     est = LengthEstimator(PlantParams(l=l_model, configuration=conf), deferred=deferred)
+    est.reset(at_rest=at_rest)
     for k in range(round(seconds / DT)):
         est.update(sim.measure())
         x = sim.state
@@ -74,7 +78,10 @@ def test_a_deferred_fit_waits_for_its_call_and_then_gives_the_same_estimate():
     assert deferred.length is None and deferred.windows == 0
     deferred.fit_pending()
     assert deferred.windows == at_once.windows > 0
-    assert deferred.length == at_once.length and deferred.std == at_once.std
+    # the same within the refit's tolerance (0.1 %): a deferred fit skips the growing
+    # window's earlier refits, whose estimates the terms at the estimate start from
+    assert deferred.length == pytest.approx(at_once.length, rel=1e-3)
+    assert max(deferred.std, at_once.std) < 1e-3 * 0.35
 
 
 def test_a_sway_sample_from_before_the_first_position_does_not_lose_the_first_window():
@@ -139,3 +146,18 @@ def test_lost_sway_samples_close_a_window_and_the_fit_goes_on():
     est = _swing("hanging", 0.7, 1.0, camera, seconds=6.0)
     assert est.windows > 3
     assert abs(est.length - 0.7) < 3.0 * est.std < 0.1 * 0.7
+
+
+def test_a_start_at_rest_gives_an_earlier_estimate_and_a_swinging_one_refutes_it():
+    """At rest, the first window's sphere starts still and its first sway sample is the
+    steady push's lean (a controller's first step assumes so): the estimate is sharper
+    early. Told so of a pole released swinging, the data refute it and the estimate
+    stays honest."""
+    camera = Sensors(preset="crane_camera")
+    free = _swing("hanging", 0.7, 1.0, camera, seconds=1.2, initial_sway=0.0)
+    rest = _swing("hanging", 0.7, 1.0, camera, seconds=1.2, initial_sway=0.0, at_rest=True)
+    assert rest.std < 0.5 * free.std
+    assert abs(rest.length - 0.7) < 3.0 * rest.std < 0.05 * 0.7
+    # taken at its word it read 0.80 ± 0.02 m here, 4.8 of its deviations off
+    swinging = _swing("hanging", 0.7, 1.0, camera, seconds=1.5, initial_sway=0.05, at_rest=True)
+    assert abs(swinging.length - 0.7) < 3.0 * swinging.std < 0.05 * 0.7

@@ -136,6 +136,18 @@ def test_a_push_is_a_jump_of_the_state_not_a_disturbance():
         peaks[estimator] = trace.sway_deg.max()
         if estimator:
             assert ctl.estimator.jumps >= 1
+            assert ctl.estimator.sway_jumps >= 1  # a push on the pole: the sway shows it
             assert np.abs(ctl.estimator.disturbance).max() < 0.05  # N: nothing booked
     # Booked as a sphere force, the push doubled the peak (8.9° against 4.2°).
     assert peaks[True] < 1.1 * peaks[False], peaks
+
+
+def test_an_untold_delay_jumps_the_end_effector_but_not_the_sway():
+    """Two periods nobody told: the first forces act late, and the velocity's innovation
+    reads as a jump; the sway's does not, so the length fit keeps its first window (it
+    takes the positions as they come, and a jump of the end-effector does not spoil it)."""
+    cfg = config("hanging.yaml", ["sim.actuator.delay_s=0.04"])
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    run_loop(cfg, TARGET, duration=1.0, controller=ctl)
+    assert ctl.estimator.jumps >= 1
+    assert ctl.estimator.sway_jumps == 0
