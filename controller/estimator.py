@@ -241,10 +241,13 @@ class DisturbanceEstimator:
         self._node = self._memo.node(self.P0)
         self._history.clear()
 
-    def continue_from(self, other: DisturbanceEstimator) -> None:
+    def continue_from(self, other: DisturbanceEstimator, disturbance: bool = True) -> None:
         """Go on from another filter's estimate and time (a re-tune keeps what was
-        learnt); this one's covariance, its own model's."""
+        learnt); this one's covariance, its own model's. ``disturbance`` False: not its
+        disturbance, which a new model makes stale (it held that model's error)."""
         self.z = None if other.z is None else other.z.copy()
+        if self.z is not None and not disturbance:
+            self.z[NX:] = 0.0
         self.t = other.t
         self.jumps = other.jumps
         self.sway_jumps = other.sway_jumps

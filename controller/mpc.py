@@ -342,7 +342,11 @@ class AntiSwayController:
         """Switch to a prepared re-tune before the next step (cheap: values in place)."""
         self._correction.retuned(tuning.qp, tuning.solver, tuning.settings)
         self.qp = tuning.qp
-        tuning.estimator.continue_from(self.estimator)  # keep what has been learnt
+        # keep what has been learnt, but for the disturbance under another model: it
+        # held that model's error (a pole 30 % long, learnt over the first 0.2 s, pulled
+        # the inverted pole's payload 33 mm off the plan after the switch; 5 mm without)
+        model_changed = tuning.plant is not None and tuning.plant != self.plant
+        tuning.estimator.continue_from(self.estimator, disturbance=not model_changed)
         self.estimator = tuning.estimator
         self._maps = StepMaps(self.qp, self.estimator.steady)
         self._s[S_PLAN:] = 0.0  # no plan until a step reads one

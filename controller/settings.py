@@ -211,7 +211,8 @@ class PlanSettings:
         adapt_length: estimate the pole length from the position and sway samples and
             re-tune with it once trusted (:meth:`AntiSwayController.plant_estimate`).
         adapt_threshold: the relative change of the estimated length that re-tunes
-            (dimensionless).
+            (dimensionless; 1 %: the inverted pole left 2.3 % long after its first,
+            noisier estimate settled 0.4 s late).
         adapt_std: the estimate is trusted once its standard deviation is below this
             share of it (dimensionless).
     """
@@ -219,7 +220,7 @@ class PlanSettings:
     payload: bool = True
     smoothing_s: float | None = None
     adapt_length: bool = True
-    adapt_threshold: float = 0.03
+    adapt_threshold: float = 0.01
     adapt_std: float = 0.05
 
     def __post_init__(self) -> None:

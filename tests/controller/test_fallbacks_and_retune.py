@@ -147,3 +147,35 @@ def test_a_new_model_at_rest_after_the_move_sends_no_kick():
         sim.step(after[-1])
     jump = np.abs(np.diff(np.array([forces[-1], *after])[:, 0])).max()
     assert jump < 3.0 * before + 1.0, (jump, before)
+
+
+def test_a_new_model_mid_move_restarts_the_disturbance_and_the_payload_keeps_to_the_plan():
+    """The inverted pole 30 % shorter than the model, its length given at 0.3 s into the
+    move (perfect sensors): the disturbance the filter learnt meanwhile held the old
+    model's error, and kept it pulled the payload 33 mm off the bent plan in the
+    braking. Restarted, the payload keeps within a few mm; a re-tune of the settings
+    alone keeps what the filter learnt."""
+    cfg = config(
+        "default.yaml",
+        ["sim.plant.l=0.35", "sensors.preset=perfect", "controller.plan.adapt_length=false"],
+    )
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    ctl.set_target([0.5, 0.0, 0.0])
+    switch = round(0.3 / cfg.controller.dt)
+    off_plan = []
+    for k in range(round(2.0 / cfg.controller.dt)):
+        if k == switch:
+            learnt = ctl.estimator.disturbance.copy()
+            ctl.retune(ctl.settings)
+            np.testing.assert_array_equal(ctl.estimator.disturbance, learnt)
+            assert np.abs(learnt).max() > 0.1  # N: the old model's error, booked
+            ctl.apply(ctl.prepare(ctl.settings, replace(ctl.plant, l=0.35)))
+            np.testing.assert_array_equal(ctl.estimator.disturbance, np.zeros(5))
+        u = ctl.step(sim.t, sim.measure())
+        if k > switch:
+            x = sim.state
+            reference = ctl.reference.sample(sim.t, cfg.controller.dt, 0).position[0]
+            off_plan.append(abs(x[0] + x[6] - reference[0]))  # the sphere, x
+        sim.step(u)
+    assert max(off_plan) < 0.01, max(off_plan)
