@@ -2,7 +2,8 @@
 grid (bench/quality.py runs all of them): with perfect sensors the load arrives still
 within 1.2× the plain Ruckig move's duration with under 0.1° of sway left at the pole
 length and the sphere's mass ±30 %, and on the crane with less residual sway than the
-best input shaper at a wrong length."""
+best input shaper at a wrong length; with the shipped sensors and up to two untold
+periods of delay the crane meets the 1.2× and 0.1° at the length ±30 % too."""
 
 from __future__ import annotations
 
@@ -53,12 +54,12 @@ def test_on_the_crane_ours_leaves_less_sway_than_the_best_shaper(plant):
 @pytest.mark.slow
 @pytest.mark.parametrize("delay", [0, 2])
 @pytest.mark.parametrize("preset", ["pivot_encoder", "crane_camera"])
-def test_on_the_crane_a_real_sensor_and_an_untold_delay_meet_the_bar_at_the_models_length(
-    preset, delay
-):
-    """The sensing table's rows that hold: the model's length, the shipped presets, up to
-    two control periods of actuator delay nobody configured."""
-    case = run_case(CRANE, CRANE.moves[1], PLANTS[0], OURS, sensing=(preset, delay))
+@pytest.mark.parametrize("plant", [PLANTS[0], *MISMATCHES[:2]], ids=["nominal", "l ×0.7", "l ×1.3"])
+def test_on_the_crane_a_real_sensor_and_an_untold_delay_meet_the_bar(preset, delay, plant):
+    """The sensing table's crane cases: the shipped presets, the model's length and a
+    pole 30 % off it, up to two control periods of actuator delay nobody configured
+    (the mass ±30 % and one period in the bench)."""
+    case = run_case(CRANE, CRANE.moves[1], plant, OURS, sensing=(preset, delay))
     assert case.fault is None, case
     assert case.ratio <= MAX_RATIO, case
     assert case.residual_deg <= MAX_RESIDUAL_DEG, case
