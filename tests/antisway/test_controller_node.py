@@ -409,9 +409,12 @@ def test_one_controller_per_rig_and_a_hot_standby_takes_over_a_killed_one(rig, s
     assert len({c.source for c in theirs}) == 1 and theirs, "one standby took over"
     gap = theirs[0].seq - mine[-1].seq
     assert gap <= 3, f"hand-over took {gap} control periods"
-    # No force jump beyond what a step calls for: the hand-over's change of force is
-    # within the largest change between two of the active controller's commands.
-    steps = np.abs(np.diff([c.u for c in mine[-200:]], axis=0)).max()
+    # No force jump beyond what the move calls for: the hand-over's change of force over
+    # its gap is within the largest change of the active controller's own commands over
+    # as many periods (one period's change alone was exceeded once under load, 5.47 N
+    # against 5.29 N, by a take-over two periods after the last command).
+    u = np.array([c.u for c in mine[-200:]])
+    steps = np.abs(u[gap:] - u[:-gap]).max()
     assert np.abs(np.subtract(theirs[0].u, mine[-1].u)).max() <= steps + 1e-6
     assert r.event("took_over").source == "controller"
     # Behind or not, the standby stepped every state in order (what makes it bumpless).
