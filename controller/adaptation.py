@@ -28,7 +28,9 @@ regression: the sensors' noise sits in the left side, and is integrated in Φ. I
 uncertainty is the regression's (the residuals' variance times the inverse of the
 normal matrix), so a noisy sensor gives a wide estimate, never a confident wrong one. A
 jump of the state (a push) spoils the window it falls in: :meth:`LengthEstimator.reset`
-drops it; a gap in the sway samples closes it.
+drops it; a gap in the sway samples closes it. A window that starts with the rig at rest
+(a controller's first step assumes so) is fitted as such, its sphere still and its push
+the first sample's lean, unless its own residuals refute that.
 """
 
 from __future__ import annotations
@@ -77,8 +79,9 @@ class LengthEstimator:
 
     def __init__(self, params: PlantParams, deferred: bool = False):
         self._deferred = deferred
-        # (window, its positions, whether it is closed) to fit, oldest first
-        self._ready: deque[tuple[list, list, bool]] = deque()
+        # (window, its positions, whether it is closed, whether it started at rest) to
+        # fit, oldest first
+        self._ready: deque[tuple[list, list, bool, bool]] = deque()
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l

@@ -22,8 +22,8 @@ class LengthModel:
 
     Args:
         plant: the configured model: its length is the prior the estimate is held to.
-        deferred: a complete window waits for :meth:`offer` to fit it (a fit is a few
-            milliseconds: a realtime loop offers off its control thread); else
+        deferred: a window due for a fit waits for :meth:`offer` to fit it (a fit is
+            a few milliseconds: a realtime loop offers off its control thread); else
             :meth:`update` fits it at once.
     """
 
