@@ -35,6 +35,7 @@ the first sample's lean, unless its own residuals refute that.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 
@@ -62,6 +63,18 @@ GAP = 2.5
 #: more than this many of its residual variances (the four rest terms fixed: χ²₄ is
 #: above 18.5 one time in a thousand).
 REST_REFUTED = 18.5
+#: A window is fitted only if its sway moves: the standard deviation of its offsets above
+#: this many of the sway sensor's noise σ and of its quantum q, both at least SWAY_FLOOR
+#: (a quantised angle at rest dithers by a step or two, an error that does not average
+#: out). Below, the offsets are
+#: mostly the sensor's own error, which sits in Φ as well as in the left side and pulls
+#: the estimate off (errors in the variables): the pivot encoder's pole held still read
+#: 0.78 ± 0.11 m for 0.5 m, and a node idling before its first move applied 0.5053 m.
+EXCITATION = 3.0
+#: The least noise a sway sensor is taken to have there, m of offset (the filter's floor):
+#: an exact sensor's pole held still says nothing of its length either, and its tight fit
+#: would deflate the residual variance the moving windows' uncertainty is read from.
+SWAY_FLOOR = 1e-4
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -71,17 +84,28 @@ class LengthEstimator:
 
     Args:
         params: the model's plant (sign of the configuration, g, the prior l).
+        sway_std, sway_quantum: the sway sensor's noise and quantum, rad (datasheet):
+            a window whose sway moves less than :data:`EXCITATION` times either is not
+            fitted.
         deferred: a window due for a fit waits for :meth:`fit_pending` (a fit is a
             few milliseconds of numpy: a realtime loop calls it off its control thread;
             the windows are handed over in a thread-safe queue); else :meth:`update`
             fits it at once.
     """
 
-    def __init__(self, params: PlantParams, deferred: bool = False):
+    def __init__(
+        self,
+        params: PlantParams,
+        sway_std: float = 0.0,
+        sway_quantum: float = 0.0,
+        deferred: bool = False,
+    ):
         self._deferred = deferred
+        noise = max(sway_std * params.l, sway_quantum * params.l, SWAY_FLOOR)  # m
+        self._least_sway = EXCITATION * noise
         # (window, its positions, whether it is closed, whether it started at rest) to
         # fit, oldest first
-        self._ready: deque[tuple[list, list, bool, bool]] = deque()
+        self._ready: deque[tuple[list | None, tuple | None, bool, bool]] = deque()
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
@@ -93,6 +117,7 @@ class LengthEstimator:
         self._fitted_samples = 0  # the open window's samples at its last fit
         self._rest_next = False  # the next window starts with the rig at rest
         self._window_at_rest = False  # the open window started with the rig at rest
+        self._moments = [0.0, 0.0, 0.0, 0.0]  # the open window's Σo_x, Σo_y, Σo_x², Σo_y²
         # the fit's normal equations over the closed windows and both axes, in the
         # unknowns θ = (1/l, c_x, c_y): Σ r rᵀ (3, 3), Σ r ỹ (3,), Σ ỹ², degrees of
         # freedom; and the open window's own, replaced at each of its fits
@@ -146,6 +171,7 @@ class LengthEstimator:
         """
         self._window = []
         self._fitted_samples = 0
+        self._moments = [0.0, 0.0, 0.0, 0.0]
         self._open = _Sums()
         self._rest_next = at_rest
         self._window_at_rest = False
@@ -179,7 +205,9 @@ class LengthEstimator:
         latest)."""
         while self._ready:
             window, recent, closed, at_rest = self._ready.popleft()
-            if closed or not self._ready:
+            if window is None:  # the open window moved too little: it says nothing
+                self._open = _Sums()
+            elif closed or not self._ready:
                 self._fit(window, recent, closed, at_rest)
 
     def _add_sway(self, t: float, offset: tuple) -> None:
@@ -189,10 +217,11 @@ class LengthEstimator:
         if window and t < window[-1][0]:  # a late sample among the window's
             window.append((t, offset))
             window.sort(key=lambda item: item[0])
+            self._add_moments(offset)
             return
         if len(window) >= 3:
-            steps = np.diff([item[0] for item in window[-8:]])
-            if t - window[-1][0] > GAP * float(np.median(steps)):
+            spacing = (window[-1][0] - window[0][0]) / (len(window) - 1)  # the usual
+            if t - window[-1][0] > GAP * spacing:
                 span = window[-1][0] - window[0][0]
                 if len(window) >= MIN_WINDOW_SAMPLES and span >= self._first_fit_s:
                     self._hand_over(closed=True)
@@ -202,14 +231,41 @@ class LengthEstimator:
         if not window:
             self._window_at_rest, self._rest_next = self._rest_next, False
         window.append((t, offset))
+        self._add_moments(offset)
+
+    def _add_moments(self, offset: tuple) -> None:
+        m = self._moments
+        m[0] += offset[0]
+        m[1] += offset[1]
+        m[2] += offset[0] * offset[0]
+        m[3] += offset[1] * offset[1]
+
+    def _moves(self) -> bool:
+        """Whether the open window's sway moves enough to say something: the standard
+        deviation of its offsets above :data:`EXCITATION` times the sensor's noise."""
+        n = len(self._window)
+        sx, sy, sxx, syy = self._moments
+        variance = (sxx - sx * sx / n) / n + (syy - sy * sy / n) / n
+        return variance > self._least_sway**2 and variance > 0.0
 
     def _hand_over(self, closed: bool) -> None:
         """Queue the open window for a fit (a copy of it while it stays open)."""
         window, at_rest = self._window, self._window_at_rest
-        recent = self._positions_since(window[0][0])
+        if not self._moves():  # the sensor's own error, mostly: nothing to fit
+            if closed:  # a rig at rest that did not move is at rest still
+                self.reset(at_rest=at_rest)
+            else:
+                self._fitted_samples = len(window)
+            self._ready.append((None, None, closed, at_rest))
+            return
+        if self._positions[0][0] > window[0][0] + 1e-9:
+            recent = None  # the positions kept do not reach back to the window's start
+        else:
+            recent = tuple(self._positions)  # sliced to the window's by the fit
         if closed:
             self._window = []
             self._fitted_samples = 0
+            self._moments = [0.0, 0.0, 0.0, 0.0]
             self._window_at_rest = False
         else:
             self._fitted_samples = len(window)
@@ -225,6 +281,7 @@ class LengthEstimator:
         (:data:`REST_REFUTED`)."""
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window])  # (n, 2)
+        recent = _since(recent, times[0])
         t = np.array([t for t, _ in recent])
         p = np.array([v for _, v in recent])
         positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
@@ -281,19 +338,6 @@ class LengthEstimator:
         vertical = self._g + np.gradient(np.gradient(height, tau), tau)  # g + z̈_B, m/s²
         return self._sign * _double_integral(tau, offsets * (length / h * vertical)[:, None])
 
-    def _positions_since(self, start: float) -> list[tuple[float, tuple]] | None:
-        """The position samples (t, p (3,)) from the last one at or before ``start`` on,
-        oldest first (None where they do not reach back to it)."""
-        recent = []
-        for t, p in reversed(self._positions):  # the window's own, newest first
-            recent.append((t, p))
-            if t <= start + 1e-9:
-                break
-        else:
-            return None
-        recent.reverse()
-        return recent
-
 
 class _Sums:
     """A fit's normal equations in θ = (1/l, c_x, c_y): ``normal`` Σ r rᵀ (3, 3),
@@ -347,6 +391,14 @@ def _residuals(sums: _Sums) -> tuple[float, int]:
     theta = np.linalg.lstsq(sums.normal, sums.rhs, rcond=None)[0]
     rank = np.linalg.matrix_rank(sums.normal)
     return max(sums.yy - float(theta @ sums.rhs), 0.0), sums.dof - int(rank)
+
+
+def _since(positions: tuple, start: float) -> list[tuple[float, tuple]]:
+    """The position samples (t, p (3,)) from the last one at or before ``start`` on,
+    oldest first (``positions`` reach back to it)."""
+    times = [t for t, _ in positions]
+    first = max(bisect.bisect_right(times, start + 1e-9) - 1, 0)
+    return list(positions[first:])
 
 
 def _double_integral(tau: np.ndarray, f: np.ndarray) -> np.ndarray:

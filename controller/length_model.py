@@ -22,13 +22,15 @@ class LengthModel:
 
     Args:
         plant: the configured model: its length is the prior the estimate is held to.
+        sway: the sway sensor's datasheet (its noise and quantisation tell the fit which
+            windows move enough to say something).
         deferred: a window due for a fit waits for :meth:`offer` to fit it (a fit is
             a few milliseconds: a realtime loop offers off its control thread); else
             :meth:`update` fits it at once.
     """
 
-    def __init__(self, plant: PlantParams, deferred: bool):
-        self._estimator = LengthEstimator(plant, deferred=deferred)
+    def __init__(self, plant: PlantParams, sway: Channel, deferred: bool):
+        self._estimator = LengthEstimator(plant, sway.std, sway.quantum, deferred=deferred)
         self._prior_length = plant.l
         self._jumps = 0  # the state estimate's jumps the sway showed, seen
 
@@ -45,7 +47,7 @@ class LengthModel:
         ``plan.adapt_length``, or without a sway and a position channel."""
         plan = settings.plan
         if plan.payload and plan.adapt_length and "sway" in measured and "position" in measured:
-            return cls(plant, deferred)
+            return cls(plant, measured["sway"], deferred)
         return None
 
     def update(self, samples: tuple[Sample, ...], jumps: int) -> None:

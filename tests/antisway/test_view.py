@@ -219,8 +219,10 @@ async def watch_and_tune(url: str, rig: str) -> None:
         )  # fmt: skip
         reply = await client.until(lambda: client.op("parameterValues", id="good"), "the set")
         assert reply["parameters"] == [{"name": name, "type": "float64", "value": 250.0}]
-        applied = await client.until(
-            lambda: [e for e in client.events(3) if e["kind"] == "config_applied"],
+        applied = await client.until(  # this set's (a length re-tune applies a config too)
+            lambda: [
+                e for e in client.events(3) if e["kind"] == "config_applied" and name in e["reason"]
+            ],
             "the controller's config_applied event",
         )
         assert f"{name}: 100.0 → 250.0" in applied[0]["reason"]

@@ -161,3 +161,26 @@ def test_a_start_at_rest_gives_an_earlier_estimate_and_a_swinging_one_refutes_it
     # taken at its word it read 0.80 ± 0.02 m here, 4.8 of its deviations off
     swinging = _swing("hanging", 0.7, 1.0, camera, seconds=1.5, initial_sway=0.05, at_rest=True)
     assert abs(swinging.length - 0.7) < 3.0 * swinging.std < 0.05 * 0.7
+
+
+@pytest.mark.parametrize("preset", ["pivot_encoder", "perfect"])
+def test_a_pole_held_still_says_nothing_of_its_length(preset):
+    """A rig idling before its first move: the pivot encoder's steps dither the held pole
+    by a step or two, an error that does not average out (fitted, it read 0.78 ± 0.11 m
+    for 0.5 m); an exact sensor's still pole says nothing either, and its tight fit would
+    deflate the residual variance the move's uncertainty is read from. Neither is
+    fitted; the move then is."""
+    from antisway.closed_loop import new_controller
+    from tests.helpers import config
+
+    cfg = config("default.yaml", [f"sensors.preset={preset}"])
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl = new_controller(cfg)
+    for _ in range(round(2.0 / cfg.controller.dt)):
+        sim.step(ctl.step(sim.t, sim.measure()))
+    assert ctl.length_estimate() is None
+    ctl.set_target([0.3, 0.0, 0.0])
+    for _ in range(round(2.0 / cfg.controller.dt)):
+        sim.step(ctl.step(sim.t, sim.measure()))
+    length, std = ctl.length_estimate()
+    assert abs(length - 0.5) < max(3.0 * std, 1e-4) and abs(length - 0.5) < 0.005
