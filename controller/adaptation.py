@@ -71,10 +71,15 @@ REST_REFUTED = 18.5
 #: the estimate off (errors in the variables): the pivot encoder's pole held still read
 #: 0.78 ± 0.11 m for 0.5 m, and a node idling before its first move applied 0.5053 m.
 EXCITATION = 3.0
-#: The least noise a sway sensor is taken to have there, m of offset (the filter's floor):
-#: an exact sensor's pole held still says nothing of its length either, and its tight fit
-#: would deflate the residual variance the moving windows' uncertainty is read from.
+#: The least noise a sway sensor is taken to have in the excitation above, m of offset
+#: (the filter's floor): an exact sensor's pole held still says nothing either.
 SWAY_FLOOR = 1e-4
+#: The least residual standard deviation the estimate's uncertainty is read from, m. An
+#: exact sensor's first fit, 55 ms into a move, had residuals of 1e-8 m and read
+#: 0.5113 ± 0.0003 m for 0.5 m (a realtime node applied 0.5206 m so): what is off then
+#: is the fit's own approximation, which its residuals do not show. (1e-4 m kept the
+#: inverted pole's 0.3 m moves waiting for the estimate: 1.22-1.37x.)
+RESIDUAL_FLOOR = 1e-5
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -141,7 +146,7 @@ class LengthEstimator:
             return None
         theta = inverse @ sums.rhs
         rss = max(sums.yy - float(theta @ sums.rhs), 0.0)
-        return theta, inverse * (rss / (sums.dof - 3))
+        return theta, inverse * max(rss / (sums.dof - 3), RESIDUAL_FLOOR**2)
 
     @property
     def length(self) -> float | None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
 import signal
 import time
@@ -347,12 +348,13 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
 
     # --watch: an invalid edit is rejected; a plant change is reported as needing a restart.
     n = len(r.events.snapshot())
-    r.path.write_text(r.path.read_text() + "controller:\n  horizn: 3\n", encoding="utf-8")
+    replace_file(r.path, r.path.read_text() + "controller:\n  horizn: 3\n")
     assert "did you mean 'horizon'" in r.event("config_rejected", after=n).reason
     n = len(r.events.snapshot())
-    # one write: the watcher polls at 2 Hz and could read a first write alone
+    # one atomic write: the watcher polls at 2 Hz and could read a first write alone,
+    # or a file half written (it once saw sim and bus gone, and no plant yet)
     edited = r.path.read_text().replace("horizn: 3", "dt: 0.004") + "plant:\n  m_s: 0.3\n"
-    r.path.write_text(edited, encoding="utf-8")
+    replace_file(r.path, edited)
     restart = r.event("restart_required", after=n)
     assert "plant" in restart.reason and "sim's step" in restart.reason
     applied = r.event("config_applied", after=n)
@@ -366,6 +368,14 @@ def test_live_reload_applies_valid_controller_changes_and_keeps_the_config_on_ba
     final = wait_until(lambda: r.controller_statuses()[before:], 2.0, "the final status")
     assert final[-1].steps > 0
     assert r.statuses.arrival[-1] > signalled
+
+
+def replace_file(path, text: str) -> None:
+    """Write ``path`` whole at once, as an editor that saves by renaming does: a reader
+    sees the old file or the new one, never a half-written one."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(text, encoding="utf-8")
+    os.replace(partial, path)
 
 
 def test_reload_payloads_become_dotted_overrides():
