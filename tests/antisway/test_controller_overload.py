@@ -82,10 +82,12 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
         latency = np.array([a - sent[c.seq] for c, a in flood])
         # Bounded: a node answering every state in order would answer the last one
         # (2000 − 500) × service after it was sent (the flood lasts 500 service times);
-        # skipping to the newest, the last answer comes within a fifth of that (what is
-        # left is Zenoh's and Python's own queueing of 2000 samples, not the steps).
+        # skipping to the newest, the last answer comes within a third of that (what is
+        # left is Zenoh's and Python's own queueing of 2000 samples, not the steps: on an
+        # idle machine well within a fifth, with two busy processes beside the suite
+        # 1/4.3 of it once, 293 ms).
         fifo_last = (2000 - 2000 * period / service) * service
-        bound = max(fifo_last / 5, 0.02)
+        bound = max(fifo_last / 3, 0.02)
         assert latency[-1] < bound and np.percentile(latency, 99) < 2.5 * bound, (
             f"last {latency[-1] * 1e3:.1f} ms, p99 {np.percentile(latency, 99) * 1e3:.1f} ms, "
             f"service {1e3 * service:.2f} ms"
