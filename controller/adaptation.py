@@ -128,6 +128,7 @@ class LengthEstimator:
         # freedom; and the open window's own, replaced at each of its fits
         self._closed = _Sums()
         self._open = _Sums()
+        self._solved: tuple = (None, None, None)  # (closed, open, their solution)
         self.windows = 0  # windows closed
 
     @property
@@ -136,17 +137,15 @@ class LengthEstimator:
         return float(self._closed.normal[0, 0] + self._open.normal[0, 0])
 
     def _solution(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """θ = (1/l, c_x, c_y) and its covariance (3, 3) (None before any information)."""
-        sums = self._closed.plus(self._open)
-        if sums.normal[0, 0] <= 0.0 or sums.dof <= 3:
-            return None
-        try:
-            inverse = np.linalg.inv(sums.normal)
-        except np.linalg.LinAlgError:
-            return None
-        theta = inverse @ sums.rhs
-        rss = max(sums.yy - float(theta @ sums.rhs), 0.0)
-        return theta, inverse * max(rss / (sums.dof - 3), RESIDUAL_FLOOR**2)
+        """θ = (1/l, c_x, c_y) and its covariance (3, 3) (None before any information),
+        solved once per change of the sums (a loop reads the length and its deviation
+        every step)."""
+        closed, open_ = self._closed, self._open
+        solved = self._solved
+        if solved[0] is closed and solved[1] is open_:
+            return solved[2]
+        self._solved = (closed, open_, _solve(closed.plus(open_)))
+        return self._solved[2]
 
     @property
     def length(self) -> float | None:
@@ -251,7 +250,7 @@ class LengthEstimator:
         n = len(self._window)
         sx, sy, sxx, syy = self._moments
         variance = (sxx - sx * sx / n) / n + (syy - sy * sy / n) / n
-        return variance > self._least_sway**2 and variance > 0.0
+        return variance > self._least_sway**2
 
     def _hand_over(self, closed: bool) -> None:
         """Queue the open window for a fit (a copy of it while it stays open)."""
@@ -278,7 +277,7 @@ class LengthEstimator:
         if recent is not None:
             self._ready.append((window, recent, closed, at_rest))
 
-    def _fit(self, window: list, recent: list, closed: bool, at_rest: bool) -> None:
+    def _fit(self, window: list, recent: tuple, closed: bool, at_rest: bool) -> None:
         """One window's least-squares sums (both axes), from its sway samples and the
         position samples that span it, kept for good if it is ``closed``, else as the
         open window's. A window ``at_rest`` at its start is fitted as such (its sphere
@@ -376,6 +375,20 @@ class _Sums:
             self.yy + other.yy,
             self.dof + other.dof,
         )
+
+
+def _solve(sums: _Sums) -> tuple[np.ndarray, np.ndarray] | None:
+    """θ = (1/l, c_x, c_y) of ``sums`` and its covariance (3, 3), the residual variance
+    at least RESIDUAL_FLOOR² (None before any information)."""
+    if sums.normal[0, 0] <= 0.0 or sums.dof <= 3:
+        return None
+    try:
+        inverse = np.linalg.inv(sums.normal)
+    except np.linalg.LinAlgError:
+        return None
+    theta = inverse @ sums.rhs
+    rss = max(sums.yy - float(theta @ sums.rhs), 0.0)
+    return theta, inverse * max(rss / (sums.dof - 3), RESIDUAL_FLOOR**2)
 
 
 def _refutes(free: _Sums, rested: _Sums) -> bool:

@@ -363,7 +363,7 @@ class AntiSwayController:
         else:  # the plan's terms are the QP's: it replans below
             self._plan.retuned(self.settings, self.qp, self.estimator)
         # the plan last: it reads the retuned reference (a step never builds it)
-        if tuning.plant is not None and tuning.plant != self.plant:
+        if model_changed:
             self.plant = tuning.plant
             self._plan.model_changed(self.plant)
             if self._started:
