@@ -29,10 +29,15 @@ class LengthModel:
             :meth:`update` fits it at once.
     """
 
-    def __init__(self, plant: PlantParams, sway: Channel, deferred: bool):
+    def __init__(
+        self, plant: PlantParams, sway: Channel, deferred: bool, from_velocity: bool = False
+    ):
         self._estimator = LengthEstimator(plant, sway.std, sway.quantum, deferred=deferred)
         self._prior_length = plant.l
         self._jumps = 0  # the state estimate's jumps the sway showed, seen
+        self._from_velocity = from_velocity
+        self._last_velocity: Sample | None = None  # integrated up to it
+        self._position = (0.0, 0.0, 0.0)  # the integral at it, m
 
     @classmethod
     def for_rig(
@@ -44,10 +49,13 @@ class LengthModel:
     ) -> LengthModel | None:
         """The length model of a controller with these settings on a rig that measures
         ``measured`` (``Sensors.measured()``); None without ``plan.payload`` and
-        ``plan.adapt_length``, or without a sway and a position channel."""
+        ``plan.adapt_length``, or without a sway channel and a position or velocity
+        channel (the fit takes positions; a rig that measures only the velocity gives
+        them as its integral: the fit's windows have their own start position)."""
         plan = settings.plan
-        if plan.payload and plan.adapt_length and "sway" in measured and "position" in measured:
-            return cls(plant, measured["sway"], deferred)
+        moves = "position" in measured or "velocity" in measured
+        if plan.payload and plan.adapt_length and "sway" in measured and moves:
+            return cls(plant, measured["sway"], deferred, "position" not in measured)
         return None
 
     def update(self, samples: tuple[Sample, ...], jumps: int) -> None:
@@ -58,7 +66,27 @@ class LengthModel:
         if jumps != self._jumps:
             self._jumps = jumps
             self._estimator.reset()
+        if self._from_velocity:
+            samples = tuple(self._integrated(samples))
         self._estimator.update(samples)
+
+    def _integrated(self, samples: tuple[Sample, ...]):
+        """The samples, each velocity one followed by a position sample: the velocity's
+        trapezoidal integral since the first (a gap of lost samples bridged straight)."""
+        for sample in samples:
+            yield sample
+            if sample.channel != "velocity":
+                continue
+            last = self._last_velocity
+            if last is not None and sample.t > last.t:
+                h = 0.5 * (sample.t - last.t)
+                self._position = tuple(
+                    p + h * (v0 + v1)
+                    for p, v0, v1 in zip(self._position, last.values, sample.values, strict=True)
+                )
+            if last is None or sample.t > last.t:
+                self._last_velocity = sample
+                yield Sample("position", sample.t, self._position)
 
     def reset(self, at_rest: bool) -> None:
         """Drop the window under way (a restart: the samples before it do not continue);

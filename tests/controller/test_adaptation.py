@@ -184,3 +184,19 @@ def test_a_pole_held_still_says_nothing_of_its_length(preset):
         sim.step(ctl.step(sim.t, sim.measure()))
     length, std = ctl.length_estimate()
     assert abs(length - 0.5) < max(3.0 * std, 1e-4) and abs(length - 0.5) < 0.005
+
+
+@pytest.mark.parametrize("preset", ["perfect", "crane_camera"])
+def test_a_rig_without_position_encoders_has_its_length_estimated_from_the_velocity(preset):
+    """The drives' speed alone (no axis encoders): the fit takes its integral as the
+    positions, and the crane's model comes to the true length."""
+    from antisway.closed_loop import new_controller, run_loop
+    from tests.helpers import config
+
+    overrides = ["sim.plant.l=1.3", f"sensors.preset={preset}", "sensors.position.measured=false"]
+    cfg = config("hanging.yaml", overrides)
+    ctl = new_controller(cfg)
+    run_loop(cfg, [0.6, 0, 0], 4.0, controller=ctl)
+    assert ctl.plant.l == pytest.approx(1.3, rel=0.03)
+    length, std = ctl.length_estimate()
+    assert abs(length - 1.3) < 3.0 * std + 1e-3
