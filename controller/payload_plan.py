@@ -14,6 +14,7 @@ bends the plan so it starts from where the payload is (:meth:`PayloadPlan.restar
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,6 +112,9 @@ class PayloadPlan:
         self._generation = 0  # counts QPs applied (the plan's terms depend on the QP)
         self._plan: _Stages | None = None  # the move's plan on the control grid
         self._k = 0  # the row of the last step
+        # the plan's drift holds from here on, s: a bent plan (restart_from) jumps
+        # where its correction starts, which no period of the plant did
+        self._drift_from = -math.inf
 
     # -- what the step reads ----------------------------------------------------------
     def terms(self, t: float, xi_star: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -157,9 +161,10 @@ class PayloadPlan:
 
     def drift_at(self, t: float) -> np.ndarray | None:
         """The plan's nonlinear drift over the period from t (10,), for the estimator
-        (None where the plan has none: no plan, off its grid, not filled yet)."""
+        (None where the plan has none: no plan, off its grid, not filled yet, or before
+        the point a new model bent it from)."""
         plan = self._plan
-        if plan is None or t < plan.start_time - 1e-9:
+        if plan is None or t < max(plan.start_time, self._drift_from) - 1e-9:
             return None
         if t >= plan.end_time:
             return plan.drift[-1]
@@ -256,6 +261,7 @@ class PayloadPlan:
         )
         actual = flat_output(self._plant, x, u, plan[2:, 2])
         ref.correct(t, actual - plan, CORRECTION_MIN_S)
+        self._drift_from = t  # the periods before t (a delay's in flight) have none
         self.replan()
 
     # -- the stages -----------------------------------------------------------------

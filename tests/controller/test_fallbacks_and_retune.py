@@ -179,3 +179,32 @@ def test_a_new_model_mid_move_restarts_the_disturbance_and_the_payload_keeps_to_
             off_plan.append(abs(x[0] + x[6] - reference[0]))  # the sphere, x
         sim.step(u)
     assert max(off_plan) < 0.01, max(off_plan)
+
+
+def test_a_new_model_mid_move_under_a_delay_is_no_jump_for_the_filter():
+    """With two periods of delay compensated, a new model bends the plan from the state
+    two periods ahead; the filter's predictions over the forces still in flight read
+    the bent plan's drift across the bend (0.27 m of it once): the filter took a push,
+    and the length fit dropped its window at every re-tune (a confident 0.75 m for
+    0.35 m followed). Across the bend the filter predicts without the plan's drift."""
+    cfg = config(
+        "default.yaml",
+        [
+            "sim.plant.l=0.35",
+            "sensors.preset=perfect",
+            "controller.plan.adapt_length=false",
+            "sim.actuator.delay_s=0.01",
+            "controller.delay.steps=2",
+            "controller.delay.identify=false",
+        ],
+    )
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    ctl.set_target([0.3, 0.0, 0.0])
+    switch = round(0.2 / cfg.controller.dt)
+    for k in range(round(0.6 / cfg.controller.dt)):
+        if k == switch:
+            assert ctl.estimator.jumps == 0
+            ctl.apply(ctl.prepare(ctl.settings, replace(ctl.plant, l=0.35)))
+        sim.step(ctl.step(sim.t, sim.measure()))
+    assert ctl.estimator.jumps == 0
