@@ -46,8 +46,10 @@ def test_a_killed_controller_leaves_the_pole_upright_until_the_next_one_takes_ov
     first = spawn(["controller", "--config", path])
     cmds.wait_for(lambda c: True, 60.0, "the first controller's commands")
 
-    # Mid-move, the pole leaning to accelerate the load: the controller dies.
-    t0 = truths.snapshot()[-1].t + 0.2
+    # Mid-move, the pole leaning to accelerate the load: the controller dies. (The
+    # commands may arrive before the first truth does: wait for one.)
+    truths.wait_for(lambda s: True, 30.0, "the sim's truths")
+    t0 = max(s.t for s in truths.snapshot()) + 0.2
     bus.publish(
         bus.declare_publisher(tool_session, bus_keys.target, "target"),
         Target(seq=0, t=t0, position=(0.5, 0.0, 0.0)),
