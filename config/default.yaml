@@ -24,13 +24,22 @@ plant:
 sensors:
   preset: pivot_encoder
 
-# The sway rate is not measured, so the filter's is a difference of encoder steps: a
-# heavier weight on its error (20 for the default 5) damps the sway the steps dither
-# (0.11° residual at rest with two untold periods, 0.06° with it; bench/quality.py's
-# sensing rows, python -m bench.quality).
+# The sway is read in 0.05° steps and its rate not at all (a difference of steps), so the
+# hold at rest dithers by a step or two. Three weights keep that dither off the pole
+# (bench/quality.py's sensing rows, python -m bench.quality; 30 cases, delays 0 and 2):
+#   weights.sway 3200 (the default 100): a payload a few mm off its target is brought
+#     back with a smaller lean; the residual's median 0.077° -> 0.055°;
+#   weights.sway_rate 20 (the default 5): damps what the steps dither (5: 20 of 30
+#     cases missed, 0.37° worst);
+#   estimator.sphere_force_drift 0.001 N/√s (the default 0.003): the steady push the
+#     filter reads from the steps moves the lean the MPC holds, and so the pole.
+# With 20 ms of round trip nobody configured the pole holds within 0.07° (0.12° before).
 controller:
   weights:
+    sway: 3200.0
     sway_rate: 20.0
+  estimator:
+    sphere_force_drift: 0.001
 
 bus:
   rig: demo

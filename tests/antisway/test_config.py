@@ -18,7 +18,7 @@ from antisway.config import (
     dump_yaml,
     load_config,
 )
-from controller import ControllerSettings, Limits, Weights
+from controller import ControllerSettings, EstimatorSettings, Limits, Weights
 from model import PlantParams, SettingsError
 from sim import Impulse, SimSettings
 
@@ -209,9 +209,12 @@ def test_shipped_default_is_the_inverted_demo_rig():
     assert cfg.plant.configuration == "inverted"
     assert cfg.bus.rig == "demo"
     # it overrides only what it must: everything else is the types' defaults, but for
-    # the weight on the sway rate its pivot encoder needs
+    # the weights and the push's drift its pivot encoder needs
     assert cfg.plant == PlantParams()
-    pivot_encoder = ControllerSettings(weights=Weights(sway_rate=20.0))
+    pivot_encoder = ControllerSettings(
+        weights=Weights(sway=3200.0, sway_rate=20.0),
+        estimator=EstimatorSettings(sphere_force_drift=0.001),
+    )
     assert (cfg.controller, cfg.sim) == (pivot_encoder, SimSettings())
 
 

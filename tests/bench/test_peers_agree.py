@@ -41,7 +41,7 @@ def test_terminal_cost_is_ours_plus_the_last_force_weight(cfg, problem):
 
 
 def test_sparse_osqp_peer_gives_our_controllers_force(cfg, problem):
-    target = (0.5, 0.0, 0.0)
+    target = (0.1, 0.0, 0.0)  # from 0.2 m on, the first force's plan reaches its limit
     x = tilted(cfg)
     # The bare MPC law: the disturbance estimator (which filters the state) off.
     estimator = dataclasses.replace(cfg.controller.estimator, enabled=False)

@@ -92,11 +92,11 @@ def test_the_bench_loop_moves_within_its_constraints(cfg, problem):
     target = (0.2, 0.0, 0.0)
     law, _, extra = bench_run.tinympc_law(cfg, problem)
     plans = []
-    with quiet_stdout():
+    with quiet_stdout():  # 4 s: the shipped sway weight (3200) settles it in 2.5-4 s
         trace = run_loop(
             cfg,
             target,
-            2.5,
+            4.0,
             controller=law,
             x0=tilted_state(cfg, 5.0, "y"),
             after_step=lambda k, t, c: plans.append(c.solver.trajectory()),

@@ -21,7 +21,11 @@ def perfect_samples(t: float, x) -> list[Sample]:
 
 
 TARGET = [0.5, 0.0, 0.0]
-CASES = {"inverted": ("default.yaml", 5.0), "hanging": ("hanging.yaml", 8.0)}
+#: config, run s, and when the offset is gone, s after the reference's end: the inverted
+#: rig learns a steady push on its sphere slowly (config/default.yaml's
+#: sphere_force_drift 0.001 N/√s, chosen for its encoder's steps: 2.2 mm left at 4 s,
+#: 0.7 mm at 5 s; 0.003 had it within 2 mm at 3 s).
+CASES = {"inverted": ("default.yaml", 8.0, 5.0), "hanging": ("hanging.yaml", 8.0, 3.0)}
 
 
 def _mismatched(name: str, estimator: bool):
@@ -42,10 +46,10 @@ def _mismatched(name: str, estimator: bool):
 
 @pytest.mark.parametrize("case", CASES)
 def test_estimator_removes_the_offset_and_holds_the_true_lean(case):
-    name, duration = CASES[case]
+    name, duration, settled = CASES[case]
     cfg, wind, m_s_true = _mismatched(name, estimator=True)
     trace = run_loop(cfg, TARGET, duration=duration)
-    after = trace.t >= trace.reference_end + 3.0
+    after = trace.t >= trace.reference_end + settled
     assert after.any()
     err = np.linalg.norm(trace.x[after, :3] - TARGET, axis=1)
     assert err.max() < 0.002, err.max()
@@ -59,7 +63,7 @@ def test_estimator_removes_the_offset_and_holds_the_true_lean(case):
 
 @pytest.mark.parametrize("case", CASES)
 def test_without_the_estimator_the_offset_stays(case):
-    name, duration = CASES[case]
+    name, duration, _ = CASES[case]
     cfg, _, _ = _mismatched(name, estimator=False)
     # long rails: the crane's trolley swings past the end stops on its way to its offset
     cfg = replace(cfg, sim=replace(cfg.sim, travel_margin=100.0))
