@@ -3,7 +3,8 @@ grid (bench/quality.py runs all of them): with perfect sensors the load arrives 
 within 1.2× the plain Ruckig move's duration with under 0.1° of sway left at the pole
 length and the sphere's mass ±30 %, and on the crane with less residual sway than the
 best input shaper at a wrong length; with the shipped sensors and up to two untold
-periods of delay the crane meets the 1.2× and 0.1° at the length ±30 % too."""
+periods of delay the crane meets the 1.2× and 0.1° at the length ±30 % too, and the
+inverted pole with its pivot encoder without delay."""
 
 from __future__ import annotations
 
@@ -60,6 +61,20 @@ def test_on_the_crane_a_real_sensor_and_an_untold_delay_meet_the_bar(preset, del
     pole 30 % off it, up to two control periods of actuator delay nobody configured
     (the mass ±30 % and one period in the bench)."""
     case = run_case(CRANE, CRANE.moves[1], plant, OURS, sensing=(preset, delay))
+    assert case.fault is None, case
+    assert case.ratio <= MAX_RATIO, case
+    assert case.residual_deg <= MAX_RESIDUAL_DEG, case
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "plant", [PLANTS[0], *MISMATCHES], ids=["nominal", *[p[0] for p in MISMATCHES]]
+)
+def test_the_inverted_pole_with_its_pivot_encoder_meets_the_bar_without_delay(plant):
+    """The sensing table's inverted row without delay: the shipped pivot encoder (0.05°
+    steps, no sway rate), the length or the mass ±30 %. With one or two untold periods
+    a pole 30 % off misses (the README's known limits), so those rows are the bench's."""
+    case = run_case(INVERTED, INVERTED.moves[1], plant, OURS, sensing=("pivot_encoder", 0))
     assert case.fault is None, case
     assert case.ratio <= MAX_RATIO, case
     assert case.residual_deg <= MAX_RESIDUAL_DEG, case
