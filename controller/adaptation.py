@@ -80,6 +80,14 @@ SWAY_FLOOR = 1e-4
 #: is the fit's own approximation, which its residuals do not show. (1e-4 m kept the
 #: inverted pole's 0.3 m moves waiting for the estimate: 1.22-1.37x.)
 RESIDUAL_FLOOR = 1e-5
+#: A window whose offset reaches beyond this share of the length (30°, past both
+#: configurations' sway limits) is not fitted: a pole swinging to 50° fitted itself to a
+#: confident 0.572 ± 0.003 m for 0.35 m from exact samples (l/h and z̈_B taken at a length
+#: far off have more than one length that holds).
+MAX_SWAY = 0.5
+#: Refits of a window's terms at its own estimate before it is given up (from a length
+#: 30 % off, two or three).
+REFITS = 6
 #: Position samples kept to interpolate at the sway samples' times.
 POSITIONS_KEPT = 512
 
@@ -114,6 +122,7 @@ class LengthEstimator:
         self._sign = params.sign
         self._g = params.g
         self._prior = params.l
+        self._last_length = params.l  # the terms' length when the fit has none, m
         time_constant = math.sqrt(params.l / params.g)
         self._first_fit_s = FIRST_FIT_TIME_CONSTANTS * time_constant
         self._window_s = WINDOW_TIME_CONSTANTS * time_constant
@@ -285,6 +294,11 @@ class LengthEstimator:
         (:data:`REST_REFUTED`)."""
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window])  # (n, 2)
+        reach = MAX_SWAY * (self.length or self._last_length)
+        if (offsets * offsets).sum(axis=1).max() > reach * reach:
+            if not closed:  # a pole near falling: its terms have more than one fixed point
+                self._open = _Sums()
+            return
         recent = _since(recent, times[0])
         t = np.array([t for t, _ in recent])
         p = np.array([v for _, v in recent])
@@ -293,17 +307,24 @@ class LengthEstimator:
         sums = self._window_sums(tau, offsets, positions, at_rest=False)
         if at_rest:
             rested = self._window_sums(tau, offsets, positions, at_rest=True)
-            if not _refutes(sums, rested):
+            if rested is not None and (sums is None or not _refutes(sums, rested)):
                 sums = rested
+        if sums is None:  # its terms never matched its length: it says nothing
+            if not closed:
+                self._open = _Sums()
+            return
         if closed:
             self._closed = self._closed.plus(sums)
             self.windows += 1
         else:
             self._open = sums
 
-    def _window_sums(self, tau, offsets, positions, at_rest: bool) -> _Sums:
+    def _window_sums(self, tau, offsets, positions, at_rest: bool) -> _Sums | None:
         """A window's sums; the terms taken at the estimate (l/h, z̈_B) are refitted with
-        the window's own estimate until it holds. At rest the sphere's start velocity is
+        the window's own estimate until it holds, from the last estimate the fit gave
+        (the prior before any: a window after one a push dropped starts from where the
+        fit was); None if it does not hold within :data:`REFITS` (its terms would belong
+        to another length than its estimate). At rest the sphere's start velocity is
         none (only its start position is a nuisance) and a row per axis says its start
         acceleration is none: 2c + Φ̈(0)/l = 0, Φ̈(0) = s·o₀·g, weighed as the data
         (its noise, that of o₀ times g/l, over the samples' own)."""
@@ -315,8 +336,8 @@ class LengthEstimator:
 
         y_t = detrended(positions[:, :2] + offsets)  # (n, 2)
         push_t = detrended(tau * tau)  # the regressor of a steady push's c, (n,)
-        length = self.length or self._prior
-        for _ in range(3):  # until the length the terms are taken at holds (once, mostly)
+        length = self.length or self._last_length
+        for _ in range(REFITS):  # until the length the terms are taken at holds
             phi_t = detrended(self._phi(tau, offsets, positions[:, 2], length))
             sums = _Sums.of_window(phi_t, push_t, y_t, len(columns))
             if at_rest:
@@ -329,11 +350,14 @@ class LengthEstimator:
                 total = self._closed.plus(sums)
                 theta = np.linalg.solve(total.normal, total.rhs)
             except np.linalg.LinAlgError:
-                break
-            if theta[0] <= 0.0 or abs(1.0 / theta[0] / length - 1.0) < 1e-3:
-                break
+                return sums  # a window alone cannot part a lean from a push yet
+            if theta[0] <= 0.0:  # no length yet (noise): the terms stay at the last one
+                return sums
+            if abs(1.0 / theta[0] / length - 1.0) < 1e-3:
+                self._last_length = 1.0 / theta[0]
+                return sums
             length = 1.0 / theta[0]
-        return sums
+        return None
 
     def _phi(self, tau, offsets, z_A, length: float) -> np.ndarray:
         """Φ (n, 2) over a window at the pole length ``length``, m."""

@@ -200,3 +200,27 @@ def test_a_rig_without_position_encoders_has_its_length_estimated_from_the_veloc
     assert ctl.plant.l == pytest.approx(1.3, rel=0.03)
     length, std = ctl.length_estimate()
     assert abs(length - 1.3) < 3.0 * std + 1e-3
+
+
+def test_a_swing_far_past_the_sway_limit_after_a_dropped_window_gives_no_confident_length():
+    """The inverted pole 30 % shorter than the model, pushed by 8 N until it swings to
+    50°, its window dropped every 0.3 s (as pushes drop it): the windows after a drop
+    took their terms (l/h, z̈_B) at the prior, and once read 0.126 ± 0.0007 m for
+    0.35 m; windows past 30° are not fitted now, and no trusted estimate (std under 5 %)
+    is more than a few of its deviations off."""
+    truth = PlantParams(l=0.35, configuration="inverted")
+    settings = SimSettings(initial_state=(0, 0, 0, 0, 0, 0, 0.02, 0, 0, 0), seed=4)
+    sim = Simulator(truth, settings, DT, Sensors())
+    est = LengthEstimator(PlantParams(l=0.5, configuration="inverted"))
+    trusted = []
+    for k in range(round(1.5 / DT)):
+        if k % 60 == 30:
+            est.reset()
+        est.update(sim.measure())
+        x = sim.state
+        push = 8.0 * math.sin(7.0 * k * DT)
+        sim.step([push + 60.0 * x[6] + 8.0 * x[8], 0.0, truth.total_mass * truth.g])
+        if est.length is not None and est.std < 0.05 * est.length:
+            trusted.append((est.length, est.std))
+    assert trusted  # the early windows, before the swing grows, say something
+    assert max(abs(length - 0.35) / std for length, std in trusted) < 5.0
