@@ -51,6 +51,7 @@ class CommandDelay:
             else None
         )
         self.steps = delay.steps
+        self._t: float | None = None  # the last step's time, s
         self.sent: collections.deque[np.ndarray] = collections.deque(
             [u_op.copy() for _ in range(max_steps + 2)], maxlen=max_steps + 2
         )
@@ -64,6 +65,20 @@ class CommandDelay:
         self.steps = steps
         if self._identifier is not None:
             self._identifier.steps = steps
+
+    def advance(self, t: float, dt: float) -> None:
+        """A step at t s (control period dt s) begins: for each period since the last
+        step that had none (a state the loop did not answer), the rig held the force
+        sent last, so it is in the forces sent once more (they are one per period: the
+        filter's input and the prediction over the delay read them so)."""
+        last, self._t = self._t, t
+        skipped = 0 if last is None else round((t - last) / dt) - 1
+        if skipped <= 0:
+            return
+        for _ in range(min(skipped, len(self.sent))):
+            self.sent.appendleft(self.sent[0].copy())
+        if self._identifier is not None:
+            self._identifier.skipped()
 
     def update(self, t: float, dt: float, samples, x: np.ndarray, forces_act: bool) -> int:
         """The delay to compensate in the step at t s (control period dt s), measured from
@@ -84,6 +99,7 @@ class CommandDelay:
         """Forget the forces sent (stale after a gap): each becomes u (3,) N."""
         for sent in self.sent:
             sent[:] = u
+        self._t = None
 
 
 def _every_period(measured: dict[str, Channel], dt: float) -> bool:

@@ -52,6 +52,7 @@ class DelayIdentifier:
         self._bb = np.zeros(self._n)
         self._ee = 0.0
         self._count_since = 0  # updates since the last choice
+        self._gap = False  # periods were skipped before the next update
 
     @property
     def correlations(self) -> np.ndarray:
@@ -66,8 +67,13 @@ class DelayIdentifier:
         self._updates += 1
         # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted over the
         # last period if the delay is d; the newest is d = 0, the others shift down
-        self._b[1:] = self._b[:-1]
-        self._b[0] = self._B_v @ (sent[0] - sent[1])
+        if self._gap:  # after skipped periods: all of them anew from the forces
+            forces = np.array(sent)
+            self._b = (forces[: self._n] - forces[1 : self._n + 1]) @ self._B_v.T
+            self._gap = False
+        else:
+            self._b[1:] = self._b[:-1]
+            self._b[0] = self._B_v @ (sent[0] - sent[1])
         if velocity is None:
             self._expected = self._e_prev = None
             return self.steps
@@ -86,6 +92,13 @@ class DelayIdentifier:
             self._e_prev = e
         self._expected = velocity + self._A_v @ x_hat
         return self.steps
+
+    def skipped(self) -> None:
+        """Periods passed without an update (states the loop did not answer): the forces'
+        history is rebuilt at the next update, and no difference spans the gap (the
+        velocities' change over two periods is not one period's response)."""
+        self._gap = True
+        self._expected = self._e_prev = None
 
     def _choose(self) -> None:
         rho = self.correlations

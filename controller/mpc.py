@@ -247,6 +247,7 @@ class AntiSwayController:
                 self._pending = None
         dt = self.settings.dt
         est, plan, delay = self.estimator, self._plan, self._delay
+        delay.advance(t, dt)
         z = est.update(t, samples, delay.sent[delay.steps], plan.drift_at(t - dt))
         d = delay.update(t, dt, samples, z[:NX], self.forces_act)
         if self._length is not None:

@@ -228,29 +228,36 @@ def test_a_tightened_file_limit_still_binds_a_remote_reload():
 
 
 # -- delay compensation -----------------------------------------------------------------
-def single_move_with_delay(delay_steps: int, told: bool, identify: bool = True, drop=0.0):
+def single_move_with_delay(
+    delay_steps: int, told: bool, identify: bool = True, drop=0.0, unanswered=0.0, seed=1
+):
     """The single move (0.5 m along x) in-process with the real plant and its pivot
     encoder, the command reaching it ``delay_steps`` periods late and a share ``drop`` of
-    commands lost (the plant then holds the previous force); the delay ``told`` to the
-    loop or not, measured by the controller or not. Returns (max sway °, final error m)."""
+    commands lost (the plant then holds the previous force), a share ``unanswered`` of
+    the states never given to the loop (a node that answers only the newest of two);
+    the delay ``told`` to the loop or not, measured by the controller or not. Returns
+    (max sway °, final error m, the delay the loop compensates at the end)."""
     cfg = cfg_with(f"controller.delay.identify={str(identify).lower()}")
     loop = ControlLoop(cfg, delay_steps=delay_steps if told else None)
     sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     loop.target(Target(seq=0, t=0.2, position=[0.5, 0.0, 0.0]))
     line = [sim.safe_force()] * delay_steps
     held = sim.safe_force()
     peak = 0.0
     for k in range(int(5.0 / cfg.controller.dt)):
-        cmd, _ = loop.state(state_message(sim, k), now=sim.t)
-        line.append(np.array(cmd.u))
+        if unanswered and rng.random() < unanswered:
+            line.append(line[-1])  # no command for this state: the rig holds the last
+        else:
+            cmd, _ = loop.state(state_message(sim, k), now=sim.t)
+            line.append(np.array(cmd.u))
         arriving = line.pop(0)
         if rng.random() >= drop:
             held = arriving
         sim.step(held)
         assert sim.fault is None
         peak = max(peak, sway_deg(sim.state))
-    return peak, abs(sim.state[POS][0] - 0.5)
+    return peak, abs(sim.state[POS][0] - 0.5), loop.status().delay_steps
 
 
 @pytest.mark.slow
@@ -260,18 +267,31 @@ def test_delay_compensation_keeps_the_single_move_within_bounds():
     # it; told, the move is as without delay, also with 10 % of the commands lost; untold,
     # the controller measures it from the response and compensates it too. At 40 ms the
     # uncompensated loop fails.
-    sway_free, _ = single_move_with_delay(0, told=False)
-    sway_off, error_off = single_move_with_delay(4, told=False, identify=False)
-    sway_on, error_on = single_move_with_delay(4, told=True)
+    sway_free, _ = single_move_with_delay(0, told=False)[:2]
+    sway_off, error_off = single_move_with_delay(4, told=False, identify=False)[:2]
+    sway_on, error_on = single_move_with_delay(4, told=True)[:2]
     assert sway_on < 16.0 and error_on < 0.001
     assert sway_on < sway_free + 0.1 < sway_off and error_on < error_off
-    sway_found, error_found = single_move_with_delay(4, told=False)
+    sway_found, error_found = single_move_with_delay(4, told=False)[:2]
     assert sway_found < 16.0 and error_found < 0.001 and sway_found < sway_off
-    sway_drop, error_drop = single_move_with_delay(4, told=True, drop=0.1)
+    sway_drop, error_drop = single_move_with_delay(4, told=True, drop=0.1)[:2]
     assert sway_drop < 16.0 and error_drop < 0.001
     assert single_move_with_delay(8, told=False, identify=False)[0] > 16.0
-    sway_40, error_40 = single_move_with_delay(8, told=False)
+    sway_40, error_40 = single_move_with_delay(8, told=False)[:2]
     assert sway_40 < 16.0 and error_40 < 0.001
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_delay_is_measured_when_the_loop_leaves_states_unanswered(seed):
+    """Four untold periods, and 30 % of the states never reach the loop (a node that
+    answers only the newest of two): the forces sent are one per period again (the rig
+    held the last through the gap) and no velocity difference spans one, so the
+    measurement finds the delay (without that: 0 periods with the first seed, 0.97°
+    left at rest)."""
+    sway, error, found = single_move_with_delay(4, told=False, unanswered=0.3, seed=seed)
+    assert found == 4
+    assert sway < 16.0 and error < 0.001
 
 
 def test_settings_stay_frozen_dataclasses():  # the policy walks them with dataclasses.fields
