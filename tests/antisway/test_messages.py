@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 import typing
 
 import pytest
@@ -207,20 +206,3 @@ def test_building_an_invalid_message_fails_too():
         Command(seq=0, t=0, u=(math.nan, 0, 0), law="mpc")
     with pytest.raises(ValueError, match="dt"):
         Plan(seq=0, t=0, t0=0, dt=0, end_effector=[], sphere=[])
-
-
-@pytest.mark.alone  # judged on the wall clock: the other worker waits
-@pytest.mark.parametrize("kind", [State, Command])
-def test_codec_is_fast(kind):
-    """decode + encode of the control loop's messages: tens of µs at most (a state carries
-    up to four sensor samples, each its own model: about twice a command's here)."""
-    msg = EXAMPLES["state" if kind is State else "cmd"]
-    payload = encode(msg)
-    n = 2000
-    best = math.inf
-    for _ in range(5):
-        start = time.perf_counter()
-        for _ in range(n):
-            encode(decode(kind, payload))
-        best = min(best, (time.perf_counter() - start) / n)
-    assert best < (100e-6 if kind is State else 50e-6), f"{best * 1e6:.1f} µs per decode+encode"

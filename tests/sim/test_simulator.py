@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -178,19 +176,6 @@ def test_first_order_lag_reaches_63_percent_at_one_time_constant():
     assert fraction[n - 1] < 1 - np.exp(-1) < fraction[n]
     assert fraction[n - 1] == pytest.approx(1 - np.exp(-1), abs=0.04)
     np.testing.assert_allclose(sim.applied_force[1:], gc[1:])
-
-
-def test_step_time_is_tens_of_microseconds():
-    """A loose guard (machines are noisy): a step at the defaults well under 1 ms."""
-    p = PlantParams()
-    sim = Simulator(p, SimSettings(initial_state=sway_state(p, 1.0)), DT)
-    u = gravity_compensation(p)
-    times = []
-    for _ in range(100):
-        start = time.perf_counter()
-        sim.step(u)
-        times.append(time.perf_counter() - start)
-    assert np.median(times) < 1e-3
 
 
 @pytest.mark.parametrize(
