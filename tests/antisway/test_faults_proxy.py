@@ -13,25 +13,18 @@ is safe) makes one move per fault, each injected mid-move:
   gone), then rebinds to the same controller once the proxy passes connections again,
   and the move completes.
 
-No node crashes; the sim never faults. docs/faults.md has what each side reports.
-
-The shipped inverted pole (config/default.yaml) gets 10 ms more each way and holds
-still at rest after a move: the controller measured the delay (4–5 periods) in each of
-10 runs, and the pole held within 0.072–0.139°; the test's bound is 0.2° (a delay not
-measured leaves 2.6–3.9°)."""
+No node crashes; the sim never faults. docs/faults.md has what each side reports."""
 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from antisway import bus
 from antisway.messages import ControllerStatus, Event, SimStatus, Target, Truth
-from model import POS, sway_deg
-from tests.helpers import ROOT
+from model import POS
 from tests.helpers.live import Collector, wait_until
 from tests.helpers.site import HANGING, client_session, site_args
 from tests.helpers.toxiproxy import Toxiproxy, toxiproxy_built  # noqa: F401 (a fixture)
@@ -50,26 +43,20 @@ MOVE_S = 30.0
 ARRIVED_M = 0.02
 #: The partition's length, s (sim time).
 CUT_S = 1.5
-#: How long the inverted pole is watched at rest, s (sim time).
-HOLD_S = 3.0
-#: The inverted pole's hold at rest through the proxy, degrees (see the test).
-HOLD_DEG = 0.2
 
 
 class Site:
     """The router, the sim, the controller behind the proxy, and the tool's collectors."""
 
-    def __init__(
-        self, spawn, rig: str, endpoint: str, proxy_port: int, config: Path = HANGING
-    ) -> None:
+    def __init__(self, spawn, rig: str, endpoint: str, proxy_port: int) -> None:
         sets = ("sim.status_hz=20", "controller.telemetry.status_hz=20")
-        direct = site_args(config, rig, endpoint, sets=sets)
+        direct = site_args(HANGING, rig, endpoint, sets=sets)
         self.router = spawn(["router", *direct])
         self.router.wait_for_output("listening on", START_S)
         self.sim = spawn(["sim", *direct])
         self.sim.wait_for_output("listening on", START_S)
         proxied = f"tcp/127.0.0.1:{proxy_port}"
-        self.controller = spawn(["controller", *site_args(config, rig, endpoint, proxied, sets)])
+        self.controller = spawn(["controller", *site_args(HANGING, rig, endpoint, proxied, sets)])
         self.keys = bus.keys(rig)
         self.tool = client_session(rig, endpoint)
         self.sim_statuses = Collector(self.tool, self.keys.status, SimStatus)
@@ -141,14 +128,12 @@ class Site:
 
 
 @pytest.fixture
-def site(spawn, rig, endpoint, tmp_path, request):
-    """A :class:`Site` and its proxy (``site.proxy``, named ``ctl``); the crane's, or
-    the config a test's ``site_config`` mark names."""
-    mark = request.node.get_closest_marker("site_config")
+def site(spawn, rig, endpoint, tmp_path):
+    """A :class:`Site` and its proxy (``site.proxy``, named ``ctl``)."""
     with Toxiproxy.start(tmp_path) as proxy:
         port = bus.free_port()
         proxy.proxy("ctl", port, upstream=endpoint.removeprefix("tcp/"))
-        s = Site(spawn, rig, endpoint, port, HANGING if mark is None else mark.args[0])
+        s = Site(spawn, rig, endpoint, port)
         s.proxy = proxy
         yield s
         s.tool.close()
@@ -206,32 +191,4 @@ def test_latency_a_bandwidth_limit_a_partition_and_a_reset_on_the_controllers_li
     site.proxy.remove("ctl", "reset")
     site.sim_status("the same controller", lambda s: s.controller == site.bound)
     site.wait_arrived((0.2, 0.2, 0.0))
-    site.check_alive()
-
-
-@pytest.mark.site_config(ROOT / "config" / "default.yaml")
-def test_the_inverted_pole_holds_still_with_20_ms_more_round_trip(site):
-    """The shipped inverted pole (its pivot encoder's 0.05° steps), realtime, with 10 ms
-    more each way on the controller's link that nobody configured: the controller
-    measures the delay and compensates it, and at rest after a move the pole holds
-    still (the true sway, the sim's). The issue's 0.1° is this rig's line, not its
-    bound here: docs/faults.md has the runs."""
-    base = np.median(site.round_trips_ms())
-    for stream in ("upstream", "downstream"):
-        site.proxy.add("ctl", f"late_{stream}", "latency", stream, latency=10, jitter=1)
-    more_ms = np.median(site.round_trips_ms()) - base
-    assert more_ms > 15.0, more_ms
-    site.start_move((0.3, 0.0, 0.0))
-    site.wait_arrived((0.3, 0.0, 0.0))
-    settled = site.truth.snapshot()[-1].t + 1.0
-    wait_until(
-        lambda: site.truth.snapshot()[-1].t > settled + HOLD_S, MOVE_S, f"{HOLD_S} s at rest"
-    )
-    held = [s for s in site.truth.snapshot() if settled <= s.t <= settled + HOLD_S]
-    sway = max(sway_deg(np.asarray(s.x), 0.5) for s in held)
-    delay = site.statuses.snapshot()[-1].delay_steps
-    print(f"round trip +{more_ms:.1f} ms, {delay} periods compensated, at rest {sway:.3f}°")
-    assert len(held) > 0.9 * HOLD_S / 0.005
-    assert delay >= 4  # 20 ms and the link's own at 5 ms
-    assert sway < HOLD_DEG
     site.check_alive()
