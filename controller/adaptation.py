@@ -295,21 +295,19 @@ class LengthEstimator:
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window])  # (n, 2)
         reach = MAX_SWAY * (self.length or self._last_length)
-        if (offsets * offsets).sum(axis=1).max() > reach * reach:
-            if not closed:  # a pole near falling: its terms have more than one fixed point
-                self._open = _Sums()
-            return
-        recent = _since(recent, times[0])
-        t = np.array([t for t, _ in recent])
-        p = np.array([v for _, v in recent])
-        positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
-        tau = times - times[0]
-        sums = self._window_sums(tau, offsets, positions, at_rest=False)
-        if at_rest:
-            rested = self._window_sums(tau, offsets, positions, at_rest=True)
-            if rested is not None and (sums is None or not _refutes(sums, rested)):
-                sums = rested
-        if sums is None:  # its terms never matched its length: it says nothing
+        sums = None  # past MAX_SWAY (a pole near falling) the window says nothing
+        if (offsets * offsets).sum(axis=1).max() <= reach * reach:
+            recent = _since(recent, times[0])
+            t = np.array([t for t, _ in recent])
+            p = np.array([v for _, v in recent])
+            positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
+            tau = times - times[0]
+            sums = self._window_sums(tau, offsets, positions, at_rest=False)
+            if at_rest:
+                rested = self._window_sums(tau, offsets, positions, at_rest=True)
+                if rested is not None and (sums is None or not _refutes(sums, rested)):
+                    sums = rested
+        if sums is None:  # too far a swing, or terms that never matched its length
             if not closed:
                 self._open = _Sums()
             return
