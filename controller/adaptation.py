@@ -218,7 +218,7 @@ class LengthEstimator:
         latest)."""
         while self._ready:
             window, recent, closed, at_rest = self._ready.popleft()
-            if window is None:  # the open window moved too little: it says nothing
+            if window is None:  # moved too little, or not fittable: it says nothing
                 self._open = _Sums()
             elif closed or not self._ready:
                 self._fit(window, recent, closed, at_rest)
@@ -285,6 +285,8 @@ class LengthEstimator:
             window = list(window)
         if recent is not None:
             self._ready.append((window, recent, closed, at_rest))
+        else:  # it cannot be fitted: it says nothing
+            self._ready.append((None, None, closed, at_rest))
 
     def _fit(self, window: list, recent: tuple, closed: bool, at_rest: bool) -> None:
         """One window's least-squares sums (both axes), from its sway samples and the
@@ -307,15 +309,13 @@ class LengthEstimator:
                 rested = self._window_sums(tau, offsets, positions, at_rest=True)
                 if rested is not None and (sums is None or not _refutes(sums, rested)):
                     sums = rested
+        # the open window's sums are this window's (or its earlier part's): replaced
+        self._open = sums if sums is not None and not closed else _Sums()
         if sums is None:  # too far a swing, or terms that never matched its length
-            if not closed:
-                self._open = _Sums()
             return
         if closed:
             self._closed = self._closed.plus(sums)
             self.windows += 1
-        else:
-            self._open = sums
 
     def _window_sums(self, tau, offsets, positions, at_rest: bool) -> _Sums | None:
         """A window's sums; the terms taken at the estimate (l/h, z̈_B) are refitted with

@@ -224,3 +224,23 @@ def test_a_swing_far_past_the_sway_limit_after_a_dropped_window_gives_no_confide
             trusted.append((est.length, est.std))
     assert trusted  # the early windows, before the swing grows, say something
     assert max(abs(length - 0.35) / std for length, std in trusted) < 5.0
+
+
+@pytest.mark.parametrize("conf", ["inverted", "hanging"])
+def test_the_information_only_grows_while_the_pole_swings(conf):
+    """More samples say more: a window that closes is counted once (not again as the
+    open window's until the next is fitted), so Σ Φ̃² never drops step to step."""
+    truth = PlantParams(l=0.35 if conf == "inverted" else 1.3, configuration=conf)
+    sim = Simulator(truth, SimSettings(initial_state=(0,) * 6 + (0.02, 0, 0, 0), seed=4),
+                    DT, Sensors())  # fmt: skip
+    est = LengthEstimator(PlantParams(l=0.5 if conf == "inverted" else 1.0, configuration=conf))
+    seen = []
+    for k in range(round(6.0 / DT)):
+        est.update(sim.measure())
+        seen.append(est.information)
+        x = sim.state
+        hold = 60.0 * x[6] + 8.0 * x[8] if conf == "inverted" else 0.0
+        sim.step([3.0 * math.sin(7.0 * k * DT) + hold, 0.0, truth.total_mass * truth.g])
+    assert est.windows >= 2
+    drops = [(k, a, b) for k, (a, b) in enumerate(zip(seen, seen[1:])) if b < 0.99 * a]
+    assert not drops
