@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from controller.delay import DelayIdentifier
+from controller.estimator import MAX_HISTORY
 from controller.settings import ControllerSettings
 from model.sensors import Channel, Sample
 
@@ -55,6 +56,12 @@ class CommandDelay:
         self.sent: collections.deque[np.ndarray] = collections.deque(
             [u_op.copy() for _ in range(max_steps + 2)], maxlen=max_steps + 2
         )
+        # (time sent s, force (3,) N), newest first, as far back as the filter's history
+        # and the longest delay reach; and the force "sent" before the oldest
+        self._log: collections.deque[tuple[float, np.ndarray]] = collections.deque(
+            maxlen=MAX_HISTORY + max_steps + 2
+        )
+        self._before = u_op.copy()
 
     def set_steps(self, steps: int) -> None:
         """Compensate ``steps`` control periods (at most the longest delay kept); with
@@ -90,6 +97,27 @@ class CommandDelay:
         self.steps = self._identifier.update(velocity, x, self.sent)
         return self.steps
 
+    def record(self, t: float, u: np.ndarray) -> None:
+        """The force u (3,) N was sent at t s (the step's own)."""
+        self.sent.appendleft(u)
+        self._log.appendleft((t, u))
+
+    def replace_last(self, u: np.ndarray) -> None:
+        """The rig held u (3,) N in place of the force sent last."""
+        self.sent[0] = u
+        if self._log:
+            self._log[0] = (self._log[0][0], u)
+
+    def acting(self, t: float, dt: float) -> np.ndarray:
+        """The force (3,) N that acted over the control period ending at t s with the
+        delay compensated now: the last one sent by t − (1 + steps)·dt (the rig holds a
+        force until the next arrives)."""
+        sent_by = t - (1 + self.steps) * dt + 1e-9
+        for t_sent, u in self._log:
+            if t_sent <= sent_by:
+                return u
+        return self._before
+
     def in_flight(self) -> np.ndarray:
         """The forces (d, 3) N sent in the last d = steps periods, oldest first: they act
         before the one the step computes."""
@@ -99,6 +127,8 @@ class CommandDelay:
         """Forget the forces sent (stale after a gap): each becomes u (3,) N."""
         for sent in self.sent:
             sent[:] = u
+        self._log.clear()
+        self._before = np.array(u, dtype=float)
         self._t = None
 
 

@@ -36,13 +36,19 @@ aims for (measured: the push scenario's peak sway doubled, 4.2° → 8.9°). An
 innovation beyond ``jump_gate`` standard deviations is therefore taken as a jump:
 the state's covariance is opened (and its correlation with the disturbance dropped)
 before the sample is taken, so the state follows the measurement and the disturbance
-estimate stays.
+estimate stays. Only the body whose channel jumped is opened: a jump of the sway is the
+sphere's (the end-effector where it was); one of the end-effector's position or velocity
+is the end-effector's, the sphere where it was, so the sway (the sphere's offset from
+the end-effector) takes the opposite horizontal change. Opening the whole state on an
+end-effector's jump (what a delay nobody told makes of every push of the force) left the
+sway free between a slow camera's samples: the crane's estimate swung by 5–9° while the
+true sway was under 1°.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,6 +69,23 @@ _NO_DRIFT = np.zeros(NX)
 _NO_DRIFT.flags.writeable = False
 #: A jump (a push) opens the state's variance by this much, per component: m², (m/s)².
 JUMP_VARIANCE = np.r_[np.full(3, 1e-4), np.full(3, 1e-2), np.full(2, 1e-4), np.full(2, 1e-1)]
+
+
+def _openings() -> tuple[np.ndarray, np.ndarray]:
+    """The state covariance's openings (10, 10) for a jump of the end-effector (its
+    position and velocity by δ, the sway's offset and rate by −δ horizontally: the
+    sphere stays) and of the sphere (the sway's offset and rate)."""
+    T = np.zeros((NX, 6))  # the state's change per end-effector jump (δp, δv)
+    T[:6] = np.eye(6)
+    T[SWAY_START : SWAY_START + 2, 0:2] = -np.eye(2)
+    T[SWAY_START + 2 : SWAY_START + 4, 3:5] = -np.eye(2)
+    end_effector = T @ np.diag(JUMP_VARIANCE[:6]) @ T.T
+    sphere = np.diag(np.r_[np.zeros(6), JUMP_VARIANCE[6:]])
+    return end_effector, sphere
+
+
+#: What a jump of the end-effector's channels and of the sway opens (see the module's doc).
+EE_OPENING, SPHERE_OPENING = _openings()
 #: How far back a late sample may be taken, control periods (older ones are dropped).
 MAX_HISTORY = 64
 #: Two covariances are the same when they differ by at most this fraction of the
@@ -302,6 +325,18 @@ class DisturbanceEstimator:
             self._replay(oldest)
         return self.z
 
+    def reinput(self, force_at: Callable[[float], np.ndarray]) -> np.ndarray:
+        """The forces that acted were others than the filter was given (a delay found to
+        be another): each period kept takes ``force_at(its time)`` (3,) N as the force
+        that led to it, and the filter is run again from the oldest (its prior stays).
+        Returns the estimate now (15,)."""
+        history = self._history
+        for i in range(1, len(history)):
+            history[i].u = np.asarray(force_at(history[i].t), dtype=float)
+        if history:
+            self._replay(0)
+        return self.z
+
     def predict_ahead(self, inputs: np.ndarray, drifts=None) -> np.ndarray:
         """The estimate (15,) after the forces ``inputs`` (n, 3) N act for one period each
         (and the plan's drifts, n of (10,) or None), from the current one; the filter is
@@ -382,10 +417,14 @@ class DisturbanceEstimator:
         beyond = np.abs(innovation) > bounds
         jump = bool(beyond.any())
         if jump:
-            self.jumps += 1  # a push: open the state, keep the disturbance
-            self.sway_jumps += bool(beyond[idx >= SWAY_START].any())
+            self.jumps += 1  # a push: open the body's state, keep the disturbance
+            sphere = bool(beyond[idx >= SWAY_START].any())
+            self.sway_jumps += sphere
             P = P.copy()
-            P[:NX, :NX] += np.diag(JUMP_VARIANCE)
+            if sphere:
+                P[:NX, :NX] += SPHERE_OPENING
+            if beyond[idx < SWAY_START].any():
+                P[:NX, :NX] += EE_OPENING
             P[:NX, NX:] = 0.0
             P[NX:, :NX] = 0.0
             S = P[np.ix_(idx, idx)] + np.diag(R)

@@ -223,7 +223,7 @@ class AntiSwayController:
     def force_applied(self, u) -> None:
         """The force (3,) N the rig held in place of the one the last step returned (a
         hot standby's: the active controller's), for the estimator's next prediction."""
-        self._delay.sent[0] = np.array(u, dtype=float)
+        self._delay.replace_last(np.array(u, dtype=float))
 
     # -- the step -----------------------------------------------------------------
     def step(self, t: float, y) -> np.ndarray:
@@ -249,7 +249,10 @@ class AntiSwayController:
         est, plan, delay = self.estimator, self._plan, self._delay
         delay.advance(t, dt)
         z = est.update(t, samples, delay.sent[delay.steps], plan.drift_at(t - dt))
+        d_before = delay.steps
         d = delay.update(t, dt, samples, z[:NX], self.forces_act)
+        if d != d_before:  # the filter was given the forces of another delay: again
+            z = est.reinput(lambda t_i: delay.acting(t_i, dt))
         if self._length is not None:
             self._length.update(samples, est.sway_jumps)
         if d:  # the state when this force acts: the forces sent meanwhile act first
@@ -277,7 +280,7 @@ class AntiSwayController:
         if u_ff is not None:
             u += u_ff
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
-        delay.sent.appendleft(u.copy())
+        delay.record(t, u.copy())
         self.stats = StepStats(
             t=t,
             law=law,

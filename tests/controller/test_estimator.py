@@ -24,8 +24,10 @@ TARGET = [0.5, 0.0, 0.0]
 #: config, run s, and when the offset is gone, s after the reference's end: the inverted
 #: rig learns a steady push on its sphere slowly (config/default.yaml's
 #: sphere_force_drift 0.001 N/√s, chosen for its encoder's steps: 2.2 mm left at 4 s,
-#: 0.7 mm at 5 s; 0.003 had it within 2 mm at 3 s).
-CASES = {"inverted": ("default.yaml", 8.0, 5.0), "hanging": ("hanging.yaml", 8.0, 3.0)}
+#: 0.7 mm at 5 s; 0.003 had it within 2 mm at 3 s); the crane's state follows its camera
+#: more (config/hanging.yaml's model_std 1e-3 m/s: 2.5 mm left at 3.5 s, 1.1 mm at 4 s;
+#: the default 1e-4 had it within 2 mm at 3 s).
+CASES = {"inverted": ("default.yaml", 8.0, 5.0), "hanging": ("hanging.yaml", 8.0, 4.0)}
 
 
 def _mismatched(name: str, estimator: bool):
@@ -155,3 +157,54 @@ def test_an_untold_delay_jumps_the_end_effector_but_not_the_sway():
     run_loop(cfg, TARGET, duration=1.0, controller=ctl)
     assert ctl.estimator.jumps >= 1
     assert ctl.estimator.sway_jumps == 0
+
+
+def test_an_untold_delay_leaves_the_sway_estimate_with_the_truth():
+    """The end-effector's jumps of an untold delay open the end-effector's state, not the
+    sphere's: between the camera's samples (25 Hz, 40 ms late) the sway estimate stays
+    with the true sway (it swung by up to 160 mm while the true sway was under 16 mm when
+    every jump opened the whole state)."""
+    from sim import Simulator
+
+    cfg = config("hanging.yaml", ["sim.actuator.delay_s=0.04"])
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    ctl.set_target((0.3, 0.0, 0.0))
+    errors = []
+    while sim.t < 1.0:
+        ctl.step(sim.t, sim.measure())
+        if ctl.delay_steps:  # measured: the estimate is for when the force acts
+            break
+        errors.append(abs(ctl.estimate[6] - sim.state[6]))
+        sim.step(np.array(ctl.stats.u))
+    assert ctl.estimator.jumps >= 1 and len(errors) >= 8
+    assert max(errors) < 0.005, max(errors)  # m
+
+
+def test_a_new_delay_gives_the_filter_the_forces_that_acted():
+    """Fed the forces of no delay and then told the forces of two periods', the filter is
+    where one given those from the start is (its history reaches back to the start)."""
+    from controller.command_delay import CommandDelay
+    from sim import Simulator
+
+    cfg = config("hanging.yaml", ["sim.actuator.delay_s=0.04", "controller.delay.identify=false"])
+    dt = cfg.controller.dt
+    sim = Simulator(cfg.truth, cfg.sim, dt, cfg.sim_sensors)
+    told, late = (DisturbanceEstimator(cfg.plant, cfg.controller, cfg.sensors) for _ in range(2))
+    A, B = told.plant_matrices()
+    forces = CommandDelay(cfg.controller, cfg.sensors.measured(), A, B, told.u_op)
+    sent = [told.u_op] * 3  # the forces sent, oldest first (u_op before the first)
+    for k in range(40):
+        t = k * dt
+        samples = sim.measure()
+        told.update(t, samples, sent[-3])  # sent two periods before the last: acted
+        late.update(t, samples, sent[-1])  # the last sent: what no delay would act
+        u = told.u_op + np.array([8.0 * np.sin(3.0 * t), 4.0 * np.cos(2.0 * t), 0.0])
+        sent.append(u)
+        forces.record(t, u)
+        sim.step(u)
+    assert np.abs(late.z - told.z).max() > 1e-3  # the forces of no delay mislead it
+    forces.set_steps(2)
+    z = late.reinput(lambda t_i: forces.acting(t_i, dt))
+    np.testing.assert_allclose(z, told.z, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(late.P, told.P, rtol=0, atol=1e-12)

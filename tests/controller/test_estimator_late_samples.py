@@ -54,9 +54,20 @@ class TextbookFilter:
                 R = np.diag(np.concatenate([self.R[s.channel] for s in samples]))
                 y = np.concatenate([s.values for s in samples])
                 S = C @ P @ C.T + R
-                if np.any(np.abs(y - C @ z) > self.gate * np.sqrt(np.diag(S))):
+                beyond = np.abs(y - C @ z) > self.gate * np.sqrt(np.diag(S))
+                if beyond.any():
                     P = P.copy()
-                    P[:NX, :NX] += np.diag(JUMP_VARIANCE)
+                    rows = np.concatenate([np.arange(NX + ND)[CHANNELS[s.channel]] for s in samples])
+                    if beyond[rows >= 6].any():  # the sway's: the sphere moved
+                        P[6:NX, 6:NX] += np.diag(JUMP_VARIANCE[6:])
+                    if beyond[rows < 6].any():  # the end-effector's: the sphere stayed
+                        for axis in range(3):  # p, v by δ; the sway's x, y by −δ
+                            for k in (axis, 3 + axis):
+                                e = np.zeros(NX)
+                                e[k] = 1.0
+                                if axis < 2:
+                                    e[6 + axis + (2 if k >= 3 else 0)] = -1.0
+                                P[:NX, :NX] += JUMP_VARIANCE[k] * np.outer(e, e)
                     P[:NX, NX:] = P[NX:, :NX] = 0.0
                     S = C @ P @ C.T + R
                 K = P @ C.T @ np.linalg.inv(S)
@@ -65,10 +76,17 @@ class TextbookFilter:
         return z, P
 
 
-def _camera_run(steps: int, dropout: float, push_at: int | None, seed: int = 3):
+def _camera_run(
+    steps: int, dropout: float, push_at: int | None, seed: int = 3, pushed: str = "sway_rate"
+):
     """The estimator and the textbook filter fed the same samples of a linear crane:
     position and velocity each period, the sway every 8th period arriving 8 later."""
-    cfg = config("hanging.yaml", ["sensors.preset=crane_camera", "controller.dt=0.005"])
+    # the default process noise: the crane's own (ten times more) takes a 0.3 m/s push
+    # within its gate, and its covariance takes longer to settle on the camera's cycle
+    cfg = config(
+        "hanging.yaml",
+        ["sensors.preset=crane_camera", "controller.dt=0.005", "controller.estimator.model_std=1e-4"],
+    )
     dt, length = cfg.controller.dt, cfg.plant.l
     est = DisturbanceEstimator(cfg.plant, cfg.controller, cfg.sensors)
     ref = TextbookFilter(est, length, 0.1, cfg.controller.estimator.jump_gate)
@@ -86,7 +104,9 @@ def _camera_run(steps: int, dropout: float, push_at: int | None, seed: int = 3):
         if k:
             x = est.A @ x + est.B @ (u - est.u_op)
             if k == push_at:
-                x[CHANNELS["sway_rate"]] += 0.3
+                x[CHANNELS[pushed]] += 0.3  # the sphere's push, or the end-effector's:
+                if pushed == "velocity":  # the sphere stays, so its offset's rate is −δ
+                    x[CHANNELS["sway_rate"]] -= 0.3
         t = k * dt
         arrived = [
             Sample("position", t, tuple(x[CHANNELS["position"]] + rng.normal(0, 1e-4, 3))),
@@ -112,17 +132,18 @@ def _camera_run(steps: int, dropout: float, push_at: int | None, seed: int = 3):
 
 
 @pytest.mark.parametrize(
-    ("dropout", "push_at"),
-    [(0.0, None), (0.3, None), (0.0, 150)],
-    ids=["camera", "dropouts", "push"],
+    ("dropout", "push_at", "pushed"),
+    [(0.0, None, ""), (0.3, None, ""), (0.0, 150, "sway_rate"), (0.0, 150, "velocity")],
+    ids=["camera", "dropouts", "push", "end-effector push"],
 )
-def test_late_samples_give_the_textbook_filters_estimate_and_covariance(dropout, push_at):
-    est, worst_z, worst_P, _ = _camera_run(400, dropout, push_at)
+def test_late_samples_give_the_textbook_filters_estimate_and_covariance(dropout, push_at, pushed):
+    est, worst_z, worst_P, _ = _camera_run(400, dropout, push_at, pushed=pushed or "sway_rate")
     # The memo reuses a covariance within 1e-8 of the one it stands for.
     assert worst_P < 1e-6, worst_P
     assert worst_z < 1e-5, worst_z
     if push_at is not None:
         assert est.jumps >= 1
+        assert (est.sway_jumps >= 1) == (pushed == "sway_rate")
 
 
 def test_the_camera_pattern_is_memoised():
