@@ -21,7 +21,9 @@ perfect``); the sensing axis runs the shipped sensor presets (the pivot encoder,
 crane camera) × the plant variations × 0, 1 and 2 control periods of actuator delay
 that nobody told the controller (``sim.actuator.delay_s``), ours beside the shaped PDs
 (which read only the end-effector's encoders). Metrics judge the true state, never
-the measured one. Writes its section of bench/results.md and
+the measured one. A last table runs ours alone with each configuration's own preset
+(the crane's camera, the inverted pole's encoder) on every move, the same plants and
+delays. Writes its section of bench/results.md and
 bench/residual_vs_length.png.
 """
 
@@ -312,6 +314,54 @@ def run_sensing(quick: bool = False) -> list[Case]:
     ]
 
 
+#: Each configuration's own sensor preset (the shipped configs').
+SHIPPED_PRESETS = {"crane": "crane_camera", "inverted": "pivot_encoder"}
+
+
+def run_shipped_sensing(quick: bool = False) -> list[Case]:
+    """Ours with each configuration's own sensor preset on every move of the setup (the
+    sensing axis has the longer single-axis one only), the sensing plants and untold
+    delays; ``quick``: delays 0 and 2 only."""
+    delays = (0, 2) if quick else UNTOLD_DELAYS
+    plants = [p for p in PLANTS if p[0] in SENSING_PLANTS]
+    ours = next(c for c in CONTROLLERS if c.name == "ours")
+    return [
+        run_case(setup, move, plant, ours, (SHIPPED_PRESETS[setup.name], delay))
+        for setup in SETUPS
+        for delay in delays
+        for move in setup.moves
+        for plant in plants
+    ]
+
+
+def shipped_sensing_rows(cases: list[Case]) -> list[str]:
+    """Per configuration and untold delay: ours' misses over every move and plant, the
+    worst ratio and residual, and the cases that miss."""
+    lines = [
+        "| configuration | sensors, untold delay | missed | worst ratio | worst residual ° "
+        "| residual median ° | the cases that miss (move, plant: ratio, residual °) |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for setup in SETUPS:
+        for label in dict.fromkeys(c.sensing for c in cases if c.setup == setup.name):
+            group = [c for c in cases if c.setup == setup.name and c.sensing == label]
+            ok = [c for c in group if not c.fault]
+            missing = [c for c in group if c.misses]
+            listed = "; ".join(
+                f"{c.move}, {c.plant}: "
+                + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}")
+                for c in missing
+            )
+            lines.append(
+                f"| {setup.name} | {label} | {len(missing)}/{len(group)} "
+                f"| {_num(max((c.ratio for c in ok), default=math.inf), 2)} "
+                f"| {_num(max((c.residual_deg for c in ok), default=math.inf), 3)} "
+                f"| {_num(float(np.median([c.residual_deg for c in ok])) if ok else math.inf, 3)} "
+                f"| {listed or '—'} |"
+            )
+    return lines
+
+
 def sensing_rows(cases: list[Case]) -> list[str]:
     """Per configuration, preset and untold delay: ours (worst over the plants) beside
     the best shaped PD, and whether the bar is met (every case within 1.2× and 0.1°,
@@ -497,7 +547,11 @@ def plot(cases: list[Case], path: Path = PLOT) -> None:
 
 
 def section(
-    cases: list[Case], seconds: float, quick: bool, sensing: list[Case] | None = None
+    cases: list[Case],
+    seconds: float,
+    quick: bool,
+    sensing: list[Case] | None = None,
+    shipped: list[Case] | None = None,
 ) -> list[str]:
     """The quality section of bench/results.md, between its markers."""
     gains = (
@@ -540,6 +594,12 @@ def section(
         "",
         *sensing_rows(sensing or []),
         "",
+        "Every move with each configuration's own sensors (ours only: "
+        + ", ".join(f"{s.name} {SHIPPED_PRESETS[s.name]}" for s in SETUPS)
+        + f"; {len(shipped or [])} closed loops):",
+        "",
+        *shipped_sensing_rows(shipped or []),
+        "",
         "### Every case (perfect sensors)",
         "",
         *case_rows(cases),
@@ -563,8 +623,9 @@ def report(quick: bool = False) -> list[str]:
     started = time.monotonic()
     cases = run_all(quick)
     sensing = run_sensing(quick)
+    shipped = run_shipped_sensing(quick)
     plot(cases)
-    return section(cases, time.monotonic() - started, quick, sensing)
+    return section(cases, time.monotonic() - started, quick, sensing, shipped)
 
 
 def main(argv: list[str] | None = None) -> int:

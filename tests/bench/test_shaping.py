@@ -147,3 +147,19 @@ def test_a_case_and_the_results_section(tmp_path):
     text = results.read_text()
     assert text.startswith("# Benchmark results\n\nspeed table\n")
     assert text.count("<!-- quality:start -->") == 1 and "PD + ZVD" in text
+
+
+def test_the_shipped_sensors_table_counts_and_lists_the_misses():
+    from dataclasses import replace
+
+    setup = quality.SETUPS[0]
+    pd_zvd = next(c for c in quality.CONTROLLERS if c.name == "PD + ZVD")
+    case = quality.run_case(setup, setup.moves[1], quality.PLANTS[0], pd_zvd)
+    label = "crane_camera, delay 2"
+    good = replace(case, controller="ours", sensing=label, settle_s=case.reference_s)
+    bad = replace(good, plant="l ×1.3", residual_deg=0.25)
+    rows = quality.shipped_sensing_rows([good, bad])
+    assert len(rows) == 3
+    cells = [c.strip() for c in rows[2].split("|")]
+    assert cells[1:4] == ["crane", label, "1/2"]
+    assert cells[5] == "0.250" and "l ×1.3: 1.00×, 0.250" in cells[7]
