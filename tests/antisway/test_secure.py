@@ -66,6 +66,7 @@ def rig_up(spawn, site):
 def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, site, bus_keys):
     cfg = site_config(site)
     viewer = login(cfg, "viewer")
+    watcher = login(cfg, "viewer")  # a second session: hears every cmd the router passes on
     try:
         wait_alive(viewer, bus_keys.alive_controller)
         statuses = Collector(viewer, bus_keys.status, SimStatus)
@@ -83,16 +84,25 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
 
         truths = Collector(viewer, bus_keys.truth, Truth)
         truths.wait_for(lambda t: True, 10.0, "the viewer receiving the truth")
+        heard = Collector(watcher, bus_keys.cmd, Command)
+        heard.wait_for(lambda c: c.source == bound, 10.0, "the watcher hearing the controller")
         _sub = bus.subscribe(viewer, bus_keys.state, State, on_state, lambda *_: None)
         wait_until(lambda: len(answered) > 300, 30.0, "the viewer receiving states")
         x = np.array([s.x for s in truths.by_seq(s.seq for s in answered[:300])])
         assert np.abs(x[:, :3]).max() < 0.01, "the viewer's commands moved the rig"
         n = len(statuses.snapshot())
         last = wait_until(lambda: statuses.snapshot()[n + 1 :], 5.0, "a later status")[-1]
-        assert last.commands_foreign == 0 and last.commands_late == 0  # they never arrived
+        assert last.commands_foreign == 0
         assert last.controller == bound and not last.safe_action
+        # the router passed on the controller's commands, never one of the viewer's (the
+        # sim's count of late commands is no test of that: a loaded machine makes the
+        # bound controller's own late, 8 in one run beside two busy processes)
+        commands = heard.snapshot()
+        assert len(commands) > 100
+        assert not [c for c in commands if tuple(c.u) == (60.0, 0.0, WEIGHT)]
     finally:
         viewer.close()
+        watcher.close()
 
 
 def test_antisway_target_moves_the_rig_and_the_operator_reloads_the_controller(
