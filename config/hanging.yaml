@@ -40,15 +40,17 @@ controller:
   # estimator follow it ten times faster than the inverted pole's, and no faster: with
   # the camera's noise a faster estimate is a noisy force (0.11° of residual sway at
   # 0.5 N/√s against 0.04° at 0.05, bench/quality.py). The state's own process noise
-  # (model_std, m/s per step) ten times the default's: with less, a residual swing after
+  # (model_std, m/s per step) six times the default's: with less, a residual swing after
   # a move under a wrong length was read as a slowly changing sphere force (the estimate
   # lagged the true sway by 0.2 s and saw a third of its rate) and damped slowly. On 3
-  # moves x 5 camera plants x untold delays 0 and 2 (30 cases): missed 9 -> 7, residual
-  # p90 0.25 deg -> 0.12 deg; the cost, 0.04 -> 0.056 deg at the model's length.
+  # moves x 5 camera plants x untold delays 0 and 2 (30 cases): missed 9 -> 8, residual
+  # p90 0.25 deg -> 0.13 deg; the cost, 0.04 -> 0.05 deg at the model's length. At 1e-3:
+  # 7 missed, but 0.096 deg left on the bench's move with the rope 30 % long, more
+  # than the EI shaper's 0.075 (0.062 here).
   estimator:
     force_drift: 0.5
     sphere_force_drift: 0.05
-    model_std: 1.0e-3
+    model_std: 6.0e-4
   limits:
     force_min: [-60.0, -60.0, 0.0]
     force_max: [60.0, 60.0, 250.0]

@@ -24,10 +24,8 @@ TARGET = [0.5, 0.0, 0.0]
 #: config, run s, and when the offset is gone, s after the reference's end: the inverted
 #: rig learns a steady push on its sphere slowly (config/default.yaml's
 #: sphere_force_drift 0.001 N/√s, chosen for its encoder's steps: 2.2 mm left at 4 s,
-#: 0.7 mm at 5 s; 0.003 had it within 2 mm at 3 s); the crane's state follows its camera
-#: more (config/hanging.yaml's model_std 1e-3 m/s: 2.5 mm left at 3.5 s, 1.1 mm at 4 s;
-#: the default 1e-4 had it within 2 mm at 3 s).
-CASES = {"inverted": ("default.yaml", 8.0, 5.0), "hanging": ("hanging.yaml", 8.0, 4.0)}
+#: 0.7 mm at 5 s; 0.003 had it within 2 mm at 3 s).
+CASES = {"inverted": ("default.yaml", 8.0, 5.0), "hanging": ("hanging.yaml", 8.0, 3.0)}
 
 
 def _mismatched(name: str, estimator: bool):

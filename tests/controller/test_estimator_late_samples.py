@@ -81,7 +81,7 @@ def _camera_run(
 ):
     """The estimator and the textbook filter fed the same samples of a linear crane:
     position and velocity each period, the sway every 8th period arriving 8 later."""
-    # the default process noise: the crane's own (ten times more) takes a 0.3 m/s push
+    # the default process noise: the crane's own (six times more) takes a 0.3 m/s push
     # within its gate, and its covariance takes longer to settle on the camera's cycle
     cfg = config(
         "hanging.yaml",
