@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install toxiproxy demo test test-quick bench soak lint format readme clean
+.PHONY: install toxiproxy demo test test-quick stress bench soak lint format readme clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,22 @@ test: install toxiproxy
 
 test-quick: install
 	$(BIN)/pytest -q -n 2 --dist worksteal -m 'not slow'
+
+# The suite STRESS_RUNS times back to back with two busy processes beside it (issue 22's
+# stress run, about an hour for five); a line per run in runs/stress/summary.txt, each
+# run's output beside it. Fails if any run failed.
+STRESS_RUNS ?= 5
+stress: install toxiproxy
+	mkdir -p runs/stress
+	$(BIN)/python -c 'while True: pass' & b1=$$!; $(BIN)/python -c 'while True: pass' & b2=$$!; \
+	trap 'kill $$b1 $$b2' EXIT; failed=0; \
+	for i in $$(seq $(STRESS_RUNS)); do \
+	  $(BIN)/pytest -q -n 2 --dist worksteal -p no:cacheprovider > runs/stress/run$$i.log 2>&1; rc=$$?; \
+	  echo "$$(date -u +%FT%TZ) $$(git rev-parse --short HEAD) run $$i rc $$rc: $$(tail -n 1 runs/stress/run$$i.log)" \
+	    | tee -a runs/stress/summary.txt; \
+	  [ $$rc -eq 0 ] || failed=$$((failed + 1)); \
+	done; \
+	[ $$failed -eq 0 ]
 
 bench: install
 	$(BIN)/pip install --quiet -e '.[test,bench]'

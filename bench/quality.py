@@ -348,8 +348,7 @@ def shipped_sensing_rows(cases: list[Case]) -> list[str]:
             ok = [c for c in group if not c.fault]
             missing = [c for c in group if c.misses]
             listed = "; ".join(
-                f"{c.move}, {c.plant}: "
-                + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}")
+                f"{c.move}, {c.plant}: " + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}")
                 for c in missing
             )
             lines.append(

@@ -4,6 +4,7 @@ steady push, and the controller applies it only once it is trusted."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -242,5 +243,5 @@ def test_the_information_only_grows_while_the_pole_swings(conf):
         hold = 60.0 * x[6] + 8.0 * x[8] if conf == "inverted" else 0.0
         sim.step([3.0 * math.sin(7.0 * k * DT) + hold, 0.0, truth.total_mass * truth.g])
     assert est.windows >= 2
-    drops = [(k, a, b) for k, (a, b) in enumerate(zip(seen, seen[1:])) if b < 0.99 * a]
+    drops = [(k, a, b) for k, (a, b) in enumerate(itertools.pairwise(seen)) if b < 0.99 * a]
     assert not drops

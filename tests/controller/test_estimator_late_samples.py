@@ -57,7 +57,9 @@ class TextbookFilter:
                 beyond = np.abs(y - C @ z) > self.gate * np.sqrt(np.diag(S))
                 if beyond.any():
                     P = P.copy()
-                    rows = np.concatenate([np.arange(NX + ND)[CHANNELS[s.channel]] for s in samples])
+                    rows = np.concatenate(
+                        [np.arange(NX + ND)[CHANNELS[s.channel]] for s in samples]
+                    )
                     if beyond[rows >= 6].any():  # the sway's: the sphere moved
                         P[6:NX, 6:NX] += np.diag(JUMP_VARIANCE[6:])
                     if beyond[rows < 6].any():  # the end-effector's: the sphere stayed
@@ -85,7 +87,11 @@ def _camera_run(
     # within its gate, and its covariance takes longer to settle on the camera's cycle
     cfg = config(
         "hanging.yaml",
-        ["sensors.preset=crane_camera", "controller.dt=0.005", "controller.estimator.model_std=1e-4"],
+        [
+            "sensors.preset=crane_camera",
+            "controller.dt=0.005",
+            "controller.estimator.model_std=1e-4",
+        ],
     )
     dt, length = cfg.controller.dt, cfg.plant.l
     est = DisturbanceEstimator(cfg.plant, cfg.controller, cfg.sensors)
