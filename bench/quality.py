@@ -342,23 +342,28 @@ def shipped_sensing_rows(cases: list[Case]) -> list[str]:
         "| residual median ° | the cases that miss (move, plant: ratio, residual °) |",
         "|---|---|---:|---:|---:|---:|---|",
     ]
+    for setup, label, group in _sensing_groups(cases):
+        ok = [c for c in group if not c.fault]
+        missing = [c for c in group if c.misses]
+        listed = "; ".join(
+            f"{c.move}, {c.plant}: " + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}")
+            for c in missing
+        )
+        lines.append(
+            f"| {setup.name} | {label} | {len(missing)}/{len(group)} "
+            f"| {_num(max((c.ratio for c in ok), default=math.inf), 2)} "
+            f"| {_num(max((c.residual_deg for c in ok), default=math.inf), 3)} "
+            f"| {_num(float(np.median([c.residual_deg for c in ok])) if ok else math.inf, 3)} "
+            f"| {listed or '—'} |"
+        )
+    return lines
+
+
+def _sensing_groups(cases: list[Case]):
+    """(setup, sensing label, its cases) per setup and label, in the cases' order."""
     for setup in SETUPS:
         for label in dict.fromkeys(c.sensing for c in cases if c.setup == setup.name):
-            group = [c for c in cases if c.setup == setup.name and c.sensing == label]
-            ok = [c for c in group if not c.fault]
-            missing = [c for c in group if c.misses]
-            listed = "; ".join(
-                f"{c.move}, {c.plant}: " + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}")
-                for c in missing
-            )
-            lines.append(
-                f"| {setup.name} | {label} | {len(missing)}/{len(group)} "
-                f"| {_num(max((c.ratio for c in ok), default=math.inf), 2)} "
-                f"| {_num(max((c.residual_deg for c in ok), default=math.inf), 3)} "
-                f"| {_num(float(np.median([c.residual_deg for c in ok])) if ok else math.inf, 3)} "
-                f"| {listed or '—'} |"
-            )
-    return lines
+            yield setup, label, [c for c in cases if c.setup == setup.name and c.sensing == label]
 
 
 def sensing_rows(cases: list[Case]) -> list[str]:
@@ -371,35 +376,33 @@ def sensing_rows(cases: list[Case]) -> list[str]:
         "| meets the bar |",
         "|---|---|---:|---:|---:|---:|---|---|",
     ]
-    for setup in SETUPS:
-        for label in dict.fromkeys(c.sensing for c in cases if c.setup == setup.name):
-            group = [c for c in cases if c.setup == setup.name and c.sensing == label]
-            ours = [c for c in group if c.controller == "ours"]
-            if not ours:
-                continue
-            ok = [c for c in ours if not c.fault]
-            worst_ratio = max((c.ratio for c in ok), default=math.inf)
-            worst_residual = max((c.residual_deg for c in ok), default=math.inf)
-            fell = len(ours) - len(ok)
-            below = True
-            best_worst = 0.0
-            for c in ours:
-                shaped = [
-                    s.residual_deg
-                    for s in group
-                    if s.controller in SHAPED and s.plant == c.plant and not s.fault
-                ]
-                if shaped:
-                    best_worst = max(best_worst, min(shaped))
-                    below &= not c.fault and c.residual_deg <= min(shaped)
-            missed = sum(bool(c.misses) for c in ours)
-            bar = missed == 0 and (below or setup.name != "crane")
-            lines.append(
-                f"| {setup.name} | {label} | {_num(worst_ratio, 2)} "
-                f"| {_num(worst_residual, 3)} | {missed}/{len(ours)}"
-                f"{f' ({fell} fell)' if fell else ''} | {best_worst:.3f} "
-                f"| {'yes' if below else '**no**'} | {'yes' if bar else '**no**'} |"
-            )
+    for setup, label, group in _sensing_groups(cases):
+        ours = [c for c in group if c.controller == "ours"]
+        if not ours:
+            continue
+        ok = [c for c in ours if not c.fault]
+        worst_ratio = max((c.ratio for c in ok), default=math.inf)
+        worst_residual = max((c.residual_deg for c in ok), default=math.inf)
+        fell = len(ours) - len(ok)
+        below = True
+        best_worst = 0.0
+        for c in ours:
+            shaped = [
+                s.residual_deg
+                for s in group
+                if s.controller in SHAPED and s.plant == c.plant and not s.fault
+            ]
+            if shaped:
+                best_worst = max(best_worst, min(shaped))
+                below &= not c.fault and c.residual_deg <= min(shaped)
+        missed = sum(bool(c.misses) for c in ours)
+        bar = missed == 0 and (below or setup.name != "crane")
+        lines.append(
+            f"| {setup.name} | {label} | {_num(worst_ratio, 2)} "
+            f"| {_num(worst_residual, 3)} | {missed}/{len(ours)}"
+            f"{f' ({fell} fell)' if fell else ''} | {best_worst:.3f} "
+            f"| {'yes' if below else '**no**'} | {'yes' if bar else '**no**'} |"
+        )
     return lines
 
 
