@@ -334,7 +334,9 @@ class DisturbanceEstimator:
         for i in range(1, len(history)):
             history[i].u = np.asarray(force_at(history[i].t), dtype=float)
         if history:
+            counted = self.jumps, self.sway_jumps  # the samples' jumps, counted when taken
             self._replay(0)
+            self.jumps, self.sway_jumps = counted  # (a new sway jump would drop the fit's window)
         return self.z
 
     def predict_ahead(self, inputs: np.ndarray, drifts=None) -> np.ndarray:
