@@ -31,8 +31,9 @@ class CommandDelay:
         u_op: the force at equilibrium (3,) N: the forces "sent" before the first step.
 
     Attributes:
-        sent: the last max_steps + 2 forces sent (3,) N each, newest first: the
-            estimator's input, the prediction over the delay and its measurement read them.
+        sent: the forces sent, one per control period (3,) N each, newest first, as far
+            back as the filter's history and the longest delay reach: the estimator's
+            input, the prediction over the delay and its measurement read them.
         steps: the delay compensated now, control periods.
     """
 
@@ -52,23 +53,19 @@ class CommandDelay:
             else None
         )
         self.steps = delay.steps
-        self._t: float | None = None  # the last step's time, s
+        self._max_steps = max_steps
+        self._t: float | None = None  # the step's time, s (set as it begins)
+        kept = MAX_HISTORY + max_steps + 2
         self.sent: collections.deque[np.ndarray] = collections.deque(
-            [u_op.copy() for _ in range(max_steps + 2)], maxlen=max_steps + 2
+            [u_op.copy() for _ in range(kept)], maxlen=kept
         )
-        # (time sent s, force (3,) N), newest first, as far back as the filter's history
-        # and the longest delay reach; and the force "sent" before the oldest
-        self._log: collections.deque[tuple[float, np.ndarray]] = collections.deque(
-            maxlen=MAX_HISTORY + max_steps + 2
-        )
-        self._before = u_op.copy()
 
     def set_steps(self, steps: int) -> None:
         """Compensate ``steps`` control periods (at most the longest delay kept); with
         ``delay.identify`` the measured delay replaces it when the data disagree."""
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
-        steps = min(steps, len(self.sent) - 2)
+        steps = min(steps, self._max_steps)
         self.steps = steps
         if self._identifier is not None:
             self._identifier.steps = steps
@@ -97,26 +94,13 @@ class CommandDelay:
         self.steps = self._identifier.update(velocity, x, self.sent)
         return self.steps
 
-    def record(self, t: float, u: np.ndarray) -> None:
-        """The force u (3,) N was sent at t s (the step's own)."""
-        self.sent.appendleft(u)
-        self._log.appendleft((t, u))
-
-    def replace_last(self, u: np.ndarray) -> None:
-        """The rig held u (3,) N in place of the force sent last."""
-        self.sent[0] = u
-        if self._log:
-            self._log[0] = (self._log[0][0], u)
-
     def acting(self, t: float, dt: float) -> np.ndarray:
         """The force (3,) N that acted over the control period ending at t s with the
-        delay compensated now: the last one sent by t − (1 + steps)·dt (the rig holds a
-        force until the next arrives)."""
-        sent_by = t - (1 + self.steps) * dt + 1e-9
-        for t_sent, u in self._log:
-            if t_sent <= sent_by:
-                return u
-        return self._before
+        delay compensated now, during the step that began last (:meth:`advance`): the
+        one sent ``steps`` periods before that period (the forces sent are one per
+        period; older than those kept: the oldest)."""
+        back = round((self._t - t) / dt) + self.steps
+        return self.sent[min(back, len(self.sent) - 1)]
 
     def in_flight(self) -> np.ndarray:
         """The forces (d, 3) N sent in the last d = steps periods, oldest first: they act
@@ -127,8 +111,6 @@ class CommandDelay:
         """Forget the forces sent (stale after a gap): each becomes u (3,) N."""
         for sent in self.sent:
             sent[:] = u
-        self._log.clear()
-        self._before = np.array(u, dtype=float)
         self._t = None
 
 

@@ -12,6 +12,7 @@ end-effector's velocity (or position) at every control period.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -68,7 +69,7 @@ class DelayIdentifier:
         # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted over the
         # last period if the delay is d; the newest is d = 0, the others shift down
         if self._gap:  # after skipped periods: all of them anew from the forces
-            forces = np.array(sent)
+            forces = np.array(list(itertools.islice(sent, self._n + 1)))
             self._b = (forces[: self._n] - forces[1 : self._n + 1]) @ self._B_v.T
             self._gap = False
         else:

@@ -223,7 +223,7 @@ class AntiSwayController:
     def force_applied(self, u) -> None:
         """The force (3,) N the rig held in place of the one the last step returned (a
         hot standby's: the active controller's), for the estimator's next prediction."""
-        self._delay.replace_last(np.array(u, dtype=float))
+        self._delay.sent[0] = np.array(u, dtype=float)
 
     # -- the step -----------------------------------------------------------------
     def step(self, t: float, y) -> np.ndarray:
@@ -280,7 +280,7 @@ class AntiSwayController:
         if u_ff is not None:
             u += u_ff
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
-        delay.record(t, u.copy())
+        delay.sent.appendleft(u.copy())
         self.stats = StepStats(
             t=t,
             law=law,

@@ -199,9 +199,11 @@ def test_a_new_delay_gives_the_filter_the_forces_that_acted():
         late.update(t, samples, sent[-1])  # the last sent: what no delay would act
         u = told.u_op + np.array([8.0 * np.sin(3.0 * t), 4.0 * np.cos(2.0 * t), 0.0])
         sent.append(u)
-        forces.record(t, u)
+        forces.advance(t, dt)  # as the controller's step: it begins, then it sends
+        forces.sent.appendleft(u)
         sim.step(u)
     assert np.abs(late.z - told.z).max() > 1e-3  # the forces of no delay mislead it
+    forces.advance(40 * dt, dt)  # the next step begins: the delay is found then
     forces.set_steps(2)
     z = late.reinput(lambda t_i: forces.acting(t_i, dt))
     np.testing.assert_allclose(z, told.z, rtol=0, atol=1e-9)
