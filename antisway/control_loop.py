@@ -180,6 +180,11 @@ class ControlLoop:
         self._applied: dict[int, tuple[float, ...]] = {}  # a standby's: the active's forces
 
     # -- states -----------------------------------------------------------------------
+    def _ahead(self) -> list[list[float]]:
+        """The forces the last step planned ahead of its own, for its command."""
+        m = self.cfg.controller.ahead_steps
+        return self.ctl.forces_ahead(m).tolist() if m else []
+
     def state(
         self, state: State, now: float, skipped: int = 0
     ) -> tuple[Command | None, list[Telemetry]]:
@@ -229,6 +234,8 @@ class ControlLoop:
             solve_time_us=stats.solve_time_us,
             iterations=stats.iterations,
             source=self.source,
+            delay_steps=self.ctl.delay_steps,
+            ahead=self._ahead(),
         )
         if not self.active:  # kept: the answer a take-over sends at once
             self._shadow, cmd = cmd, None

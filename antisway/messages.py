@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from antisway.metrics import spread
 from controller import ControlLaw, ReferenceLimits
+from controller.settings import MAX_AHEAD
 from model.sensors import CHANNELS, Sample
 from sim import FaultKind
 
@@ -188,6 +189,10 @@ class Estimate(Message):
     length_std: Finite | None = None
 
 
+#: The largest command delay a command may say it compensated, control periods.
+MAX_COMMAND_DELAY = 1000
+
+
 class Command(Message):
     """``cmd``: the force answering the state with the same ``seq``.
 
@@ -200,6 +205,13 @@ class Command(Message):
             the sim applies only the commands of the controller whose liveliness token
             ``alive/controller/<zid>`` holds the rig (:func:`antisway.bus.publish` fills
             it in from the publisher when empty).
+        delay_steps: the command delay the controller compensated, control periods:
+            ``u`` is the force for the period that starts at state ``seq + delay_steps``.
+        ahead: the forces the controller planned for the periods after ``u``'s, N (at
+            most :data:`MAX_AHEAD`): a period that no fresh command reaches in time (a
+            late or a lost one) gets its planned force from the newest command taken,
+            the last of them after they run out; without them (empty) the rig holds
+            ``u``.
     """
 
     u: Vec3
@@ -207,6 +219,8 @@ class Command(Message):
     solve_time_us: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
     iterations: Annotated[int, Field(ge=0)] | None = None
     source: str = ""
+    delay_steps: Annotated[int, Field(ge=0, le=MAX_COMMAND_DELAY)] = 0
+    ahead: Annotated[tuple[Vec3, ...], Field(max_length=MAX_AHEAD)] = ()
 
 
 class Target(Message):

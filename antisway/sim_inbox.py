@@ -21,6 +21,26 @@ from sim.settings import LinkSettings
 SENT_KEPT = 256
 
 
+class PlannedForces:
+    """A command's forces by period: ``u`` for the period that starts at state
+    ``first_seq`` (the answered state's seq plus the delay the controller compensated),
+    then its ``ahead`` ones, the last held after them (:class:`Command`).
+
+    Args:
+        cmd: the command.
+    """
+
+    def __init__(self, cmd: Command) -> None:
+        self.first_seq = cmd.seq + cmd.delay_steps
+        self.forces = np.array([cmd.u, *cmd.ahead], dtype=float)  # (1 + len(ahead), 3)
+
+    def at(self, seq: int) -> np.ndarray:
+        """The force (3,) N for the period that starts at state ``seq``: ``u`` up to its
+        own period, a planned one after it, the last planned one past them."""
+        i = min(max(seq - self.first_seq, 0), len(self.forces) - 1)
+        return self.forces[i]
+
+
 class CommandInbox:
     """The command inbox, filled from the Zenoh thread and read by the step loop.
 
@@ -38,8 +58,8 @@ class CommandInbox:
             :meth:`take_round_trips`: the state's put → the command's arrival, µs.
         latest_seq: seq of the newest command accepted (-1 = none yet).
         current, current_at: the newest command delivered to the plant's side of the
-            link, force (3,) N (None = none yet), and when it was delivered
-            (perf_counter, s).
+            link, as its :class:`PlannedForces` (None = none yet), and when it was
+            delivered (perf_counter, s).
     """
 
     def __init__(
@@ -53,7 +73,7 @@ class CommandInbox:
         self.round_trips_us: list[float] = []
         self._sent: deque[tuple[int, float]] = deque(maxlen=SENT_KEPT)  # (seq, put time)
         self.latest_seq = -1
-        self.current: np.ndarray | None = None
+        self.current: PlannedForces | None = None
         self.current_at = 0.0
         self.received = 0
         self.rejected = 0
@@ -64,8 +84,8 @@ class CommandInbox:
         self._foreign_sources: set[str] = set()
         self._drop = link.drop
         self._delay_s = 0.0 if lockstep else link.delay_s
-        self._in_flight: deque[tuple[float, np.ndarray]] = deque()  # (due, force)
-        self._fifo: deque[np.ndarray | None] = deque(
+        self._in_flight: deque[tuple[float, PlannedForces]] = deque()  # (due, forces)
+        self._fifo: deque[PlannedForces | None] = deque(
             [None] * (round(link.delay_s / dt) if lockstep else 0)
         )
         # The fourth stream of the sim's seed: the Simulator spawns the first three.
@@ -129,7 +149,7 @@ class CommandInbox:
             else:
                 self.received += 1
                 due = now + self._delay_s
-                self._in_flight.append((due, np.array(cmd.u, dtype=float)))
+                self._in_flight.append((due, PlannedForces(cmd)))
         self.arrived.set()
         return None
 
@@ -156,7 +176,9 @@ class CommandInbox:
             self.rejected += 1
 
     def take(self, max_age_s: float) -> np.ndarray | None:
-        """The command to hold for the next step, or None if there is no fresh one."""
+        """The force (3,) N for the period of the last published state, or None if there
+        is no fresh command: the newest command delivered, its planned force for this
+        period if that one's own answer has not come (late, lost or on its way)."""
         with self.lock:
             now = time.perf_counter()
             while self._in_flight and self._in_flight[0][0] <= now:
@@ -164,8 +186,9 @@ class CommandInbox:
             if self.lockstep:
                 if self.latest_seq != self.published:
                     return None  # no answer to this state: the caller timed out
-                self._fifo.append(self.current)  # a dropped answer holds the last one
-                return self._fifo.popleft()
+                self._fifo.append(self.current)  # a dropped answer: the last one's plan
+                planned = self._fifo.popleft()
+                return None if planned is None else planned.at(self.published)
             if self.current is None or now - self.current_at > max_age_s:
                 return None
-            return self.current
+            return self.current.at(self.published)

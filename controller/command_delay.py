@@ -35,6 +35,8 @@ class CommandDelay:
             back as the filter's history and the longest delay reach: the estimator's
             input, the prediction over the delay and its measurement read them.
         steps: the delay compensated now, control periods.
+        ahead: the forces (m, 3) N the last command carried ahead of its own (see
+            :meth:`controller.mpc.AntiSwayController.forces_ahead`); None if none.
     """
 
     def __init__(
@@ -55,6 +57,7 @@ class CommandDelay:
         self.steps = delay.steps
         self._max_steps = max_steps
         self._t: float | None = None  # the step's time, s (set as it begins)
+        self.ahead: np.ndarray | None = None
         kept = MAX_HISTORY + max_steps + 2
         self.sent: collections.deque[np.ndarray] = collections.deque(
             [u_op.copy() for _ in range(kept)], maxlen=kept
@@ -72,15 +75,18 @@ class CommandDelay:
 
     def advance(self, t: float, dt: float) -> None:
         """A step at t s (control period dt s) begins: for each period since the last
-        step that had none (a state the loop did not answer), the rig held the force
-        sent last, so it is in the forces sent once more (they are one per period: the
-        filter's input and the prediction over the delay read them so)."""
+        step that had none (a state the loop did not answer), the rig played the next
+        force the last command carried ahead (:attr:`ahead`), or held its last one, so
+        that force is in the forces sent (they are one per period: the filter's input
+        and the prediction over the delay read them so)."""
         last, self._t = self._t, t
+        ahead, self.ahead = self.ahead, None
         skipped = 0 if last is None else round((t - last) / dt) - 1
         if skipped <= 0:
             return
-        for _ in range(min(skipped, len(self.sent))):
-            self.sent.appendleft(self.sent[0].copy())
+        for i in range(min(skipped, len(self.sent))):
+            played = self.sent[0] if ahead is None else ahead[min(i, len(ahead) - 1)]
+            self.sent.appendleft(played.copy())
         if self._identifier is not None:
             self._identifier.skipped()
 

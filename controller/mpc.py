@@ -35,11 +35,11 @@ from controller.laws import ControlLaw
 from controller.length_model import LengthModel
 from controller.measurement import MeasurementCheck
 from controller.planning import build_reference, new_plan, plan_start, retune_reference
-from controller.qp import NX, CondensedQP
+from controller.qp import NU, NX, CondensedQP
 from controller.reference import TargetError
 from controller.settings import ControllerSettings, ReferenceLimits
 from controller.solver import QPSolver
-from controller.step_maps import S_PLAN, S_U, S_Z, StepMaps, step_input
+from controller.step_maps import S_PLAN, S_U, S_Z, W_PLAN, StepMaps, step_input
 from model import PlantParams
 from model.sensors import Sensors
 
@@ -300,6 +300,32 @@ class AntiSwayController:
             if plant is not None:
                 self.apply(self.prepare(self.settings, plant))
         return u.copy()
+
+    def forces_ahead(self, m: int) -> np.ndarray:
+        """The forces (m, 3) N the last step plans for the m periods after its own
+        (m < N), within the force limits: what a rig plays when no fresh command reaches
+        it in time (a late or lost one) instead of holding the last force; the next step
+        takes them as the forces that acted over the periods the loop did not answer
+        (its own command carries them: ``Command.ahead``). Each is the
+        step's force plus the predicted change of the stage input, w_i − w_0, and of the
+        payload plan's force: a few small products (the horizon's first m + 1 stages)."""
+        if self.stats is None:
+            raise RuntimeError("no step yet")
+        s, qp = self._s, self.qp
+        xi0 = self._maps.T_w @ s[:W_PLAN]  # ξ₀ less ξ*: deviations about the plan
+        xi0 += self._maps.c_xi
+        xi0 -= s[S_PLAN:]
+        v_ff, db = self._correction.last_inputs()
+        head = slice(0, NU * (m + 1))
+        v_head = v_ff[head] if db is None else v_ff[head] + qp.M[head] @ db
+        forces = qp.input_changes(xi0, v_head, m)
+        forces += self._delay.sent[0]
+        plan_changes = self._plan.force_changes(m)
+        if plan_changes is not None:
+            forces += plan_changes
+        np.minimum(np.maximum(forces, qp.force_min, out=forces), qp.force_max, out=forces)
+        self._delay.ahead = forces.copy() if m else None  # what the rig plays if no step
+        return forces
 
     def plan(self) -> np.ndarray:
         """The last step's predicted states over the horizon, (N+1, 10)."""

@@ -179,6 +179,18 @@ class PayloadPlan:
         start = self._plan.start(self._k)
         return self._plan.states[start : start + self._qp.N + 1]
 
+    def force_changes(self, m: int) -> np.ndarray | None:
+        """The plan's forces over the m periods after the last step's, less its force at
+        that step (m, 3) N; None where the plan's force holds (at rest, or no plan)."""
+        plan = self._plan
+        if plan is None or self._k < 0:
+            return None
+        start = plan.start(self._k)
+        du = plan.du[start : start + m + 1]
+        if len(du) < m + 1:  # past the plan's last stage its force holds
+            du = np.vstack([du, np.repeat(du[-1:], m + 1 - len(du), axis=0)])
+        return du[1:] - du[0]
+
     def prefill(self) -> None:
         """Fill the plan's next chunk of stages now if the coming steps would need it
         within PLAN_CHUNK steps (see :meth:`controller.mpc.AntiSwayController.prefill`)."""

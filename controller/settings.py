@@ -252,6 +252,10 @@ class DelaySettings:
         _check_positive(self, "max_s", allow_zero=True)
 
 
+#: The most forces a command carries ahead of its own (``Command.ahead``).
+MAX_AHEAD = 64
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
     """Everything the controller needs besides the plant.
@@ -263,6 +267,10 @@ class ControllerSettings:
             constant over this many blocks of stages, growing geometrically from one
             stage (move blocking; the feed-forward itself is exact at every stage).
         state_timeout_s: the node's watchdog: no state for this long is a fault, s.
+        ahead_s: each command also carries the forces the step plans for this long
+            after its own (``Command.ahead``; at most the horizon's N − 1 periods and 64
+            of them, MAX_AHEAD), s: a rig plays them over the periods no fresh
+            command reaches in time; 0 = none (the rig holds the last force).
     """
 
     dt: float = 0.005
@@ -277,9 +285,15 @@ class ControllerSettings:
     delay: DelaySettings = field(default_factory=DelaySettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
     state_timeout_s: float = 0.25
+    ahead_s: float = 0.05
 
     def __post_init__(self) -> None:
         _check_positive(self, "dt", "state_timeout_s")
+        _check_positive(self, "ahead_s", allow_zero=True)
+        if round(self.ahead_s / self.dt) > MAX_AHEAD:
+            raise SettingsError(
+                "ahead_s", self.ahead_s, f"must be at most {MAX_AHEAD} periods of dt = {self.dt} s"
+            )
         if not self.horizon >= 1:
             raise SettingsError("horizon", self.horizon, "must be >= 1")
         if not 1 <= self.correction_blocks <= self.horizon:
@@ -288,3 +302,8 @@ class ControllerSettings:
                 self.correction_blocks,
                 f"must be in [1, horizon = {self.horizon}]",
             )
+
+    @property
+    def ahead_steps(self) -> int:
+        """The periods of forces a command carries ahead of its own (see ``ahead_s``)."""
+        return min(round(self.ahead_s / self.dt), self.horizon - 1)

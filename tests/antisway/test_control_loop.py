@@ -10,7 +10,8 @@ import pytest
 import model
 from antisway.config import load_config
 from antisway.control_loop import ControlLoop, remote_reload_refusals
-from antisway.messages import ControllerStatus, State, Target
+from antisway.messages import Command, ControllerStatus, State, Target
+from antisway.sim_inbox import PlannedForces
 from model import POS
 from sim import Simulator
 from tests.helpers import state_message
@@ -229,35 +230,50 @@ def test_a_tightened_file_limit_still_binds_a_remote_reload():
 
 # -- delay compensation -----------------------------------------------------------------
 def single_move_with_delay(
-    delay_steps: int, told: bool, identify: bool = True, drop=0.0, unanswered=0.0, seed=1
+    delay_steps: int,
+    told: bool,
+    identify: bool = True,
+    drop=0.0,
+    unanswered=0.0,
+    seed=1,
+    ahead: bool = False,
 ):
     """The single move (0.5 m along x) in-process with the real plant and its pivot
     encoder, the command reaching it ``delay_steps`` periods late and a share ``drop`` of
-    commands lost (the plant then holds the previous force), a share ``unanswered`` of
-    the states never given to the loop (a node that answers only the newest of two);
-    the delay ``told`` to the loop or not, measured by the controller or not. Returns
-    (max sway °, final error m, the delay the loop compensates at the end)."""
-    cfg = cfg_with(f"controller.delay.identify={str(identify).lower()}")
+    commands lost, a share ``unanswered`` of the states never given to the loop (a node
+    that answers only the newest of two); over a period without a fresh command the rig
+    plays the newest one's planned force (the sim's :class:`PlannedForces`) if the loop
+    sends them (``ahead``; else ``controller.ahead_s = 0`` and the rig holds the last
+    force). The delay ``told`` to the loop or not, measured by the controller or not.
+    Returns (max sway °, final error m, the delay the loop compensates at the end, the
+    largest sway over the last second °)."""
+    cfg = cfg_with(
+        f"controller.delay.identify={str(identify).lower()}",
+        *([] if ahead else ["controller.ahead_s=0"]),
+    )
     loop = ControlLoop(cfg, delay_steps=delay_steps if told else None)
     sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
     rng = np.random.default_rng(seed)
     loop.target(Target(seq=0, t=0.2, position=[0.5, 0.0, 0.0]))
-    line = [sim.safe_force()] * delay_steps
-    held = sim.safe_force()
-    peak = 0.0
-    for k in range(int(5.0 / cfg.controller.dt)):
+    line: list[Command | None] = [None] * delay_steps  # on the wire, one slot per period
+    current: PlannedForces | None = None
+    peak = at_rest = 0.0
+    steps = int(5.0 / cfg.controller.dt)
+    for k in range(steps):
         if unanswered and rng.random() < unanswered:
-            line.append(line[-1])  # no command for this state: the rig holds the last
+            line.append(None)  # no command for this state
         else:
             cmd, _ = loop.state(state_message(sim, k), now=sim.t)
-            line.append(np.array(cmd.u))
+            line.append(cmd)
         arriving = line.pop(0)
-        if rng.random() >= drop:
-            held = arriving
-        sim.step(held)
+        if arriving is not None and rng.random() >= drop:
+            current = PlannedForces(arriving)
+        sim.step(sim.safe_force() if current is None else current.at(k))
         assert sim.fault is None
         peak = max(peak, sway_deg(sim.state))
-    return peak, abs(sim.state[POS][0] - 0.5), loop.status().delay_steps
+        if k >= steps - round(1.0 / cfg.controller.dt):
+            at_rest = max(at_rest, sway_deg(sim.state))
+    return peak, abs(sim.state[POS][0] - 0.5), loop.status().delay_steps, at_rest
 
 
 @pytest.mark.slow
@@ -289,9 +305,26 @@ def test_the_delay_is_measured_when_the_loop_leaves_states_unanswered(seed):
     held the last through the gap) and no velocity difference spans one, so the
     measurement finds the delay (without that: 0 periods with the first seed, 0.97°
     left at rest)."""
-    sway, error, found = single_move_with_delay(4, told=False, unanswered=0.3, seed=seed)
+    sway, error, found, _ = single_move_with_delay(4, told=False, unanswered=0.3, seed=seed)
     assert found == 4
     assert sway < 16.0 and error < 0.001
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_rig_that_plays_the_plan_rides_an_untold_delay_and_unanswered_states(seed):
+    """The same link, the delay not measured, with the forces planned ahead played
+    (``Command.ahead``): the command answering state k reaches the rig at period k + 4
+    and gives it the force it planned for that period, so the plan itself compensates the
+    delay (in the linear model the planned force is the same feedback on the predicted
+    state). Holding the force instead leaves the load swinging 0.8–1.4° at rest."""
+    played = single_move_with_delay(
+        4, told=False, identify=False, unanswered=0.3, seed=seed, ahead=True
+    )
+    held = single_move_with_delay(4, told=False, identify=False, unanswered=0.3, seed=seed)
+    sway, error, _, at_rest = played
+    assert sway < 13.0 and error < 0.001 and at_rest < 0.01
+    assert held[3] > 0.5  # what the plan is for
 
 
 def test_settings_stay_frozen_dataclasses():  # the policy walks them with dataclasses.fields

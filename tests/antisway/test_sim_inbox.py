@@ -72,6 +72,67 @@ def test_a_seeded_share_of_commands_is_dropped_and_the_last_one_held():
     assert run() == first  # seeded
 
 
+def planned(seq: int, source: str, first: float, ahead: list[float], delay: int = 0) -> Command:
+    """A command answering state ``seq`` whose forces' x is ``first``, then ``ahead``."""
+    forces = [(ux, 0.0, 21.0) for ux in ahead]
+    return Command(
+        seq=seq, t=0.0, u=(first, 0.0, 21.0), law="mpc", source=source,
+        delay_steps=delay, ahead=forces,
+    )  # fmt: skip
+
+
+def test_a_period_no_fresh_command_reaches_gets_the_newest_ones_planned_force():
+    box = inbox()
+    box.token("ctl", True)
+    box.published = 10  # u is for state 10 + 2: the controller compensated 2 periods
+    assert box.offer(planned(10, "ctl", 1.0, [2.0, 3.0], delay=2)) is None
+    applied = []
+    for k in range(10, 17):
+        box.published = k  # no newer command arrives
+        applied.append(box.take(1.0)[0])
+    assert applied == [1.0, 1.0, 1.0, 2.0, 3.0, 3.0, 3.0]  # u up to its period, then held
+    box.published = 17
+    assert box.offer(planned(17, "ctl", 9.0, [])) is None
+    assert box.take(1.0)[0] == 9.0  # a fresh one replaces the plan, and holds without one
+    box.published = 18
+    assert box.take(1.0)[0] == 9.0
+
+
+def test_a_dropped_answer_in_lockstep_plays_the_last_ones_plan():
+    box = inbox(lockstep=True, link=LinkSettings(drop=0.5))
+    box.token("ctl", True)
+    applied, dropped = [], 0
+    for k in range(40):
+        box.published = k
+        before = box.dropped
+        box.offer(planned(k, "ctl", 10.0 * k, [10.0 * k + 1, 10.0 * k + 2, 10.0 * k + 3]))
+        u = box.take(1.0)
+        if box.dropped > before and k:
+            dropped += 1
+        applied.append(None if u is None else u[0])
+    taken = [a for a in applied if a is not None]
+    assert dropped > 5
+    # period k gets its own answer's force 10 k or, when that was dropped, the newest
+    # taken answer j's plan for it: 10 j + (k − j) (the last planned one past three)
+    for k, a in enumerate(applied):
+        if a is not None:
+            j = int(a // 10)
+            assert j <= k and a == 10 * j + min(k - j, 3), (k, a)
+    assert len(taken) >= 35
+
+
+def test_a_lockstep_delay_plays_the_delayed_commands_plan_for_the_period():
+    box = inbox(lockstep=True, link=LinkSettings(delay_s=0.010))  # 2 steps at 5 ms
+    box.token("ctl", True)
+    applied = []
+    for k in range(5):
+        box.published = k
+        assert box.offer(planned(k, "ctl", 10.0 * k, [10.0 * k + 1, 10.0 * k + 2])) is None
+        u = box.take(1.0)
+        applied.append(None if u is None else u[0])
+    assert applied == [None, None, 2.0, 12.0, 22.0]  # answer k − 2's force planned for k
+
+
 def test_lockstep_delay_is_whole_steps_holding_the_safe_action_first():
     box = inbox(lockstep=True, link=LinkSettings(delay_s=0.012))  # 2.4 → 2 steps at 5 ms
     box.token("ctl", True)
