@@ -1,21 +1,19 @@
 """Link faults on purpose (``sim.link``): a tenth of the commands dropped.
 
-In lockstep the whole single move meets the scenario's own pass criteria. A dropped
-command makes the sim hold the previous force one more 5 ms period (zero-order hold, as
-for a late one). At 10 % drops, runs of k drops come with probability 0.1^k per step:
-over the 1000 steps of the run about 100 single holds, 10 double and 1 triple are
-expected, i.e. force updates 10–15 ms late at worst, against the 0.21 s time constant of
-the sway mode. The MPC's force-rate cost keeps consecutive forces within a few newtons,
-so a held force is a small, short error that the next command corrects. Lockstep, so
-that the drops are the only holds: the run is the same on any machine (the drops are
-seeded).
+A dropped command leaves its period to the newest command taken, which planned a force
+for it (``Command.ahead``): the sim plays that one instead of the dropped answer's. At
+10 % drops, runs of k drops come with probability 0.1^k per step: over a run's 600–1000
+steps about 60–100 single gaps, 6–10 double and one triple, each filled by a force the
+MPC planned one to three periods before, against the 0.21 s time constant of the sway
+mode.
 
-In realtime the drops come on top of the commands the machine itself makes late: on a
-loaded host (the CI's: loop latency median 4.4 ms, p99 31 ms at the 5 ms period, 246
-late of 600) they were 40 % of the periods, and the residual sway the criteria bound
-depends on how many (0.02–0.17° in runs here, with 23–246 late). So the realtime run is
-held to what the drops must never cost: the pole does not fall, the end-effector
-arrives, no process is left, and the sim drops its share.
+In lockstep the drops are the only gaps: the whole single move meets the scenario's
+criteria, the same on any machine (the drops are seeded). In realtime the machine adds
+its own late commands: on CI's loaded host (loop latency median 4.4 ms, p99 31 ms at the
+5 ms period) 40 % of the periods. Before the commands carried their plan the sim held
+the last force over each gap, and that run missed the criteria (0.11°, settled at
+1.83 s); with it, runs here with 230 of 600 periods late settle at 1.28 s with at most
+0.022° left, against the criteria's 1.5 s and 0.1°.
 """
 
 from __future__ import annotations
@@ -62,7 +60,7 @@ def test_the_single_move_passes_in_lockstep_with_a_tenth_of_the_commands_dropped
 
 
 @pytest.mark.alone
-def test_the_single_move_arrives_in_realtime_with_a_tenth_of_the_commands_dropped(
+def test_the_single_move_passes_in_realtime_with_a_tenth_of_the_commands_dropped(
     tmp_path, write_config, spawn
 ):
     out = tmp_path / "run"
@@ -70,12 +68,9 @@ def test_the_single_move_arrives_in_realtime_with_a_tenth_of_the_commands_droppe
     scenario = shortened("single_move", 3.0, tmp_path)
     args = ["run", "--config", config, "--scenario", scenario, "--realtime"]
     run = spawn([*args, "--out", out, "--no-plots"], env=REALTIME_ENV)
-    assert run.popen.wait(150) in (0, 1), diagnosis(run, out)  # 1: a criterion missed
+    assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
-    assert metrics["mode"] == "realtime" and metrics["fault"] is None
-    assert metrics["fell"] is False, diagnosis(run, out)
-    assert metrics["final_position_error_m"] < 0.01, diagnosis(run, out)
-    assert metrics["force_limit_violations"] == 0
+    assert metrics["mode"] == "realtime" and metrics["passed"] is True, metrics["failed"]
     share = drop_share(out)
     assert 0.06 < share < 0.14, share  # 10 % of about 600 commands (binomial sd ≈ 1.2 %)
     no_processes_left(str(out))
