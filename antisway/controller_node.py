@@ -68,6 +68,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import math
 import os
 import queue
 import sys
@@ -88,6 +89,7 @@ from antisway.control_loop import (
     telemetry_message,
 )
 from antisway.daemon import Refused, serve
+from antisway.link_delay import SHARE, LinkDelay
 from antisway.messages import Command, MessageError, State, Target, decode, encode
 
 __all__ = ["ControllerNode", "RigTaken", "main", "overrides_from_payload"]
@@ -204,6 +206,9 @@ class ControllerNode:
         self._inline_end = 0.0  # when the last cycle run in the callback ended
         self._next_tick = time.perf_counter()
         self._auto_steps = 0
+        self._auto = delay_steps == "auto"
+        settings = cfg.controller
+        self._link_delay = LinkDelay(settings.dt, math.ceil(settings.delay.max_s / settings.dt))
         self._states_lock = threading.Lock()
         self._states: collections.deque[tuple[State, float]] = collections.deque()
         self._overwritten = 0  # states dropped unanswered since the last cycle
@@ -252,11 +257,7 @@ class ControllerNode:
             if self._spin
             else self.session.declare_subscriber(self.keys.state, self._on_state)
         )
-        self.sub_status = (
-            self.session.declare_subscriber(self.keys.status, self._on_status)
-            if delay_steps == "auto"
-            else None
-        )
+        self.sub_status = self.session.declare_subscriber(self.keys.status, self._on_status)
         self.token = self.session.liveliness().declare_token(
             f"antisway/{cfg.bus.rig}/alive/standby/{self.zid}"
             if holders
@@ -400,12 +401,22 @@ class ControllerNode:
         return True
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        """``--delay-steps auto``: follow the command delay the sim reports."""
+        """A sim's status: the link's delay from its round trips (:mod:`antisway.link_delay`,
+        the least delay compensated); with ``--delay-steps auto`` also the command delay it
+        reports (``link_delay_s``)."""
         try:
             status = json.loads(sample.payload.to_bytes())
-            delay = float(status["link_delay_s"]) if status.get("node") == "sim" else None
+            if status.get("node") != "sim":
+                return
+            round_trips = status.get("round_trips_us") or []
+            delay = float(status["link_delay_s"]) if self._auto else None
         except (ValueError, TypeError, KeyError, AttributeError):
             return  # not a sim status that reports its link (or malformed: the sim's)
+        link = self._link_delay.update(round_trips if isinstance(round_trips, list) else [])
+        if link is not None:
+            why = f"the sim's round trips: {SHARE:.0%} of the commands within {link} periods"
+            self._inbox.append(("link_delay", link, why))
+            self._wake.set()
         if delay is None or not 0 <= delay < 60:
             return
         steps = round(delay / self.cfg.controller.dt)
@@ -526,6 +537,8 @@ class ControllerNode:
             out = self.loop.bad_state(*rest)
         elif kind == "delay":
             out = self.loop.set_delay(*rest)
+        elif kind == "link_delay":
+            out = self.loop.set_link_delay(*rest)
         elif kind == "applied":
             self.loop.applied(*rest)
             return

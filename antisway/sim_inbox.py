@@ -57,9 +57,10 @@ class CommandInbox:
         round_trips_us: the accepted commands' round trips since the last
             :meth:`take_round_trips`: the state's put → the command's arrival, µs.
         latest_seq: seq of the newest command accepted (-1 = none yet).
-        current, current_at: the newest command delivered to the plant's side of the
-            link, as its :class:`PlannedForces` (None = none yet), and when it was
-            delivered (perf_counter, s).
+        current: the newest command delivered to the plant's side of the link whose
+            first period has come, as its :class:`PlannedForces` (None = none yet); the
+            ones delivered before their first period wait for it.
+        current_at: when the newest command was delivered (perf_counter, s).
     """
 
     def __init__(
@@ -75,6 +76,7 @@ class CommandInbox:
         self.latest_seq = -1
         self.current: PlannedForces | None = None
         self.current_at = 0.0
+        self._waiting: deque[PlannedForces] = deque(maxlen=SENT_KEPT)  # delivered, not due
         self.received = 0
         self.rejected = 0
         self.late = 0
@@ -177,18 +179,32 @@ class CommandInbox:
 
     def take(self, max_age_s: float) -> np.ndarray | None:
         """The force (3,) N for the period of the last published state, or None if there
-        is no fresh command: the newest command delivered, its planned force for this
-        period if that one's own answer has not come (late, lost or on its way)."""
+        is no fresh command: the newest command delivered whose first period has come
+        gives its force for this period (its own, or the one it planned if a newer
+        answer is late, lost or waiting for its own period)."""
         with self.lock:
             now = time.perf_counter()
+            arrived = []
             while self._in_flight and self._in_flight[0][0] <= now:
-                self.current_at, self.current = self._in_flight.popleft()
+                arrived.append(self._in_flight.popleft()[1])
             if self.lockstep:
                 if self.latest_seq != self.published:
                     return None  # no answer to this state: the caller timed out
-                self._fifo.append(self.current)  # a dropped answer: the last one's plan
-                planned = self._fifo.popleft()
-                return None if planned is None else planned.at(self.published)
-            if self.current is None or now - self.current_at > max_age_s:
+                self._fifo.append(arrived[-1] if arrived else None)  # None: dropped
+                arrived = [planned for planned in (self._fifo.popleft(),) if planned]
+            elif not arrived and now - self.current_at > max_age_s:
                 return None
-            return self.current.at(self.published)
+            for planned in arrived:
+                self._deliver(planned, now)
+            while self._waiting and self._waiting[0].first_seq <= self.published:
+                self.current = self._waiting.popleft()
+            planned = self.current or (self._waiting[0] if self._waiting else None)
+            return None if planned is None else planned.at(self.published)
+
+    def _deliver(self, planned: PlannedForces, now: float) -> None:
+        """A command reaches the plant's side (call under ``lock``): it waits for its first
+        period; a waiting one it starts before or with gives way to it (newer news)."""
+        while self._waiting and self._waiting[-1].first_seq >= planned.first_seq:
+            self._waiting.pop()
+        self._waiting.append(planned)
+        self.current_at = now

@@ -34,7 +34,10 @@ class CommandDelay:
         sent: the forces sent, one per control period (3,) N each, newest first, as far
             back as the filter's history and the longest delay reach: the estimator's
             input, the prediction over the delay and its measurement read them.
-        steps: the delay compensated now, control periods.
+        steps: the delay compensated now, control periods: the told or measured one,
+            at least :attr:`floor`.
+        floor: the least delay to compensate, control periods: the link's, measured from
+            its round trips (:meth:`set_floor`).
         ahead: the forces (m, 3) N the last command carried ahead of its own (see
             :meth:`controller.mpc.AntiSwayController.forces_ahead`); None if none.
     """
@@ -54,7 +57,8 @@ class CommandDelay:
             if delay.identify and _every_period(measured, dt)
             else None
         )
-        self.steps = delay.steps
+        self.steps = self._base = delay.steps  # _base: told or identified
+        self.floor = 0
         self._max_steps = max_steps
         self._t: float | None = None  # the step's time, s (set as it begins)
         self.ahead: np.ndarray | None = None
@@ -69,9 +73,20 @@ class CommandDelay:
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
         steps = min(steps, self._max_steps)
-        self.steps = steps
+        self._base = steps
+        self.steps = max(steps, self.floor)
         if self._identifier is not None:
             self._identifier.steps = steps
+
+    def set_floor(self, steps: int) -> None:
+        """Compensate at least ``steps`` control periods from the next step on (at most
+        the longest delay kept): the whole periods a command takes to reach the rig, from
+        the link's round trips, which no response of the plant may hide (the rig plays a
+        late command's period from the plan of the one before it, so a delay of the link
+        alone barely shows in the response the measurement correlates)."""
+        if steps < 0:
+            raise ValueError(f"delay steps must be >= 0 (got {steps})")
+        self.floor = min(steps, self._max_steps)
 
     def advance(self, t: float, dt: float) -> None:
         """A step at t s (control period dt s) begins: for each period since the last
@@ -92,12 +107,13 @@ class CommandDelay:
 
     def update(self, t: float, dt: float, samples, x: np.ndarray, forces_act: bool) -> int:
         """The delay to compensate in the step at t s (control period dt s), measured from
-        its samples and its state estimate x (10,) when it is identified; a force that
-        does not act on the rig (``forces_act`` False) says nothing of the delay."""
-        if self._identifier is None:
-            return self.steps
-        velocity = _velocity_at(t, dt, samples) if forces_act else None
-        self.steps = self._identifier.update(velocity, x, self.sent)
+        its samples and its state estimate x (10,) when it is identified (at least
+        :attr:`floor`); a force that does not act on the rig (``forces_act`` False) says
+        nothing of the delay."""
+        if self._identifier is not None:
+            velocity = _velocity_at(t, dt, samples) if forces_act else None
+            self._base = self._identifier.update(velocity, x, self.sent)
+        self.steps = max(self._base, self.floor)
         return self.steps
 
     def acting(self, t: float, dt: float) -> np.ndarray:

@@ -220,6 +220,12 @@ class AntiSwayController:
         with ``delay.identify`` the measured one replaces it when the data disagree."""
         self._delay.set_steps(steps)
 
+    def set_delay_floor(self, steps: int) -> None:
+        """Compensate at least ``steps`` control periods from the next step on: the
+        link's own delay, measured from its round trips (a loop's node does it from the
+        sim's status), whatever the response shows."""
+        self._delay.set_floor(steps)
+
     def force_applied(self, u) -> None:
         """The force (3,) N the rig held in place of the one the last step returned (a
         hot standby's: the active controller's), for the estimator's next prediction."""

@@ -98,6 +98,29 @@ def test_a_period_no_fresh_command_reaches_gets_the_newest_ones_planned_force():
     assert box.take(1.0)[0] == 9.0
 
 
+def test_a_command_delivered_before_its_period_waits_for_it():
+    box = inbox()
+    box.token("ctl", True)
+    box.published = 10
+    assert box.offer(planned(10, "ctl", 1.0, [2.0, 3.0, 4.0, 5.0, 6.0])) is None
+    assert box.take(1.0)[0] == 1.0
+    box.published = 11  # compensating 3 periods: its force is for state 14
+    assert box.offer(planned(11, "ctl", 20.0, [21.0], delay=3)) is None
+    applied = []
+    for k in range(11, 17):
+        box.published = k
+        applied.append(box.take(1.0)[0])
+    assert applied == [2.0, 3.0, 4.0, 20.0, 21.0, 21.0]  # the older plan until 14
+    box.published = 17  # a newer answer for an earlier period replaces a waiting one
+    assert box.offer(planned(16, "ctl", 30.0, [], delay=4)) is None  # for state 20
+    assert box.offer(planned(17, "ctl", 40.0, [], delay=1)) is None  # for state 18
+    applied = []
+    for k in (17, 18, 19, 20):
+        box.published = k
+        applied.append(box.take(1.0)[0])
+    assert applied == [21.0, 40.0, 40.0, 40.0]
+
+
 def test_a_dropped_answer_in_lockstep_plays_the_last_ones_plan():
     box = inbox(lockstep=True, link=LinkSettings(drop=0.5))
     box.token("ctl", True)

@@ -15,6 +15,8 @@ from tests.helpers import ROOT
 
 #: The crane: its safe action (braking) is safe, so a cut link tests the network only.
 HANGING = ROOT / "config" / "hanging.yaml"
+#: The inverted pole (the default configuration): its safe action holds it upright.
+INVERTED = ROOT / "config" / "default.yaml"
 
 
 def site_args(
