@@ -428,14 +428,11 @@ class ControlLoop:
         reason = f"delay compensation: {steps} control periods ({why})"
         return [("event", "config_applied", reason, None)]
 
-    def set_link_delay(self, steps: int, why: str) -> list[Telemetry]:
+    def set_link_delay(self, steps: int) -> None:
         """Compensate at least ``steps`` control periods from now on: the link's own delay
-        (:mod:`antisway.link_delay`)."""
-        if steps < 0:
-            raise ValueError(f"delay steps must be >= 0 (got {steps})")
+        (:mod:`antisway.link_delay`), a measurement like the response's (the status's
+        ``delay_steps`` shows what is compensated)."""
         self.ctl.set_delay_floor(steps)
-        reason = f"the link's delay: at least {steps} control periods compensated ({why})"
-        return [("event", "config_applied", reason, None)]
 
     def adaptation(self) -> tuple[PlantParams, str] | None:
         """The model the controller's length estimate offers, and why (None: none)."""

@@ -89,7 +89,7 @@ from antisway.control_loop import (
     telemetry_message,
 )
 from antisway.daemon import Refused, serve
-from antisway.link_delay import SHARE, LinkDelay
+from antisway.link_delay import LinkDelay
 from antisway.messages import Command, MessageError, State, Target, decode, encode
 
 __all__ = ["ControllerNode", "RigTaken", "main", "overrides_from_payload"]
@@ -414,8 +414,7 @@ class ControllerNode:
             return  # not a sim status that reports its link (or malformed: the sim's)
         link = self._link_delay.update(round_trips if isinstance(round_trips, list) else [])
         if link is not None:
-            why = f"the sim's round trips: {SHARE:.0%} of the commands within {link} periods"
-            self._inbox.append(("link_delay", link, why))
+            self._inbox.append(("link_delay", link))
             self._wake.set()
         if delay is None or not 0 <= delay < 60:
             return
@@ -538,7 +537,8 @@ class ControllerNode:
         elif kind == "delay":
             out = self.loop.set_delay(*rest)
         elif kind == "link_delay":
-            out = self.loop.set_link_delay(*rest)
+            self.loop.set_link_delay(*rest)
+            return
         elif kind == "applied":
             self.loop.applied(*rest)
             return

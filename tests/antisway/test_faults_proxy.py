@@ -157,6 +157,16 @@ def inverted_site(spawn, rig, endpoint, tmp_path):
     yield from _site(spawn, rig, endpoint, tmp_path, config=INVERTED, env=REALTIME_ENV)
 
 
+def added_latency_ms(base: list[float], late: list[float]) -> float:
+    """What the latency toxic added to the round trip, ms, from round trips without and
+    with it: their 10th percentiles' difference (a loaded machine's slow answers spread
+    the upper part; the toxic's 10 ± 5 ms each way adds at least 10 ms to every one)."""
+    added = float(np.percentile(late, 10) - np.percentile(base, 10))
+    print(f"round trip p10 {np.percentile(base, 10):.2f} ms, with the latency {added:+.1f} ms")
+    assert added > 10.0, (base, late)
+    return added
+
+
 def no_command_timeout(site: Site, seen: int) -> None:
     """No ``command_timeout`` from the sim among the events from index ``seen``."""
     kinds = [(e.source, e.kind) for e in site.events.snapshot()[seen:]]
@@ -164,16 +174,14 @@ def no_command_timeout(site: Site, seen: int) -> None:
 
 
 def test_latency_a_bandwidth_limit_a_partition_and_a_reset_on_the_controllers_link(site):
-    base = np.median(site.round_trips_ms())
+    base = site.round_trips_ms()
     seen = len(site.events.snapshot())
 
     # Latency with jitter, both ways.
     for stream in ("upstream", "downstream"):
         site.proxy.add("ctl", f"late_{stream}", "latency", stream, latency=10, jitter=5)
     site.start_move((0.3, 0.0, 0.0))
-    more_ms = np.median(site.round_trips_ms()) - base
-    print(f"round trip: {base:.2f} ms, with the latency {more_ms:+.1f} ms")
-    assert more_ms > 15.0  # 20 ms more, less the jitter's spread
+    added_latency_ms(base, site.round_trips_ms())
     site.wait_arrived((0.3, 0.0, 0.0))
     for stream in ("upstream", "downstream"):
         site.proxy.remove("ctl", f"late_{stream}")
@@ -233,12 +241,11 @@ def test_the_inverted_pole_holds_within_a_tenth_of_a_degree_with_20_ms_more_roun
     measured from, and the pole swung up to 9° at rest; with the force held instead of
     the plan played, 0.11–0.27°."""
     site = inverted_site
-    base = np.median(site.round_trips_ms())
+    base = site.round_trips_ms()
     for stream in ("upstream", "downstream"):
         site.proxy.add("ctl", f"late_{stream}", "latency", stream, latency=10, jitter=5)
     site.start_move((0.3, 0.0, 0.0))
-    more_ms = np.median(site.round_trips_ms()) - base
-    assert more_ms > 15.0, more_ms
+    more_ms = added_latency_ms(base, site.round_trips_ms())
     site.wait_arrived((0.3, 0.0, 0.0))
     length = load_config(INVERTED).truth.l
     settled = site.truth.snapshot()[-1].t + 1.0  # a second to settle after arriving
