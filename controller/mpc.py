@@ -318,6 +318,8 @@ class AntiSwayController:
         if self.stats is None:
             raise RuntimeError("no step yet")
         s, qp = self._s, self.qp
+        if not 0 <= m < qp.N:
+            raise ValueError(f"forces ahead: m must be in [0, N = {qp.N}) (got {m})")
         xi0 = self._maps.T_w @ s[:W_PLAN]  # ξ₀ less ξ*: deviations about the plan
         xi0 += self._maps.c_xi
         xi0 -= s[S_PLAN:]

@@ -83,10 +83,14 @@ def test_a_shorter_plan_is_the_start_of_a_longer_one(inverted, target, steps, m)
     np.testing.assert_allclose(ctl.forces_ahead(m), longer[:m], atol=1e-9)
 
 
-def test_a_plan_needs_a_step(inverted):
+def test_a_plan_needs_a_step_and_stays_within_the_horizon(inverted):
     ctl = AntiSwayController(inverted.plant, inverted.controller, inverted.sensors)
     with pytest.raises(RuntimeError, match="no step yet"):
         ctl.forces_ahead(3)
+    ctl.step(0.0, np.zeros(10))
+    with pytest.raises(ValueError, match=r"m must be in \[0, N = 40\)"):
+        ctl.forces_ahead(40)
+    assert ctl.forces_ahead(0).shape == (0, 3)
 
 
 def _untimely_link(cfg, play: bool, seed: int, steps: int = 600) -> tuple[float, float | None]:
