@@ -37,7 +37,14 @@ import numpy as np
 
 from model.geometry import NU, NX
 from model.params import SettingsError
-from model.plant import DOMAIN_MARGIN, DomainError, q_qdot, state_of
+from model.plant import (
+    DOMAIN_MARGIN,
+    DomainError,
+    checked_vector,
+    q_qdot,
+    state_of,
+    state_space_functions,
+)
 
 
 @dataclass(frozen=True)
@@ -139,16 +146,8 @@ def hoist_functions() -> HoistFunctions:
         bias=ca.Function("bias", [q, qd, p], [bias], ["q", "qdot", "p"], ["C"]),
         load_jacobian=ca.Function("load_jacobian", [q], [j_b], ["q"], ["J_B"]),
         load_position=ca.Function("load_position", [q], [r_b], ["q"], ["r_B"]),
-        dynamics=ca.Function("dynamics", [x, u, f_s, p], [xdot], ["x", "u", "f_s", "p"], ["xdot"]),
         tension=ca.Function("tension", [x, u, f_s, p], [tension], ["x", "u", "f_s", "p"], ["T"]),
-        energy=ca.Function("energy", [x, p], [energy], ["x", "p"], ["E"]),
-        jacobians=ca.Function(
-            "jacobians",
-            [x, u, f_s, p],
-            [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(xdot, f_s)],
-            ["x", "u", "f_s", "p"],
-            ["A", "B", "B_s"],
-        ),
+        **state_space_functions(x, u, f_s, p, xdot, energy),
     )
 
 
@@ -178,23 +177,14 @@ class HoistPlant:
                 "coordinates are singular"
             )
 
-    @staticmethod
-    def _vector(v, n: int, name: str) -> np.ndarray:
-        v = np.asarray(v, dtype=float).reshape(-1)
-        if v.shape != (n,):
-            raise ValueError(f"{name} must have {n} entries (got {v.shape[0]})")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{name} has a non-finite entry: {v.tolist()}")
-        return v
-
     def _state(self, x) -> np.ndarray:
-        x = self._vector(x, NX, "x")
+        x = checked_vector(x, NX, "x")
         self.check_rope(x[2], x[6], x[7])
         return x
 
     def _args(self, x, u, f_s):
-        f_s = np.zeros(3) if f_s is None else self._vector(f_s, 3, "f_s")
-        return self._state(x), self._vector(u, NU, "u"), f_s, self._p
+        f_s = np.zeros(3) if f_s is None else checked_vector(f_s, 3, "f_s")
+        return self._state(x), checked_vector(u, NU, "u"), f_s, self._p
 
     def dynamics(self, x, u, f_s=None) -> np.ndarray:
         """ẋ (10,) for state x (10,), input u = [F_x, F_y, F_w] (3,) N, load force f_s (3,) N."""

@@ -114,16 +114,38 @@ def casadi_functions(configuration: Configuration) -> CasadiFunctions:
         bias=ca.Function("bias", [q, qd, p], [bias], ["q", "qdot", "p"], ["C"]),
         sphere_jacobian=ca.Function("sphere_jacobian", [q, p], [j_b], ["q", "p"], ["J_B"]),
         sphere_position=ca.Function("sphere_position", [q, p], [r_b], ["q", "p"], ["r_B"]),
-        dynamics=ca.Function("dynamics", [x, u, f_s, p], [xdot], ["x", "u", "f_s", "p"], ["xdot"]),
-        energy=ca.Function("energy", [x, p], [energy], ["x", "p"], ["E"]),
-        jacobians=ca.Function(
+        **state_space_functions(x, u, f_s, p, xdot, energy),
+    )
+
+
+def state_space_functions(x, u, f_s, p, xdot, energy) -> dict[str, ca.Function]:
+    """The Functions every derived plant has, from its symbols and expressions:
+    ``dynamics`` (x, u, f_s, p) -> ẋ, ``energy`` (x, p) -> E and ``jacobians``
+    (x, u, f_s, p) -> (∂ẋ/∂x, ∂ẋ/∂u, ∂ẋ/∂f_s)."""
+    return {
+        "dynamics": ca.Function(
+            "dynamics", [x, u, f_s, p], [xdot], ["x", "u", "f_s", "p"], ["xdot"]
+        ),
+        "energy": ca.Function("energy", [x, p], [energy], ["x", "p"], ["E"]),
+        "jacobians": ca.Function(
             "jacobians",
             [x, u, f_s, p],
             [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(xdot, f_s)],
             ["x", "u", "f_s", "p"],
             ["A", "B", "B_s"],
         ),
-    )
+    }
+
+
+def checked_vector(v, n: int, name: str) -> np.ndarray:
+    """``v`` as a float array (n,); ValueError naming ``name`` if it has another size or a
+    non-finite entry."""
+    v = np.asarray(v, dtype=float).reshape(-1)
+    if v.shape != (n,):
+        raise ValueError(f"{name} must have {n} entries (got {v.shape[0]})")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} has a non-finite entry: {v.tolist()}")
+    return v
 
 
 class Plant:
@@ -159,34 +181,25 @@ class Plant:
         self.check_offset(x[6], x[7])
         return x
 
-    @staticmethod
-    def _vector(v, n: int, name: str) -> np.ndarray:
-        v = np.asarray(v, dtype=float).reshape(-1)
-        if v.shape != (n,):
-            raise ValueError(f"{name} must have {n} entries (got {v.shape[0]})")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"{name} has a non-finite entry: {v.tolist()}")
-        return v
-
     # -- the equations ----------------------------------------------------------
     def mass_matrix(self, q) -> np.ndarray:
         """M(q), (5, 5), kg, for q = [x_A, y_A, z_A, x_AB, y_AB] (5,)."""
-        q = self._vector(q, 5, "q")
+        q = checked_vector(q, 5, "q")
         self.check_offset(q[3], q[4])
         return np.array(self.functions.mass_matrix(q, self._p))
 
     def bias(self, q, qdot) -> np.ndarray:
         """C(q, q̇), (5,), N: Coriolis, centrifugal and gravity terms."""
-        q = self._vector(q, 5, "q")
-        qdot = self._vector(qdot, 5, "qdot")
+        q = checked_vector(q, 5, "q")
+        qdot = checked_vector(qdot, 5, "qdot")
         self.check_offset(q[3], q[4])
         return np.array(self.functions.bias(q, qdot, self._p)).reshape(-1)
 
     def dynamics(self, x, u, f_sphere=None) -> np.ndarray:
         """ẋ (10,) for state x (10,), end-effector force u (3,) N, sphere force (3,) N."""
         x = self._state(x)
-        u = self._vector(u, N_INPUTS, "u")
-        f_s = np.zeros(3) if f_sphere is None else self._vector(f_sphere, 3, "f_sphere")
+        u = checked_vector(u, N_INPUTS, "u")
+        f_s = np.zeros(3) if f_sphere is None else checked_vector(f_sphere, 3, "f_sphere")
         return np.array(self.functions.dynamics(x, u, f_s, self._p)).reshape(-1)
 
     def energy(self, x) -> float:
@@ -223,8 +236,8 @@ class Plant:
     def _jacobians(self, x_op, u_op, f_sphere):
         x_eq, u_eq = self.equilibrium()
         x = x_eq if x_op is None else self._state(x_op)
-        u = u_eq if u_op is None else self._vector(u_op, N_INPUTS, "u_op")
-        f_s = np.zeros(3) if f_sphere is None else self._vector(f_sphere, 3, "f_sphere")
+        u = u_eq if u_op is None else checked_vector(u_op, N_INPUTS, "u_op")
+        f_s = np.zeros(3) if f_sphere is None else checked_vector(f_sphere, 3, "f_sphere")
         return tuple(np.array(m) for m in self.functions.jacobians(x, u, f_s, self._p))
 
     def discretize(self, dt: float, x_op=None, u_op=None) -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,7 @@ import pytest
 import model
 from model import NU, NX, SWAY, SWAY_RATE, VEL
 from model.hoist import HoistParams, HoistPlant, hoist_functions
+from tests.model.derivatives import central_difference
 from tests.model.rk4 import rk4_step
 
 N_SAMPLES = 1000
@@ -324,17 +325,6 @@ def test_paying_out_faster_than_free_fall_slackens_the_rope(trolley_force):
 
 
 # -- 5. linearisation --------------------------------------------------------------------------
-def central_difference(f, v0, h=1e-6):
-    """∂f/∂v at v0 by central differences, (len(f), len(v0)); h relative to max(1, |v0_j|)."""
-    columns = []
-    for j in range(len(v0)):
-        step = h * max(1.0, abs(v0[j]))
-        dv = np.zeros(len(v0))
-        dv[j] = step
-        columns.append((f(v0 + dv) - f(v0 - dv)) / (2 * step))
-    return np.column_stack(columns)
-
-
 def test_jacobians_equal_finite_differences():
     x = X0
     u = np.array([15.0, -8.0, -5.0])

@@ -7,6 +7,7 @@ import pytest
 
 import model
 from model import NU, NX, POS, SWAY, SWAY_RATE, VEL
+from tests.model.derivatives import central_difference
 from tests.model.rk4 import rk4_step
 
 CONFIGURATIONS = ["inverted", "hanging"]
@@ -14,17 +15,6 @@ CONFIGURATIONS = ["inverted", "hanging"]
 X_OFF = np.array([0.1, -0.2, 0.3, 0.5, -0.4, 0.2, 0.12, -0.07, 0.3, -0.25])
 U_OFF = np.array([1.5, -2.0, 25.0])
 F_OFF = np.array([0.3, -0.1, 0.2])
-
-
-def central_difference(f, v0, h=1e-6):
-    """∂f/∂v at v0 by central differences, (len(f), len(v0)); h relative to max(1, |v0_j|)."""
-    columns = []
-    for j in range(len(v0)):
-        step = h * max(1.0, abs(v0[j]))
-        dv = np.zeros(len(v0))
-        dv[j] = step
-        columns.append((f(v0 + dv) - f(v0 - dv)) / (2 * step))
-    return np.column_stack(columns)
 
 
 def operating_points(plant):
