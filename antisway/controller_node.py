@@ -401,14 +401,16 @@ class ControllerNode:
         return True
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        """A sim's status: the link's delay from its round trips (:mod:`antisway.link_delay`,
-        the least delay compensated); with ``--delay-steps auto`` also the command delay it
-        reports (``link_delay_s``)."""
+        """A sim's status: in realtime the link's delay from its round trips
+        (:mod:`antisway.link_delay`, the least delay compensated); with ``--delay-steps
+        auto`` also the command delay it reports (``link_delay_s``)."""
         try:
             status = json.loads(sample.payload.to_bytes())
             if status.get("node") != "sim":
                 return
-            round_trips = status.get("round_trips_us") or []
+            # in lockstep the sim waits for each answer: its round trips delay nothing
+            realtime = status.get("mode") == "realtime"
+            round_trips = (status.get("round_trips_us") or []) if realtime else []
             delay = float(status["link_delay_s"]) if self._auto else None
         except (ValueError, TypeError, KeyError, AttributeError):
             return  # not a sim status that reports its link (or malformed: the sim's)

@@ -79,7 +79,7 @@ class CommandDelay:
             self._identifier.steps = steps
 
     def set_floor(self, steps: int) -> None:
-        """Compensate at least ``steps`` control periods from the next step on (at most
+        """Compensate at least ``steps`` control periods from now on (at most
         the longest delay kept): the whole periods a command takes to reach the rig, from
         the link's round trips, which no response of the plant may hide (the rig plays a
         late command's period from the plan of the one before it, so a delay of the link
@@ -87,6 +87,7 @@ class CommandDelay:
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
         self.floor = min(steps, self._max_steps)
+        self.steps = max(self._base, self.floor)
 
     def advance(self, t: float, dt: float) -> None:
         """A step at t s (control period dt s) begins: for each period since the last

@@ -221,7 +221,7 @@ class AntiSwayController:
         self._delay.set_steps(steps)
 
     def set_delay_floor(self, steps: int) -> None:
-        """Compensate at least ``steps`` control periods from the next step on: the
+        """Compensate at least ``steps`` control periods from now on: the
         link's own delay, measured from its round trips (a loop's node does it from the
         sim's status), whatever the response shows."""
         self._delay.set_floor(steps)

@@ -138,3 +138,36 @@ def test_auto_delay_compensation_follows_the_delay_the_sim_reports(
         assert "sim.link.delay_s = 0.02 s" in applied.reason
     finally:
         session.close()
+
+
+@pytest.mark.slow
+def test_the_link_delay_of_a_realtime_sims_round_trips_is_compensated_never_a_lockstep_ones(
+    spawn, write_config, bus_settings, bus_keys
+):
+    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
+    session = bus.open_session(bus_settings, listen=True)  # the test plays the sim
+    try:
+        controller = spawn(["controller", "--config", path])
+        controller.wait_for_output("antisway controller: rig")
+        statuses = Collector(session, bus_keys.status, Status)
+        pub = session.declare_publisher(bus_keys.status)
+
+        def sim_status(mode: str, round_trip_us: float) -> str:
+            return json.dumps(
+                {"v": 1, "seq": 0, "t": 0.0, "node": "sim", "mode": mode,
+                 "round_trips_us": [round_trip_us] * 40}
+            )  # fmt: skip
+
+        # a lockstep sim waits for each answer: its round trips (60 ms: 12 periods) are
+        # no link's delay; a realtime one's 24 ms are: 4 periods at 5 ms
+        for _ in range(5):
+            pub.put(sim_status("lockstep", 60e3))
+
+        def compensated() -> list[int]:
+            pub.put(sim_status("realtime", 24e3))
+            return [s.delay_steps for s in statuses.snapshot() if s.node == "controller"]
+
+        wait_until(lambda: 4 in compensated(), 20.0, "4 periods compensated")
+        assert max(compensated()) == 4  # the lockstep round trips were never taken
+    finally:
+        session.close()
