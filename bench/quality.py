@@ -42,6 +42,7 @@ import numpy as np
 from antisway.closed_loop import new_controller, run_loop
 from antisway.config import Config, ConfigError, load_config
 from antisway.metrics import peak_force, residual_sway, settle_time
+from bench.nmpc import NMPCPeer
 from bench.shaping import (
     SERVO_DAMPING,
     SERVO_RATIO,
@@ -71,7 +72,6 @@ SENSING_PLANTS = ("nominal", "l ×0.7", "l ×1.3", "m_s ×0.7", "m_s ×1.3")
 MAX_RATIO = 1.2
 MAX_RESIDUAL_DEG = 0.1
 RESIDUAL_AFTER_S = 0.5
-SECTION = re.compile(r"(?s)<!-- quality:start -->.*<!-- quality:end -->\n?")
 
 
 @dataclass(frozen=True)
@@ -407,6 +407,80 @@ def sensing_rows(cases: list[Case]) -> list[str]:
 
 
 # -- the report -------------------------------------------------------------------------
+#: The nonlinear MPC's cases (bench/nmpc.py, about 35 s of IPOPT each): the crane's
+#: longer x move with the load's mass ±30 % (issue 19's axis) and perfect sensors (the
+#: peer reads the newest samples, no filter), ours beside it in the same run.
+NMPC_PLANTS = ("nominal", "m_s ×0.7", "m_s ×1.3")
+NMPC = Controller("NMPC (Opti + IPOPT)", NMPCPeer)
+
+
+class TimedLaw:
+    """A law whose steps are timed: :attr:`times` (wall clock, s, one per step); every
+    other attribute is the law's."""
+
+    def __init__(self, law) -> None:
+        self.law = law
+        self.times: list[float] = []
+
+    def step(self, t: float, y) -> np.ndarray:
+        started = time.perf_counter()
+        u = self.law.step(t, y)
+        self.times.append(time.perf_counter() - started)
+        return u
+
+    def __getattr__(self, name: str):
+        return getattr(self.law, name)
+
+
+def run_timed(setup: Setup, move, plant, controller: Controller) -> tuple[Case, np.ndarray]:
+    """:func:`run_case` with the law's step times (s; the first step, which builds the
+    NMPC's solver, left out)."""
+    laws: list[TimedLaw] = []
+
+    def make(cfg: Config) -> TimedLaw:
+        laws.append(TimedLaw(controller.make(cfg)))
+        return laws[-1]
+
+    case = run_case(setup, move, plant, Controller(controller.name, make, controller.overrides))
+    return case, np.array(laws[0].times[1:])
+
+
+def run_nmpc() -> list[tuple[Case, np.ndarray]]:
+    """Ours and the NMPC on :data:`NMPC_PLANTS`, each case with its step times."""
+    setup = SETUPS[0]
+    plants = [p for p in PLANTS if p[0] in NMPC_PLANTS]
+    return [
+        run_timed(setup, setup.moves[1], plant, controller)
+        for plant in plants
+        for controller in (CONTROLLERS[0], NMPC)
+    ]
+
+
+def nmpc_rows(results: list[tuple[Case, np.ndarray]]) -> list[str]:
+    """The NMPC table: per case the outcome and the step time; per plant ours' step
+    time as a share of the NMPC's (median, p99), same run."""
+    rows = [
+        "| plant | law | ratio | residual ° | step median / p99 ms | ours / NMPC step | misses |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    by_plant: dict[str, dict[str, np.ndarray]] = {}
+    for case, times in results:
+        by_plant.setdefault(case.plant, {})[case.controller] = times
+    for case, times in results:
+        ms = np.percentile(times, [50, 99]) * 1e3
+        share = ""
+        mine = by_plant[case.plant].get(CONTROLLERS[0].name)
+        if case.controller == NMPC.name and mine is not None:
+            ratio = np.percentile(mine, [50, 99]) / np.percentile(times, [50, 99])
+            share = f"1/{1 / ratio[0]:.0f}, 1/{1 / ratio[1]:.0f}"
+        rows.append(
+            f"| {case.plant} | {case.controller} | {_num(case.ratio, 2)} | "
+            f"{_num(case.residual_deg, 3)} | {ms[0]:.2f} / {ms[1]:.2f} | {share} | "
+            f"{', '.join(case.misses) or '—'} |"
+        )
+    return rows
+
+
 def _num(value: float, digits: int) -> str:
     return "—" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
@@ -609,12 +683,33 @@ def section(
     ]
 
 
-def write_section(lines: list[str], path: Path = RESULTS) -> None:
-    """Put the section into results.md, replacing the old one (or appending it)."""
+def section_pattern(marker: str) -> re.Pattern:
+    """A section of bench/results.md: ``marker`` is ``quality`` or ``nmpc``."""
+    return re.compile(rf"(?s)<!-- {marker}:start -->.*<!-- {marker}:end -->\n?")
+
+
+def nmpc_section(results: list[tuple[Case, np.ndarray]], seconds: float) -> list[str]:
+    """The NMPC section of bench/results.md, between its markers."""
+    return [
+        "<!-- nmpc:start -->",
+        "## Against a nonlinear MPC (bench/quality.py --nmpc, bench/nmpc.py)",
+        "",
+        f"- the crane's {SETUPS[0].moves[1][0]} move, {SETUPS[0].duration:g} s, perfect "
+        f"sensors, the load's mass ±30 %; {len(results)} closed loops in {seconds:.0f} s; "
+        "step time: wall clock per step, the NMPC's first (its solver's build) left out",
+        "",
+        *nmpc_rows(results),
+        "<!-- nmpc:end -->",
+    ]
+
+
+def write_section(lines: list[str], path: Path = RESULTS, marker: str = "quality") -> None:
+    """Put the section (between ``<!-- marker:start/end -->``) into results.md,
+    replacing the old one (or appending it)."""
     text = path.read_text() if path.exists() else ""
     block = "\n".join(lines) + "\n"
-    if SECTION.search(text):
-        text = SECTION.sub(lambda _: block, text)
+    if section_pattern(marker).search(text):
+        text = section_pattern(marker).sub(lambda _: block, text)
     else:
         text = text.rstrip("\n") + ("\n\n" if text else "") + block
     path.write_text(text)
@@ -633,9 +728,16 @@ def report(quick: bool = False) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a subset, for iterating")
+    parser.add_argument("--nmpc", action="store_true", help="only the NMPC table")
     args = parser.parse_args(argv)
-    lines = report(args.quick)
-    write_section(lines)
+    if args.nmpc:
+        started = time.monotonic()
+        results = run_nmpc()
+        lines = nmpc_section(results, time.monotonic() - started)
+        write_section(lines, marker="nmpc")
+    else:
+        lines = report(args.quick)
+        write_section(lines)
     print("\n".join(lines))
     return 0
 

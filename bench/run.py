@@ -643,15 +643,23 @@ def main(argv: list[str] | None = None) -> int:
         *codegen_lines,
     ]
     text = "\n".join(lines) + "\n"
-    kept = quality.SECTION.search(RESULTS.read_text()) if RESULTS.exists() else None
+    old = RESULTS.read_text() if RESULTS.exists() else ""
+    kept = {m: quality.section_pattern(m).search(old) for m in ("quality", "nmpc")}
     RESULTS.write_text(text)
     print(text)
     if not args.no_quality:  # after the timing, which it would disturb
         section = quality.report(args.quality_quick)
         quality.write_section(section)
         print("\n".join(section))
-    elif kept:
-        quality.write_section(kept.group(0).rstrip("\n").split("\n"))
+        started = time.monotonic()
+        results = quality.run_nmpc()
+        section = quality.nmpc_section(results, time.monotonic() - started)
+        quality.write_section(section, marker="nmpc")
+        print("\n".join(section))
+    else:
+        for marker, found in kept.items():
+            if found:
+                quality.write_section(found.group(0).rstrip("\n").split("\n"), marker=marker)
     return 0
 
 

@@ -163,3 +163,25 @@ def test_the_shipped_sensors_table_counts_and_lists_the_misses():
     cells = [c.strip() for c in rows[2].split("|")]
     assert cells[1:4] == ["crane", label, "1/2"]
     assert cells[5] == "0.250" and "l ×1.3: 1.00×, 0.250" in cells[7]
+
+
+def test_a_timed_law_times_each_step_and_the_nmpc_table_compares_them(tmp_path):
+    from dataclasses import replace
+
+    setup = quality.SETUPS[0]
+    ours = quality.CONTROLLERS[0]
+    case, times = quality.run_timed(setup, setup.moves[0], quality.PLANTS[0], ours)
+    steps = round(setup.duration / config("hanging.yaml").controller.dt)
+    assert abs(len(times) - (steps - 1)) <= 1 and np.all(times > 0)  # the first left out
+    slow = replace(case, controller=quality.NMPC.name, residual_deg=0.2)
+    rows = quality.nmpc_rows([(case, times), (slow, times * 100)])
+    cells = [[c.strip() for c in row.split("|")] for row in rows[2:]]
+    assert cells[0][2] == ours.name and cells[0][6] == "" and cells[0][7] == "—"
+    assert cells[1][6] == "1/100, 1/100" and cells[1][7] == "residual"
+    results = tmp_path / "results.md"
+    quality.write_section(["<!-- quality:start -->", "q", "<!-- quality:end -->"], results)
+    section = quality.nmpc_section([(case, times)], 1.0)
+    quality.write_section(section, results, marker="nmpc")
+    quality.write_section(section, results, marker="nmpc")  # replaced, not appended twice
+    text = results.read_text()
+    assert text.count("<!-- nmpc:start -->") == 1 and text.count("<!-- quality:start -->") == 1
