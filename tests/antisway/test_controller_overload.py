@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 
@@ -13,16 +14,26 @@ from antisway.messages import Command, Event, State, Status
 from tests.helpers.live import Collector, wait_until
 
 
+@contextlib.contextmanager
+def played_sim(spawn, write_config, bus_settings, *args: str):
+    """A controller node (``args`` on its command line, its status at 20 Hz), up, and
+    the test's own session, which plays the sim: yields (session, the node's process)."""
+    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
+    session = bus.open_session(bus_settings, listen=True)
+    try:
+        controller = spawn(["controller", "--config", path, *args])
+        controller.wait_for_output("antisway controller: rig")
+        yield session, controller
+    finally:
+        session.close()
+
+
 @pytest.mark.slow
 def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
     spawn, write_config, bus_settings, bus_keys
 ):
     """States at twice the rate the node answers them: latency stays bounded."""
-    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
-    session = bus.open_session(bus_settings, listen=True)  # the test plays the sim
-    try:
-        controller = spawn(["controller", "--config", path])
-        controller.wait_for_output("antisway controller: rig")
+    with played_sim(spawn, write_config, bus_settings) as (session, _):
         cmds = Collector(session, bus_keys.cmd, Command)
         statuses = Collector(session, bus_keys.status, Status)
         pub = bus.declare_publisher(session, bus_keys.state, "state")
@@ -106,19 +117,17 @@ def test_under_overload_the_newest_state_is_answered_and_the_stale_ones_counted(
         )
         assert status.skipped_states >= 2000 - len(flood) - 5  # the flood's unanswered
         assert status.steps + status.skipped_states <= last  # answered or counted, each once
-    finally:
-        session.close()
 
 
 @pytest.mark.slow
 def test_auto_delay_compensation_follows_the_delay_the_sim_reports(
     spawn, write_config, bus_settings, bus_keys
 ):
-    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
-    session = bus.open_session(bus_settings, listen=True)  # the test plays the sim
-    try:
-        controller = spawn(["controller", "--config", path, "--delay-steps", "auto"])
-        controller.wait_for_output("delay compensation auto")
+    with played_sim(spawn, write_config, bus_settings, "--delay-steps", "auto") as (
+        session,
+        controller,
+    ):
+        assert "delay compensation auto" in controller.output()
         statuses = Collector(session, bus_keys.status, Status)
         events = Collector(session, bus_keys.events, Event)
         pub = session.declare_publisher(bus_keys.status)
@@ -136,19 +145,13 @@ def test_auto_delay_compensation_follows_the_delay_the_sim_reports(
         applied = events.wait_for(lambda e: e.kind == "config_applied", 5.0, "the event")
         assert "delay compensation: 4 control periods" in applied.reason
         assert "sim.link.delay_s = 0.02 s" in applied.reason
-    finally:
-        session.close()
 
 
 @pytest.mark.slow
 def test_the_link_delay_of_a_realtime_sims_round_trips_is_compensated_never_a_lockstep_ones(
     spawn, write_config, bus_settings, bus_keys
 ):
-    path = write_config(controller={"telemetry": {"status_hz": 20.0}})
-    session = bus.open_session(bus_settings, listen=True)  # the test plays the sim
-    try:
-        controller = spawn(["controller", "--config", path])
-        controller.wait_for_output("antisway controller: rig")
+    with played_sim(spawn, write_config, bus_settings) as (session, _):
         statuses = Collector(session, bus_keys.status, Status)
         pub = session.declare_publisher(bus_keys.status)
 
@@ -169,5 +172,3 @@ def test_the_link_delay_of_a_realtime_sims_round_trips_is_compensated_never_a_lo
 
         wait_until(lambda: 4 in compensated(), 20.0, "4 periods compensated")
         assert max(compensated()) == 4  # the lockstep round trips were never taken
-    finally:
-        session.close()
