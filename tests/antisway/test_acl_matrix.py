@@ -57,7 +57,7 @@ CANARY = {"state": "sim", "truth": "sim", "status": "sim", "events": "sim", "tar
 MAY_SUBSCRIBE = {
     topic: {"viewer", "operator"}
     | ({"sim", "controller"} if topic == "cmd" else set())  # a standby follows the cmds
-    | ({"controller"} if topic in ("state", "target") else set())
+    | ({"controller"} if topic in ("state", "target", "status") else set())
     for topic in TOPICS
 }
 #: The liveliness tokens (under antisway/<rig>/alive/) and who may declare each.
