@@ -191,7 +191,8 @@ class CommandInbox:
                 if self.latest_seq != self.published:
                     return None  # no answer to this state: the caller timed out
                 self._fifo.append(arrived[-1] if arrived else None)  # None: dropped
-                arrived = [planned for planned in (self._fifo.popleft(),) if planned]
+                delivered = self._fifo.popleft()  # the answer the link delay lets through
+                arrived = [] if delivered is None else [delivered]
             elif not arrived and now - self.current_at > max_age_s:
                 return None
             for planned in arrived:

@@ -34,8 +34,6 @@ class CommandDelay:
         sent: the forces sent, one per control period (3,) N each, newest first, as far
             back as the filter's history and the longest delay reach: the estimator's
             input, the prediction over the delay and its measurement read them.
-        steps: the delay compensated now, control periods: the told or measured one,
-            at least :attr:`floor`.
         floor: the least delay to compensate, control periods: the link's, measured from
             its round trips (:meth:`set_floor`).
         ahead: the forces (m, 3) N the last command carried ahead of its own (see
@@ -57,7 +55,7 @@ class CommandDelay:
             if delay.identify and _every_period(measured, dt)
             else None
         )
-        self.steps = self._base = delay.steps  # _base: told or identified
+        self._base = delay.steps  # told or identified
         self.floor = 0
         self._max_steps = max_steps
         self._t: float | None = None  # the step's time, s (set as it begins)
@@ -74,7 +72,6 @@ class CommandDelay:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
         steps = min(steps, self._max_steps)
         self._base = steps
-        self.steps = max(steps, self.floor)
         if self._identifier is not None:
             self._identifier.steps = steps
 
@@ -87,7 +84,12 @@ class CommandDelay:
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
         self.floor = min(steps, self._max_steps)
-        self.steps = max(self._base, self.floor)
+
+    @property
+    def steps(self) -> int:
+        """The delay compensated now, control periods: the told or measured one, at least
+        :attr:`floor`."""
+        return max(self._base, self.floor)
 
     def advance(self, t: float, dt: float) -> None:
         """A step at t s (control period dt s) begins: for each period since the last
@@ -114,7 +116,6 @@ class CommandDelay:
         if self._identifier is not None:
             velocity = _velocity_at(t, dt, samples) if forces_act else None
             self._base = self._identifier.update(velocity, x, self.sent)
-        self.steps = max(self._base, self.floor)
         return self.steps
 
     def acting(self, t: float, dt: float) -> np.ndarray:

@@ -39,7 +39,7 @@ from controller.qp import NU, NX, CondensedQP
 from controller.reference import TargetError
 from controller.settings import ControllerSettings, ReferenceLimits
 from controller.solver import QPSolver
-from controller.step_maps import S_PLAN, S_U, S_Z, W_PLAN, StepMaps, step_input
+from controller.step_maps import S_PLAN, S_U, S_Z, StepMaps, step_input
 from model import PlantParams
 from model.sensors import Sensors
 
@@ -320,9 +320,7 @@ class AntiSwayController:
         s, qp = self._s, self.qp
         if not 0 <= m < qp.N:
             raise ValueError(f"forces ahead: m must be in [0, N = {qp.N}) (got {m})")
-        xi0 = self._maps.T_w @ s[:W_PLAN]  # ξ₀ less ξ*: deviations about the plan
-        xi0 += self._maps.c_xi
-        xi0 -= s[S_PLAN:]
+        xi0 = self._maps.initial_state(s)[0] - s[S_PLAN:]  # deviations about the plan
         v_ff, db = self._correction.last_inputs()
         head = slice(0, NU * (m + 1))
         v_head = v_ff[head] if db is None else v_ff[head] + qp.M[head] @ db

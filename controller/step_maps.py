@@ -68,5 +68,5 @@ class StepMaps:
     def initial_state(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The MPC's initial state ξ₀ (13,) for the step input s, and the steady-state
         offset Δx (10,) of the states it predicts."""
-        w = np.r_[s[S_Z], s[S_U], s[S_PLAN:]]
-        return self.T_w @ w[:W_PLAN] + self.c_xi, self.steady[:NX] @ w[NX : NX + ND]
+        w = s[:W_PLAN]  # [x̂; d̂; u_prev]: s's first two parts, in that order
+        return self.T_w @ w + self.c_xi, self.steady[:NX] @ w[NX : NX + ND]
