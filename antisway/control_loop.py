@@ -42,6 +42,7 @@ from antisway.messages import (
 from antisway.rate_limit import RateLimit
 from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
 from controller.mpc import Tuning
+from controller.planning import PreparedMove
 from model import POS, PlantParams, sphere_position
 
 #: A telemetry item: ``("event", kind, reason, topic)``, ``("reference", t, p, v, a,
@@ -172,6 +173,16 @@ class ControlLoop:
         self.last_t: float | None = None  # the last answered state's sim time, s
         self.last_state_at: float | None = None  # its arrival (now), s
         self._timed: list[Target] = []  # accepted, waiting for their sim time
+        #: Plan moves off the control path (the node's planner thread): a target then
+        #: goes to :attr:`to_plan` and starts when :meth:`planned` hands it back.
+        self.plan_off_path = False
+        #: How far ahead of the last state an untimed move prepared off the path branches
+        #: off the current path, s (the node keeps it above its planning time, so the
+        #: move is adopted before then and the hand-over is exact).
+        self.plan_lead_s = cfg.controller.dt
+        #: Moves prepared for the planner: (target, move, timed), oldest first.
+        self.to_plan: list[tuple[Target, PreparedMove, bool]] = []
+        self._planned: dict[int, PreparedMove] = {}  # timed targets' moves (by id)
         self._next_reference_t = -np.inf
         self._next_plan_t = -np.inf
         self._next_status_at: float | None = None
@@ -208,6 +219,7 @@ class ControlLoop:
                 return None, out
             if backwards:
                 self._timed.clear()  # they were for the old sim's clock
+                self._planned.clear()
             elif np.linalg.norm(goal - self.ctl.reference.target) > 1e-9:
                 # the move the gap interrupted goes on, from where the rig is now
                 try:
@@ -216,7 +228,12 @@ class ControlLoop:
                     out.append(("event", "target_rejected", f"after the gap: {exc}", "target"))
         t = state.t + self.ctl.delay_steps * self.cfg.controller.dt  # when the force acts
         while self._timed and self._timed[0].t <= state.t + _T_EPS:
-            self._start_move(self._timed.pop(0), t, out)  # on the controller's clock
+            target = self._timed.pop(0)
+            move = self._planned.pop(id(target), None)
+            if move is not None:
+                self._start_prepared(target, move, out)
+            else:
+                self._start_move(target, t, out)  # on the controller's clock
         try:
             u = self.ctl.step(state.t, state.measurement())
         except ValueError as exc:
@@ -294,11 +311,27 @@ class ControlLoop:
         except (TargetError, ValueError) as exc:
             self._reject_target(target, exc, out)
             return out
-        if self.last_t is None or target.t > self.last_t:
+        timed = self.last_t is None or target.t > self.last_t
+        if timed:
             self._timed.append(target)
             self._timed.sort(key=lambda m: m.t)
-        else:
+        if self.plan_off_path and self.last_t is not None:
+            dt = self.cfg.controller.dt
+            at = target.t + self.ctl.delay_steps * dt if timed else self.last_t + self.plan_lead_s
+            move = self.ctl.prepare_target(target.position, self._move_limits(target), t=at)
+            self.to_plan.append((target, move, timed))
+        elif not timed:
             self._start_move(target, self.last_t, out)
+        return out
+
+    def planned(self, target: Target, move: PreparedMove, timed: bool) -> list[Telemetry]:
+        """A move from :attr:`to_plan`, planned: an untimed one starts now; a timed one
+        at its time, if it is still waiting for it (else it has started without it)."""
+        out: list[Telemetry] = []
+        if not timed:
+            self._start_prepared(target, move, out)
+        elif any(waiting is target for waiting in self._timed):
+            self._planned[id(target)] = move
         return out
 
     def bad_target(self, reason: str, payload: bytes, now: float) -> list[Telemetry]:
@@ -316,6 +349,12 @@ class ControlLoop:
         try:
             self.ctl.set_target(target.position, self._move_limits(target), t=t)
         except (TargetError, ValueError) as exc:
+            self._reject_target(target, exc, out)
+
+    def _start_prepared(self, target: Target, move: PreparedMove, out: list[Telemetry]) -> None:
+        try:
+            self.ctl.set_prepared_target(move)
+        except TargetError as exc:
             self._reject_target(target, exc, out)
 
     def _reject_target(self, target: Target, exc: Exception, out: list[Telemetry]) -> None:

@@ -27,6 +27,11 @@ Threads:
   answers the newest and counts the rest as skipped; it costs a busy core.
 - **telemetry** — builds and publishes ``reference``, ``plan``, ``status`` and
   ``events`` (printing events to stderr).
+- **planner** — realtime: plans each new target's move (milliseconds of Python: Ruckig,
+  the moving averages, the flat map's workspace check) on a clone of the reference,
+  which the control thread adopts between two steps (``ControlLoop.planned``); the
+  move branches off the path ahead of the last state by more than the planning takes,
+  so the hand-over is exact. Lockstep plans at the state that starts the move.
 - **reload** — answers ``config/reload`` queries and, with ``--watch``, polls the YAML
   file's mtime at 2 Hz; it prepares a re-tune (slow: a DARE and a QP set-up) and hands it to the
   control thread, which applies it between two steps.
@@ -99,6 +104,11 @@ WATCH_PERIOD_S = 0.5
 
 #: Python's GIL switch interval in the node, s (default 5 ms; see the module doc).
 GIL_SWITCH_INTERVAL_S = 2e-4
+
+#: An untimed move planned on the planner thread branches off the current path this
+#: many times its last plan's duration after the last state (whole periods, at least
+#: one): it is then adopted before it branches, so the hand-over is exact.
+PLAN_LEAD_FACTOR = 1.5
 
 #: How long a starting controller listens for another one's token, s.
 PRESENCE_WAIT_S = 1.0
@@ -234,6 +244,10 @@ class ControllerNode:
             )
         fixed = None if delay_steps == "auto" or not delay_steps else int(delay_steps)
         self.loop = ControlLoop(cfg, self.zid, standby=bool(holders), delay_steps=fixed)
+        # Realtime: moves are planned on the planner thread (lockstep: at the state that
+        # starts them, so runs repeat exactly; the sim waits anyway).
+        self.loop.plan_off_path = not self._lockstep
+        self._to_plan: queue.SimpleQueue = queue.SimpleQueue()
         publisher = bus.declare_publisher
         self.pub_cmd = publisher(self.session, self.keys.cmd, "cmd")
         self.pubs = {
@@ -272,6 +286,7 @@ class ControllerNode:
             ),
             threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True),
             threading.Thread(target=self._reload_loop, name="reload", daemon=True),
+            threading.Thread(target=self._planner_loop, name="planner", daemon=True),
         ]
 
     @property
@@ -532,6 +547,14 @@ class ControllerNode:
         kind, *rest = item
         if kind == "target":
             out = self.loop.target(*rest)
+            for prepared in self.loop.to_plan:
+                self._to_plan.put(prepared)
+            self.loop.to_plan.clear()
+        elif kind == "planned":
+            *planned, took_s = rest
+            dt = self.cfg.controller.dt
+            self.loop.plan_lead_s = dt * max(1, math.ceil(PLAN_LEAD_FACTOR * took_s / dt))
+            out = self.loop.planned(*planned)
         elif kind == "bad_target":
             out = self.loop.bad_target(*rest)
         elif kind == "bad_state":
@@ -564,6 +587,20 @@ class ControllerNode:
             done.set()
         for t in out:
             self._outbox.put(t)
+
+    # -- planner thread -----------------------------------------------------------------
+    def _planner_loop(self) -> None:
+        """Plan the moves the control thread prepared (each the cost of a set_target,
+        milliseconds of Python) and hand them back to it, to start between two steps."""
+        while not self.stop.is_set():
+            try:
+                target, move, timed = self._to_plan.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            start = time.perf_counter()
+            move.plan()
+            self._inbox.append(("planned", target, move, timed, time.perf_counter() - start))
+            self._wake.set()
 
     # -- telemetry thread ---------------------------------------------------------------
     def _telemetry_loop(self) -> None:

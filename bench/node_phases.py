@@ -191,11 +191,71 @@ def table(states: int = 2000) -> list[str]:
     return lines
 
 
+def retarget_costs(path: str, moves: int = 20) -> dict[str, np.ndarray]:
+    """A new target's cost (µs of thread CPU time, per move) on the config at ``path``:
+    on the control thread when the move is planned there (``ControlLoop.target``, as in
+    lockstep), and with the realtime node's planner thread (the control thread prepares
+    the move and later adopts it; the planner thread plans it). A move every 0.5 s, mid-move
+    of the last one."""
+    cfg = load_config(ROOT / path)
+    dt = cfg.controller.dt
+    every = round(0.5 / dt)
+    out: dict[str, list[float]] = {"inline": [], "prepare + adopt": [], "planner thread": []}
+    for off_path in (False, True):
+        sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+        loop = ControlLoop(cfg)
+        loop.plan_off_path = off_path
+        for i in range(every * (moves + 1)):
+            state = State(seq=i, t=sim.t, samples=[sample_message(s) for s in sim.measure()])
+            cmd, _ = loop.state(state, 0.0)
+            loop.ctl.prefill()
+            sim.step(cmd.u)
+            if i % every or i == 0:
+                continue
+            target = Target(seq=i, t=0.0, position=list(TARGETS[(i // every) % 2]))
+            t0 = time.thread_time()
+            loop.target(target)
+            t1 = time.thread_time()
+            if not off_path:
+                out["inline"].append((t1 - t0) * 1e6)
+                continue
+            [(_, move, timed)] = loop.to_plan
+            loop.to_plan.clear()
+            move.plan()
+            t2 = time.thread_time()
+            loop.planned(target, move, timed)
+            t3 = time.thread_time()
+            out["prepare + adopt"].append((t1 - t0 + t3 - t2) * 1e6)
+            out["planner thread"].append((t2 - t1) * 1e6)
+    return {name: np.array(v) for name, v in out.items()}
+
+
+def retarget_table(moves: int = 20) -> list[str]:
+    """The retarget's costs as a markdown table (both configurations)."""
+    lines = [
+        f"**A new target's cost** (`bench/node_phases.py`: {moves} moves per configuration, "
+        "each mid-move of the last; thread CPU time, median / max µs):",
+        "",
+        "| where | " + " | ".join(name for name, _ in CONFIGS) + " |",
+        "|---|" + "---:|" * len(CONFIGS),
+    ]
+    results = [retarget_costs(path, moves) for _, path in CONFIGS]
+    rows = (
+        ("planned on the control thread (lockstep)", "inline"),
+        ("realtime: the control thread (prepare, then adopt)", "prepare + adopt"),
+        ("realtime: the planner thread", "planner thread"),
+    )
+    for label, key in rows:
+        cells = [f"{np.median(r[key]):.0f} / {r[key].max():.0f}" for r in results]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=2000, help="timed states per config")
     args = parser.parse_args(argv)
-    print("\n".join(table(args.states)))
+    print("\n".join([*table(args.states), "", *retarget_table()]))
     return 0
 
 

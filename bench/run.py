@@ -625,7 +625,7 @@ def main(argv: list[str] | None = None) -> int:
         latency_lines = ["", *latency.table(args.latency_duration)]
     from bench import node_phases
 
-    latency_lines += ["", *node_phases.table()]
+    latency_lines += ["", *node_phases.table(), "", *node_phases.retarget_table()]
     codegen_lines: list[str] = []
     if args.codegen:
         from bench import codegen

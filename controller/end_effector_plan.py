@@ -77,9 +77,16 @@ class EndEffectorPlan:
     def prefill(self) -> None:
         """Nothing to fill: the feed-forward is computed by each step."""
 
-    def move(self, t: float, target: np.ndarray, limits: ReferenceLimits | None) -> float:
-        """Plan the reference's move at t s to ``target`` (3,) m; its duration, s."""
-        return self._reference.set_target(t, target, limits)
+    def move(
+        self,
+        t: float,
+        target: np.ndarray,
+        limits: ReferenceLimits | None,
+        reference: Reference | None = None,
+    ) -> float:
+        """Plan the reference's move (or its clone ``reference``'s) at t s to ``target``
+        (3,) m; its duration, s."""
+        return (self._reference if reference is None else reference).set_target(t, target, limits)
 
     def replan(self) -> None:
         """Nothing to replan: the reference is the plan."""

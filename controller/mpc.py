@@ -34,7 +34,13 @@ from controller.estimator import DisturbanceEstimator
 from controller.laws import ControlLaw
 from controller.length_model import LengthModel
 from controller.measurement import MeasurementCheck
-from controller.planning import build_reference, new_plan, plan_start, retune_reference
+from controller.planning import (
+    PreparedMove,
+    build_reference,
+    new_plan,
+    plan_start,
+    retune_reference,
+)
 from controller.qp import NU, NX, CondensedQP
 from controller.reference import TargetError
 from controller.settings import ControllerSettings, ReferenceLimits
@@ -179,6 +185,34 @@ class AntiSwayController:
             self._pending = (target, limits)
             return None
         return self._plan.move(self._t if t is None else t, target, limits)
+
+    def prepare_target(
+        self, position, limits: ReferenceLimits | None = None, t: float | None = None
+    ) -> PreparedMove:
+        """A move to ``position`` (3,) m to plan off the control path: this checks the
+        target and clones the reference (tens of µs); the move's :meth:`PreparedMove.plan`
+        (the cost of :meth:`set_target`) may then run on another thread, and
+        :meth:`set_prepared_target` adopts it between two steps. ``t``: when it branches
+        off the current path, s (default: the last step's time; a time still ahead when
+        it is adopted makes the hand-over exact).
+
+        Raises:
+            TargetError: outside the workspace or malformed.
+        """
+        target = self.reference.check_target(position)
+        when = self._t if t is None else t
+        return PreparedMove(self._plan, self.reference.clone(), target, limits, when)
+
+    def set_prepared_target(self, move: PreparedMove) -> float | None:
+        """Adopt a planned :class:`PreparedMove` (cheap); one made stale since (a move,
+        restart, re-tune or new model came between, or it was never planned) is planned
+        here instead, as :meth:`set_target` would. Returns and raises as set_target."""
+        fresh = self._started and move.planner is self._plan
+        if fresh and move.error is not None and self.reference.unchanged_since(move.reference):
+            raise move.error
+        if fresh and move.duration is not None and self.reference.adopt(move.reference):
+            return move.duration
+        return self.set_target(move.target, move.limits, move.t)
 
     def reset(self, t: float, y) -> None:
         """Restart the reference from what the sensors show (samples, or a state (10,)),

@@ -202,20 +202,29 @@ class PayloadPlan:
             self._fill(plan, need)
 
     # -- planning -------------------------------------------------------------------
-    def move(self, t: float, target: np.ndarray, limits: ReferenceLimits | None) -> float:
+    def move(
+        self,
+        t: float,
+        target: np.ndarray,
+        limits: ReferenceLimits | None,
+        reference: Reference | None = None,
+    ) -> float:
         """Plan a move of the reference at t s to ``target`` (3,) m; returns its duration,
         s. The end-effector's path must stay in the workspace too (the inverted pole's
         end-effector overshoots its payload by up to l·a/g when braking, and backs off as
         much when starting). A move that would leave it is replanned with half the
         acceleration and jerk, up to WORKSPACE_RETRIES times, then refused (TargetError);
         a refusal leaves the reference as it was.
+
+        ``reference``: plan on this clone of the reference instead (``Reference.clone``;
+        this only reads the plan's model and settings, so it may run on another thread).
         """
-        ref = self._reference
+        ref = self._reference if reference is None else reference
         before = ref.snapshot()
         move = limits or self._settings.reference
         for _ in range(WORKSPACE_RETRIES + 1):
             duration = ref.set_target(t, target, move)
-            outside = self._outside_workspace(self._checked_path())
+            outside = self._outside_workspace(self._checked_path(ref))
             if outside is None:
                 return duration
             ref.restore(before)  # its version too: the plan it had is current again
@@ -340,12 +349,11 @@ class PayloadPlan:
         ]
         return "; ".join(out) or None
 
-    def _checked_path(self) -> np.ndarray:
-        """The planned end-effector's states (n, 10) along the reference's move every
+    def _checked_path(self, ref: Reference) -> np.ndarray:
+        """The planned end-effector's states (n, 10) along ``ref``'s move every
         WORKSPACE_CHECK_S (or dt if longer), and at its end: what the workspace check
         reads (between two samples a braking end-effector passes its sampled peak by at
         most a·Δt²/8, 0.03 mm at 10 m/s²)."""
-        ref = self._reference
         spacing = max(self._settings.dt, WORKSPACE_CHECK_S)
         duration = ref.end_time() - ref.start_time
         times = np.r_[

@@ -8,9 +8,14 @@ methods: ``terms`` (its feed-forward, its bounds' shift and its plan force), ``d
 ``drift_at``, ``window_states``, ``prefill``, ``move``, ``replan``, ``retuned``,
 ``model_changed`` and ``restart_from``. The reference's shaping (its moving averages
 and horizontal caps) follows from the same settings and model, here only.
+
+A move can be planned off the control path (:class:`PreparedMove`): on a clone of the
+reference, on another thread, then adopted between two steps.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,8 +23,8 @@ from controller.end_effector_plan import EndEffectorPlan
 from controller.estimator import DisturbanceEstimator
 from controller.payload_plan import PayloadPlan
 from controller.qp import CondensedQP
-from controller.reference import Reference, horizontal_accel_cap, payload_shaping
-from controller.settings import ControllerSettings
+from controller.reference import Reference, TargetError, horizontal_accel_cap, payload_shaping
+from controller.settings import ControllerSettings, ReferenceLimits
 from model import POS, VEL, PlantParams
 from model.flatness import path_point
 
@@ -36,6 +41,39 @@ def new_plan(
     if settings.plan.payload:
         return PayloadPlan(plant, settings, reference, qp, estimator)
     return EndEffectorPlan(plant, settings, reference, qp)
+
+
+@dataclass
+class PreparedMove:
+    """A move planned on a clone of the reference, to be adopted between two steps
+    (``AntiSwayController.prepare_target`` makes it, :meth:`plan` plans it on any
+    thread, ``AntiSwayController.set_prepared_target`` adopts it).
+
+    Attributes:
+        planner: the plan it was made for (a re-tune's new plan makes it stale).
+        reference: the clone it is planned on.
+        target: where it goes, (3,) m (checked).
+        limits: its per-move limits (None: the configured ones).
+        t: the time it branches off the current path, s.
+        duration: the move's duration, s, once planned (None before, or if refused).
+        error: why the plan refused it (None: it did not).
+    """
+
+    planner: PayloadPlan | EndEffectorPlan
+    reference: Reference
+    target: np.ndarray
+    limits: ReferenceLimits | None
+    t: float
+    duration: float | None = None
+    error: TargetError | None = None
+
+    def plan(self) -> None:
+        """Plan the move on the clone: the cost of a set_target, touching nothing the
+        control thread uses."""
+        try:
+            self.duration = self.planner.move(self.t, self.target, self.limits, self.reference)
+        except TargetError as exc:
+            self.error = exc
 
 
 def build_reference(plant: PlantParams, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):

@@ -26,6 +26,7 @@ extrema leave it, is rejected (the average never leaves the profile's hull).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -161,6 +162,7 @@ class Reference:
         self._smoothing = _smoothing(smoothing_s)
         #: Increments whenever the path changes (for callers' caches).
         self.version = 0
+        self._base: tuple | None = None  # a clone's: what it was cloned from (adopt)
         self._restart(t, np.asarray(position, dtype=float).reshape(3), np.zeros(3))
 
     @property
@@ -274,6 +276,43 @@ class Reference:
             self._arrival,
             self._target.copy(),
             self.version,
+        )
+
+    def clone(self) -> Reference:
+        """An independent copy to plan a move on elsewhere (another thread: it has its own
+        Ruckig), then hand back with :meth:`adopt`. Cheap: the path's few segments."""
+        other = copy.copy(self)
+        other._otg = Ruckig(3)
+        other._path = self._path.copy()
+        other._target = self._target.copy()
+        other._grid = None
+        other._base = self._planning_inputs()
+        return other
+
+    def unchanged_since(self, trial: Reference) -> bool:
+        """Whether this reference is as it was when ``trial`` was cloned from it (no
+        move, restart, correction or re-tune since)."""
+        return trial._base == self._planning_inputs()
+
+    def adopt(self, trial: Reference) -> bool:
+        """Take the path planned on ``trial`` (a :meth:`clone` of this reference) if this
+        one is :meth:`unchanged_since` the clone; returns whether it did (it then has a
+        new version)."""
+        if not self.unchanged_since(trial):
+            return False
+        self.restore(trial.snapshot())
+        self._invalidate()
+        return True
+
+    def _planning_inputs(self) -> tuple:
+        """What a move planned from this reference depends on besides the target."""
+        return (
+            self.version,
+            self._limits,
+            self._workspace,
+            self._max_horizontal_accel,
+            self._max_horizontal_jerk,
+            self._smoothing,
         )
 
     def restore(self, snapshot: tuple) -> None:

@@ -69,6 +69,79 @@ def test_a_timed_target_starts_at_the_first_state_at_its_time():
     assert loop.ctl.reference.target[0] == pytest.approx(0.3)
 
 
+def _planned(loop: ControlLoop) -> list:
+    """Plan what the loop handed to the planner, as the node's planner thread does."""
+    handed, loop.to_plan = loop.to_plan, []
+    for _, move, _ in handed:
+        move.plan()
+    return handed
+
+
+def test_off_the_path_a_target_starts_when_its_plan_comes_back_branching_ahead():
+    """The node's realtime path: a target's move is prepared, not planned, when it arrives;
+    it starts when the planner hands it back, branching plan_lead_s after the last
+    state; its forces are those of a loop that set the target at that branch time."""
+    off, inline = ControlLoop(cfg_with()), ControlLoop(cfg_with())
+    off.plan_off_path, off.plan_lead_s = True, 2 * DT
+    for k in range(10):
+        off.state(state(k), now=k * DT)
+        inline.state(state(k), now=k * DT)
+    target = Target(seq=0, t=0.0, position=[0.3, 0.0, 0.0])
+    assert off.target(target) == [] and off.ctl.reference.target[0] == 0.0
+    off.state(state(10), now=10 * DT)  # still the old plan: the move is being planned
+    inline.state(state(10), now=10 * DT)
+    [(_, move, timed)] = _planned(off)
+    assert not timed and move.t == pytest.approx(11 * DT)
+    assert off.planned(target, move, timed) == []
+    inline.ctl.set_target(target.position, t=11 * DT)
+    assert off.ctl.reference.target[0] == pytest.approx(0.3)
+    for k in range(11, 300):
+        a, _ = off.state(state(k, x=inline.ctl.estimate), now=k * DT)
+        b, _ = inline.state(state(k, x=inline.ctl.estimate), now=k * DT)
+        assert a.u == b.u
+
+
+def test_off_the_path_a_timed_target_starts_at_its_time_with_its_plan_or_without_it():
+    """A timed target is prepared when it arrives and starts at the first state at its
+    time: with its move if the planner gave it back by then, else planned right there
+    (and the plan coming back later is dropped)."""
+    for in_time in (True, False):
+        loop = ControlLoop(cfg_with())
+        loop.plan_off_path = True
+        loop.state(state(0), now=0.0)
+        target = Target(seq=1, t=0.1, position=[0.3, 0.0, 0.0])
+        loop.target(target)
+        handed = loop.to_plan if not in_time else _planned(loop)
+        if in_time:
+            loop.planned(*handed[0])
+        for k in range(1, 20):
+            loop.state(state(k), now=k * DT)
+            assert loop.ctl.reference.target[0] == 0.0
+        loop.state(state(20), now=20 * DT)  # t = 0.1
+        assert loop.ctl.reference.target[0] == pytest.approx(0.3)
+        version = loop.ctl.reference.version
+        if not in_time:
+            _planned(loop)
+            assert loop.planned(*handed[0]) == []
+            assert loop.ctl.reference.version == version  # not started twice
+
+
+def test_off_the_path_a_refused_move_is_reported_when_its_plan_comes_back():
+    """(The inverted pole's lead takes its end-effector out of the box towards a corner
+    at limits far beyond the configured ones, at every retry.)"""
+    loop = ControlLoop(cfg_with())
+    loop.plan_off_path = True
+    loop.state(state(0), now=0.0)
+    corner = list(np.array(loop.cfg.controller.limits.workspace_max) - 1e-3)
+    fierce = {"velocity": [5.0] * 3, "acceleration": [50.0] * 3, "jerk": [5000.0] * 3}
+    target = Target(seq=4, t=0.0, position=corner, **fierce)
+    assert loop.target(target) == []
+    [(_, move, timed)] = _planned(loop)
+    out = loop.planned(target, move, timed)
+    assert "target 4" in events(out, "target_rejected")[0][2]
+    assert loop.status().targets_rejected == 1
+
+
 def test_a_bad_target_is_rejected_and_counted():
     loop = ControlLoop(cfg_with())
     out = loop.target(Target(seq=3, t=0.0, position=[5.0, 0.0, 0.0]))
