@@ -128,8 +128,7 @@ class HoistPlan:
         if smoothing_s is None:
             smoothing_s = lead_smoothing(params, limits, move)
         # No box for the path: the checks along it (the rope's length, the load below the
-        # trolley) are what bounds it, and Ruckig's position extrema, which the
-        # reference's box check reads, can miss a retarget's overshoot.
+        # trolley) are what bounds it.
         unbounded = Limits(workspace_min=(-math.inf,) * 3, workspace_max=(math.inf,) * 3)
         start = _at_rest_in_range(params, load, "start")
         self._reference = Reference(move, unbounded, start, t, smoothing_s=smoothing_s)

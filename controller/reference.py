@@ -513,12 +513,41 @@ class Reference:
     def _check_extrema(self, trajectory: Trajectory) -> None:
         lo = np.asarray(self._workspace.workspace_min)
         hi = np.asarray(self._workspace.workspace_max)
-        for axis, bound, low, high in zip("xyz", trajectory.position_extrema, lo, hi, strict=True):
-            if bound.min < low - 1e-9 or bound.max > high + 1e-9:
+        spans = [_position_span(profile) for profile in trajectory.profiles[0]]
+        for axis, (a, b), low, high in zip("xyz", spans, lo, hi, strict=True):
+            if a < low - 1e-9 or b > high + 1e-9:
                 raise TargetError(
                     f"the trajectory to this target would leave the workspace on {axis}: "
-                    f"it spans [{bound.min:.4g}, {bound.max:.4g}], the workspace [{low}, {high}]"
+                    f"it spans [{a:.4g}, {b:.4g}], the workspace [{low}, {high}]"
                 )
+
+
+def _position_span(profile) -> tuple[float, float]:
+    """The least and greatest position (m) of one axis's Ruckig profile, exact: at its
+    phases' ends and where its velocity v + a·τ + j·τ²/2 crosses zero inside a phase.
+    (Ruckig's own ``position_extrema`` can miss a crossing inside a phase of constant
+    acceleration after a retarget at speed: pantor/ruckig#215.)"""
+    h, p, v, a, j = [], [], [], [], []
+    for phases in (profile.brake, profile.accel, profile):
+        for k, duration in enumerate(phases.t):
+            if duration > 0.0:  # (a pre-phase's unused slot holds zeros)
+                h.append(duration)
+                p.append(phases.p[k])
+                v.append(phases.v[k])
+                a.append(phases.a[k])
+                j.append(phases.j[k])
+    h, p, v, a, j = (np.array(x) for x in (h, p, v, a, j))
+    ends = [*p, profile.p[-1]]
+    disc = np.sqrt(np.maximum(a * a - 2.0 * j * v, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        roots = np.stack([(-a + disc) / j, (-a - disc) / j, -v / a])
+    roots[:2, np.abs(j) < 1e-12] = np.nan  # constant acceleration: the linear root
+    roots[2, np.abs(j) >= 1e-12] = np.nan
+    inside = np.isfinite(roots) & (roots > 0.0) & (roots < h)
+    tau = np.where(inside, roots, 0.0)
+    at = p + v * tau + a * tau**2 / 2.0 + j * tau**3 / 6.0
+    values = np.concatenate([ends, at[inside]])
+    return float(values.min()), float(values.max())
 
 
 def _horizontal(acceleration, caps) -> tuple[float, float, float]:

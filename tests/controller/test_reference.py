@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
 from controller import Limits, Reference, ReferenceLimits, TargetError
+from controller.reference import _position_span
 
 LIMITS = ReferenceLimits()
 WORKSPACE = Limits()
@@ -104,3 +107,62 @@ def test_the_sway_cap_bounds_the_horizontal_acceleration_in_any_direction():
     assert np.hypot(s.acceleration[:, 0], s.acceleration[:, 1]).max() <= cap * (1 + 1e-9)
     free = Reference(ReferenceLimits(acceleration=(5, 5, 5)), WORKSPACE, np.zeros(3))
     assert free.set_target(0.0, [0.6, 0.4, 0.0]) < ref.duration()
+
+
+def _one_axis(p, v, a, target, v_max, a_max, j_max) -> Trajectory:
+    inp = InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [p], [v], [a]
+    inp.target_position = [target]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max], [a_max], [j_max]
+    trajectory = Trajectory(1)
+    Ruckig(1).calculate(inp, trajectory)
+    return trajectory
+
+
+def _sampled_span(trajectory: Trajectory, n: int = 4001) -> tuple[float, float]:
+    """Ruckig's own evaluation of its profile on a dense grid (independent of the span's
+    closed form)."""
+    p = [trajectory.at_time(t)[0][0] for t in np.linspace(0.0, trajectory.duration, n)]
+    return min(p), max(p)
+
+
+def test_a_retarget_at_speed_that_overshoots_the_workspace_is_refused():
+    """pantor/ruckig#215: moving at 0.4 m/s towards −1.0 from −1.23 under a small
+    acceleration limit, the profile brakes past the target to +0.0998 m, which Ruckig's
+    position_extrema misses (it reports −0.387). The workspace check reads the profile's
+    phases instead, so a box ending at −0.3 refuses the move."""
+    trajectory = _one_axis(-1.23, 0.4, 0.0, -1.0, 0.4, 1 / 16, 0.25)
+    assert trajectory.position_extrema[0].max < -0.38  # the upstream miss, still there
+    assert _sampled_span(trajectory)[1] == pytest.approx(0.0998, abs=1e-4)
+    limits = ReferenceLimits(velocity=(0.4,) * 3, acceleration=(1 / 16,) * 3, jerk=(0.25,) * 3)
+    box = Limits(workspace_min=(-2.0, -2.0, -2.0), workspace_max=(-0.3, 1.0, 1.0))
+    ref = Reference(limits, box, (-1.23, 0.0, 0.0))
+    ref.reset(0.0, (-1.23, 0.0, 0.0), (0.4, 0.0, 0.0))  # moving at 0.4 m/s
+    with pytest.raises(TargetError, match="leave the workspace on x"):
+        ref.set_target(0.0, (-1.0, 0.0, 0.0))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p=st.floats(-1, 1),
+    v=st.floats(-1, 1),
+    a=st.floats(-2, 2),
+    target=st.floats(-1, 1),
+    v_max=st.floats(0.1, 1.5),
+    a_max=st.floats(0.05, 3.0),
+    j_max=st.floats(0.2, 30.0),
+)
+def test_the_workspace_check_reads_a_profiles_exact_position_span(
+    p, v, a, target, v_max, a_max, j_max
+):
+    """Over random starts at speed (brake pre-phases included), the span the check reads
+    holds every position Ruckig's profile takes, and no more than the grid's resolution
+    beyond (a peak between two samples)."""
+    trajectory = _one_axis(p, v, a, target, v_max, a_max, j_max)
+    if not np.isfinite(trajectory.duration):
+        return
+    low, high = _position_span(trajectory.profiles[0][0])
+    sampled_low, sampled_high = _sampled_span(trajectory)
+    assert low <= sampled_low + 1e-9 and high >= sampled_high - 1e-9
+    resolution = (v_max + abs(v)) * trajectory.duration / 4000
+    assert sampled_low - low <= resolution and high - sampled_high <= resolution
