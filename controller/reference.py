@@ -41,6 +41,11 @@ from model import PlantParams
 SECOND_AVERAGE = 0.1
 
 
+#: How long before a new move branches off (and its averages start reading) the path
+#: keeps its old segments, s: a move planned ahead branches up to this far after the
+#: steps still reading the old path (controller/planning.py, PreparedMove).
+KEPT_BEFORE_S = 0.1
+
 #: The most samples a move's grid is cached for (a finer grid is evaluated per call).
 MAX_GRID = 20_000
 #: The fewest samples of a move's grid evaluated at once (see Reference.sample).
@@ -259,7 +264,7 @@ class Reference:
         trajectory = self._plan(p, v, a, target, limits or self._limits)
         self._check_extrema(trajectory)
         self._path.splice(t, trajectory, target)
-        self._path.prune(t - self._window())
+        self._path.prune(t - self._window() - KEPT_BEFORE_S)
         self._t_start = t
         if trajectory.duration > 0.0:  # else it has rested at the target since _arrival
             self._arrival = t + trajectory.duration

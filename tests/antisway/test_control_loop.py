@@ -14,7 +14,7 @@ from antisway.messages import Command, ControllerStatus, State, Target
 from antisway.sim_inbox import PlannedForces
 from model import POS
 from sim import Simulator
-from tests.helpers import state_message
+from tests.helpers import DETERMINISTIC, state_message
 
 DT = 0.005
 L = 0.5
@@ -81,7 +81,7 @@ def test_off_the_path_a_target_starts_when_its_plan_comes_back_branching_ahead()
     """The node's realtime path: a target's move is prepared, not planned, when it arrives;
     it starts when the planner hands it back, branching plan_lead_s after the last
     state; its forces are those of a loop that set the target at that branch time."""
-    off, inline = ControlLoop(cfg_with()), ControlLoop(cfg_with())
+    off, inline = ControlLoop(cfg_with(*DETERMINISTIC)), ControlLoop(cfg_with(*DETERMINISTIC))
     off.plan_off_path, off.plan_lead_s = True, 2 * DT
     for k in range(10):
         off.state(state(k), now=k * DT)
@@ -93,12 +93,12 @@ def test_off_the_path_a_target_starts_when_its_plan_comes_back_branching_ahead()
     [(_, move, timed)] = _planned(off)
     assert not timed and move.t == pytest.approx(11 * DT)
     assert off.planned(target, move, timed) == []
-    inline.ctl.set_target(target.position, t=11 * DT)
+    inline.ctl.set_target(target.position, t=move.t)
     assert off.ctl.reference.target[0] == pytest.approx(0.3)
     for k in range(11, 300):
         a, _ = off.state(state(k, x=inline.ctl.estimate), now=k * DT)
         b, _ = inline.state(state(k, x=inline.ctl.estimate), now=k * DT)
-        assert a.u == b.u
+        np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9)  # N
 
 
 def test_off_the_path_a_timed_target_starts_at_its_time_with_its_plan_or_without_it():

@@ -166,3 +166,18 @@ def test_the_workspace_check_reads_a_profiles_exact_position_span(
     assert low <= sampled_low + 1e-9 and high >= sampled_high - 1e-9
     resolution = (v_max + abs(v)) * trajectory.duration / 4000
     assert sampled_low - low <= resolution and high - sampled_high <= resolution
+
+
+@pytest.mark.parametrize("smoothing_s", [0.0, 0.2])
+def test_a_move_branching_ahead_leaves_the_path_before_it_as_it_was(smoothing_s):
+    """A move planned to branch off later (as the node's planner does, ahead of the last
+    state) keeps the path the steps read until then: the old move's, exactly."""
+    limits = ReferenceLimits(velocity=(1.0,) * 3, acceleration=(2.0,) * 3, jerk=(20.0,) * 3)
+    ref = Reference(limits, Limits(), (0.0, 0.0, 0.0), smoothing_s=smoothing_s)
+    ref.set_target(0.0, (0.5, 0.0, 0.0))
+    now, branch = 0.05, 0.15  # across the first jerk phase's end (at a/j = 0.1 s)
+    times = np.linspace(now, branch, 11)[:-1]  # the branch's instant is the new move's
+    before = ref.samples_at(times).columns()
+    ref.set_target(branch, (0.0, 0.4, 0.0))
+    for was, after in zip(before, ref.samples_at(times).columns(), strict=True):
+        np.testing.assert_allclose(after, was, rtol=0, atol=1e-12)
