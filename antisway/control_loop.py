@@ -316,8 +316,9 @@ class ControlLoop:
             self._timed.append(target)
             self._timed.sort(key=lambda m: m.t)
         if self.plan_off_path and self.last_t is not None:
-            dt = self.cfg.controller.dt
-            at = target.t + self.ctl.delay_steps * dt if timed else self.last_t + self.plan_lead_s
+            # when it branches, on the controller's clock (when the forces act)
+            start = target.t if timed else self.last_t + self.plan_lead_s
+            at = start + self.ctl.delay_steps * self.cfg.controller.dt
             move = self.ctl.prepare_target(target.position, self._move_limits(target), t=at)
             self.to_plan.append((target, move, timed))
         elif not timed:

@@ -96,6 +96,7 @@ from antisway.control_loop import (
 from antisway.daemon import Refused, serve
 from antisway.link_delay import LinkDelay
 from antisway.messages import Command, MessageError, State, Target, decode, encode
+from controller.reference import KEPT_BEFORE_S
 
 __all__ = ["ControllerNode", "RigTaken", "main", "overrides_from_payload"]
 
@@ -553,7 +554,8 @@ class ControllerNode:
         elif kind == "planned":
             *planned, took_s = rest
             dt = self.cfg.controller.dt
-            self.loop.plan_lead_s = dt * max(1, math.ceil(PLAN_LEAD_FACTOR * took_s / dt))
+            lead = dt * max(1, math.ceil(PLAN_LEAD_FACTOR * took_s / dt))
+            self.loop.plan_lead_s = min(lead, KEPT_BEFORE_S)  # the old path is kept that far
             out = self.loop.planned(*planned)
         elif kind == "bad_target":
             out = self.loop.bad_target(*rest)

@@ -91,6 +91,9 @@ class EndEffectorPlan:
     def replan(self) -> None:
         """Nothing to replan: the reference is the plan."""
 
+    def prepare_next(self, origin: float) -> None:
+        """Nothing to prepare: the reference is the plan."""
+
     def retuned(
         self,
         settings: ControllerSettings,

@@ -211,6 +211,7 @@ class AntiSwayController:
         if fresh and move.error is not None and self.reference.unchanged_since(move.reference):
             raise move.error
         if fresh and move.duration is not None and self.reference.adopt(move.reference):
+            self._plan.prepare_next(self._t + self.settings.dt)  # now, not in the step
             return move.duration
         return self.set_target(move.target, move.limits, move.t)
 

@@ -111,6 +111,7 @@ class PayloadPlan:
         self._zero_v = np.zeros(NU * qp.N)
         self._generation = 0  # counts QPs applied (the plan's terms depend on the QP)
         self._plan: _Stages | None = None  # the move's plan on the control grid
+        self._ready: _Stages | None = None  # the next move's, built ahead (prepare_next)
         self._k = 0  # the row of the last step
         # the plan's drift holds from here on, s: a bent plan (restart_from) jumps
         # where its correction starts, which no period of the plant did
@@ -131,7 +132,11 @@ class PayloadPlan:
         dt, qp = self._settings.dt, self._qp
         plan = self._plan
         if plan is None or plan.key != self._key():
-            plan = self.replan()
+            ready, self._ready = self._ready, None
+            if ready is not None and ready.key == self._key():
+                plan, self._plan = ready, ready
+            else:
+                plan = self.replan()
         if t >= plan.end_time:
             k = -1  # at rest: the target's equilibrium
         else:
@@ -141,7 +146,7 @@ class PayloadPlan:
                 plan = self._plan = self._window_plan(t)
                 k = 0
             elif k >= plan.steps:
-                plan = self.replan(k + 1)
+                plan = self.replan(k + 1, plan.start_time)
         self._k = k
         start = plan.start(k)
         if k >= 0 and start + qp.N + 2 > plan.filled:
@@ -238,14 +243,30 @@ class PayloadPlan:
             f"even at 1/{2**WORKSPACE_RETRIES} of the acceleration: the pole's lead needs room"
         )
 
-    def replan(self, min_steps: int = 0) -> _Stages:
+    def replan(self, min_steps: int = 0, origin: float | None = None) -> _Stages:
         """A new plan for the reference's move (its stages filled as the steps reach
-        them): when a move is planned or the model changes, not in a step's routine."""
-        ref, dt = self._reference, self._settings.dt
-        steps = max(int(np.ceil((ref.end_time() - ref.start_time) / dt)) + 2, min_steps)
-        self._plan = self._new_plan(steps)
+        them): when a move is planned or the model changes, not in a step's routine.
+        ``origin``: the plan's grid starts there, s, if before the move's start."""
+        self._plan = self._grid_plan(min_steps, origin)
         self._k = 0
         return self._plan
+
+    def prepare_next(self, origin: float) -> None:
+        """Build the plan of the move just planned, and fill its first window, for the
+        step at ``origin`` s to take up (a move planned ahead and adopted between two
+        steps: the steps until it branches off read the path before it, which the
+        reference keeps, so its grid starts at ``origin`` if that is before the move's
+        start). The last step's plan stays until then: the estimator's drift over the
+        period before it is that plan's."""
+        ready = self._grid_plan(0, origin)
+        self._fill(ready, self._qp.N + 2)
+        self._ready = ready
+
+    def _grid_plan(self, min_steps: int, origin: float | None) -> _Stages:
+        ref, dt = self._reference, self._settings.dt
+        start = ref.start_time if origin is None else min(origin, ref.start_time)
+        steps = max(int(np.ceil((ref.end_time() - start) / dt)) + 2, min_steps)
+        return self._new_plan(steps, start)
 
     def retuned(
         self, settings: ControllerSettings, qp: CondensedQP, estimator: DisturbanceEstimator
@@ -291,8 +312,9 @@ class PayloadPlan:
         (a new model, dt or QP is applied as a new QP)."""
         return (self._reference.version, self._generation)
 
-    def _new_plan(self, steps: int) -> _Stages:
-        """A plan of ``steps`` steps with its rest stages and rest drift filled."""
+    def _new_plan(self, steps: int, start: float | None = None) -> _Stages:
+        """A plan of ``steps`` steps from ``start`` s (default: the move's start) with its
+        rest stages and rest drift filled."""
         N = self._qp.N
         rest = steps + N
         rows = np.empty((steps + 2 * N + 1, NXI))
@@ -301,7 +323,8 @@ class PayloadPlan:
         drift = np.empty((steps + 1, NX))
         drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
         ref = self._reference
-        return _Stages(self._key(), rows, drift, steps, rest, ref.start_time, ref.end_time())
+        start = ref.start_time if start is None else start
+        return _Stages(self._key(), rows, drift, steps, rest, start, ref.end_time())
 
     def _fill(self, plan: _Stages, end: int) -> None:
         """Fill the plan's move stages up to ``end`` (at least PLAN_CHUNK more), and the

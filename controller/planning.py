@@ -5,8 +5,8 @@ force trajectory the flat map gives (:class:`controller.payload_plan.PayloadPlan
 ``plan.payload: false`` plans the end-effector's path and feeds the sway forward
 (:class:`controller.end_effector_plan.EndEffectorPlan`). Both offer the step the same
 methods: ``terms`` (its feed-forward, its bounds' shift and its plan force), ``done``,
-``drift_at``, ``window_states``, ``prefill``, ``move``, ``replan``, ``retuned``,
-``model_changed`` and ``restart_from``. The reference's shaping (its moving averages
+``drift_at``, ``window_states``, ``prefill``, ``move``, ``replan``, ``prepare_next``,
+``retuned``, ``model_changed`` and ``restart_from``. The reference's shaping (its moving averages
 and horizontal caps) follows from the same settings and model, here only.
 
 A move can be planned off the control path (:class:`PreparedMove`): on a clone of the
