@@ -194,9 +194,10 @@ def table(states: int = 2000) -> list[str]:
 def retarget_costs(path: str, moves: int = 20) -> dict[str, np.ndarray]:
     """A new target's cost (µs of thread CPU time, per move) on the config at ``path``:
     on the control thread when the move is planned there (``ControlLoop.target``, as in
-    lockstep), and with the realtime node's planner thread (the control thread prepares
-    the move and later adopts it; the planner thread plans it). A move every 0.5 s, mid-move
-    of the last one."""
+    lockstep; the next step then fills the plan's first window), and with the realtime
+    node's planner thread (the control thread prepares the move and later adopts it,
+    filling the first window then, between two states; the planner thread plans it). A
+    move every 0.5 s, mid-move of the last one."""
     cfg = load_config(ROOT / path)
     dt = cfg.controller.dt
     every = round(0.5 / dt)
@@ -242,7 +243,7 @@ def retarget_table(moves: int = 20) -> list[str]:
     results = [retarget_costs(path, moves) for _, path in CONFIGS]
     rows = (
         ("planned on the control thread (lockstep)", "inline"),
-        ("realtime: the control thread (prepare, then adopt)", "prepare + adopt"),
+        ("realtime: the control thread (prepare; adopt, with the first window)", "prepare + adopt"),
         ("realtime: the planner thread", "planner thread"),
     )
     for label, key in rows:
