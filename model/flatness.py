@@ -54,14 +54,7 @@ def flat_states(params: PlantParams, c, v, a, j, snap) -> tuple[np.ndarray, np.n
     """
     c, v, a, j, snap = (np.atleast_2d(np.asarray(d, dtype=float)) for d in (c, v, a, j, snap))
     sl, g = params.sign * params.l, params.g
-    w = a.copy()
-    w[:, 2] += g
-    r = np.sqrt(np.einsum("ij,ij->i", w, w))[:, None]  # |w|
-    n = w / r
-    r_dot = np.einsum("ij,ij->i", n, j)[:, None]
-    n_dot = (j - n * r_dot) / r
-    r_ddot = np.einsum("ij,ij->i", n_dot, j)[:, None] + np.einsum("ij,ij->i", n, snap)[:, None]
-    n_ddot = (snap - 2.0 * n_dot * r_dot - n * r_ddot) / r
+    _, n, n_dot, n_ddot = direction(a, j, snap, g)
     x = np.empty((c.shape[0], 10))
     x[:, POS] = c - sl * n
     x[:, 2] += sl
@@ -71,6 +64,22 @@ def flat_states(params: PlantParams, c, v, a, j, snap) -> tuple[np.ndarray, np.n
     u = params.m_e * (a - sl * n_ddot) + params.m_s * a
     u[:, 2] += params.total_mass * g
     return x, u
+
+
+def direction(a, j, snap, g: float) -> tuple[np.ndarray, ...]:
+    """|w| (n, 1) and the unit vector n = w/|w| with its first two time derivatives, each
+    (n, 3), of ``w = a + g ẑ`` along n path samples' acceleration, jerk and snap (each
+    (n, 3), SI units; g in m/s²): the direction a massless pole or rope takes (the
+    quotient rule, see the module docstring)."""
+    w = np.array(a, dtype=float)
+    w[:, 2] += g
+    r = np.sqrt(np.einsum("ij,ij->i", w, w))[:, None]  # |w|
+    n = w / r
+    r_dot = np.einsum("ij,ij->i", n, j)[:, None]
+    n_dot = (j - n * r_dot) / r
+    r_ddot = np.einsum("ij,ij->i", n_dot, j)[:, None] + np.einsum("ij,ij->i", n, snap)[:, None]
+    n_ddot = (snap - 2.0 * n_dot * r_dot - n * r_ddot) / r
+    return r, n, n_dot, n_ddot
 
 
 def path_point(params: PlantParams, x) -> tuple[np.ndarray, np.ndarray]:

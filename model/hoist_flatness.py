@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from model.flatness import direction
 from model.geometry import POS, SWAY, SWAY_RATE, VEL
 from model.hoist import HoistParams
 
@@ -73,16 +74,8 @@ def hoist_flat_states(
             vertical acceleration at or below −g (free fall: the rope goes slack).
     """
     c, v, a, j, snap = (np.atleast_2d(np.asarray(d, dtype=float)) for d in (c, v, a, j, snap))
-    g = params.g
-    w = a.copy()
-    w[:, 2] += g
-    _check_hanging(c, w, g)
-    r = np.sqrt(np.einsum("ij,ij->i", w, w))[:, None]  # |w|
-    n = w / r
-    r_dot = np.einsum("ij,ij->i", n, j)[:, None]
-    n_dot = (j - n * r_dot) / r
-    r_ddot = np.einsum("ij,ij->i", n_dot, j)[:, None] + np.einsum("ij,ij->i", n, snap)[:, None]
-    n_ddot = (snap - 2.0 * n_dot * r_dot - n * r_ddot) / r
+    _check_hanging(c, a, params.g)
+    r, n, n_dot, n_ddot = direction(a, j, snap, params.g)
 
     n_z, n_z_dot, n_z_ddot = n[:, 2:], n_dot[:, 2:], n_ddot[:, 2:]
     length = -c[:, 2:] / n_z
@@ -107,8 +100,9 @@ def hoist_flat_states(
     return x, u, tension[:, 0]
 
 
-def _check_hanging(c: np.ndarray, w: np.ndarray, g: float) -> None:
-    """Raise FlatMapError at the first sample with c_z ≥ 0 or w_z ≤ MIN_LIFT_FRACTION·g."""
+def _check_hanging(c: np.ndarray, a: np.ndarray, g: float) -> None:
+    """Raise FlatMapError at the first sample with c_z ≥ 0 or w_z = a_z + g ≤
+    MIN_LIFT_FRACTION·g."""
     above = np.flatnonzero(~(c[:, 2] < 0.0))
     if above.size:
         k = int(above[0])
@@ -117,11 +111,11 @@ def _check_hanging(c: np.ndarray, w: np.ndarray, g: float) -> None:
             f"the load's height c_z = {c[k, 2]:.6g} m is not below the trolley's (0): "
             "the rope cannot hang",
         )
-    falling = np.flatnonzero(~(w[:, 2] > MIN_LIFT_FRACTION * g))
+    falling = np.flatnonzero(~(a[:, 2] + g > MIN_LIFT_FRACTION * g))
     if falling.size:
         k = int(falling[0])
         raise FlatMapError(
             k,
-            f"the load's vertical acceleration a_z = {w[k, 2] - g:.6g} m/s² is not above "
+            f"the load's vertical acceleration a_z = {a[k, 2]:.6g} m/s² is not above "
             f"−g = {-g:.6g} m/s²: it would fall freely and the rope go slack",
         )
