@@ -178,11 +178,7 @@ class HoistPlan:
                     return duration
                 violations.append(violation)
                 ref.restore(before)
-            move = ReferenceLimits(
-                move.velocity,
-                tuple(0.5 * a for a in move.acceleration),
-                tuple(0.5 * j for j in move.jerk),
-            )
+            move = move.gentler()
         raise TargetError(
             f"the load's path to {target.tolist()} breaks a limit: {violations[0]}; and "
             f"at 1/{2**PLAN_RETRIES} of the acceleration and jerk still: {violations[-1]}"

@@ -233,11 +233,7 @@ class PayloadPlan:
             if outside is None:
                 return duration
             ref.restore(before)  # its version too: the plan it had is current again
-            move = ReferenceLimits(
-                move.velocity,
-                tuple(0.5 * a for a in move.acceleration),
-                tuple(0.5 * j for j in move.jerk),
-            )
+            move = move.gentler()
         raise TargetError(
             f"the end-effector's path to this target would leave the workspace ({outside}), "
             f"even at 1/{2**WORKSPACE_RETRIES} of the acceleration: the pole's lead needs room"

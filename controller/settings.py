@@ -112,6 +112,15 @@ class ReferenceLimits:
     def __post_init__(self) -> None:
         _check_positive(self, "velocity", "acceleration", "jerk")
 
+    def gentler(self) -> ReferenceLimits:
+        """The same velocities at half the acceleration and jerk: the next try of a move
+        whose path broke a check."""
+        return ReferenceLimits(
+            self.velocity,
+            tuple(0.5 * a for a in self.acceleration),
+            tuple(0.5 * j for j in self.jerk),
+        )
+
 
 @dataclass(frozen=True)
 class SolverSettings:
