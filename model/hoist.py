@@ -35,7 +35,7 @@ from numbers import Real
 import casadi as ca
 import numpy as np
 
-from model.geometry import NU, NX
+from model.geometry import NU, NX, SWAY
 from model.params import SettingsError
 from model.plant import (
     DOMAIN_MARGIN,
@@ -45,6 +45,11 @@ from model.plant import (
     state_of,
     state_space_functions,
 )
+
+#: The rope length L, m, and its rate L̇, m/s, in the state: where the fixed plant has z_A and
+#: ż_A (model.geometry's POS and VEL slices hold [x_T, y_T, L] and [ẋ_T, ẏ_T, L̇]).
+LENGTH = 2
+LENGTH_RATE = 5
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,11 @@ class HoistParams:
             raise SettingsError(
                 "length_max", self.length_max, f"must be > length_min = {self.length_min}"
             )
+
+    @property
+    def winch_hold(self) -> float:
+        """The winch force F_w that holds the load hanging at rest, N: −m_s g (it pulls in)."""
+        return -self.m_s * self.g
 
     def as_vector(self) -> list[float]:
         """[m_t, m_w, m_s, g], the parameter vector the CasADi functions take."""
@@ -179,7 +189,7 @@ class HoistPlant:
 
     def _state(self, x) -> np.ndarray:
         x = checked_vector(x, NX, "x")
-        self.check_rope(x[2], x[6], x[7])
+        self.check_rope(x[LENGTH], *x[SWAY])
         return x
 
     def _args(self, x, u, f_s):

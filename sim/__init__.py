@@ -1,5 +1,6 @@
 """The simulator: the full nonlinear plant with actuator, noise, disturbances and faults."""
 
+from sim.faults import Fault, FaultKind, fault_of
 from sim.settings import (
     ActuatorSettings,
     HoldSettings,
@@ -9,7 +10,7 @@ from sim.settings import (
     SimSettings,
     WindSettings,
 )
-from sim.simulator import Fault, FaultKind, Simulator, fault_of
+from sim.simulator import Simulator
 
 __all__ = [
     "ActuatorSettings",

@@ -1,9 +1,15 @@
 """The truth's step: ``substeps`` RK4 substeps of the nonlinear dynamics over dt, in C.
 
-``(x (10,), u (3,) N, f_s (3,) N, p (4,), dt s) -> x after dt``, with the force on the
-end-effector ``u`` and on the sphere ``f_s`` held over the step and ``p = [m_e, m_s, l,
-g]`` (``PlantParams.as_vector``). The parameters and dt are inputs, so one function
-serves every plant of a configuration.
+``(x (10,), u (3,) N, f_s (3,) N, p (4,), dt s) -> x after dt``, with the input ``u`` (the
+end-effector's force, or the trolley's and the winch's) and the force on the load ``f_s``
+held over the step and ``p`` the plant's parameter vector (``PlantParams.as_vector``,
+``HoistParams.as_vector``). The parameters and dt are inputs, so one function serves every
+plant of a kind (model/kinds.py: ``inverted``, ``hanging``, ``hoist``).
+
+With drives in speed mode (``ActuatorSettings.mode``) the step is ``(z (13,), v_sp (3,) m/s,
+w (3,) N, f_s, p, d (10,), dt) -> (z_next (13,), u_end (3,) N)``: the state with the drive's
+force integral ``z = [x, ∫u dt]``, the speed setpoints and the force noise held over the
+step, the drive vector (sim/speed_drive.py), and the drive's force at the step's end.
 
 Two forms of the same arithmetic:
 
@@ -14,14 +20,15 @@ Two forms of the same arithmetic:
   machine, where no compiler is found (or it fails, with a warning).
 
 Both apply the same IEEE operations to the same operands in the same order (the C is
-built without fused multiply-adds), so they give the same bits (tests/sim/test_integrator.py).
+built without fused multiply-adds), so they give the same bits (tests/sim/test_integrator.py,
+tests/sim/test_hoist_sim.py).
 
 The library is cached in ``$ANTISWAY_CACHE`` (default ``$XDG_CACHE_HOME/antisway``, else
 ``~/.cache/antisway``), named by a hash of its C source, the compile flags and the
 platform: a changed plant derivation or CasADi version gets a new file, and processes that
 start together share one (each writes its own temporary file and renames it into
-place). ``make install`` builds the default substeps of both configurations
-(:func:`main`); any other is built at its first use, in about a second.
+place). ``make install`` builds the default substeps of every kind (:func:`main`); any
+other is built at its first use, in about a second.
 """
 
 from __future__ import annotations
@@ -42,8 +49,9 @@ from typing import Literal
 import casadi as ca
 
 import model
-from model import Configuration
-from sim.settings import SimSettings
+from model.kinds import KINDS, PlantKind, derived
+from sim.settings import DriveMode, SimSettings
+from sim.speed_drive import N_DRIVE, drive_force, speed_rhs
 
 #: Where a step runs: CasADi's generated C, compiled here, or CasADi's virtual machine.
 Backend = Literal["compiled", "casadi"]
@@ -60,74 +68,100 @@ class CompileError(RuntimeError):
     """The generated step could not be built or loaded (the message says why)."""
 
 
-def _name(configuration: Configuration, substeps: int) -> str:
-    return f"sim_step_{configuration}_{substeps}"
+#: Each mode's step inputs between the state and dt: (name, size). Force mode's state is x
+#: (10,); speed mode's z = [x, ∫u dt] (13,) (sim/speed_drive.py), d its drive vector.
+_INPUTS: dict[DriveMode, tuple[tuple[str, int], ...]] = {
+    "force": (("u", model.N_INPUTS), ("f_s", 3), ("p", 4)),
+    "speed": (
+        ("v_sp", model.N_INPUTS),
+        ("w", model.N_INPUTS),
+        ("f_s", 3),
+        ("p", 4),
+        ("d", N_DRIVE),
+    ),
+}
+_STATE = {"force": model.N_STATES, "speed": model.N_STATES + model.N_INPUTS}
+_STATE_NAME = {"force": "x", "speed": "z"}
+
+
+def _name(kind: PlantKind, substeps: int, mode: DriveMode) -> str:
+    return f"sim_step_{kind}_{substeps}" if mode == "force" else f"sim_speed_step_{kind}_{substeps}"
+
+
+def _symbols(symbol: type[ca.SX] | type[ca.MX], mode: DriveMode):
+    """The step's state and inputs as ``symbol`` (ca.SX or ca.MX) symbols."""
+    state = symbol.sym(_STATE_NAME[mode], _STATE[mode])
+    return state, [symbol.sym(name, n) for name, n in _INPUTS[mode]]
 
 
 @cache
-def _substep(configuration: Configuration) -> ca.Function:
-    """One RK4 substep: (x (10,), u (3,), f_s (3,), p (4,), h s) -> x after h."""
-    f = model.casadi_functions(configuration).dynamics
-    x = ca.SX.sym("x", model.N_STATES)
-    u = ca.SX.sym("u", model.N_INPUTS)
-    f_s = ca.SX.sym("f_s", 3)
-    p = ca.SX.sym("p", 4)
+def _substep(kind: PlantKind, mode: DriveMode = "force") -> ca.Function:
+    """One RK4 substep: (x (10,), u (3,), f_s (3,), p (4,), h s) -> x after h; in speed
+    mode (z (13,), v_sp, w, f_s, p, d, h) -> z after h."""
+    f = derived(kind).dynamics if mode == "force" else speed_rhs(kind)
+    x, args = _symbols(ca.SX, mode)
     h = ca.SX.sym("h")
-    k1 = f(x, u, f_s, p)
-    k2 = f(x + h / 2 * k1, u, f_s, p)
-    k3 = f(x + h / 2 * k2, u, f_s, p)
-    k4 = f(x + h * k3, u, f_s, p)
+    k1 = f(x, *args)
+    k2 = f(x + h / 2 * k1, *args)
+    k3 = f(x + h / 2 * k2, *args)
+    k4 = f(x + h * k3, *args)
     x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4", [x, u, f_s, p, h], [x_next], ["x", "u", "f_s", "p", "h"], ["x_next"])
+    state = _STATE_NAME[mode]
+    names = [state, *(name for name, _ in _INPUTS[mode]), "h"]
+    return ca.Function("rk4", [x, *args, h], [x_next], names, [f"{state}_next"])
+
+
+def _outputs(kind: PlantKind, mode: DriveMode, end, args) -> tuple[list, list[str]]:
+    """The step's outputs at its end state: x_next; in speed mode z_next and the drive's
+    force there, u_end (3,) N."""
+    if mode == "force":
+        return [end], ["x_next"]
+    return [end, drive_force(kind)(end[: model.N_STATES], *args)], ["z_next", "u_end"]
 
 
 @cache
-def casadi_step(configuration: Configuration, substeps: int) -> ca.Function:
+def casadi_step(kind: PlantKind, substeps: int, mode: DriveMode = "force") -> ca.Function:
     """The step for CasADi's virtual machine: the substeps unrolled into one SX function
-    (common subexpressions shared), (x, u, f_s, p, dt) -> x_next."""
-    substep = _substep(configuration)
-    x = ca.SX.sym("x", model.N_STATES)
-    u = ca.SX.sym("u", model.N_INPUTS)
-    f_s = ca.SX.sym("f_s", 3)
-    p = ca.SX.sym("p", 4)
+    (common subexpressions shared), (x, u, f_s, p, dt) -> x_next; in speed mode
+    (z, v_sp, w, f_s, p, d, dt) -> (z_next, u_end)."""
+    substep = _substep(kind, mode)
+    x, args = _symbols(ca.SX, mode)
     dt = ca.SX.sym("dt")
     h = dt / substeps
     xi = x
     for _ in range(substeps):
-        xi = substep(xi, u, f_s, p, h)
+        xi = substep(xi, *args, h)
+    outputs, out_names = _outputs(kind, mode, xi, args)
     return ca.Function(
-        _name(configuration, substeps),
-        [x, u, f_s, p, dt],
-        [xi],
-        ["x", "u", "f_s", "p", "dt"],
-        ["x_next"],
+        _name(kind, substeps, mode),
+        [x, *args, dt],
+        outputs,
+        [*substep.name_in()[:-1], "dt"],
+        out_names,
         {"cse": True},
     )
 
 
-def _looped_step(configuration: Configuration, substeps: int) -> ca.Function:
+def _looped_step(kind: PlantKind, substeps: int, mode: DriveMode) -> ca.Function:
     """The step for code generation: one substep's code in a loop (``mapaccum``), so the C
     is about ``substeps`` times smaller than the unrolled function's and builds in about
     a second."""
-    loop = _substep(configuration).mapaccum("substeps", substeps, [0], [0])
-    x = ca.MX.sym("x", model.N_STATES)
-    u = ca.MX.sym("u", model.N_INPUTS)
-    f_s = ca.MX.sym("f_s", 3)
-    p = ca.MX.sym("p", 4)
+    substep = _substep(kind, mode)
+    loop = substep.mapaccum("substeps", substeps, [0], [0])
+    x, args = _symbols(ca.MX, mode)
     dt = ca.MX.sym("dt")
     trajectory = loop(
         x,
-        ca.repmat(u, 1, substeps),
-        ca.repmat(f_s, 1, substeps),
-        ca.repmat(p, 1, substeps),
+        *(ca.repmat(a, 1, substeps) for a in args),
         ca.repmat(dt / substeps, 1, substeps),
     )
+    outputs, out_names = _outputs(kind, mode, trajectory[:, -1], args)
     return ca.Function(
-        _name(configuration, substeps),
-        [x, u, f_s, p, dt],
-        [trajectory[:, -1]],
-        ["x", "u", "f_s", "p", "dt"],
-        ["x_next"],
+        _name(kind, substeps, mode),
+        [x, *args, dt],
+        outputs,
+        [*substep.name_in()[:-1], "dt"],
+        out_names,
     )
 
 
@@ -180,16 +214,21 @@ def _build(source: str, command: list[str], library: Path) -> None:
 
 
 def compiled_step(
-    configuration: Configuration, substeps: int, compiler: tuple[str, ...], directory: Path
+    kind: PlantKind,
+    substeps: int,
+    compiler: tuple[str, ...],
+    directory: Path,
+    mode: DriveMode = "force",
 ) -> ca.Function:
-    """The compiled step, (x, u, f_s, p, dt) -> x_next, from ``directory``'s cache or
-    built there with ``compiler`` first. The cache's key leaves the compiler out: any
+    """The compiled step, (x, u, f_s, p, dt) -> x_next (speed mode: as
+    :func:`casadi_step`'s), from ``directory``'s cache or built there with ``compiler``
+    first. The cache's key leaves the compiler out: any
     compiler gives the same bits (IEEE operations, no contraction).
 
     Raises:
         CompileError: the compiler failed, or the library would not load.
     """
-    function = _looped_step(configuration, substeps)
+    function = _looped_step(kind, substeps, mode)
     source = _generated_source(function)
     key = hashlib.sha256(
         "\0".join([source, *COMPILE_FLAGS, sys.platform, platform.machine()]).encode()
@@ -206,31 +245,36 @@ def compiled_step(
         raise CompileError(f"the compiled step {library} would not load: {e}") from e
 
 
-def step_function(configuration: Configuration, substeps: int) -> tuple[ca.Function, Backend]:
-    """The step, (x, u, f_s, p, dt) -> x_next, and where it runs: compiled if a C
-    compiler is found (built or taken from the cache), else CasADi's."""
+def step_function(
+    kind: PlantKind, substeps: int, mode: DriveMode = "force"
+) -> tuple[ca.Function, Backend]:
+    """The step of a plant of ``kind`` with drives in ``mode``, (x, u, f_s, p, dt) -> x_next
+    (speed mode: :func:`casadi_step`'s), and where it runs: compiled if a C compiler is found
+    (built or taken from the cache), else CasADi's."""
     compiler = find_compiler()
-    return _chosen(configuration, substeps, compiler and tuple(compiler), cache_dir())
+    return _chosen(kind, substeps, mode, compiler and tuple(compiler), cache_dir())
 
 
 @cache
 def _chosen(
-    configuration: Configuration,
+    kind: PlantKind,
     substeps: int,
+    mode: DriveMode,
     compiler: tuple[str, ...] | None,
     directory: Path,
 ) -> tuple[ca.Function, Backend]:
     """:func:`step_function`'s choice, made (and a failed build reported) once per process."""
     if compiler is not None:
         try:
-            return compiled_step(configuration, substeps, compiler, directory), "compiled"
+            return compiled_step(kind, substeps, compiler, directory, mode), "compiled"
         except CompileError as e:
             warnings.warn(f"{e}; the simulator steps in CasADi instead", stacklevel=3)
-    return casadi_step(configuration, substeps), "casadi"
+    return casadi_step(kind, substeps, mode), "casadi"
 
 
 def main() -> None:
-    """Build (or find in the cache) the default step of both configurations."""
-    for configuration in ("inverted", "hanging"):
-        function, backend = step_function(configuration, SimSettings().substeps)
-        print(f"sim step {function.name()}: {backend} (cache {cache_dir()})")
+    """Build (or find in the cache) the default step of every kind of plant, both modes."""
+    for kind in KINDS:
+        for mode in ("force", "speed"):
+            function, backend = step_function(kind, SimSettings().substeps, mode)
+            print(f"sim step {function.name()}: {backend} (cache {cache_dir()})")

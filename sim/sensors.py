@@ -1,18 +1,22 @@
 """The rig's sensors: samples of the true state at each channel's rate, late, noisy,
-quantised and sometimes lost (model.sensors describes them).
+quantised and sometimes lost (model.sensors describes them). They read the state layout
+(10,) of every plant: the position channel reads [x_A, y_A, z_A], or on the hoisting crane
+[x_T, y_T, L] (the trolley's encoders and the winch's).
 
 A channel samples at the first step at or after each multiple of its period (every
 step at rate 0), adds white noise, rounds to its quantum, loses a sample with its
 dropout probability and delivers it at the first step at or after its measurement
 time plus its latency. A sample keeps the time it was measured at. The sway's noise and
 quantum are angles: applied to the pole's projected angles, then turned into the
-offset with the true length; the sway rate's, to the offset's rate as l·(rad/s).
+offset with the true length (the rope's at the sample, on the crane); the sway rate's, to
+the offset's rate as l·(rad/s).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,10 +38,11 @@ class _Reading:
         period: between samples, s.
         latency: from measurement to arrival, s.
         noise: standard deviation of the noise in the reading's unit (m, m/s, rad, or
-            l·rad/s for the sway rate), 0 = none.
+            rad/s for the sway rate, scaled by the length to m/s), 0 = none.
         quantum: resolution in the same unit, 0 = none.
         dropout: share of the samples lost.
         angular: the noise and the quantum are the pole's projected angles' (the sway).
+        per_length: the noise and the quantum are to be scaled by the length (the sway rate).
     """
 
     name: str
@@ -49,10 +54,10 @@ class _Reading:
     quantum: float
     dropout: float
     angular: bool
+    per_length: bool
 
     @classmethod
-    def of(cls, name: str, channel: Channel, length: float, dt: float) -> _Reading:
-        scale = length if name == "sway_rate" else 1.0
+    def of(cls, name: str, channel: Channel, dt: float) -> _Reading:
         part = CHANNELS[name]
         return cls(
             name=name,
@@ -60,10 +65,11 @@ class _Reading:
             stop=part.stop,
             period=1.0 / channel.rate_hz if channel.rate_hz > 0 else dt,
             latency=channel.latency_s,
-            noise=scale * channel.std,
-            quantum=scale * channel.quantum,
+            noise=channel.std,
+            quantum=channel.quantum,
             dropout=channel.dropout,
             angular=name == "sway" and (channel.std > 0 or channel.quantum > 0),
+            per_length=name == "sway_rate",
         )
 
 
@@ -78,14 +84,21 @@ class SensorModel:
 
     Args:
         sensors: the rig's sensors (the truth's, not what the controller is told).
-        length: the true pole length, m (the sway channels measure angles of it).
+        length: the true pole's or rope's length, m, in a state (10,) (the sway channels
+            measure angles of it).
         dt: the sim's step, s.
         rng: the sensor noise's random stream.
     """
 
-    def __init__(self, sensors: Sensors, length: float, dt: float, rng: np.random.Generator):
+    def __init__(
+        self,
+        sensors: Sensors,
+        length: Callable[[np.ndarray], float],
+        dt: float,
+        rng: np.random.Generator,
+    ):
         self._readings = [
-            _Reading.of(name, channel, length, dt) for name, channel in sensors.measured().items()
+            _Reading.of(name, channel, dt) for name, channel in sensors.measured().items()
         ]
         self._length = length
         self._eps = _TOLERANCE * dt
@@ -133,18 +146,21 @@ class SensorModel:
         if reading.angular:
             return self._measured_sway(reading, x)
         out = values[reading.start : reading.stop]
+        scale = self._length(x) if reading.per_length else 1.0
         if reading.noise > 0:
             noise = self._rng.standard_normal(len(out)).tolist()
-            out = [v + reading.noise * n for v, n in zip(out, noise, strict=True)]
+            std = scale * reading.noise
+            out = [v + std * n for v, n in zip(out, noise, strict=True)]
         if reading.quantum > 0:
-            out = _rounded(out, reading.quantum)
+            out = _rounded(out, scale * reading.quantum)
         return tuple(out)
 
     def _measured_sway(self, reading: _Reading, x: np.ndarray) -> tuple:
         """The sway's reading: its projected angles, noisy and quantised, as offsets."""
-        angles = sway_angles(x, self._length)
+        length = self._length(x)
+        angles = sway_angles(x, length)
         if reading.noise > 0:
             angles += reading.noise * self._rng.standard_normal(angles.shape)
         if reading.quantum > 0:
             angles = np.round(angles / reading.quantum) * reading.quantum
-        return tuple(sway_offsets(angles, self._length).tolist())
+        return tuple(sway_offsets(angles, length).tolist())

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
 from model import PlantParams, SettingsError
+from model.hoist import HoistParams
 from model.sensors import Sensors
 
 Vec3 = tuple[float, float, float]
@@ -24,28 +25,55 @@ class PlantOverrides:
     l: float | None = None  # noqa: E741
     g: float | None = None
 
-    def apply(self, params: PlantParams) -> PlantParams:
-        """``params`` with every set override applied (validated by PlantParams)."""
+    def apply(self, params: PlantParams | HoistParams) -> PlantParams | HoistParams:
+        """``params`` with every set override applied (validated by the params type); a
+        SettingsError for an override the plant does not have (a hoisting crane has no
+        ``m_e`` or ``l``)."""
         changes = {f.name: getattr(self, f.name) for f in fields(self)}
-        return replace(params, **{k: v for k, v in changes.items() if v is not None})
+        changes = {k: v for k, v in changes.items() if v is not None}
+        own = {f.name for f in fields(params)}
+        for name, value in changes.items():
+            if name not in own:
+                raise SettingsError(name, value, f"is not a parameter of {type(params).__name__}")
+        return replace(params, **changes)
+
+
+DriveMode = Literal["force", "speed"]
 
 
 @dataclass(frozen=True)
 class ActuatorSettings:
-    """The end-effector's drive.
+    """The end-effector's drive (the crane's: the trolley's x and y drives and the winch).
 
     Attributes:
+        mode: what a command carries. ``"force"``: the axes' forces, N (gravity not
+            pre-compensated), passed through the delay, saturation and lag below.
+            ``"speed"``: the axes' speed setpoints, m/s (the end-effector's ẋ_A, ẏ_A, ż_A;
+            the crane's ẋ_T, ẏ_T and the rope's L̇), delayed like forces and followed by the
+            drive's own speed loop (sim/speed_drive.py): the axes accelerate at
+            clip((v_sp − v)/speed_time_constant_s, ±max_accel), with the force that takes,
+            saturated at force_min/force_max.
         force_min, force_max: per-axis saturation of the applied force, N.
-        lag_s: first-order lag time constant, s (0 = none).
-        delay_s: transport delay, s (0 = none).
+        lag_s: first-order lag time constant of the force, s (0 = none; force mode only:
+            in speed mode the drive's lag is speed_time_constant_s).
+        delay_s: transport delay of the command, s (0 = none).
+        speed_time_constant_s: the speed loop's time constant τ, s (speed mode).
+        max_accel: the speed loop's acceleration limit per axis, m/s² (speed mode). The
+            default stays below g, so a crane's winch in speed mode cannot pay out faster
+            than its hanging load falls.
     """
 
+    mode: DriveMode = "force"
     force_min: Vec3 = (-60.0, -60.0, -20.0)
     force_max: Vec3 = (60.0, 60.0, 80.0)
     lag_s: float = 0.0
     delay_s: float = 0.0
+    speed_time_constant_s: float = 0.02
+    max_accel: Vec3 = (5.0, 5.0, 5.0)
 
     def __post_init__(self) -> None:
+        if self.mode not in ("force", "speed"):
+            raise SettingsError("mode", self.mode, "must be 'force' or 'speed'")
         for axis, lo, hi in zip("xyz", self.force_min, self.force_max, strict=True):
             if not lo < hi:
                 raise SettingsError(
@@ -56,6 +84,17 @@ class ActuatorSettings:
         for name in ("lag_s", "delay_s"):
             if not getattr(self, name) >= 0:
                 raise SettingsError(name, getattr(self, name), "must be >= 0")
+        if not self.speed_time_constant_s > 0:
+            raise SettingsError("speed_time_constant_s", self.speed_time_constant_s, "must be > 0")
+        if len(self.max_accel) != 3 or not all(a > 0 for a in self.max_accel):
+            raise SettingsError("max_accel", self.max_accel, "must be 3 numbers > 0 (m/s²)")
+        if self.mode == "speed" and self.lag_s > 0:
+            raise SettingsError(
+                "lag_s",
+                self.lag_s,
+                "must be 0 in speed mode: the force lag is force mode's; the speed loop's "
+                "lag is speed_time_constant_s",
+            )
 
 
 @dataclass(frozen=True)
@@ -156,18 +195,21 @@ class SimSettings:
         substeps: RK4 substeps per step.
         plant: overrides of ``plant`` for the simulated truth (model mismatch).
         initial_state: the state at t = 0 (10 floats, DESIGN.md's order); None = at
-            rest at the origin, pole vertical.
+            rest at the origin, pole vertical (a hoisting crane needs one: its rope length).
         fault_angle_deg: a sway beyond this is a fall: the sim stops integrating, degrees.
         command_timeout_s: no fresh command for this long → the safe action, s.
-        brake_gain: the hanging load's safe action's velocity feedback, N·s/m (it holds
-            gravity compensation and brakes the end-effector).
+        brake_gain: the hanging load's and the crane's safe action's velocity feedback,
+            N·s/m (it holds gravity compensation, or the crane's winch its load, and brakes
+            the end-effector, or the trolley and the rope); force mode only: in speed mode
+            the safe setpoint is zero and the drives brake by themselves.
         hold: the inverted pole's safe action (an LQR that holds it upright).
         status_hz: how often the sim node publishes its status, Hz.
         seed: seeds every random process; the same seed gives the same run.
         travel_min, travel_max: the end stops of the end-effector's rails, m per axis:
             reaching one is a ``travel_limit`` fault; None = the controller's workspace
             widened by ``travel_margin`` (set by the shell; the bare Simulator then
-            has no end stops).
+            has no end stops). A hoisting crane's trolley takes x and y; its rope's stops
+            are the winch's range (``length_min``/``length_max``, a ``winch_limit`` fault).
         travel_margin: how far beyond the controller's workspace the default end
             stops sit, m.
         link: faults of the command link (drops, delay).

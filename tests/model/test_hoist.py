@@ -282,6 +282,7 @@ def at_rest(length=1.2):
 def test_hanging_still_the_tension_is_the_weight_and_the_winch_pulls_in():
     m_s, g = PARAMS.m_s, PARAMS.g
     u = [0.0, 0.0, -m_s * g]
+    assert PARAMS.winch_hold == u[2]
     np.testing.assert_allclose(HOIST.dynamics(at_rest(), u), np.zeros(NX), atol=1e-14)
     assert HOIST.tension(at_rest(), u) == pytest.approx(m_s * g, rel=1e-14)
 

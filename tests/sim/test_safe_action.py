@@ -134,9 +134,11 @@ def test_the_hanging_load_is_braked_and_never_held():
     x0[SWAY] = p.l * np.sin(np.radians(8.0)), 0.0
     settings = SimSettings(initial_state=tuple(x0))
     sim = Simulator(p, settings, DT)
+    act = settings.actuator
     for _ in range(round(3.0 / DT)):
         expected = np.array([0.0, 0.0, p.total_mass * p.g]) - settings.brake_gain * sim.state[VEL]
-        np.testing.assert_array_equal(sim.safe_force(), expected)
+        # saturated like any command (here the weight, 147 N, is beyond force_max's 80 N)
+        np.testing.assert_array_equal(sim.safe_force(), expected.clip(act.force_min, act.force_max))
         sim.step_safe()
     assert sim.fault is None
     assert sim.state[POS][0] > 0.3 + 0.05  # it stopped where the brake let it, not back at 0.3
