@@ -266,8 +266,11 @@ class Reference:
         self._path.splice(t, trajectory, target)
         self._path.prune(t - self._window() - KEPT_BEFORE_S)
         self._t_start = t
-        if trajectory.duration > 0.0:  # else it has rested at the target since _arrival
-            self._arrival = t + trajectory.duration
+        # a move of no length arrives now, unless the path rested there already (a
+        # target at the point where a move had just started is no move at all)
+        self._arrival = (
+            t + trajectory.duration if trajectory.duration > 0.0 else min(self._arrival, t)
+        )
         self._target = target
         self._invalidate()
         return self.duration()

@@ -129,6 +129,9 @@ def test_the_issues_retarget_on_the_crane_takes_as_long_as_plain_ruckig():
     moment=0.6288,
     second=(0.5061, 0.5002, 0.7923),
 )
+# Found by this test: a target at the point where the move had just started is no move,
+# but the reference kept the first move's arrival (1.35 s against Ruckig's 0).
+@example(name="default.yaml", first=(0.0, 0.0, 0.5), moment=0.0, second=(0.0, 0.0, 0.0))
 def test_a_retarget_mid_move_takes_about_as_long_as_plain_ruckig(name, first, moment, second):
     """From any moment of a move (``moment`` as a fraction of it) to any target."""
     ref, *caps = _crane(name)
