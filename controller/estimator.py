@@ -54,8 +54,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
+from controller.plant_models import AnyPlant, plant_model
 from controller.settings import ControllerSettings
-from model import NU, NX, Plant, PlantParams, zoh
+from model import NU, NX, zoh
 from model.sensors import CHANNELS, Sample, Sensors
 
 ND = 5  # disturbances: d_u (3), d_s (2)
@@ -184,23 +185,28 @@ class DisturbanceEstimator:
     """Kalman filter on ``[x (10); d_u (3); d_s (2)]`` for one plant, settings and sensors.
 
     Args:
-        plant: the model's plant parameters.
+        plant: the model's plant (its parameters or model: controller.plant_models).
         settings: the controller's settings (dt, estimator).
         sensors: the rig's sensors as the datasheet gives them (noise, quantum, which
             channels are measured).
     """
 
-    def __init__(self, plant: PlantParams, settings: ControllerSettings, sensors: Sensors):
+    def __init__(
+        self,
+        plant: AnyPlant,
+        settings: ControllerSettings,
+        sensors: Sensors,
+    ):
         est = settings.estimator
         dt = settings.dt
         self.dt = dt
-        model = Plant(plant)
-        A, B = model.linearize()
-        B_s = model.sphere_force_matrix()[:, :2]
+        linear = plant_model(plant).linear
+        A, B = linear.A, linear.B
+        B_s = linear.B_load[:, :2]
         Ad, Bd_all = zoh(A, np.hstack([B, B_s]), dt)
         self.A = np.block([[Ad, Bd_all], [np.zeros((ND, NX)), np.eye(ND)]])  # (15, 15)
         self.B = np.vstack([Bd_all[:, :NU], np.zeros((ND, NU))])  # (15, 3)
-        self.u_op = model.equilibrium()[1]
+        self.u_op = linear.u_op.copy()
 
         vel = est.model_std**2
         drift = np.r_[
@@ -216,7 +222,7 @@ class DisturbanceEstimator:
             ]
         )
         self._channels = {
-            name: (np.arange(NX)[CHANNELS[name]], _variance(name, c, plant.l))
+            name: (np.arange(NX)[CHANNELS[name]], _variance(name, c, linear.sway_length))
             for name, c in sensors.measured().items()
         }
         self.P0 = self._steady_covariance()

@@ -77,9 +77,9 @@ class HoistLimits:
                 raise SettingsError(name, value, "must be a finite number > 0")
 
 
-def lead_smoothing(params: HoistParams, limits: HoistLimits, move: ReferenceLimits) -> float:
+def lead_smoothing(params: HoistParams, trolley_force_max: float, move: ReferenceLimits) -> float:
     """The moving average's width τ, s, that leaves the trolley's lead LEAD_FORCE_SHARE of
-    its force limit at the move's horizontal jerk limit j.
+    its force limit ``trolley_force_max`` N at the move's horizontal jerk limit j.
 
     The average bounds the load's snap by 2j/τ; the rope's direction then turns by up to
     that over g (model/hoist_flatness.py, small lean), so the trolley, L_max away, leads
@@ -87,9 +87,53 @@ def lead_smoothing(params: HoistParams, limits: HoistLimits, move: ReferenceLimi
     At least MIN_SMOOTHING_S.
     """
     jerk = max(move.jerk[0], move.jerk[1])
-    lead_force = LEAD_FORCE_SHARE * limits.trolley_force_max
+    lead_force = LEAD_FORCE_SHARE * trolley_force_max
     tau = 2.0 * params.m_t * params.length_max * jerk / (params.g * lead_force)
     return max(tau, MIN_SMOOTHING_S)
+
+
+def path_violation(
+    params: HoistParams, times, x, u, tension, travel, forces, force_names
+) -> str | None:
+    """The first limit the crane's states x (n, 10), inputs u (n, 3) N and rope tension
+    (n,) N at ``times`` (n,) s break, in words (what, when, how much and the bound), or None.
+
+    Args:
+        travel: (lo, hi), each (3,): the range of [x_T, y_T, L], m (the winch's range
+            is params' own).
+        forces: (force_min, force_max), each (3,) N: the bounds on [F_x, F_y, F_w].
+        force_names: what the messages call each axis' bound (3,).
+    """
+    floor = MIN_TENSION_FRACTION * params.m_s * params.g
+    (lo, hi), (f_lo, f_hi) = travel, forces
+    checks = [  # (what, values, unit, the bound's name, the bound, an upper bound?)
+        ("rope length L", x[:, 2], "m", "length_min", max(params.length_min, lo[2]), False),
+        ("rope length L", x[:, 2], "m", "length_max", min(params.length_max, hi[2]), True),
+        ("rope tension T", tension, "N", "MIN_TENSION_FRACTION·m_s·g", floor, False),
+    ]
+    for axis, name in ((0, "x_T"), (1, "y_T")):
+        if math.isfinite(lo[axis]):
+            checks.append((f"trolley {name}", x[:, axis], "m", "its workspace", lo[axis], False))
+        if math.isfinite(hi[axis]):
+            checks.append((f"trolley {name}", x[:, axis], "m", "its workspace", hi[axis], True))
+    for axis, what in enumerate(("trolley force F_x", "trolley force F_y", "winch force F_w")):
+        name = force_names[axis]
+        if f_lo[axis] == -f_hi[axis]:  # one bound on the magnitude
+            what = what.replace(" F", " |F") + "|"
+            checks.append((what, np.abs(u[:, axis]), "N", name, f_hi[axis], True))
+        else:
+            checks.append((what, u[:, axis], "N", f"{name}'s lower", f_lo[axis], False))
+            checks.append((what, u[:, axis], "N", f"{name}'s upper", f_hi[axis], True))
+    for what, values, unit, name, bound, upper in checks:
+        k = int(np.argmax(values) if upper else np.argmin(values))
+        slack = CHECK_ROUNDING * abs(bound)
+        if (values[k] > bound + slack) if upper else (values[k] < bound - slack):
+            side = "above" if upper else "below"
+            return (
+                f"{what} = {values[k]:.4g} {unit} at t = {times[k]:.4g} s is {side} "
+                f"{name} = {bound:.4g} {unit}"
+            )
+    return None
 
 
 class HoistPlan:
@@ -126,7 +170,7 @@ class HoistPlan:
             )
         self._params, self._limits, self._move = params, limits, move
         if smoothing_s is None:
-            smoothing_s = lead_smoothing(params, limits, move)
+            smoothing_s = lead_smoothing(params, limits.trolley_force_max, move)
         # No box for the path: the checks along it (the rope's length, the load below the
         # trolley) are what bounds it.
         unbounded = Limits(workspace_min=(-math.inf,) * 3, workspace_max=(math.inf,) * 3)
@@ -212,27 +256,13 @@ class HoistPlan:
             x, u, tension = self._flat(ref.samples_at(times))
         except FlatMapError as exc:
             return f"at t = {times[exc.index]:.4g} s, {exc.reason}"
-        p, lim = self._params, self._limits
-        floor = MIN_TENSION_FRACTION * p.m_s * p.g
-        trolley, winch = lim.trolley_force_max, lim.winch_force_max
-        checks = (  # (what, values, unit, the bound's name, the bound, an upper bound?)
-            ("rope length L", x[:, 2], "m", "length_min", p.length_min, False),
-            ("rope length L", x[:, 2], "m", "length_max", p.length_max, True),
-            ("rope tension T", tension, "N", "MIN_TENSION_FRACTION·m_s·g", floor, False),
-            ("trolley force |F_x|", np.abs(u[:, 0]), "N", "trolley_force_max", trolley, True),
-            ("trolley force |F_y|", np.abs(u[:, 1]), "N", "trolley_force_max", trolley, True),
-            ("winch force |F_w|", np.abs(u[:, 2]), "N", "winch_force_max", winch, True),
+        trolley, winch = self._limits.trolley_force_max, self._limits.winch_force_max
+        bound = np.array([trolley, trolley, winch])
+        no_box = np.full(3, math.inf)
+        names = ("trolley_force_max", "trolley_force_max", "winch_force_max")
+        return path_violation(
+            self._params, times, x, u, tension, (-no_box, no_box), (-bound, bound), names
         )
-        for what, values, unit, name, bound, upper in checks:
-            k = int(np.argmax(values) if upper else np.argmin(values))
-            slack = CHECK_ROUNDING * bound
-            if (values[k] > bound + slack) if upper else (values[k] < bound - slack):
-                side = "above" if upper else "below"
-                return (
-                    f"{what} = {values[k]:.4g} {unit} at t = {times[k]:.4g} s is {side} "
-                    f"{name} = {bound:.4g} {unit}"
-                )
-        return None
 
 
 def _at_rest_in_range(params: HoistParams, position, what: str) -> np.ndarray:

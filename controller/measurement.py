@@ -1,7 +1,8 @@
 """What the controller is given, checked before it acts on it.
 
 A measured state (10,) or sensor samples must be finite numbers the rig can give: a
-position within the workspace extended by its own size on each side, velocities and
+position within its travel (the workspace; the hoisting crane's rope: the winch's range)
+extended by its own size on each side, velocities and
 sway offsets and rates below MAX_RATE. Anything else is refused with a ValueError that
 names what and where, before it reaches the estimator.
 """
@@ -12,6 +13,7 @@ import math
 
 import numpy as np
 
+from controller.plant_models import HoistModel, PoleModel
 from controller.settings import ControllerSettings
 from model import NX
 from model.sensors import CHANNELS, Sample
@@ -25,11 +27,11 @@ class MeasurementCheck:
 
     Args:
         settings: the controller's settings (its workspace and its control period).
+        model: the plant's model, whose travel bounds the position.
     """
 
-    def __init__(self, settings: ControllerSettings):
-        lo = np.asarray(settings.limits.workspace_min, dtype=float)
-        hi = np.asarray(settings.limits.workspace_max, dtype=float)
+    def __init__(self, settings: ControllerSettings, model: PoleModel | HoistModel):
+        lo, hi = model.travel(settings.limits)
         self._dt = settings.dt
         self._lo = np.r_[2 * lo - hi, np.full(NX - 3, -MAX_RATE)]
         self._hi = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]

@@ -41,12 +41,14 @@ from controller.planning import (
     plan_start,
     retune_reference,
 )
-from controller.qp import NU, NX, CondensedQP
+from controller.plant_models import AnyPlant, HoistModel, PoleModel, plant_model
+from controller.qp import NU, NX, CondensedQP, condensed_qp
 from controller.reference import TargetError
 from controller.settings import ControllerSettings, ReferenceLimits
 from controller.solver import QPSolver
 from controller.step_maps import S_PLAN, S_U, S_Z, StepMaps, step_input
 from model import PlantParams
+from model.hoist import HoistParams
 from model.sensors import Sensors
 
 
@@ -96,14 +98,17 @@ class Tuning:
     qp: CondensedQP
     estimator: DisturbanceEstimator | None
     solver: QPSolver | None = field(default=None)  # a new solver when the QP's shape changed
-    plant: PlantParams | None = field(default=None)  # the model it was built for
+    model: PoleModel | HoistModel | None = field(default=None)  # the model it was built for
 
 
 class AntiSwayController:
     """MPC that moves the end-effector along a Ruckig reference while damping the sway.
 
     Args:
-        plant: the model's plant parameters (what the controller believes).
+        plant: the plant as the controller believes it: the pendulum on the end-effector
+            (:class:`model.PlantParams`), the hoisting crane (:class:`model.hoist.HoistParams`,
+            its target the load's position with the trolley at height 0) or either's
+            model (controller.plant_models).
         settings: the controller's settings.
         sensors: the rig's sensors, as their datasheets give them (default: perfect).
         adapt_in_step: apply the length estimate's model in :meth:`step` as soon as it
@@ -121,21 +126,26 @@ class AntiSwayController:
 
     def __init__(
         self,
-        plant: PlantParams,
+        plant: AnyPlant,
         settings: ControllerSettings,
         sensors: Sensors | None = None,
         *,
         adapt_in_step: bool = True,
     ):
-        self.plant = plant
+        self.model = plant_model(plant, settings.drive)
+        self.plant: PlantParams | HoistParams = self.model.params
         self.settings = settings
         self.sensors = sensors or Sensors()
-        self.qp = CondensedQP(plant, settings)
-        self.estimator = DisturbanceEstimator(plant, settings, self.sensors)
-        self.reference = build_reference(plant, settings)
+        self.qp = condensed_qp(self.model, settings)
+        self.estimator = DisturbanceEstimator(self.model, settings, self.sensors)
+        self.reference = build_reference(self.model, settings)
         measured = self.sensors.measured()
         self._correction = Correction(self.qp, new_solver(self.qp, settings))
-        self._length = LengthModel.for_rig(plant, settings, measured, not adapt_in_step)
+        self._length = (
+            LengthModel.for_rig(self.plant, settings, measured, not adapt_in_step)
+            if self.model.adapts_length
+            else None
+        )
         self._adapt_in_step = adapt_in_step
         self._delay = CommandDelay(
             settings, measured, *self.estimator.plant_matrices(), self.qp.u_op
@@ -143,7 +153,7 @@ class AntiSwayController:
         #: Whether the forces this controller returns act on the rig (False: a hot standby's
         #: do not, so they say nothing of the delay; its measurement pauses).
         self.forces_act = True
-        self._plan = new_plan(plant, settings, self.reference, self.qp, self.estimator)
+        self._plan = new_plan(self.model, settings, self.reference, self.qp, self.estimator)
         self._x: np.ndarray | None = None  # the estimate the last step acted on
         #: Why the target given before the first step was refused there (None: it was not).
         self.target_error: str | None = None
@@ -152,7 +162,7 @@ class AntiSwayController:
         self._t = 0.0
         self._s = step_input()  # the last step's input (its ẑ: at the time its force acts)
         self._maps = StepMaps(self.qp, self.estimator.steady)
-        self._check = MeasurementCheck(settings)
+        self._check = MeasurementCheck(settings, self.model)
         self.stats: StepStats | None = None
 
     @property
@@ -180,7 +190,7 @@ class AntiSwayController:
             TargetError: outside the workspace, malformed, or not plannable (with the
                 payload plan: its end-effector's path would leave the workspace).
         """
-        target = self.reference.check_target(position)
+        target = self._checked_target(position)
         if not self._started:
             self._pending = (target, limits)
             return None
@@ -199,7 +209,7 @@ class AntiSwayController:
         Raises:
             TargetError: outside the workspace or malformed.
         """
-        target = self.reference.check_target(position)
+        target = self._checked_target(position)
         when = self._t if t is None else t
         return PreparedMove(self._plan, self.reference.clone(), target, limits, when)
 
@@ -230,7 +240,7 @@ class AntiSwayController:
         est.reset(self._check.state(est.initial_state(samples, base)))
         est.update(t, samples, self.qp.u_op)
         x = est.state
-        self.reference.reset(t, *plan_start(self.plant, self.settings, x))
+        self.reference.reset(t, *plan_start(self.model, self.settings, x))
         if self._length is not None:  # a first step starts still, as its filter does
             self._length.reset(at_rest=not self._started)
         self._plan.replan()
@@ -265,6 +275,13 @@ class AntiSwayController:
         """The force (3,) N the rig held in place of the one the last step returned (a
         hot standby's: the active controller's), for the estimator's next prediction."""
         self._delay.sent[0] = np.array(u, dtype=float)
+
+    def _checked_target(self, position) -> np.ndarray:
+        """``position`` as a (3,) array, checked by the reference (in the workspace) and
+        the model (the crane's rope at rest in the winch's range); else TargetError."""
+        target = self.reference.check_target(position)
+        self.model.check_target(target, self.settings.limits)
+        return target
 
     # -- the step -----------------------------------------------------------------
     def step(self, t: float, y) -> np.ndarray:
@@ -393,7 +410,7 @@ class AntiSwayController:
         return functools.partial(_predicted, self.qp, xi0, inputs_v, offset, x_plan)
 
     # -- re-tuning ----------------------------------------------------------------
-    def prepare(self, settings: ControllerSettings, plant: PlantParams | None = None) -> Tuning:
+    def prepare(self, settings: ControllerSettings, plant: AnyPlant | None = None) -> Tuning:
         """Build everything a re-tune needs; pure and slow (a DARE, the condensed QP and
         OSQP's set-up: bench/README.md), so call it outside the control loop and hand
         the result to :meth:`apply`.
@@ -402,12 +419,12 @@ class AntiSwayController:
             settings: the new settings.
             plant: a new model (e.g. :meth:`plant_estimate`'s); default: the current one.
         """
-        plant = self.plant if plant is None else plant
-        qp = CondensedQP(plant, settings)
+        model = plant_model(self.model if plant is None else plant, settings.drive)
+        qp = condensed_qp(model, settings)
         same_shape = qp.A.shape == self.qp.A.shape and qp.A.nnz == self.qp.A.nnz
         solver = None if same_shape else new_solver(qp, settings)
-        estimator = DisturbanceEstimator(plant, settings, self.sensors)
-        return Tuning(settings, qp, estimator, solver, plant)
+        estimator = DisturbanceEstimator(model, settings, self.sensors)
+        return Tuning(settings, qp, estimator, solver, model)
 
     def apply(self, tuning: Tuning) -> None:
         """Switch to a prepared re-tune before the next step (cheap: values in place)."""
@@ -416,30 +433,33 @@ class AntiSwayController:
         # keep what has been learnt, but for the disturbance under another model: it
         # held that model's error (a pole 30 % long, learnt over the first 0.2 s, pulled
         # the inverted pole's payload 33 mm off the plan after the switch; 5 mm without)
-        model_changed = tuning.plant is not None and tuning.plant != self.plant
-        tuning.estimator.continue_from(self.estimator, disturbance=not model_changed)
+        model_changed = tuning.model is not None and tuning.model != self.model
+        # the same plant linearised elsewhere (the crane's rope) keeps its disturbance
+        same_plant = not model_changed or tuning.model.params == self.plant
+        tuning.estimator.continue_from(self.estimator, disturbance=same_plant)
         self.estimator = tuning.estimator
         self._maps = StepMaps(self.qp, self.estimator.steady)
         self._s[S_PLAN:] = 0.0  # no plan until a step reads one
-        self._check = MeasurementCheck(tuning.settings)
+        self._check = MeasurementCheck(tuning.settings, tuning.model or self.model)
         settings_changed = tuning.settings != self.settings
         payload_changed = tuning.settings.plan.payload != self.settings.plan.payload
         self.settings = tuning.settings
         if settings_changed:  # a new model keeps the running move's shaping
-            retune_reference(self.reference, self.plant, self.settings)
+            retune_reference(self.reference, self.model, self.settings)
         if payload_changed:
             self._plan = new_plan(
-                self.plant, self.settings, self.reference, self.qp, self.estimator
+                self.model, self.settings, self.reference, self.qp, self.estimator
             )
         else:  # the plan's terms are the QP's: it replans below
             self._plan.retuned(self.settings, self.qp, self.estimator)
         # the plan last: it reads the retuned reference (a step never builds it)
         if model_changed:
-            self.plant = tuning.plant
-            self._plan.model_changed(self.plant)
-            if self._started:
-                self._plan.restart_from(self._t, self._x, self._delay.sent[0])
-        elif self._started:
+            self.model = tuning.model
+            self.plant = self.model.params
+            self._plan.model_changed(self.model)
+        if self._started and not same_plant:
+            self._plan.restart_from(self._t, self._x, self._delay.sent[0])
+        elif self._started:  # the same path and flat map: only the plan's terms are new
             self._plan.replan()
 
     def length_estimate(self) -> tuple[float, float] | None:
@@ -447,21 +467,24 @@ class AntiSwayController:
         the fit has any, or without plan.adapt_length, a sway or a position channel)."""
         return None if self._length is None else self._length.estimate()
 
-    def plant_estimate(self) -> PlantParams | None:
-        """The model with the pole length the samples show, once it is trusted and
-        differs from the current model's; None otherwise (or with plan.adapt_length
-        off). Trusted: its standard deviation is below plan.adapt_std of it; differs: by
-        more than plan.adapt_threshold and by more than three standard deviations.
+    def plant_estimate(self) -> PlantParams | HoistModel | None:
+        """The model to switch to, if any: the pendulum's with the pole length the
+        samples show, or the hoisting crane's linearised on the rope's present length
+        (:meth:`controller.plant_models.HoistModel.rescheduled`); None otherwise.
         :meth:`step` applies it by itself unless the controller was built with
         ``adapt_in_step=False``; then re-tune with it off the loop:
         ``ctl.apply(ctl.prepare(ctl.settings, ctl.plant_estimate()))``.
 
-        The estimate is held within [0.5, 2]× the configured length. Fits the windows
-        the samples completed since the last call (in step's own call, or off the loop).
+        The pole's length: once its estimate is trusted and differs from the current
+        model's; None otherwise (or with plan.adapt_length off). Trusted: its standard
+        deviation is below plan.adapt_std of it; differs: by more than
+        plan.adapt_threshold and by more than three standard deviations. The estimate is
+        held within [0.5, 2]× the configured length. Fits the windows the samples
+        completed since the last call (in step's own call, or off the loop).
         """
-        if self._length is None:
-            return None
-        return self._length.offer(self.plant, self.settings.plan)
+        if self._length is not None:
+            return self._length.offer(self.plant, self.settings.plan)
+        return None if self._x is None else self.model.rescheduled(self._x)
 
     def retune(self, settings: ControllerSettings) -> None:
         """:meth:`prepare` then :meth:`apply`, for library use between steps."""

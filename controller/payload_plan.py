@@ -1,14 +1,16 @@
 """The payload plan: the state and force trajectory that brings the load in still.
 
 Each move is planned for the payload (controller/reference.py: Ruckig, then two moving
-averages); the pendulum's flat output (model/flatness.py) turns that path into the
+averages); the plant's flat output (the pendulum's, model/flatness.py, or the hoisting
+crane's, model/hoist_flatness.py: controller/plant_models.py) turns that path into the
 state and force trajectory the plant can follow with the load arriving still. The MPC
 works in deviation coordinates about it: its unconstrained optimum is the plan's force
 plus the DARE gain on the deviation, and its QP only adds what the constraints need.
 A move's plan is filled on the control grid in chunks as the steps reach it
 (:class:`_Stages`, :meth:`PayloadPlan.prefill`), so a replan costs no flat map of the
-whole move. A move whose end-effector path would leave the workspace (the inverted
-pole's end-effector leads its payload) is replanned gentler or refused; a new model
+whole move. A move whose plant's path would break the model's limits (the inverted
+pole's end-effector leads its payload out of the workspace; the crane's rope leaves the
+winch's range or goes slack) is replanned gentler or refused; a new model
 bends the plan so it starts from where the payload is (:meth:`PayloadPlan.restart_from`).
 """
 
@@ -20,18 +22,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.estimator import DisturbanceEstimator
+from controller.plant_models import HoistModel, PoleModel
 from controller.qp import NU, NX, NXI, CondensedQP
 from controller.reference import Reference, ReferenceSamples, TargetError
 from controller.settings import ControllerSettings, ReferenceLimits
-from model import PlantParams
-from model.flatness import flat_output, flat_states
 
-#: Replans at half the acceleration before a move that leaves the workspace is refused.
+#: Replans at half the acceleration before a move that breaks a limit is refused.
 WORKSPACE_RETRIES = 4
 #: The fewest plan stages filled at once (see _Stages).
 PLAN_CHUNK = 64
-#: The spacing of the samples on which a move's end-effector path is checked against
-#: the workspace, s (the control period if longer).
+#: The spacing of the samples on which a move's path is checked (the pole's end-effector
+#: against the workspace, the crane's rope and forces), s (the control period if longer).
 WORKSPACE_CHECK_S = 0.005
 #: The shortest correction of the plan after the model changed, s.
 CORRECTION_MIN_S = 0.5
@@ -88,7 +89,8 @@ class PayloadPlan:
     """The MPC's plan about the payload's path (``plan.payload``).
 
     Args:
-        plant: the model the flat map reads.
+        model: the plant's model (controller.plant_models): its flat map, its path's
+            checks and its state at rest.
         settings: the controller's settings (dt, the reference's limits, the workspace).
         reference: the payload's reference (shared with the controller).
         qp: the condensed QP (its horizon N, u_op and the rows' plan gather).
@@ -97,13 +99,13 @@ class PayloadPlan:
 
     def __init__(
         self,
-        plant: PlantParams,
+        model: PoleModel | HoistModel,
         settings: ControllerSettings,
         reference: Reference,
         qp: CondensedQP,
         estimator: DisturbanceEstimator,
     ):
-        self._plant = plant
+        self._model = model
         self._settings = settings
         self._reference = reference
         self._qp = qp
@@ -215,11 +217,12 @@ class PayloadPlan:
         reference: Reference | None = None,
     ) -> float:
         """Plan a move of the reference at t s to ``target`` (3,) m; returns its duration,
-        s. The end-effector's path must stay in the workspace too (the inverted pole's
+        s. The plant's path along it must keep the model's limits too (the inverted pole's
         end-effector overshoots its payload by up to l·a/g when braking, and backs off as
-        much when starting). A move that would leave it is replanned with half the
-        acceleration and jerk, up to WORKSPACE_RETRIES times, then refused (TargetError);
-        a refusal leaves the reference as it was.
+        much when starting, and must stay in the workspace; the crane's rope must stay
+        taut and in the winch's range, within the force limits). A move that breaks one is
+        replanned with half the acceleration and jerk, up to WORKSPACE_RETRIES times, then
+        refused (TargetError); a refusal leaves the reference as it was.
 
         ``reference``: plan on this clone of the reference instead (``Reference.clone``;
         this only reads the plan's model and settings, so it may run on another thread).
@@ -229,14 +232,13 @@ class PayloadPlan:
         move = limits or self._settings.reference
         for _ in range(WORKSPACE_RETRIES + 1):
             duration = ref.set_target(t, target, move)
-            outside = self._outside_workspace(self._checked_path(ref))
-            if outside is None:
+            violation = self._path_violation(ref)
+            if violation is None:
                 return duration
             ref.restore(before)  # its version too: the plan it had is current again
             move = move.gentler()
         raise TargetError(
-            f"the end-effector's path to this target would leave the workspace ({outside}), "
-            f"even at 1/{2**WORKSPACE_RETRIES} of the acceleration: the pole's lead needs room"
+            f"{violation}; even at 1/{2**WORKSPACE_RETRIES} of the acceleration and jerk"
         )
 
     def replan(self, min_steps: int = 0, origin: float | None = None) -> _Stages:
@@ -272,9 +274,9 @@ class PayloadPlan:
         self._zero_v = np.zeros(NU * qp.N)
         self._generation += 1
 
-    def model_changed(self, plant: PlantParams) -> None:
+    def model_changed(self, model: PoleModel | HoistModel) -> None:
         """Plan with a new model from now on (then :meth:`restart_from` the state)."""
-        self._plant = plant
+        self._model = model
 
     def restart_from(self, t: float, x: np.ndarray, u: np.ndarray) -> None:
         """After a new model, bend the plan so it starts from where the payload is: at
@@ -297,7 +299,7 @@ class PayloadPlan:
         plan = np.array(
             [now.position[0], now.velocity[0], now.acceleration[0], now.jerk[0], now.snap[0]]
         )
-        actual = flat_output(self._plant, x, u, plan[2:, 2])
+        actual = self._model.flat_output(x, u, plan[2:, 2])
         ref.correct(t, actual - plan, CORRECTION_MIN_S)
         self._drift_from = t  # the periods before t (a delay's in flight) have none
         self.replan()
@@ -314,7 +316,7 @@ class PayloadPlan:
         N = self._qp.N
         rest = steps + N
         rows = np.empty((steps + 2 * N + 1, NXI))
-        rows[rest:, :NX] = np.r_[self._reference.target, np.zeros(NX - 3)]
+        rows[rest:, :NX] = self._model.rest_state(self._reference.target)
         rows[rest:, NX:] = 0.0
         drift = np.empty((steps + 1, NX))
         drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
@@ -355,40 +357,24 @@ class PayloadPlan:
         A, B = self._estimator.A[:NX, :NX], self._estimator.B[:NX]
         return rows[1:, :NX] - rows[:-1, :NX] @ A.T - rows[:-1, NX:] @ B.T
 
-    def _outside_workspace(self, states: np.ndarray) -> str | None:
-        """Where the planned end-effector positions (n, 10) leave the workspace, or None."""
-        lim = self._settings.limits
-        lo, hi = states[:, :3].min(axis=0), states[:, :3].max(axis=0)
-        out = [
-            f"{axis} spans [{a:.4g}, {b:.4g}], the workspace [{low}, {high}]"
-            for axis, a, b, low, high in zip(
-                "xyz", lo, hi, lim.workspace_min, lim.workspace_max, strict=True
-            )
-            if a < low - 1e-6 or b > high + 1e-6
-        ]
-        return "; ".join(out) or None
-
-    def _checked_path(self, ref: Reference) -> np.ndarray:
-        """The planned end-effector's states (n, 10) along ``ref``'s move every
-        WORKSPACE_CHECK_S (or dt if longer), and at its end: what the workspace check
-        reads (between two samples a braking end-effector passes its sampled peak by at
-        most a·Δt²/8, 0.03 mm at 10 m/s²)."""
+    def _path_violation(self, ref: Reference) -> str | None:
+        """The first limit the plant's path along ``ref``'s move breaks (the model's
+        check), on samples every WORKSPACE_CHECK_S (or dt if longer) and at its end, in
+        words; or None (between two samples a braking end-effector passes its sampled
+        peak by at most a·Δt²/8, 0.03 mm at 10 m/s²)."""
         spacing = max(self._settings.dt, WORKSPACE_CHECK_S)
         duration = ref.end_time() - ref.start_time
         times = np.r_[
             ref.start_time + spacing * np.arange(int(duration / spacing) + 1), ref.end_time()
         ]
-        return self._flat(ref.samples_at(times), held=False)[0]
+        return self._model.path_violation(ref.samples_at(times), times, self._settings)
 
-    def _flat(self, s: ReferenceSamples, held: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """States (n, 10) and held forces (n, 3) along n + 1 samples of the payload path
-        (``held`` False: states and forces at all the samples).
+    def _flat(self, s: ReferenceSamples) -> tuple[np.ndarray, np.ndarray]:
+        """States (n, 10) and held forces (n, 3) along n + 1 samples of the path.
 
-        The force held over a period is the mean of the plan's at its two ends: the
-        plan's force changes within a period, and holding its start value would lag
-        the plan by half a period (second-order accurate instead of first).
+        The input held over a period is the model's (``held_inputs``: the mean of the
+        plan's force at the period's ends, second-order accurate where holding its start
+        value would lag the plan by half a period; or the drives' speed setpoints).
         """
-        X, U = flat_states(self._plant, s.position, s.velocity, s.acceleration, s.jerk, s.snap)
-        if not held:
-            return X, U
-        return X[:-1], 0.5 * (U[:-1] + U[1:])
+        X, U = self._model.flat_states(s)
+        return X[:-1], self._model.held_inputs(X, U, self._settings.dt)

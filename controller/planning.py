@@ -22,25 +22,33 @@ import numpy as np
 from controller.end_effector_plan import EndEffectorPlan
 from controller.estimator import DisturbanceEstimator
 from controller.payload_plan import PayloadPlan
+from controller.plant_models import AnyPlant, PoleModel, plant_model
 from controller.qp import CondensedQP
-from controller.reference import Reference, TargetError, horizontal_accel_cap, payload_shaping
+from controller.reference import Reference, TargetError
 from controller.settings import ControllerSettings, ReferenceLimits
-from model import POS, VEL, PlantParams
-from model.flatness import path_point
+from model import POS, VEL, SettingsError
 
 
 def new_plan(
-    plant: PlantParams,
+    plant: AnyPlant,
     settings: ControllerSettings,
     reference: Reference,
     qp: CondensedQP,
     estimator: DisturbanceEstimator,
 ) -> PayloadPlan | EndEffectorPlan:
     """The plan these settings follow, along ``reference`` (not yet planned: see its
-    ``replan``)."""
+    ``replan``).
+
+    Raises:
+        SettingsError: ``plan.payload: false`` for a plant planned only about its load
+            (the hoisting crane).
+    """
+    model = plant_model(plant)
     if settings.plan.payload:
-        return PayloadPlan(plant, settings, reference, qp, estimator)
-    return EndEffectorPlan(plant, settings, reference, qp)
+        return PayloadPlan(model, settings, reference, qp, estimator)
+    if not isinstance(model, PoleModel):
+        raise SettingsError("plan.payload", False, "the hoisting crane plans its load's path")
+    return EndEffectorPlan(model.params, settings, reference, qp)
 
 
 @dataclass
@@ -76,50 +84,35 @@ class PreparedMove:
             self.error = exc
 
 
-def build_reference(plant: PlantParams, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):
+def build_reference(plant: AnyPlant, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):
     """The reference a controller of these settings plans with, at rest at ``position``
     (3,) m: its limits, its caps and its smoothing (no controller needed)."""
-    smoothing, jerk_cap = _shaping(plant, settings)
+    model = plant_model(plant)
+    smoothing, jerk_cap = model.shaping(settings)
     return Reference(
         settings.reference,
         settings.limits,
         np.asarray(position, dtype=float),
-        max_horizontal_accel=horizontal_accel_cap(settings.limits, settings.reference, plant),
+        max_horizontal_accel=model.accel_cap(settings),
         smoothing_s=smoothing,
         max_horizontal_jerk=jerk_cap,
     )
 
 
-def retune_reference(reference: Reference, plant: PlantParams, settings: ControllerSettings):
+def retune_reference(reference: Reference, plant: AnyPlant, settings: ControllerSettings):
     """Give ``reference`` the limits, caps and smoothing of new settings: the limits and
     caps for the next target, a new smoothing at once (``Reference.retune``)."""
-    smoothing, jerk_cap = _shaping(plant, settings)
+    model = plant_model(plant)
+    smoothing, jerk_cap = model.shaping(settings)
     reference.retune(
-        settings.reference,
-        settings.limits,
-        horizontal_accel_cap(settings.limits, settings.reference, plant),
-        smoothing,
-        jerk_cap,
+        settings.reference, settings.limits, model.accel_cap(settings), smoothing, jerk_cap
     )
 
 
-def plan_start(
-    plant: PlantParams, settings: ControllerSettings, x
-) -> tuple[np.ndarray, np.ndarray]:
+def plan_start(plant: AnyPlant, settings: ControllerSettings, x) -> tuple[np.ndarray, np.ndarray]:
     """Where a reference restarted from the state x (10,) starts: position and velocity
     (3,) each, of the payload path's point (plan.payload) or of the end-effector."""
     x = np.asarray(x, dtype=float)
     if settings.plan.payload:
-        return path_point(plant, x)
+        return plant_model(plant).path_point(x)
     return x[POS].copy(), x[VEL].copy()
-
-
-def _shaping(plant: PlantParams, settings: ControllerSettings) -> tuple[float, float | None]:
-    """The payload path's moving-average width, s, and horizontal jerk cap, m/s³
-    ((0, None) without the payload plan)."""
-    plan = settings.plan
-    if not plan.payload:
-        return 0.0, None
-    if plan.smoothing_s is not None:
-        return plan.smoothing_s, None
-    return payload_shaping(settings.limits, settings.reference, plant, settings.dt)

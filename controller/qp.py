@@ -34,15 +34,16 @@ Why this shape (and not OSQP's textbook sparse MPC, ten times slower: bench/resu
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
+from controller.plant_models import AnyPlant, HoistModel, PoleModel, plant_model
 from controller.settings import ControllerSettings
-from model import NU, NX, SWAY, Plant, PlantParams
-from model.flatness import payload_coordinates
+from model import NU, NX, SWAY
 
 INF = 1e30  # OSQP's infinity
 NXI = NX + NU  # the augmented state ξ = [x; u_prev − u_op]
@@ -52,20 +53,22 @@ OCTAGON = np.array([[np.cos(i * np.pi / 4), np.sin(i * np.pi / 4)] for i in rang
 OCTAGON_APOTHEM = np.cos(np.pi / 8)
 
 
-def lqr_terms(plant: PlantParams, settings: ControllerSettings):
-    """The augmented discrete model, its DARE solution and gain.
+def lqr_terms(plant: AnyPlant, settings: ControllerSettings):
+    """The augmented discrete model of a plant (controller.plant_models.plant_model's),
+    its DARE solution and gain.
 
     Returns:
         (A_aug (13,13), B_aug (13,3), P (13,13), K (3,13), H0 (3,3), Q (10,10), R (3,3), S (3,3))
     """
-    Ad, Bd = Plant(plant).discretize(settings.dt)
+    linear = plant_model(plant).linear
+    Ad, Bd = linear.discretize(settings.dt)
     w = settings.weights
     Q = np.diag([*w.position, *w.velocity, w.sway, w.sway, w.sway_rate, w.sway_rate])
     if settings.plan.payload:
         # Position and velocity weights on the payload, the flat output: unlike the
         # end-effector's position it has no zeros, so the feedback on it is not held
         # to the inverted pole's time constant (the mirror of its non-minimum-phase zero).
-        T = payload_coordinates()
+        T = linear.payload_map
         Q = T.T @ Q @ T
     R = w.force * np.eye(NU)
     S = w.force_rate * np.eye(NU)
@@ -111,16 +114,17 @@ class CondensedQP:
         FF (3N, n_ref): the feed-forward v_ff = FF r̄ (= −F_ref r̄ / diag H).
         force_min, force_max (3,): the force limits, N.
         u_op (3,): the force at equilibrium, N.
+        model: the plant's model it was built on (controller.plant_models).
     """
 
-    def __init__(self, plant: PlantParams, settings: ControllerSettings):
+    def __init__(self, plant: AnyPlant, settings: ControllerSettings):
         N = settings.horizon
         self.N = N
-        self.plant = plant
+        self.model = plant_model(plant)
         self.settings = settings
-        A_aug, B_aug, P, K, H0, Q, R, S = lqr_terms(plant, settings)
+        A_aug, B_aug, P, K, H0, Q, R, S = lqr_terms(self.model, settings)
         self.K, self.P_dare, self.H0 = K, P, H0
-        self.u_op = np.array([0.0, 0.0, plant.total_mass * plant.g])
+        self.u_op = self.model.linear.u_op.copy()
         Phi = A_aug - B_aug @ K
 
         E_xi = np.zeros((NXI * (N + 1), NXI))
@@ -196,8 +200,9 @@ class CondensedQP:
         self.soft_stages, self.force_stages = soft_stages, force_stages
         self.nv, self.nb, self.n_soft = NU * N, nb, n_soft
 
-        sway_bound = self.plant.l * np.sin(np.radians(lim.sway_deg)) * OCTAGON_APOTHEM
-        ws_lo, ws_hi = np.asarray(lim.workspace_min), np.asarray(lim.workspace_max)
+        length = self.model.linear.sway_length
+        sway_bound = length * np.sin(np.radians(lim.sway_deg)) * OCTAGON_APOTHEM
+        ws_lo, ws_hi = self.model.travel(lim)
         ws_scale = 0.5 * (ws_hi - ws_lo)
         v_max = np.asarray(lim.velocity_max)
         soft_rows = []  # (kind, coefficients on ξ_k (13,), axes touched, upper bound)
@@ -311,6 +316,19 @@ class CondensedQP:
     def predict(self, xi0: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Predicted augmented states (N+1, 13) for ξ₀ (13,) and v (3N,)."""
         return (self.E_xi @ xi0 + self.E_v @ v).reshape(self.N + 1, NXI)
+
+
+@functools.lru_cache(maxsize=16)
+def condensed_qp(model: PoleModel | HoistModel, settings: ControllerSettings) -> CondensedQP:
+    """The CondensedQP of a model and settings, built once (a few hundred ms) and shared:
+    a QP is never written to after it is built. A crane's rope that goes back to a length
+    it had, or a re-tune back to earlier settings, costs no rebuild. Its arrays are made
+    read-only, so a write would raise rather than change another controller's QP."""
+    qp = CondensedQP(model, settings)
+    for value in vars(qp).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return qp
 
 
 def _blocking(stage_block: np.ndarray) -> np.ndarray:

@@ -547,7 +547,7 @@ def _position_span(profile) -> tuple[float, float]:
     h, p, v, a, j = (np.array(x) for x in (h, p, v, a, j))
     ends = [*p, profile.p[-1]]
     disc = np.sqrt(np.maximum(a * a - 2.0 * j * v, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # dropped below
         roots = np.stack([(-a + disc) / j, (-a - disc) / j, -v / a])
     roots[:2, np.abs(j) < 1e-12] = np.nan  # constant acceleration: the linear root
     roots[2, np.abs(j) >= 1e-12] = np.nan

@@ -8,6 +8,7 @@ naming the field, its value and the reason.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from model import SettingsError
 
@@ -261,6 +262,30 @@ class DelaySettings:
         _check_positive(self, "max_s", allow_zero=True)
 
 
+@dataclass(frozen=True)
+class DriveSettings:
+    """What the rig's drives take, as their datasheet gives it.
+
+    Attributes:
+        mode: ``"force"``: forces, N (the MPC's input is the force); ``"speed"``: speed
+            setpoints, m/s (the drives run their own speed loop, a first-order lag the
+            MPC's model includes). The limits' ``force_min``/``force_max`` bound the
+            command either way: N, or m/s in speed mode.
+        time_constant_s: the speed loop's time constant τ, s (speed mode).
+        max_accel: the speed loop's acceleration limit per axis, m/s² (speed mode): the
+            plan's path is smoothed so its lead over the load stays well within it.
+    """
+
+    mode: Literal["force", "speed"] = "force"
+    time_constant_s: float = 0.02
+    max_accel: Vec3 = (5.0, 5.0, 5.0)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("force", "speed"):
+            raise SettingsError("mode", self.mode, 'must be "force" or "speed"')
+        _check_positive(self, "time_constant_s", "max_accel")
+
+
 #: The most forces a command carries ahead of its own (``Command.ahead``).
 MAX_AHEAD = 64
 
@@ -293,6 +318,7 @@ class ControllerSettings:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     delay: DelaySettings = field(default_factory=DelaySettings)
     telemetry: TelemetrySettings = field(default_factory=TelemetrySettings)
+    drive: DriveSettings = field(default_factory=DriveSettings)
     state_timeout_s: float = 0.25
     ahead_s: float = 0.05
 
