@@ -1,0 +1,328 @@
+"""The hoisting crane's peers on hoist-and-travel moves: ``python -m bench.hoist_peers``.
+
+Plays each peer of bench/hoist_laws.py (the IPOPT NMPC, ZVD designed for the start
+length) in a closed loop with the nonlinear hoisting crane and prints a markdown table:
+peer × scenario × load mass. The peers' model is :data:`CRANE` (a 1 kg load); the truth's
+load is 0.7, 1.0 and 1.3 kg (±30 %). Perfect sensors: a law is stepped with the true
+state every ``DT`` s and its force held over the period.
+
+**The crane**: model.hoist.HoistParams' lab crane with the winch range of issue 19's
+``config/crane_hoist.yaml``, 0.5–3 m, and controller/hoist_plan.py's ``HoistLimits``.
+Positions are the load's, in the world frame: the trolley runs at z = 0, a load at rest
+hangs at z = −L.
+
+**Scenarios** (:data:`SCENARIOS`), the rope's length changing 2.5× in each: lift while
+travelling (2 m of rope → 0.8 m while moving 1.5 m in x), lower while travelling
+(0.8 m → 2 m), and over an obstacle, three successive targets (lift to 0.8 m while
+travelling 0.5 m, travel 0.5 m, lower to 2 m while travelling 0.5 m). Each target after
+the first is set when the law's own reference has arrived (a shaped one arrives later).
+
+**The truth** is stepped by :func:`rk4_plant` (RK4 of model/hoist.py's dynamics in
+5 ms substeps) behind the one signature :data:`PlantStep`, until the simulator
+(``sim.Simulator``) has the hoisting crane.
+
+**Metrics** (:func:`measure`, on the truth):
+
+* settle ratio: the time from the start until the load stays within 1 cm of the last
+  target and under 0.1° of sway (antisway.metrics' tolerances), for at least a sway
+  period at the last target's rope length before the run ends, over the load's plain
+  Ruckig duration through the same targets (:func:`plain_duration`), the same denominator
+  for every peer; inf when it does not settle;
+* residual sway: the peak sway from bench/quality.py's 0.5 s after the law's last
+  reference ends to the run's end (at least ``TAIL_PERIODS`` sway periods later);
+* peak sway; the rope length's min and max; slack-rope occurrences (runs of control
+  samples with the truth's rope tension ≤ 0, the tension evaluated at each sample's
+  state and applied force); the law's step time (``time.perf_counter`` around
+  ``law.step``), median and p99.
+
+The NMPC re-solves IPOPT every 20 ms period (~0.12 s of wall time each on an idle
+machine): the whole table takes about 10 minutes, ``--peer zvd`` alone a few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from antisway.metrics import residual_sway, settle_time, spread
+from bench.hoist_laws import LENGTH, HoistNMPC, HoistZVD, plain_load_reference, rk4_step
+from bench.quality import RESIDUAL_AFTER_S
+from controller.hoist_plan import HoistLimits
+from model import NX, POS, SWAY, DomainError, sway_deg
+from model.hoist import HoistParams, HoistPlant, hoist_functions
+
+#: The peers' model of the crane (module docstring).
+CRANE = HoistParams(length_min=0.5, length_max=3.0)
+LIMITS = HoistLimits()
+#: The control period, s (config/hanging.yaml's crane's).
+DT = 0.02
+#: The truth's RK4 substep, s (the simulator's).
+SUBSTEP_S = 0.005
+#: The load masses of the truth, as factors on the model's.
+MASS_FACTORS = (0.7, 1.0, 1.3)
+#: A run goes on this many sway periods (at the last target's rope length) after
+#: RESIDUAL_AFTER_S past the law's last reference end: with 2 the NMPC's lowering, settled
+#: at 2× the plain duration, ended before a period's hold (a settle up to ~2.5× shows).
+TAIL_PERIODS = 3.0
+#: A run stops at the latest this long after the plain path's end, s (a law whose
+#: reference never arrives).
+MAX_OVERRUN_S = 30.0
+
+#: The truth's step: (x (10,), u (3,) N) -> x (10,) one control period later.
+PlantStep = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A load at rest at ``start`` (3,) m moved through ``targets``, each (3,) m, set in turn
+    when the law's reference has arrived at the one before."""
+
+    name: str
+    start: tuple[float, float, float]
+    targets: tuple[tuple[float, float, float], ...]
+
+
+SCENARIOS = (
+    Scenario("lift while travelling", (0.0, 0.0, -2.0), ((1.5, 0.0, -0.8),)),
+    Scenario("lower while travelling", (0.0, 0.0, -0.8), ((1.5, 0.0, -2.0),)),
+    Scenario(
+        "over an obstacle",
+        (0.0, 0.0, -2.0),
+        ((0.5, 0.0, -0.8), (1.0, 0.0, -0.8), (1.5, 0.0, -2.0)),
+    ),
+)
+
+
+@dataclass(frozen=True)
+class Peer:
+    """A benchmarked law: ``make(params, limits, start)`` builds it on the model; ``key``
+    names it on the command line."""
+
+    name: str
+    key: str
+    make: Callable[[HoistParams, HoistLimits, tuple], object]
+
+
+PEERS = (
+    Peer("IPOPT NMPC", "nmpc", lambda params, limits, start: HoistNMPC(params, limits, start, DT)),
+    Peer("ZVD at the start length", "zvd", HoistZVD),
+)
+
+
+def rk4_plant(truth: HoistParams, dt: float = DT) -> PlantStep:
+    """The truth's step (:data:`PlantStep`): RK4 of model/hoist.py's dynamics for ``truth``
+    in substeps of at most SUBSTEP_S over dt s, the force held."""
+    step = rk4_step(dt, math.ceil(dt / SUBSTEP_S - 1e-9))
+    p = truth.as_vector()
+    return lambda x, u: np.asarray(step(x, u, p)).reshape(-1)
+
+
+@dataclass(frozen=True)
+class HoistTrace:
+    """One closed loop, one row per control step.
+
+    Attributes:
+        t: (n,) s. x: (n, 10) the true state at t. u: (n, 3) N the force applied from t.
+        tension: (n,) N the truth's rope tension at (x, u); ≤ 0 is slack.
+        step_s: (n,) the law's step's wall time, s.
+        reference_end: when the law's last reference arrived, s.
+        fault: None, or why the run ended early (the rope left the model's domain).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    tension: np.ndarray
+    step_s: np.ndarray
+    reference_end: float
+    fault: str | None = None
+
+
+def sway_period(length: float, g: float) -> float:
+    """2π√(L/g), s: the sway period of a load on a rope ``length`` m long."""
+    return 2 * math.pi * math.sqrt(length / g)
+
+
+def plain_duration(params: HoistParams, scenario: Scenario) -> float:
+    """The load's plain Ruckig path through the scenario's targets, each from rest, s."""
+    ref = plain_load_reference(params, scenario.start)
+    for target in scenario.targets:
+        ref.set_target(ref.end_time(), target)
+    return ref.end_time()
+
+
+def run(
+    law,
+    scenario: Scenario,
+    truth: HoistParams,
+    dt: float = DT,
+    plant_step: PlantStep | None = None,
+    until: float | None = None,
+) -> HoistTrace:
+    """Play ``law`` on the truth from rest at the scenario's start through its targets,
+    until TAIL_PERIODS sway periods after RESIDUAL_AFTER_S past the law's last reference
+    end (at most MAX_OVERRUN_S past the plain path's end, or ``until`` s if given).
+
+    Args:
+        law: ``set_target(position, limits=None, t=None)``, ``step(t, x) -> u (3,)`` N
+            and ``reference.end_time()``.
+        scenario: where the load starts and the targets.
+        truth: the simulated crane.
+        dt: the control period, s.
+        plant_step: the truth's step (default :func:`rk4_plant` of ``truth`` at dt).
+        until: the latest step's time, s (None: the runner's own end).
+    """
+    plant_step = plant_step or rk4_plant(truth, dt)
+    tension_of = hoist_functions().tension
+    p = truth.as_vector()
+    x = np.zeros(NX)
+    x[:2], x[LENGTH] = scenario.start[:2], -scenario.start[2]
+    tail = RESIDUAL_AFTER_S + TAIL_PERIODS * sway_period(-scenario.targets[-1][2], truth.g)
+    last = plain_duration(truth, scenario) + MAX_OVERRUN_S if until is None else until
+    pending = list(scenario.targets)
+    law.set_target(pending.pop(0))
+    rows: list[tuple] = []
+    fault, k = None, 0
+    while True:
+        t = k * dt
+        # The law starts its first move at its first step: until then its reference rests.
+        end = law.reference.end_time() if rows else math.inf
+        if pending and t >= end - 1e-9:
+            law.set_target(pending.pop(0), t=t)
+        elif (not pending and t >= end + tail) or t > last:
+            break
+        start = time.perf_counter()
+        u = np.asarray(law.step(t, x), dtype=float)
+        elapsed = time.perf_counter() - start
+        rows.append((t, x, u, float(tension_of(x, u, ca.DM.zeros(3), p)), elapsed))
+        x = plant_step(x, u)
+        try:
+            if not np.all(np.isfinite(x)):
+                raise DomainError("the state is not finite")
+            HoistPlant.check_rope(x[LENGTH], *x[SWAY])
+        except DomainError as exc:
+            fault = f"at t = {t + dt:.3f} s: {exc}"
+            break
+        k += 1
+    t, xs, us, tension, step_s = (np.array(column) for column in zip(*rows, strict=True))
+    return HoistTrace(t, xs, us, tension, step_s, law.reference.end_time(), fault)
+
+
+@dataclass(frozen=True)
+class HoistMetrics:
+    """A run's outcome on the truth (module docstring).
+
+    Attributes:
+        settle_ratio: settle time over the plain duration; inf if it did not settle.
+        residual_deg, peak_deg: sway, degrees.
+        length_min, length_max: the rope's shortest and longest, m.
+        slack: slack-rope occurrences (runs of samples with tension ≤ 0).
+        step_median_us, step_p99_us: the law's step time, µs.
+        fault: why the run ended early, or None.
+        failed_solves: the law's solves that did not succeed (None: it solves nothing).
+    """
+
+    settle_ratio: float
+    residual_deg: float
+    peak_deg: float
+    length_min: float
+    length_max: float
+    slack: int
+    step_median_us: float
+    step_p99_us: float
+    fault: str | None
+    failed_solves: int | None = None
+
+
+def load_positions(x) -> np.ndarray:
+    """The load's position (n, 3) m for states x (n, 10) (model/hoist.py's r_B)."""
+    x = np.atleast_2d(x)
+    q = np.hstack([x[:, POS], x[:, SWAY]])  # [x_T, y_T, L, x_AB, y_AB]
+    return np.array(hoist_functions().load_position.map(q.shape[0])(q.T)).T
+
+
+def slack_runs(tension) -> int:
+    """How many runs of consecutive samples have ``tension`` (n,) N ≤ 0."""
+    slack = np.asarray(tension) <= 0.0
+    return int(np.count_nonzero(slack[1:] & ~slack[:-1]) + (slack.size > 0 and slack[0]))
+
+
+def measure(trace: HoistTrace, target, plain_s: float, g: float) -> HoistMetrics:
+    """The metrics of ``trace`` for a load placed at ``target`` (3,) m, over a plain path of
+    ``plain_s`` s, under gravity g m/s² (its sway period at the target's rope length is
+    the settle's hold)."""
+    sway = sway_deg(trace.x, trace.x[:, LENGTH])
+    settle = settle_time(
+        trace.t,
+        load_positions(trace.x),
+        sway,
+        target,
+        hold_s=sway_period(-target[2], g),
+    )
+    step = spread(trace.step_s * 1e6)
+    return HoistMetrics(
+        settle_ratio=math.inf if settle is None or trace.fault else settle / plain_s,
+        residual_deg=residual_sway(trace.t, sway, trace.reference_end + RESIDUAL_AFTER_S),
+        peak_deg=float(sway.max()),
+        length_min=float(trace.x[:, LENGTH].min()),
+        length_max=float(trace.x[:, LENGTH].max()),
+        slack=slack_runs(trace.tension),
+        step_median_us=step.median,
+        step_p99_us=step.p99,
+        fault=trace.fault,
+    )
+
+
+def run_case(peer: Peer, scenario: Scenario, mass_factor: float) -> HoistMetrics:
+    """One peer on one scenario with the truth's load ``mass_factor`` × the model's."""
+    truth = replace(CRANE, m_s=mass_factor * CRANE.m_s)
+    law = peer.make(CRANE, LIMITS, scenario.start)
+    trace = run(law, scenario, truth)
+    metrics = measure(trace, scenario.targets[-1], plain_duration(CRANE, scenario), CRANE.g)
+    return replace(metrics, failed_solves=getattr(law, "failures", None))
+
+
+def table_row(peer: str, scenario: str, mass_kg: float, m: HoistMetrics) -> str:
+    """One markdown row of the table (:func:`main`)."""
+    ratio = "not settled" if math.isinf(m.settle_ratio) else f"{m.settle_ratio:.2f}"
+    note = f" ({m.fault})" if m.fault else ""
+    failed = "–" if m.failed_solves is None else str(m.failed_solves)
+    return (
+        f"| {peer} | {scenario} | {mass_kg:.1f} | {ratio}{note} | {m.residual_deg:.3f} | "
+        f"{m.peak_deg:.2f} | {m.length_min:.3f}–{m.length_max:.3f} | {m.slack} | "
+        f"{m.step_median_us:,.0f} / {m.step_p99_us:,.0f} | {failed} |"
+    )
+
+
+HEADER = (
+    "| peer | scenario | load kg | settle ratio | residual ° | peak ° | rope m | slack | "
+    "step median / p99 µs | failed solves |\n|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument(
+        "--peer",
+        action="append",
+        choices=[p.key for p in PEERS],
+        help="run only this peer (repeatable; default: all)",
+    )
+    args = parser.parse_args(argv)
+    peers = [p for p in PEERS if args.peer is None or p.key in args.peer]
+    print(HEADER, flush=True)
+    for peer in peers:
+        for scenario in SCENARIOS:
+            for factor in MASS_FACTORS:
+                metrics = run_case(peer, scenario, factor)
+                print(table_row(peer.name, scenario.name, factor * CRANE.m_s, metrics), flush=True)
+
+
+if __name__ == "__main__":
+    main()
