@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from antisway.config import Config
+from antisway.rig import Rig, rig_of
 from controller import AntiSwayController, ReferenceLimits
-from model import sway_deg
 from sim import Fault, Simulator
 
 
@@ -55,7 +55,7 @@ class Trace:
         reference_end: when the law's last reference reaches its target, s.
         final: (10,) the true state after the last step.
         fault: the simulator's fault, if one ended the run (its step is the last row).
-        l: the simulated pole length, m (for :attr:`sway_deg`).
+        rig: the simulated plant as the shell reads it (antisway.rig), for :attr:`sway_deg`.
     """
 
     t: np.ndarray
@@ -69,12 +69,12 @@ class Trace:
     reference_end: float
     final: np.ndarray
     fault: Fault | None
-    l: float  # noqa: E741
+    rig: Rig
 
     @property
     def sway_deg(self) -> np.ndarray:
         """(n,) the true sway angle at t, degrees."""
-        return sway_deg(self.x, self.l)
+        return self.rig.sway_deg(self.x)
 
 
 class ClosedLoopFault(RuntimeError):
@@ -82,10 +82,12 @@ class ClosedLoopFault(RuntimeError):
 
 
 def tilted_state(cfg: Config, tilt_deg: float, axis: str = "x") -> np.ndarray:
-    """A state (10,) at rest at the origin with the simulated pole tilted by ``tilt_deg``
-    degrees, its sphere offset along ``axis`` ("x": x_AB, a tilt about y; "y": y_AB)."""
-    x0 = np.zeros(10)
-    x0[{"x": 6, "y": 7}[axis]] = cfg.truth.l * math.sin(math.radians(tilt_deg))
+    """A state (10,) at rest at the origin (a hoisting crane's on its start's rope) with the
+    simulated pole tilted by ``tilt_deg`` degrees, its sphere offset along ``axis`` ("x":
+    x_AB, a tilt about y; "y": y_AB)."""
+    rig = rig_of(cfg.truth)
+    x0 = rig.start_state()
+    x0[{"x": 6, "y": 7}[axis]] = np.linalg.norm(rig.rest_pole()) * math.sin(math.radians(tilt_deg))
     return x0
 
 
@@ -120,7 +122,8 @@ def run_loop(
     Args:
         cfg: the configuration: ``cfg.truth`` and ``cfg.sim`` make the simulator,
             ``cfg.controller.dt`` is the step.
-        targets: a position (3,) m, or timed targets (see :func:`timed_targets`);
+        targets: a position (3,) m, or timed targets (see :func:`timed_targets`), in the
+            controller's world frame (the library's; a hoisting crane's load at z = −L);
             each is set on the first step at or after its time, before the law steps
             (those at t = 0 before the first step).
         duration: simulated time, s (round(duration / dt) steps).
@@ -201,7 +204,7 @@ def run_loop(
         reference_end=float(ctl.reference.end_time()),
         final=simulator.state,
         fault=simulator.fault,
-        l=cfg.truth.l,
+        rig=rig_of(cfg.truth),
     )
 
 

@@ -27,6 +27,7 @@ from antisway.config_schema import (
     plain,
     to_yaml,
 )
+from antisway.rig import HoistRigParams, rig_of
 from controller import ControllerSettings
 from model import PlantParams, SettingsError
 from model.sensors import Sensors
@@ -203,9 +204,16 @@ def _resolve_bus_paths(bus: dict, folder: Path) -> None:
 @dataclass(frozen=True)
 class Config:
     """Everything a rig needs: the plant model, its sensors, the controller, the simulator,
-    the bus."""
+    the bus.
 
-    plant: PlantParams = field(default_factory=PlantParams)
+    Attributes:
+        plant: the plant as the controller believes it: the pole on a cartesian
+            end-effector (model.PlantParams, ``configuration`` ``inverted`` or
+            ``hanging``) or the hoisting crane (antisway.rig.HoistRigParams,
+            ``configuration: hoist``).
+    """
+
+    plant: PlantParams | HoistRigParams = field(default_factory=PlantParams)
     sensors: Sensors = field(default_factory=Sensors)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     sim: SimSettings = field(default_factory=SimSettings)
@@ -216,23 +224,33 @@ class Config:
             self.truth  # noqa: B018 — validates the overridden plant
         except SettingsError as e:
             raise e.within("sim.plant") from None
-        weight = self.plant.total_mass * self.plant.g  # u_z must be able to hold it
-        limits = self.controller.limits
-        if not limits.force_min[2] < weight:
+        drive, actuator = self.controller.drive.mode, self.sim.actuator.mode
+        if actuator != drive:
             raise SettingsError(
-                "controller.limits.force_min",
-                limits.force_min,
-                f"z must be below the weight (m_e+m_s) g = {weight:.4g} N",
+                "sim.actuator.mode",
+                actuator,
+                f"must be controller.drive.mode = {drive!r}: the sim would read the "
+                f"controller's {'forces' if drive == 'force' else 'speed setpoints'} as "
+                f"{'speed setpoints' if drive == 'force' else 'forces'}",
             )
-        if not weight < limits.force_max[2]:
-            raise SettingsError(
-                "controller.limits.force_max",
-                limits.force_max,
-                f"z must be above the weight (m_e+m_s) g = {weight:.4g} N",
-            )
+        if drive == "force":  # u_z must be able to hold the plant
+            hold, name = rig_of(self.plant).hold()
+            limits = self.controller.limits
+            if not limits.force_min[2] < hold:
+                raise SettingsError(
+                    "controller.limits.force_min",
+                    limits.force_min,
+                    f"z must be below {name} = {hold:.4g} N",
+                )
+            if not hold < limits.force_max[2]:
+                raise SettingsError(
+                    "controller.limits.force_max",
+                    limits.force_max,
+                    f"z must be above {name} = {hold:.4g} N",
+                )
 
     @property
-    def truth(self) -> PlantParams:
+    def truth(self) -> PlantParams | HoistRigParams:
         """The simulated plant: ``plant`` with ``sim.plant``'s overrides (model mismatch)."""
         return self.sim.plant.apply(self.plant)
 
@@ -252,10 +270,13 @@ class Config:
 
     @property
     def rig_sim(self) -> SimSettings:
-        """``sim`` with its end stops filled in (:attr:`sim_travel`): the rig the sim node
-        and the library's closed loop simulate."""
+        """``sim`` with its end stops filled in (:attr:`sim_travel`) and, for a hoisting
+        crane without ``sim.initial_state``, its start (the load at rest under the trolley
+        on ``plant.rope_length``): the rig the sim node and the library's closed loop
+        simulate."""
         low, high = self.sim_travel
-        return replace(self.sim, travel_min=low, travel_max=high)
+        start = self.sim.initial_state or rig_of(self.plant).sim_start()
+        return replace(self.sim, travel_min=low, travel_max=high, initial_state=start)
 
     @property
     def sim_dt(self) -> float:

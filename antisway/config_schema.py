@@ -214,6 +214,8 @@ class SchemaReader:
         origin, args = typing.get_origin(tp), typing.get_args(tp)
         if dataclasses.is_dataclass(tp):
             return self.build(tp, value, path)
+        if origin in (types.UnionType, typing.Union) and tagged_members(tp):
+            return self._build_tagged(tagged_members(tp), value, path)
         if origin in (types.UnionType, typing.Union):  # X | None
             (inner,) = [a for a in args if a is not type(None)]
             return None if value is None else self.convert(inner, value, path, tp)
@@ -238,6 +240,61 @@ class SchemaReader:
         self.error(path, value, f"expected {describe(expected or tp)}")
         return INVALID
 
+    def _build_tagged(self, members: tuple[type, ...], data: Any, path: str) -> Any:
+        """One of the dataclasses ``members`` from mapping ``data`` at ``path``: the one
+        whose tag (:func:`tag_of`) takes the mapping's tag value (absent: the first
+        member's default), or INVALID."""
+        if not isinstance(data, dict):
+            self.error(path, data, "expected a mapping")
+            return INVALID
+        tag = tag_of(members)
+        value = data.get(tag, _default(members[0], tag))
+        chosen = next((m for m in members if value in _tag_values(m, tag)), None)
+        if chosen is None:
+            allowed = [v for m in members for v in _tag_values(m, tag)]
+            self.error(f"{path}.{tag}", value, "expected one of " + ", ".join(map(repr, allowed)))
+            return INVALID
+        own = {f.name for f in fields(chosen)}
+        foreign = []
+        for key in data:
+            other = next((m for m in members if key in {f.name for f in fields(m)}), None)
+            if key not in own and other is not None:
+                foreign.append(key)
+                self.error(
+                    f"{path}.{key}",
+                    INVALID,
+                    f"a key of {tag} {_tag_values(other, tag)[0]!r}, not of {tag} {value!r}",
+                )
+        result = self.build(chosen, {k: v for k, v in data.items() if k not in foreign}, path)
+        return INVALID if foreign else result
+
+
+def tagged_members(tp: Any) -> tuple[type, ...]:
+    """The dataclasses of a union of several (a tagged union: each has the same
+    ``Literal`` field, its tag, :func:`tag_of`); () for any other type."""
+    if typing.get_origin(tp) not in (types.UnionType, typing.Union):
+        return ()
+    members = typing.get_args(tp)
+    if len(members) < 2 or not all(dataclasses.is_dataclass(m) for m in members):
+        return ()
+    return members
+
+
+def tag_of(members: tuple[type, ...]) -> str:
+    """The field that tells a tagged union's members apart: the first field of the first
+    member that every member has as a ``Literal`` with a default."""
+    for f in fields(members[0]):
+        if all(_tag_values(m, f.name) for m in members):
+            return f.name
+    raise TypeError(f"no Literal field tells {[m.__name__ for m in members]} apart")
+
+
+def _tag_values(cls: type, name: str) -> tuple[Any, ...]:
+    """The values of ``cls``'s ``Literal`` field ``name`` (with a default); () if none."""
+    tp = _hints(cls).get(name)
+    has_default = any(f.name == name and f.default is not MISSING for f in fields(cls))
+    return typing.get_args(tp) if typing.get_origin(tp) is Literal and has_default else ()
+
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
@@ -256,7 +313,7 @@ def _default(cls: type, name: str) -> Any:
 def describe(tp: Any) -> str:
     """The YAML form a type takes, in words: 'a number', 'a list of 3 numbers', ..."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
+    if dataclasses.is_dataclass(tp) or tagged_members(tp):
         return "a mapping"
     if origin in (types.UnionType, typing.Union):
         return f"{describe(next(a for a in args if a is not type(None)))} or null"
@@ -293,11 +350,36 @@ def key_reference(cls: type, prefix: str = "") -> Iterator[tuple[str, str, str, 
         if dataclasses.is_dataclass(tp):
             yield from key_reference(tp, path + ".")
             continue
+        if tagged_members(tp):
+            yield from _tagged_reference(tagged_members(tp), path + ".")
+            continue
         element = typing.get_args(tp)[0] if typing.get_origin(tp) is tuple else None
         doc = docs.get(f.name) or (
             _summary(element) if dataclasses.is_dataclass(element) else _summary(cls)
         )
         yield path, describe(tp), show(_default(cls, f.name)), doc
+
+
+def _tagged_reference(
+    members: tuple[type, ...], prefix: str
+) -> Iterator[tuple[str, str, str, str]]:
+    """The key rows of a tagged union: the first member's keys with their defaults (what
+    the config is without its tag), the tag's row taking every member's values and
+    listing each other member's keys, with their defaults, in its meaning (so that every
+    key has one row and the rows' defaults are the default config's)."""
+    tag, (first, *others) = tag_of(members), members
+    values = [v for m in members for v in _tag_values(m, tag)]
+    for path, kind, default, doc in key_reference(first, prefix):
+        if path == f"{prefix}{tag}":
+            kind = describe(Literal[tuple(values)])
+            for other in others:
+                rows = [row for row in key_reference(other, prefix) if row[0] != path]
+                keys = "; ".join(
+                    f"`{key.removeprefix(prefix)}` ({value}): {text.rstrip('.')}"
+                    for key, _kind, value, text in rows
+                )
+                doc += f" {_attribute_docs(other).get(tag, '')} Its keys (defaults): {keys}."
+        yield path, kind, default, doc
 
 
 def _summary(cls: type) -> str:
@@ -306,6 +388,10 @@ def _summary(cls: type) -> str:
 
 def _attribute_docs(cls: type) -> dict[str, str]:
     """Attribute name → text, from the docstring's ``Attributes:`` section (Google style)."""
+    inherited: dict[str, str] = {}
+    for base in cls.__mro__[1:]:
+        if dataclasses.is_dataclass(base):
+            inherited = _attribute_docs(base) | inherited
     doc = inspect.cleandoc(cls.__doc__ or "")
     entries: list[list[str]] = []
     for line in doc.partition("Attributes:")[2].splitlines():
@@ -321,4 +407,4 @@ def _attribute_docs(cls: type) -> dict[str, str]:
         for key in keys.split(", "):
             docs[key] = parts[0]
         docs.update(zip(parts[1::2], parts[2::2], strict=True))
-    return docs
+    return inherited | docs

@@ -40,10 +40,12 @@ from antisway.messages import (
     Target,
 )
 from antisway.rate_limit import RateLimit
+from antisway.rig import rig_of
 from controller import AntiSwayController, ReferenceLimits, StepStats, TargetError
 from controller.mpc import Tuning
 from controller.planning import PreparedMove
-from model import POS, PlantParams, sphere_position
+from controller.plant_models import HoistModel
+from model import PlantParams
 
 #: A telemetry item: ``("event", kind, reason, topic)``, ``("reference", t, p, v, a,
 #: done)``, ``("estimate", t, acts_at, x (10,), disturbance (5,), (length, std) or
@@ -164,6 +166,8 @@ class ControlLoop:
         self.source = source
         self.active = not standby
         self.ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors, adapt_in_step=False)
+        #: Targets arrive, and the reference and status leave, in the rig's target frame.
+        self.rig = rig_of(cfg.plant)
         self.ctl.forces_act = self.active
         if delay_steps is not None:
             self.ctl.set_delay(delay_steps)
@@ -281,7 +285,8 @@ class ControlLoop:
             self._next_reference_t += 1.0 / rates.reference_hz
             now = self.ctl.reference.sample(state.t, settings.dt, 0)  # on the grid: a slice
             p, v, a = now.position[0], now.velocity[0], now.acceleration[0]
-            out.append(("reference", state.t, p.copy(), v.copy(), a.copy(), stats.reference_done))
+            p = self.rig.from_controller(p)
+            out.append(("reference", state.t, p, v.copy(), a.copy(), stats.reference_done))
             length = self.ctl.length_estimate()
             out.append(("estimate", state.t, t, self.ctl.estimate, stats.disturbance, length))
         if rates.plan_hz > 0 and state.t >= self._next_plan_t:
@@ -306,7 +311,7 @@ class ControlLoop:
         the first state, at the first state at its ``t``)."""
         out: list[Telemetry] = []
         try:
-            self.ctl.reference.check_target(target.position)
+            self.ctl.reference.check_target(self.rig.to_controller(target.position))
             self._move_limits(target)
         except (TargetError, ValueError) as exc:
             self._reject_target(target, exc, out)
@@ -319,7 +324,8 @@ class ControlLoop:
             # when it branches, on the controller's clock (when the forces act)
             start = target.t if timed else self.last_t + self.plan_lead_s
             at = start + self.ctl.delay_steps * self.cfg.controller.dt
-            move = self.ctl.prepare_target(target.position, self._move_limits(target), t=at)
+            position = self.rig.to_controller(target.position)
+            move = self.ctl.prepare_target(position, self._move_limits(target), t=at)
             self.to_plan.append((target, move, timed))
         elif not timed:
             self._start_move(target, self.last_t, out)
@@ -348,7 +354,8 @@ class ControlLoop:
 
     def _start_move(self, target: Target, t: float | None, out: list[Telemetry]) -> None:
         try:
-            self.ctl.set_target(target.position, self._move_limits(target), t=t)
+            position = self.rig.to_controller(target.position)
+            self.ctl.set_target(position, self._move_limits(target), t=t)
         except (TargetError, ValueError) as exc:
             self._reject_target(target, exc, out)
 
@@ -360,7 +367,8 @@ class ControlLoop:
 
     def _reject_target(self, target: Target, exc: Exception, out: list[Telemetry]) -> None:
         self.counts.targets_rejected += 1
-        out.append(("event", "target_rejected", f"target {target.seq}: {exc}", "target"))
+        where = self.rig.in_controller_words(target.position)
+        out.append(("event", "target_rejected", f"target {target.seq}{where}: {exc}", "target"))
 
     def _move_limits(self, target: Target) -> ReferenceLimits | None:
         """The per-move reference limits a target asks for (None = the configured ones)."""
@@ -424,7 +432,7 @@ class ControlLoop:
             states_rejected=counts.states_rejected,
             targets_rejected=counts.targets_rejected,
             fault=self.fault,
-            target=self.ctl.reference.target.tolist(),
+            target=self.rig.from_controller(self.ctl.reference.target).tolist(),
             reference_done=done,
             active=stats.active if stats else (),
             slack=stats.slack if stats else 0.0,
@@ -474,11 +482,17 @@ class ControlLoop:
         ``delay_steps`` shows what is compensated)."""
         self.ctl.set_delay_floor(steps)
 
-    def adaptation(self) -> tuple[PlantParams, str] | None:
-        """The model the controller's length estimate offers, and why (None: none)."""
+    def adaptation(self) -> tuple[PlantParams | HoistModel, str] | None:
+        """The model the controller offers, and why (None: none): the pole's with the
+        length its estimate shows, or the crane's linearised on the rope's new length."""
         plant = self.ctl.plant_estimate()
         if plant is None:
             return None
+        if isinstance(plant, HoistModel):
+            return plant, (
+                f"the rope is near {plant.length:.4g} m: the MPC is linearised there "
+                f"(it was at {self.ctl.model.length:.4g} m)"
+            )
         return plant, (
             f"plan.adapt_length: the sway shows a pole length of {plant.l:.4g} m "
             f"(the model had {self.ctl.plant.l:.4g} m)"
@@ -522,14 +536,14 @@ def telemetry_message(item: Telemetry, seq: int, t_now: float, cfg: Config) -> A
     if kind == "plan":
         t, dt, predict = rest
         states = predict()
-        plant = cfg.plant
+        rig = rig_of(cfg.plant)
         return Plan(
             seq=seq,
             t=t,
             t0=t,
             dt=dt,
-            end_effector=states[:, POS].tolist(),
-            sphere=sphere_position(states, plant.l, plant.sign).tolist(),
+            end_effector=rig.from_controller(rig.pivot(states)).tolist(),
+            sphere=rig.from_controller(rig.load(states)).tolist(),
         )
     (status,) = rest
     return status.model_copy(update={"seq": seq})

@@ -3,7 +3,11 @@
 Every message is a compact JSON object with ``v`` (schema version, always 1), ``seq``
 (a sequence number >= 0) and ``t`` (simulation time, s). Vectors are JSON arrays in
 SI units; the state is in DESIGN.md's order
-``[x_A, y_A, z_A, ẋ_A, ẏ_A, ż_A, x_AB, y_AB, ẋ_AB, ẏ_AB]``.
+``[x_A, y_A, z_A, ẋ_A, ẏ_A, ż_A, x_AB, y_AB, ẋ_AB, ẏ_AB]`` (a hoisting crane's
+``[x_T, y_T, L, ẋ_T, ẏ_T, L̇, ...]``, L the rope length). Points (``target``,
+``reference``, ``plan``, ``status.target``) are in the rig's target frame
+(antisway/rig.py): the world frame for the poles; for a hoisting crane, measured from
+where its load hangs at rest at the start.
 
 Named kinds (control laws, fault kinds, event kinds) are ``Literal`` types defined once
 (``controller.ControlLaw``, ``sim.FaultKind``, :data:`ControllerFault`, :data:`EventKind`):
@@ -224,7 +228,8 @@ class Command(Message):
 
 
 class Target(Message):
-    """``target``: move the end-effector to ``position`` (m), at rest.
+    """``target``: move the end-effector (a hoisting crane's load) to ``position`` (m, the
+    target frame), at rest.
 
     The move starts at the first state whose sim time reaches ``t`` (at once if ``t``
     has passed, e.g. ``t = 0``), so a scenario can send its targets ahead of time and a
@@ -271,7 +276,8 @@ class Plan(Message):
         t0: sim time of the first sample, s.
         dt: time between samples, s (> 0).
         end_effector: predicted end-effector positions [x, y, z], m.
-        sphere: predicted sphere positions [x, y, z], m (world frame).
+        sphere: predicted sphere positions [x, y, z], m (both in the target frame; a
+            hoisting crane's trolley and load).
     """
 
     t0: Finite
@@ -384,7 +390,7 @@ class ControllerStatus(Message):
         states_rejected: malformed or non-finite states, so far (never answered).
         targets_rejected: malformed or refused targets, so far.
         fault: the node's fault, e.g. ``"state_timeout"``; None while states flow.
-        target: where the reference ends, m [x, y, z].
+        target: where the reference ends, m [x, y, z] (the target frame).
         reference_done: the reference has reached its target.
         active: the constraint groups binding at the last step (force, sway, ...).
         slack: the last step's largest soft-constraint violation, fraction of its limit.

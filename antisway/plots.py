@@ -1,4 +1,8 @@
-"""The report's plots of a recorded run (matplotlib, Agg): one PNG per view."""
+"""The report's plots of a recorded run (matplotlib, Agg): one PNG per view.
+
+Positions are in the target frame (antisway/rig.py), as the targets and the reference
+are; a hoisting crane's run also gets ``rope_length.png``.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,6 @@ import numpy as np
 
 from antisway.recording import Recording
 from antisway.run_metrics import RunSeries
-from model import POS
 
 #: The smallest y span of each plot's axes (its unit): a flat series (a move along x
 #: leaves y at 0 ± 1e-15 m) is drawn at this scale, not at its rounding noise's.
@@ -44,16 +47,17 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
 
     ref_t = np.array([m.t - s.t0 for m in s.references])
     ref_p = np.array([m.position for m in s.references]).reshape(-1, 3)
+    tracked = s.rig.tracked_name
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     for i, (ax, axis) in enumerate(zip(axes, "xyz", strict=True)):
-        ax.plot(s.t, s.x[:, POS][:, i], label="end-effector")
+        ax.plot(s.t, s.tracked[:, i], label=tracked)
         ax.plot(ref_t, ref_p[:, i], "--", label="reference")
         ax.set_ylabel(f"{axis}, m")
         ax.grid(True, alpha=0.3)
         keep_span(ax, MIN_SPAN["position"])
     axes[0].legend(loc="best")
     axes[-1].set_xlabel("t, s")
-    axes[0].set_title("End-effector position vs reference")
+    axes[0].set_title(f"{tracked[0].upper()}{tracked[1:]} position vs reference")
     save(fig, "position.png")
 
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -117,9 +121,22 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     ax.grid(True, alpha=0.3)
     save(fig, "disturbance.png")
 
+    if s.rig.has_rope:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(s.t, s.rig.length(s.x), label="rope length L")
+        for name in ("length_min", "length_max"):
+            ax.axhline(getattr(cfg.truth, name), color="r", ls="--", label=f"plant.{name}")
+        ax.set_xlabel("t, s")
+        ax.set_ylabel("L, m")
+        keep_span(ax, MIN_SPAN["position"])
+        ax.set_title("Rope length (the sim's truth)")
+        ax.legend(loc="best")
+        ax.grid(True, alpha=0.3)
+        save(fig, "rope_length.png")
+
     fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(s.x[:, POS][:, 0], s.x[:, POS][:, 1], label="end-effector")
-    ax.plot(s.sphere[:, 0], s.sphere[:, 1], label="sphere")
+    ax.plot(s.pivot[:, 0], s.pivot[:, 1], label=s.rig.pivot_name)
+    ax.plot(s.sphere[:, 0], s.sphere[:, 1], label=s.rig.load_name)
     for m in s.targets:
         ax.plot(m.position[0], m.position[1], "kx")
     ax.set_aspect("equal", adjustable="datalim")

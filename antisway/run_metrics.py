@@ -5,13 +5,17 @@ of a run's ``recording.mcap`` reproduces its ``metrics.json``. Times in the metr
 scenario times, s (sim time minus the run's start ``t0``; 0 in lockstep). The metrics:
 
 - ``max_sway_deg`` — peak sway angle, ``asin(sqrt(x_AB²+y_AB²)/l)`` of the simulated
-  plant's l; ``residual_sway_deg`` — its peak over the last second.
+  plant's l (a hoisting crane's: the rope's length at each step); ``residual_sway_deg`` —
+  its peak over the last second.
 - ``settle_time_s`` — from the last target (or push, if later) until the end-effector
-  stays within ``position_tolerance_m`` of the last target with the sway below
-  ``residual_sway_deg``; None if it never does. Needs the scenario.
+  (a hoisting crane's load) stays within ``position_tolerance_m`` of the last target with
+  the sway below ``residual_sway_deg``; None if it never does. Needs the scenario.
+  Positions are compared in the target frame (antisway/rig.py).
+- ``rope_length_m`` — a hoisting crane's only: the simulated rope's ``min`` and ``max``, m.
 - ``reference_duration_s`` — the Ruckig reference's duration of the last move, replanned
   with the controller's own :class:`controller.Reference` from the recorded targets.
-- ``tracking_rmse_m`` — RMS distance of the end-effector from each ``reference`` sample.
+- ``tracking_rmse_m`` — RMS distance of the end-effector (the load) from each ``reference``
+  sample.
 - ``max_force_n`` — per axis, the largest |commanded force|; ``force_limit_violations`` —
   commands outside controller.limits.force_min/max.
 - ``loop_latency_us`` — the loop's round trip: the sim's put of a state → its receipt
@@ -36,8 +40,10 @@ import numpy as np
 
 from antisway.metrics import peak_force, residual_sway, settle_time, spread
 from antisway.recording import Recording
+from antisway.rig import rig_of
 from controller import TargetError, build_reference, plan_start
-from model import NX, POS, sphere_position, sway_deg
+from controller.plant_models import plant_model
+from model import NX
 
 #: Metrics that depend only on the plant's and controller's computations: equal for
 #: equal lockstep runs and between a run's metrics.json and its report.
@@ -100,8 +106,12 @@ class RunSeries:
         self.t = np.array([m.t - self.t0 for _, m in ordered])
         self.x = np.array([truths[m.seq].x for _, m in ordered]).reshape(-1, NX)  # the truth
         self.faults = [m.fault for _, m in ordered if m.fault]
-        self.sway_deg = sway_deg(self.x, cfg.truth.l)
-        self.sphere = sphere_position(self.x, cfg.truth.l, cfg.truth.sign)
+        self.rig = rig_of(cfg.truth)
+        self.sway_deg = self.rig.sway_deg(self.x)
+        # in the target frame, as the targets and the reference are
+        self.pivot = self.rig.from_controller(self.rig.pivot(self.x))
+        self.sphere = self.rig.from_controller(self.rig.load(self.x))
+        self.tracked = self.rig.from_controller(self.rig.tracked(self.x))
         seqs = set(self.state_log)
         cmds = {}
         for log, m in rec.messages.get("cmd", []):
@@ -147,8 +157,14 @@ def compute_metrics(rec: Recording) -> dict[str, Any]:
     out["settle_from_s"] = t_from
     out["settle_time_s"] = _settle_time(s, target, t_from, criteria)
     out["final_position_error_m"] = (
-        float(np.linalg.norm(s.x[-1, POS] - target)) if len(s.t) and target is not None else None
+        float(np.linalg.norm(s.tracked[-1] - target)) if len(s.t) and target is not None else None
     )
+    if s.rig.has_rope:
+        rope = s.rig.length(s.x)
+        out["rope_length_m"] = {
+            "min": float(rope.min()) if len(s.t) else None,
+            "max": float(rope.max()) if len(s.t) else None,
+        }
     out["reference_duration_s"] = _reference_duration(s)
     out["tracking_rmse_m"] = _tracking_rmse(s)
 
@@ -194,7 +210,7 @@ def _last_target(s: RunSeries, scenario: dict | None) -> tuple[np.ndarray | None
         if scenario
         else [{"t": m.t - s.t0, "position": m.position} for m in s.targets]
     )
-    target = np.asarray(moves[-1]["position"]) if moves else s.x[0, POS]
+    target = np.asarray(moves[-1]["position"]) if moves else s.tracked[0]
     t_from = moves[-1]["t"] if moves else 0.0
     if scenario:
         pushes = [d["t"] for d in scenario["disturbances"] if d["kind"] == "push"]
@@ -207,7 +223,7 @@ def _settle_time(s: RunSeries, target, t_from, criteria: dict | None) -> float |
         return None
     return settle_time(
         s.t,
-        s.x[:, POS],
+        s.tracked,
         s.sway_deg,
         target,
         t_from,
@@ -221,14 +237,16 @@ def _reference_duration(s: RunSeries) -> float | None:
     at the first state, each recorded target at its ``t`` (the state it was sent on)."""
     if not s.targets or not len(s.t):
         return None
-    plant, settings = s.cfg.plant, s.cfg.controller
+    settings = s.cfg.controller
+    plant = plant_model(s.cfg.plant, settings.drive)  # the controller's, with its drives
     reference = build_reference(plant, settings)  # no controller needed
     reference.reset(s.t[0] + s.t0, *plan_start(plant, settings, s.x[0]))
     duration = None
     for m in s.targets:
         try:
             limits = m.limits(settings.reference)
-            duration = reference.set_target(max(m.t, s.t[0] + s.t0), m.position, limits)
+            position = s.rig.to_controller(m.position)
+            duration = reference.set_target(max(m.t, s.t[0] + s.t0), position, limits)
         except (TargetError, ValueError):
             duration = None
     return duration
@@ -240,7 +258,7 @@ def _tracking_rmse(s: RunSeries) -> float | None:
     for m in s.references:
         i = index.get(round((m.t - s.t0) * 1e6))
         if i is not None:
-            errors.append(np.linalg.norm(s.x[i, POS] - np.asarray(m.position)))
+            errors.append(np.linalg.norm(s.tracked[i] - np.asarray(m.position)))
     return float(np.sqrt(np.mean(np.square(errors)))) if errors else None
 
 
@@ -300,6 +318,7 @@ def summary(metrics: dict) -> str:
         row("settle_time_s", metrics["settle_time_s"], "s", limit("settle_time_s")),
         row("reference_duration_s", metrics["reference_duration_s"], "s"),
         row("final_position_error_m", metrics["final_position_error_m"], "m"),
+        *_rope_rows(metrics, row),
         row("tracking_rmse_m", metrics["tracking_rmse_m"], "m", limit("tracking_rmse_m")),
         row("max_force_n", " ".join(f"{v:.1f}" for v in metrics["max_force_n"] or []), "N"),
         row(
@@ -312,6 +331,14 @@ def summary(metrics: dict) -> str:
     if failed:
         lines.append("failed: " + ", ".join(sorted(failed)))
     return "\n".join(lines)
+
+
+def _rope_rows(metrics: dict, row) -> list[str]:
+    """The summary's row of ``rope_length_m`` (a hoisting crane's run), or none."""
+    rope = metrics.get("rope_length_m")
+    if rope is None or rope["min"] is None:
+        return []
+    return [row("rope_length_m min/max", f"{rope['min']:.3g}/{rope['max']:.3g}", "m")]
 
 
 def _pair(stats: dict) -> str:

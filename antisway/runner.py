@@ -59,9 +59,9 @@ from antisway.messages import (
 )
 from antisway.recording import Recorder, read_recording
 from antisway.report import write_report
+from antisway.rig import rig_of
 from antisway.run_metrics import summary
 from antisway.scenario import Scenario, effective_config, load_scenario
-from model import sway_deg
 
 
 class _Heard(BaseModel):
@@ -192,6 +192,7 @@ class Run:
         self.last_state: _Heard | None = None
         self.last_state_at: float | None = None
         self.sway_deg: float | None = None  # the last truth's, for the progress
+        self.rig = rig_of(cfg.truth)
         self.truth_seq = -1  # the newest truth's seq
         self.final: tuple[int, float] | None = None  # the last state's seq, and when it came
         self.state_t: dict[int, float] = {}  # seq → t of the states seen before t0
@@ -354,7 +355,7 @@ class Run:
                 self._on_state(_heard(_Heard, payload))
             elif topic == "truth":
                 truth = _heard(_HeardTruth, payload)
-                self.sway_deg = float(sway_deg(truth.x, self.cfg.truth.l))
+                self.sway_deg = float(self.rig.sway_deg(truth.x))
                 with self.lock:
                     self.truth_seq = max(self.truth_seq, truth.seq)
                     if self.final is not None and self.truth_seq >= self.final[0]:

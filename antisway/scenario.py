@@ -51,8 +51,9 @@ from antisway.config import (
     parse_yaml,
 )
 from antisway.config_schema import SchemaReader, plain, show
-from model import SettingsError
-from sim import fault_of
+from antisway.rig import rig_of
+from model import SWAY, SettingsError
+from sim.plants import sim_plant
 
 Vec3 = tuple[float, float, float]
 
@@ -328,22 +329,30 @@ def _wall_clock_limits_relaxed(cfg: Config) -> Config:
 
 
 def initial_state(s: Scenario, cfg: Config) -> tuple[float, ...]:
-    """The scenario's initial state (10,): ``initial_state``, or the pole at rest at the
-    origin rotated by ``initial_tilt_deg`` (right-handed, about world x then world y)."""
+    """The scenario's initial state (10,): ``initial_state``, or the rig's start (the
+    pole, or the crane's rope, at rest at the origin: antisway.rig) with the pole
+    rotated by ``initial_tilt_deg`` (right-handed, about world x then world y)."""
     if s.initial_state is not None:
         return tuple(s.initial_state)
     ax, ay = np.radians(s.initial_tilt_deg)
-    pole = np.array([0.0, 0.0, cfg.truth.sign * cfg.truth.l])
+    rig = rig_of(cfg.truth)
     rot_x = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
     rot_y = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
-    x_ab, y_ab, _ = rot_y @ rot_x @ pole
-    return (0.0,) * 6 + (float(x_ab), float(y_ab), 0.0, 0.0)
+    x = rig.start_state()
+    x[SWAY] = (rot_y @ rot_x @ rig.rest_pole())[:2]
+    return tuple(float(v) for v in x)
 
 
 def _check_against(s: Scenario, cfg: Config) -> list[str]:
     """The checks that need the effective config: workspace and initial state."""
     errors = []
-    lo, hi = cfg.controller.limits.workspace_min, cfg.controller.limits.workspace_max
+    rig = rig_of(cfg.plant)
+    limits = cfg.controller.limits
+    lo, hi = (
+        [round(float(v), 9) for v in rig.from_controller(box)]
+        for box in (limits.workspace_min, limits.workspace_max)
+    )
+    frame = "" if not np.any(rig.origin) else ", here in the target frame"
     for i, move in enumerate(s.targets):
         outside = [
             f"{axis} = {v:.4g} not in [{a}, {b}]"
@@ -353,12 +362,12 @@ def _check_against(s: Scenario, cfg: Config) -> list[str]:
         if outside:
             errors.append(
                 f"{s.source}: targets[{i}].position = {show(move.position)}: outside the "
-                "controller's workspace (controller.limits.workspace_min/max): "
+                f"controller's workspace (controller.limits.workspace_min/max{frame}): "
                 + ", ".join(outside)
             )
     if s.initial_state is not None or s.initial_tilt_deg is not None:
         x0 = np.asarray(cfg.sim.initial_state)
-        fault = fault_of(x0, 0.0, cfg.truth.l, math.radians(cfg.sim.fault_angle_deg))
+        fault = sim_plant(cfg.truth, math.radians(cfg.sim.fault_angle_deg)).fault_of(x0, 0.0)
         if fault is not None:
             key = "initial_state" if s.initial_state is not None else "initial_tilt_deg"
             errors.append(f"{s.source}: {key}: not a valid start: {fault.reason}")

@@ -10,7 +10,9 @@ alike — the MCAP file of :mod:`antisway.recording`, the WebSocket server of
   payload exactly as it arrived; ready for Foxglove's plot, table and raw-message panels;
 - ``antisway/<rig>/scene``: the SDK's typed ``foxglove.SceneUpdate`` (protobuf), drawn by
   :func:`scene_update` at :data:`SCENE_HZ` of sim time, in frame ``world`` (the 3D
-  panel's fixed frame).
+  panel's fixed frame): the rig's target frame (antisway/rig.py), the frame of the
+  reference, the plan and the status's target, so a hoisting crane's load starts at the
+  origin with its trolley ``plant.rope_length`` above it.
 
     channels = RigChannels(foxglove.Context(), cfg)   # then give the context its sinks
     channels.add("antisway/demo/state", payload, time.time_ns())
@@ -51,7 +53,7 @@ from antisway.messages import (
     Truth,
     decode,
 )
-from model import POS, PlantParams, sphere_position
+from antisway.rig import Rig, rig_of
 
 #: Scene updates per second of sim time.
 SCENE_HZ = 30.0
@@ -115,11 +117,12 @@ def _ball(p, size: float, rgb, alpha: float = 1.0) -> SpherePrimitive:
 
 
 def scene_update(
-    x: tuple[float, ...], plant: PlantParams, telemetry: Telemetry, stamp_ns: int
+    x: tuple[float, ...], rig: Rig, telemetry: Telemetry, stamp_ns: int
 ) -> SceneUpdate:
-    """The scene at state ``x`` (10,) of ``plant`` (the simulated one: its l and sign):
+    """The scene at state ``x`` (10,) of ``rig`` (the simulated plant's), in its target frame:
 
-    - entity ``rig``: the end-effector (cube, 0.16 l), the pole (line) and the sphere;
+    - entity ``rig``: the end-effector or trolley (cube, 0.16 of the pole's or the start's
+      rope length), the pole or the rope at its present length (line) and the sphere or load;
     - ``reference`` (once known): the reference's current position (translucent cube) and
       its target (translucent sphere);
     - ``plan`` (once known): the MPC's predicted end-effector and sphere paths (lines).
@@ -127,9 +130,9 @@ def scene_update(
     ``stamp_ns`` stamps every entity (ns since the epoch).
     """
     stamp = Timestamp(sec=stamp_ns // 10**9, nsec=stamp_ns % 10**9)
-    size = 0.16 * plant.l
-    state = np.asarray(x, dtype=float).reshape(1, 10)
-    a, b = state[0, POS], sphere_position(state, plant.l, plant.sign)[0]
+    size = 0.16 * float(np.linalg.norm(rig.rest_pole()))
+    state = np.asarray(x, dtype=float)
+    a, b = (rig.from_controller(point(state)) for point in (rig.pivot, rig.load))
 
     def entity(name: str, **primitives) -> SceneEntity:
         return SceneEntity(timestamp=stamp, frame_id=FRAME, id=name, **primitives)
@@ -183,13 +186,13 @@ class RigChannels:
     Args:
         context: the Foxglove context whose sinks get every message.
         cfg: the rig's config: its bus.rig names the channels, its simulated plant
-            (``cfg.truth``) draws the scene.
+            (``cfg.truth``, antisway.rig) draws the scene.
     """
 
     def __init__(self, context: foxglove.Context, cfg: Config) -> None:
         self.prefix = f"antisway/{cfg.bus.rig}/"
         self._context = context
-        self._plant = cfg.truth
+        self._rig = rig_of(cfg.truth)
         self._channels = {
             self.prefix + topic: foxglove.Channel(
                 self.prefix + topic,
@@ -233,5 +236,5 @@ class RigChannels:
             return
         self._next_scene_t = max(self._next_scene_t + 1.0 / SCENE_HZ, state.t)
         self._scene.log(
-            scene_update(state.x, self._plant, self._telemetry, log_time_ns), log_time=log_time_ns
+            scene_update(state.x, self._rig, self._telemetry, log_time_ns), log_time=log_time_ns
         )
