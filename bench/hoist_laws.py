@@ -61,13 +61,13 @@ designed for is not the one the load swings at, the textbook failure.
 from __future__ import annotations
 
 import math
-import time
 from functools import cache
 
 import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from bench.nmpc import solve_recorded
 from bench.shaping import (
     SERVO_DAMPING,
     SERVO_RATIO,
@@ -89,8 +89,6 @@ INTERVALS = 25
 INTERVAL_S = 0.06
 #: IPOPT's iteration cap per solve (a warm-started solve takes a handful).
 MAX_ITER = 100
-#: IPOPT's return statuses that count as solved.
-SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: The NMPC's weights: config/hanging.yaml's crane's, position per (x_T, y_T, L).
 WEIGHTS = Weights(
     position=(300.0, 300.0, 300.0),
@@ -286,23 +284,11 @@ class HoistNMPC(TargetLaw):
         opti.set_value(self._P, self._terminal_weight())
         opti.set_initial(self._X, X0)
         opti.set_initial(self._U, U0)
-        start = time.perf_counter()
-        try:
-            sol = opti.solve()
-        except RuntimeError:  # Opti raises when IPOPT does not succeed
-            sol = None
-        self.solve_s.append(time.perf_counter() - start)
-        stats = opti.stats()
-        status = str(stats.get("return_status", "unknown"))
-        self.iterations.append(int(stats.get("iter_count", 0)))
-        self.statuses.append(status)
-        if sol is not None and status in SOLVED:
-            Xs = np.array(sol.value(self._X)).reshape(NX, self.N + 1)
-            Us = np.array(sol.value(self._U)).reshape(NU, self.N)
-            self._solution = (t, Xs, Us)
-            u = Us[:, 0]
+        solution = solve_recorded(self, opti, self._X, self._U)
+        if solution is not None:
+            self._solution = (t, *solution)
+            u = solution[1][:, 0]
         else:
-            self.failures += 1
             if self._solution is None:
                 u = u_ref[:, 0]
             else:

@@ -1,10 +1,13 @@
 """The hoisting crane's peers on hoist-and-travel moves: ``python -m bench.hoist_peers``.
 
-Plays each peer of bench/hoist_laws.py (the IPOPT NMPC, ZVD designed for the start
-length) in a closed loop with the nonlinear hoisting crane and prints a markdown table:
-peer × scenario × load mass. The peers' model is :data:`CRANE` (a 1 kg load); the truth's
-load is 0.7, 1.0 and 1.3 kg (±30 %). Perfect sensors: a law is stepped with the true
-state every ``DT`` s and its force held over the period.
+Plays our controller (controller.AntiSwayController on the crane: the MPC about the
+load's flat plan, config/crane_hoist.yaml's settings with force-mode drives, as the peers
+command forces) and each peer of bench/hoist_laws.py (the IPOPT NMPC, ZVD designed for
+the start length) in a closed loop with the simulated nonlinear hoisting crane and prints
+a markdown table: law × scenario × load mass. The laws' model is :data:`CRANE` (a 1 kg
+load); the truth's load is 0.7, 1.0 and 1.3 kg (±30 %). Perfect sensors: a law is stepped
+with the true state every ``DT`` s and its force held over the period. Every law has the
+same force box (:data:`LIMITS`) and the same limits of the load's path (:data:`MOVE`).
 
 **The crane**: model.hoist.HoistParams' lab crane with the winch range of issue 19's
 ``config/crane_hoist.yaml``, 0.5–3 m, and controller/hoist_plan.py's ``HoistLimits``.
@@ -17,9 +20,10 @@ travelling (2 m of rope → 0.8 m while moving 1.5 m in x), lower while travelli
 travelling 0.5 m, travel 0.5 m, lower to 2 m while travelling 0.5 m). Each target after
 the first is set when the law's own reference has arrived (a shaped one arrives later).
 
-**The truth** is stepped by :func:`rk4_plant` (RK4 of model/hoist.py's dynamics in
-5 ms substeps) behind the one signature :data:`PlantStep`, until the simulator
-(``sim.Simulator``) has the hoisting crane.
+**The truth** is ``sim.Simulator`` with the crane (:func:`sim_plant`: RK4 of
+model/hoist.py's dynamics in 2 ms substeps, its drives' forces saturating at the laws'
+force box, a slack rope or the winch's end a fault that ends the run), behind the one
+signature :data:`PlantStep`.
 
 **Metrics** (:func:`measure`, on the truth):
 
@@ -50,20 +54,23 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
+from antisway.config import load_config
 from antisway.metrics import residual_sway, settle_time, spread
-from bench.hoist_laws import LENGTH, HoistNMPC, HoistZVD, plain_load_reference, rk4_step
-from bench.quality import RESIDUAL_AFTER_S
+from bench.hoist_laws import LENGTH, HoistNMPC, HoistZVD, force_box, plain_load_reference
+from bench.quality import RESIDUAL_AFTER_S, ROOT
+from controller import AntiSwayController
 from controller.hoist_plan import HoistLimits
+from controller.settings import DriveSettings, ReferenceLimits
 from model import NX, POS, SWAY, DomainError, sway_deg
 from model.hoist import HoistParams, HoistPlant, hoist_functions
+from sim import Simulator
+from sim.settings import ActuatorSettings, SimSettings
 
 #: The peers' model of the crane (module docstring).
 CRANE = HoistParams(length_min=0.5, length_max=3.0)
 LIMITS = HoistLimits()
 #: The control period, s (config/hanging.yaml's crane's).
 DT = 0.02
-#: The truth's RK4 substep, s (the simulator's).
-SUBSTEP_S = 0.005
 #: The load masses of the truth, as factors on the model's.
 MASS_FACTORS = (0.7, 1.0, 1.3)
 #: A run goes on this many sway periods (at the last target's rope length) after
@@ -109,18 +116,51 @@ class Peer:
     make: Callable[[HoistParams, HoistLimits, tuple], object]
 
 
+#: The load path's limits of every law: config/crane_hoist.yaml's gentle crane moves.
+MOVE = ReferenceLimits(velocity=(0.5, 0.5, 0.4), acceleration=(0.5, 0.5, 0.5), jerk=(2.0, 2.0, 2.0))
+
+
+def ours(params: HoistParams, limits: HoistLimits, start) -> AntiSwayController:
+    """Our controller on the crane: config/crane_hoist.yaml's controller settings, its drives
+    in force mode within the laws' force box, the load's path at MOVE."""
+    settings = load_config(ROOT / "config" / "crane_hoist.yaml").controller
+    lower, upper = force_box(limits)
+    box = replace(settings.limits, force_min=tuple(lower), force_max=tuple(upper))
+    force_mode = replace(settings, drive=DriveSettings(), limits=box, reference=MOVE)
+    return AntiSwayController(params, force_mode)
+
+
 PEERS = (
-    Peer("IPOPT NMPC", "nmpc", lambda params, limits, start: HoistNMPC(params, limits, start, DT)),
-    Peer("ZVD at the start length", "zvd", HoistZVD),
+    Peer("ours", "ours", ours),
+    Peer(
+        "IPOPT NMPC",
+        "nmpc",
+        lambda params, limits, start: HoistNMPC(params, limits, start, DT, move=MOVE),
+    ),
+    Peer(
+        "ZVD at the start length",
+        "zvd",
+        lambda params, limits, start: HoistZVD(params, limits, start, move=MOVE),
+    ),
 )
 
 
-def rk4_plant(truth: HoistParams, dt: float = DT) -> PlantStep:
-    """The truth's step (:data:`PlantStep`): RK4 of model/hoist.py's dynamics for ``truth``
-    in substeps of at most SUBSTEP_S over dt s, the force held."""
-    step = rk4_step(dt, math.ceil(dt / SUBSTEP_S - 1e-9))
-    p = truth.as_vector()
-    return lambda x, u: np.asarray(step(x, u, p)).reshape(-1)
+def sim_plant(truth: HoistParams, start, limits: HoistLimits = LIMITS, dt: float = DT) -> PlantStep:
+    """The truth's step (:data:`PlantStep`): ``sim.Simulator`` of ``truth`` from the state
+    ``start`` (10,), its drives saturating at ``limits``' force box; a fault (a slack rope,
+    the winch's end, a fall) raises DomainError with the sim's reason. The x it is given is
+    the one it returned last (the simulator holds the state)."""
+    lower, upper = force_box(limits)
+    drives = ActuatorSettings(force_min=tuple(lower), force_max=tuple(upper))
+    sim = Simulator(truth, SimSettings(initial_state=tuple(start), actuator=drives), dt)
+
+    def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        sim.step(u)
+        if sim.fault is not None:
+            raise DomainError(f"{sim.fault.kind}: {sim.fault.reason}")
+        return sim.state
+
+    return step
 
 
 @dataclass(frozen=True)
@@ -150,8 +190,8 @@ def sway_period(length: float, g: float) -> float:
 
 
 def plain_duration(params: HoistParams, scenario: Scenario) -> float:
-    """The load's plain Ruckig path through the scenario's targets, each from rest, s."""
-    ref = plain_load_reference(params, scenario.start)
+    """The load's plain Ruckig path at MOVE through the scenario's targets, each from rest, s."""
+    ref = plain_load_reference(params, scenario.start, MOVE)
     for target in scenario.targets:
         ref.set_target(ref.end_time(), target)
     return ref.end_time()
@@ -175,14 +215,14 @@ def run(
         scenario: where the load starts and the targets.
         truth: the simulated crane.
         dt: the control period, s.
-        plant_step: the truth's step (default :func:`rk4_plant` of ``truth`` at dt).
+        plant_step: the truth's step (default :func:`sim_plant` of ``truth`` at dt).
         until: the latest step's time, s (None: the runner's own end).
     """
-    plant_step = plant_step or rk4_plant(truth, dt)
     tension_of = hoist_functions().tension
     p = truth.as_vector()
     x = np.zeros(NX)
     x[:2], x[LENGTH] = scenario.start[:2], -scenario.start[2]
+    plant_step = plant_step or sim_plant(truth, x, dt=dt)
     tail = RESIDUAL_AFTER_S + TAIL_PERIODS * sway_period(-scenario.targets[-1][2], truth.g)
     last = plain_duration(truth, scenario) + MAX_OVERRUN_S if until is None else until
     pending = list(scenario.targets)
@@ -201,8 +241,8 @@ def run(
         u = np.asarray(law.step(t, x), dtype=float)
         elapsed = time.perf_counter() - start
         rows.append((t, x, u, float(tension_of(x, u, ca.DM.zeros(3), p)), elapsed))
-        x = plant_step(x, u)
         try:
+            x = plant_step(x, u)
             if not np.all(np.isfinite(x)):
                 raise DomainError("the state is not finite")
             HoistPlant.check_rope(x[LENGTH], *x[SWAY])
@@ -306,6 +346,63 @@ HEADER = (
 )
 
 
+def fixed_rope_step_us(steps: int = 600) -> tuple[float, float]:
+    """Our step's time on the fixed-rope crane (config/hanging.yaml, perfect sensors, its
+    load 0.8 m along x and back), median and p99 µs: the step the hoisting crane's is
+    held to (issue 19: within 1.5×), measured in the same run."""
+    cfg = load_config(ROOT / "config" / "hanging.yaml", ["sensors.preset=perfect"])
+    sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    ctl.set_target((0.8, 0.0, 0.0))
+    times = []
+    for k in range(steps):
+        if k == steps // 2:
+            ctl.set_target((0.0, 0.0, 0.0))
+        start = time.perf_counter()
+        u = ctl.step(sim.t, sim.measure())
+        times.append(time.perf_counter() - start)
+        sim.step(u)
+    step = spread(np.array(times) * 1e6)
+    return step.median, step.p99
+
+
+def rows(peers=PEERS):
+    """The table's rows (markdown, one string each, :data:`HEADER` first), as they are
+    measured: each law on each scenario and load mass, ours' followed by our step on the
+    fixed-rope crane, so the machine's load is alike for the two."""
+    yield HEADER
+    for peer in peers:
+        for scenario in SCENARIOS:
+            for factor in MASS_FACTORS:
+                metrics = run_case(peer, scenario, factor)
+                yield table_row(peer.name, scenario.name, factor * CRANE.m_s, metrics)
+        if peer.key == "ours":
+            median, p99 = fixed_rope_step_us()
+            yield (
+                "| ours, fixed rope (config/hanging.yaml, perfect sensors: the step the "
+                "hoist's is held to) | 0.8 m along x and back | – | – | – | – | – | – | "
+                f"{median:,.0f} / {p99:,.0f} | – |"
+            )
+
+
+def section() -> list[str]:
+    """The hoisting crane's section of bench/results.md (``make bench``), between its
+    markers."""
+    started = time.monotonic()
+    table = list(rows())
+    return [
+        "<!-- hoist:start -->",
+        "## The hoisting crane against an NMPC and ZVD (bench/hoist_peers.py)",
+        "",
+        f"- hoist-and-travel moves, the rope 2.5×, perfect sensors, the load's mass ±30 %; "
+        f"{len(table) - 2} closed loops in {time.monotonic() - started:.0f} s; settle over the "
+        "load's plain Ruckig duration; step time: wall clock per step",
+        "",
+        *table,
+        "<!-- hoist:end -->",
+    ]
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument(
@@ -315,13 +412,8 @@ def main(argv=None) -> None:
         help="run only this peer (repeatable; default: all)",
     )
     args = parser.parse_args(argv)
-    peers = [p for p in PEERS if args.peer is None or p.key in args.peer]
-    print(HEADER, flush=True)
-    for peer in peers:
-        for scenario in SCENARIOS:
-            for factor in MASS_FACTORS:
-                metrics = run_case(peer, scenario, factor)
-                print(table_row(peer.name, scenario.name, factor * CRANE.m_s, metrics), flush=True)
+    for row in rows([p for p in PEERS if args.peer is None or p.key in args.peer]):
+        print(row, flush=True)
 
 
 if __name__ == "__main__":

@@ -98,6 +98,27 @@ def rk4_step(configuration, params, h: float, substeps: int = 1) -> ca.Function:
     return ca.Function("rk4_interval", [x, u], [xi], ["x", "u"], ["x_next"])
 
 
+def solve_recorded(law, opti: ca.Opti, X, U) -> tuple[np.ndarray, np.ndarray] | None:
+    """Solve ``opti`` and record on ``law`` (its ``solve_s``, ``iterations``, ``statuses``
+    and ``failures``) the solve's wall time, s, IPOPT's iterations and return status; the
+    solution's states X (nx, N+1) and inputs U (nu, N), or None when IPOPT did not succeed
+    (counted in ``failures``)."""
+    start = time.perf_counter()
+    try:
+        sol = opti.solve()
+    except RuntimeError:  # Opti raises when IPOPT does not succeed
+        sol = None
+    law.solve_s.append(time.perf_counter() - start)
+    stats = opti.stats()
+    status = str(stats.get("return_status", "unknown"))
+    law.iterations.append(int(stats.get("iter_count", 0)))
+    law.statuses.append(status)
+    if sol is None or status not in SOLVED:
+        law.failures += 1
+        return None
+    return np.array(sol.value(X)).reshape(X.shape), np.array(sol.value(U)).reshape(U.shape)
+
+
 class NMPCPeer(TargetLaw):
     """Nonlinear MPC with CasADi's Opti and IPOPT (module docstring).
 
@@ -218,23 +239,11 @@ class NMPCPeer(TargetLaw):
         opti.set_value(self._u_last, self._u_applied)
         opti.set_initial(self._X, X0)
         opti.set_initial(self._U, U0)
-        start = time.perf_counter()
-        try:
-            sol = opti.solve()
-        except RuntimeError:
-            sol = None
-        self.solve_s.append(time.perf_counter() - start)
-        stats = opti.stats()
-        status = str(stats.get("return_status", "unknown"))
-        self.iterations.append(int(stats.get("iter_count", 0)))
-        self.statuses.append(status)
-        if sol is not None and status in SOLVED:
-            Xs = np.array(sol.value(self._X)).reshape(NX, self.N + 1)
-            Us = np.array(sol.value(self._U)).reshape(NU, self.N)
-            self._plan = (t, Xs, Us)
-            u = Us[:, 0]
+        solution = solve_recorded(self, opti, self._X, self._U)
+        if solution is not None:
+            self._plan = (t, *solution)
+            u = solution[1][:, 0]
         else:
-            self.failures += 1
             u = U0[:, 0]
         excess = np.maximum(u - self._force_max, self._force_min - u).max()
         self.force_excess = max(self.force_excess, float(excess))

@@ -684,7 +684,7 @@ def section(
 
 
 def section_pattern(marker: str) -> re.Pattern:
-    """A section of bench/results.md: ``marker`` is ``quality`` or ``nmpc``."""
+    """A section of bench/results.md: ``marker`` is ``quality``, ``nmpc`` or ``hoist``."""
     return re.compile(rf"(?s)<!-- {marker}:start -->.*<!-- {marker}:end -->\n?")
 
 

@@ -1,7 +1,8 @@
 """The benchmarks, in one run so ratios are fair: ``python -m bench.run`` (``make bench``).
 
 The speed benchmark below, then the control-quality benchmark (bench/quality.py,
-``--no-quality`` skips it). ``--only step`` runs only the MPC step-time table, with
+``--no-quality`` skips it, and the hoisting crane's against its NMPC and ZVD,
+bench/hoist_peers.py). ``--only step`` runs only the MPC step-time table, with
 fewer episodes, and prints it without writing results.md: a quick re-measure.
 
 Every MPC runs in its own closed loop with the nonlinear simulator, the same move
@@ -32,7 +33,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from antisway.bus import free_port
 from antisway.config import Config, load_config
 from antisway.metrics import spread
-from bench import quality
+from bench import hoist_peers, quality
 from bench.episode import CONFIG, EPISODE_S, TARGET, TILT_DEG, Episode, run_episode, us
 from bench.peers import (
     RateProblem,
@@ -644,7 +645,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     text = "\n".join(lines) + "\n"
     old = RESULTS.read_text() if RESULTS.exists() else ""
-    kept = {m: quality.section_pattern(m).search(old) for m in ("quality", "nmpc")}
+    kept = {m: quality.section_pattern(m).search(old) for m in ("quality", "nmpc", "hoist")}
     RESULTS.write_text(text)
     print(text)
     if not args.no_quality:  # after the timing, which it would disturb
@@ -655,6 +656,9 @@ def main(argv: list[str] | None = None) -> int:
         results = quality.run_nmpc()
         section = quality.nmpc_section(results, time.monotonic() - started)
         quality.write_section(section, marker="nmpc")
+        print("\n".join(section))
+        section = hoist_peers.section()
+        quality.write_section(section, marker="hoist")
         print("\n".join(section))
     else:
         for marker, found in kept.items():

@@ -30,14 +30,14 @@ from bench.hoist_peers import (
     Scenario,
     measure,
     plain_duration,
-    rk4_plant,
     run,
+    sim_plant,
     slack_runs,
     sway_period,
 )
 from controller.hoist_plan import DEFAULT_MOVE, HoistLimits
 from controller.settings import ReferenceLimits
-from model import NX, POS, SWAY
+from model import NX, POS, SWAY, DomainError
 
 G = CRANE.g
 #: The NMPC's short horizon in these tests: intervals and their length, s.
@@ -133,8 +133,18 @@ def test_zvd_stays_exact_at_a_constant_length_with_the_load_30_percent_heavy():
 def test_the_truths_step_holds_a_hanging_load_at_rest():
     x = np.zeros(NX)
     x[LENGTH] = 1.5
-    step = rk4_plant(CRANE)
-    np.testing.assert_allclose(step(x, [0.0, 0.0, -CRANE.m_s * G]), x, rtol=0, atol=1e-12)
+    step = sim_plant(CRANE, x)
+    for _ in range(10):
+        x_next = step(x, [0.0, 0.0, -CRANE.m_s * G])
+    np.testing.assert_allclose(x_next, x, rtol=0, atol=1e-12)
+
+
+def test_the_truths_slack_rope_ends_the_run_with_the_sims_reason():
+    x = np.zeros(NX)
+    x[LENGTH] = 1.5
+    step = sim_plant(CRANE, x)
+    with pytest.raises(DomainError, match="slack_rope"):
+        step(x, [0.0, 0.0, 40.0])  # the winch pays out harder than the load can fall
 
 
 # -- the metrics on a hand-made trajectory -----------------------------------------------

@@ -15,6 +15,7 @@ from model.sensors import Channel, Sensors
 from sim import ActuatorSettings, Impulse, PlantOverrides, SimSettings, Simulator, WindSettings
 from sim.faults import rope_fault_of
 from sim.integrator import casadi_step, compiled_step, find_compiler, step_function
+from tests.model.rk4 import rk4_step
 
 DT = 0.005
 SUBSTEPS = 10
@@ -91,11 +92,7 @@ def test_the_hoist_step_is_rk4_of_the_derived_dynamics():
         x, u, f_s, params, dt = random_inputs(rng, CRANE, 0.005)
         h, xi = dt[0] / SUBSTEPS, x.copy()
         for _ in range(SUBSTEPS):
-            k1 = plant.dynamics(xi, u, f_s)
-            k2 = plant.dynamics(xi + h / 2 * k1, u, f_s)
-            k3 = plant.dynamics(xi + h / 2 * k2, u, f_s)
-            k4 = plant.dynamics(xi + h * k3, u, f_s)
-            xi = xi + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            xi = rk4_step(lambda z: plant.dynamics(z, u, f_s), xi, h)  # noqa: B023
         np.testing.assert_allclose(evaluate(step, (x, u, f_s, params, dt)), xi, rtol=0, atol=1e-12)
 
 
