@@ -29,7 +29,7 @@ from functools import cache, cached_property
 import casadi as ca
 import numpy as np
 
-from controller.hoist_plan import lead_smoothing, path_violation
+from controller.hoist_plan import MIN_TENSION_FRACTION, lead_smoothing, path_violation
 from controller.reference import (
     ReferenceSamples,
     TargetError,
@@ -154,6 +154,11 @@ class PoleModel:
         """The range of p = x[0:3] (3,) each, m: the end-effector's workspace."""
         return np.asarray(limits.workspace_min, float), np.asarray(limits.workspace_max, float)
 
+    def input_bounds(self, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+        """The input's hard bounds (3,) each: the limits' force_min, force_max (N, or m/s
+        in speed mode)."""
+        return np.asarray(limits.force_min, float), np.asarray(limits.force_max, float)
+
     def flat_states(self, s: ReferenceSamples) -> tuple[np.ndarray, np.ndarray]:
         """States (n, 10) and forces (n, 3) N along n samples of the payload's path."""
         return flat_states(self.params, s.position, s.velocity, s.acceleration, s.jerk, s.snap)
@@ -276,6 +281,20 @@ class HoistModel:
         m, and the winch's range, m."""
         lo, hi = (np.asarray(v, float).copy() for v in (limits.workspace_min, limits.workspace_max))
         lo[2], hi[2] = self.params.length_min, self.params.length_max
+        return lo, hi
+
+    def input_bounds(self, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+        """The input's hard bounds (3,) each: the limits' force_min, force_max, and in force
+        mode the rope's tension floor (MIN_TENSION_FRACTION of the load's weight, as the
+        plan's): linearised at rest the tension depends on the winch's force alone,
+        T = m_s (m_w g − F_w)/(m_w + m_s) (the state's entries are zero in its Jacobian), so
+        T ≥ floor is F_w ≤ m_w g − floor·(m_w + m_s)/m_s, an upper bound on paying out. (In
+        speed mode the setpoints do not fix the tension: the plan's floor guards it.)"""
+        lo, hi = np.asarray(limits.force_min, float), np.asarray(limits.force_max, float).copy()
+        if self.drive.mode == "force":
+            p = self.params
+            floor = MIN_TENSION_FRACTION * p.m_s * p.g
+            hi[2] = min(hi[2], p.m_w * p.g - floor * (p.m_w + p.m_s) / p.m_s)
         return lo, hi
 
     def flat_states(self, s: ReferenceSamples) -> tuple[np.ndarray, np.ndarray]:

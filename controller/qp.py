@@ -112,7 +112,8 @@ class CondensedQP:
             Σ plan_coef[i]·S[plan_index[i]] with S the window's stages [x*; u* − u_op]
             (N+1, 13) flattened: a gather, at most two entries a row.
         FF (3N, n_ref): the feed-forward v_ff = FF r̄ (= −F_ref r̄ / diag H).
-        force_min, force_max (3,): the force limits, N.
+        force_min, force_max (3,): the input's hard bounds (the model's ``input_bounds``:
+            the force limits, N; the crane's winch also held to its rope's tension floor).
         u_op (3,): the force at equilibrium, N.
         model: the plant's model it was built on (controller.plant_models).
     """
@@ -225,8 +226,9 @@ class CondensedQP:
         block_start = np.repeat(first_stage, NU)
         rows_v, masks, G, C_rows, lower, upper, kinds = [], [], [], [], [], [], []
         plan_entries = []  # per row: (index into the window's stages (N+1, 13), coefficient)
-        du_lo = np.asarray(lim.force_min) - self.u_op
-        du_hi = np.asarray(lim.force_max) - self.u_op
+        self.force_min, self.force_max = self.model.input_bounds(lim)
+        du_lo = self.force_min - self.u_op
+        du_hi = self.force_max - self.u_op
         for k in force_stages:
             for a in range(NU):
                 i = NU * k + a
@@ -283,8 +285,6 @@ class CondensedQP:
         self.C_rows = np.array(C_rows)  # (m, 13): each row's coefficients on [x; u − u_op]
         self.G_xi = np.ascontiguousarray(self.G[:, :NXI])
         self.G_v = np.ascontiguousarray(self.G[:, NXI:])
-        self.force_min = np.asarray(lim.force_min, dtype=float)
-        self.force_max = np.asarray(lim.force_max, dtype=float)
         self.l0 = np.array(lower)
         self.u0 = np.array(upper)
         kinds = np.array(kinds)

@@ -165,3 +165,29 @@ def test_the_crane_camera_lifts_while_travelling_within_the_bar(mass_factor):
     camera = Sensors(preset="crane_camera")
     settled_at, _, _ = _run(2.0, (1.5, 0.0, -0.8), mass_factor, plain + 5.0, sensors=camera)
     assert settled_at is not None and settled_at <= 1.2 * plain
+
+
+def test_the_winch_never_pays_out_harder_than_the_taut_rope_allows():
+    """The rope only pulls: the MPC holds the tension floor (0.2 m_s g) as a bound on
+    the winch's force, F_w ≤ m_w g − floor·(m_w + m_s)/m_s (the tension linearised at
+    rest). A load found 30 cm above its plan, at rest, makes the feedback pay out: the
+    winch's command stops at the bound (without it the force limit, 20 N, would slacken
+    the rope: the sim's slack_rope fault) and the load goes down taut."""
+    floor = 0.2 * CRANE.m_s * CRANE.g
+    bound = CRANE.m_w * CRANE.g - floor * (CRANE.m_w + CRANE.m_s) / CRANE.m_s
+    ctl = AntiSwayController(CRANE, SETTINGS)
+    assert ctl.qp.force_max[2] == pytest.approx(bound) and bound < SETTINGS.limits.force_max[2]
+    at_rest = np.zeros(10)
+    at_rest[2] = 2.0
+    ctl.step(0.0, at_rest)  # the plan: rest at 2 m of rope
+    start = at_rest.copy()
+    start[2] = 1.7
+    sim = Simulator(CRANE, SimSettings(initial_state=tuple(start)), DT)
+    winch = []
+    for _ in range(100):
+        u = ctl.step(sim.t + DT, sim.state)
+        winch.append(u[2])
+        sim.step(u)
+        assert sim.fault is None, sim.fault.reason
+    assert max(winch) == pytest.approx(bound)  # it bound
+    assert abs(sim.state[2] - 2.0) < 0.01
