@@ -252,6 +252,7 @@ class ControlLoop:
             t=state.t,
             u=u,
             law=stats.law,
+            mode=self.ctl.settings.drive.mode,
             solve_time_us=stats.solve_time_us,
             iterations=stats.iterations,
             source=self.source,

@@ -198,10 +198,15 @@ MAX_COMMAND_DELAY = 1000
 
 
 class Command(Message):
-    """``cmd``: the force answering the state with the same ``seq``.
+    """``cmd``: the force (or speed setpoint) answering the state with the same ``seq``.
 
     Attributes:
-        u: total end-effector force [u_x, u_y, u_z], N (gravity not pre-compensated).
+        u: total end-effector force [u_x, u_y, u_z], N (gravity not pre-compensated); the
+            hoisting crane's [F_x, F_y, F_w]; with ``mode: speed`` the drives' speed
+            setpoints instead, m/s (the crane's trolley speeds and the rope's L̇).
+        mode: what ``u`` and ``ahead`` carry, ``"force"`` or ``"speed"``
+            (``controller.drive.mode``); a rig whose drives take the other
+            (``sim.actuator.mode``) refuses it.
         law: which control law produced it: ``"mpc"``, ``"shifted"`` or ``"lqr"``.
         solve_time_us: OSQP's own solve time for this step, µs (optional).
         iterations: OSQP's ADMM iterations for this step (optional).
@@ -211,7 +216,7 @@ class Command(Message):
             it in from the publisher when empty).
         delay_steps: the command delay the controller compensated, control periods:
             ``u`` is the force for the period that starts at state ``seq + delay_steps``.
-        ahead: the forces the controller planned for the periods after ``u``'s, N (at
+        ahead: the forces (setpoints) the controller planned for the periods after ``u``'s (at
             most :data:`MAX_AHEAD`): a period that no fresh command reaches in time (a
             late or a lost one) gets its planned force from the newest command taken,
             the last of them after they run out; without them (empty) the rig holds
@@ -220,6 +225,7 @@ class Command(Message):
 
     u: Vec3
     law: ControlLaw
+    mode: Literal["force", "speed"] = "force"
     solve_time_us: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
     iterations: Annotated[int, Field(ge=0)] | None = None
     source: str = ""

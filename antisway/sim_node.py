@@ -91,7 +91,9 @@ class SimNode:
         self.settings = cfg.sim
         self.dt = cfg.sim_dt
         self.lockstep = cfg.sim.mode == "lockstep"
-        self.sim = Simulator(cfg.truth, cfg.rig_sim, self.dt, cfg.sim_sensors)
+        rig_sim = cfg.rig_sim
+        self.sim = Simulator(cfg.truth, rig_sim, self.dt, cfg.sim_sensors)
+        self._drives = rig_sim.actuator.mode  # what a command must carry
         self.keys = bus.keys(cfg.bus.rig)
         self.stop = threading.Event()
         self.inbox = CommandInbox(
@@ -151,6 +153,16 @@ class SimNode:
             )
 
     def _on_command(self, cmd: Command, arrived: float) -> None:
+        drives = self._drives
+        if cmd.mode != drives and cmd.source == self.inbox.bound:  # others: foreign below
+            self.inbox.reject()
+            units = {"force": "forces, N", "speed": "speed setpoints, m/s"}
+            self._bad_command_event(
+                f"rejected command for state {cmd.seq}: it carries {units[cmd.mode]} "
+                f"(mode {cmd.mode!r}), but the rig's drives take {units[drives]} "
+                f"(sim.actuator.mode: {drives})"
+            )
+            return
         verdict = self.inbox.offer(cmd, arrived)
         if verdict is None:
             return

@@ -26,9 +26,9 @@ pytestmark = pytest.mark.slow
 WEIGHT = (2.0 + 0.2) * 9.81  # (m_e+m_s) g of the default plant, N
 
 
-def command(seq: int, u, source: str, law: str = "mpc") -> bytes:
+def command(seq: int, u, source: str, law: str = "mpc", mode: str = "force") -> bytes:
     """A command payload from session ``source`` (the zid the sim binds to)."""
-    return encode(Command(seq=seq, t=0.0, u=u, law=law, source=source))
+    return encode(Command(seq=seq, t=0.0, u=u, law=law, source=source, mode=mode))
 
 
 def zid(session: zenoh.Session) -> str:
@@ -186,6 +186,7 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
         11: (b'{"v":1,"seq":11,"t":0,"u":[1,2,3],"law":"mpc","gain":2}', "gain"),
         13: (command(12, [30.0, 0.0, WEIGHT], me), "answers state 12"),  # stale
         15: (command(40, [30.0, 0.0, WEIGHT], me), "answers state 40"),  # future
+        17: (command(17, [0.1, 0.0, 0.0], me, mode="speed"), "speed setpoints, m/s"),
     }
     huge = 20  # answered with 1e308 N on x: valid, saturated at force_max[x]
 
@@ -230,7 +231,7 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
         assert event.source == "sim" and event.topic == "cmd"
         assert text in event.reason, event.reason
     last = statuses.wait_for(lambda s: s.commands_late == 2, 5.0, "the late count")
-    assert last.commands_rejected == 5
+    assert last.commands_rejected == 6  # the five malformed, the speed setpoints
     assert last.fault is None and not last.safe_action
 
 
