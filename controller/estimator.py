@@ -47,6 +47,7 @@ true sway was under 1°.
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -181,6 +182,84 @@ class _Covariances:
         return None
 
 
+@dataclass(frozen=True)
+class _FilterModel:
+    """What a filter of one plant model, settings and sensors is built on; pure, so built
+    once (:func:`_filter_model`) and shared, its arrays read-only.
+
+    Attributes:
+        A (15, 15), B (15, 3): the augmented discrete model; u_op (3,): the input at rest.
+        Q (15, 15): the process noise. channels: per measured channel, its state indices
+            and measurement variances. P0 (15, 15): the steady prior covariance.
+        steady (13, 5): the steady state [Δx; Δu] per unit disturbance.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    u_op: np.ndarray
+    Q: np.ndarray
+    channels: dict
+    P0: np.ndarray
+    steady: np.ndarray
+
+
+@functools.lru_cache(maxsize=32)
+def _filter_model(model, settings: ControllerSettings, sensors: Sensors) -> _FilterModel:
+    """The filter's model (a DARE and a discretisation, milliseconds): a crane's rope that
+    goes back to a length it had, or a re-tune back, costs no rebuild."""
+    est = settings.estimator
+    dt = settings.dt
+    linear = model.linear
+    B_s = linear.B_load[:, :2]
+    Ad, Bd_all = zoh(linear.A, np.hstack([linear.B, B_s]), dt)
+    A = np.block([[Ad, Bd_all], [np.zeros((ND, NX)), np.eye(ND)]])  # (15, 15)
+    B = np.vstack([Bd_all[:, :NU], np.zeros((ND, NU))])  # (15, 3)
+    vel = est.model_std**2
+    drift = np.r_[np.full(3, est.force_drift**2 * dt), np.full(2, est.sphere_force_drift**2 * dt)]
+    Q = np.diag(
+        np.r_[
+            np.full(3, 1e-3 * vel),
+            np.full(3, vel),
+            np.full(2, 1e-3 * vel),
+            np.full(2, vel),
+            drift if est.enabled else np.zeros(ND),
+        ]
+    )
+    channels = {
+        name: (np.arange(NX)[CHANNELS[name]], _variance(name, c, linear.sway_length))
+        for name, c in sensors.measured().items()
+    }
+    # Steady state at the origin for a disturbance d: (Ad − I) x + Bd u = −B_dist d,
+    # position = 0; unknowns [x; u]. Rows: 10 dynamics + 3 position pins.
+    lhs = np.zeros((NX + 3, NX + NU))
+    lhs[:NX, :NX] = Ad - np.eye(NX)
+    lhs[:NX, NX:] = Bd_all[:, :NU]
+    lhs[NX:, :3] = np.eye(3)
+    rhs = np.vstack([-Bd_all, np.zeros((3, ND))])
+    steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
+    if not est.enabled:
+        steady[:] = 0.0
+    fixed = _FilterModel(
+        A, B, linear.u_op.copy(), Q, channels, _steady_covariance(A, Q, channels), steady
+    )
+    for value in (fixed.A, fixed.B, fixed.u_op, fixed.Q, fixed.P0, fixed.steady):
+        value.flags.writeable = False
+    return fixed
+
+
+def _steady_covariance(A: np.ndarray, Q: np.ndarray, channels: dict) -> np.ndarray:
+    """The prior covariance (15, 15) of a filter taking every measured channel each
+    period (the DARE's): where the filter starts, and stays with a perfect sensor."""
+    idx = np.concatenate([idx for idx, _ in channels.values()])
+    R = np.concatenate([r for _, r in channels.values()])
+    C = np.zeros((idx.size, NZ))
+    C[np.arange(idx.size), idx] = 1.0
+    try:
+        return scipy.linalg.solve_discrete_are(A.T, C.T, Q, np.diag(R))
+    except (np.linalg.LinAlgError, ValueError):  # not detectable from these channels
+        return np.diag(np.r_[np.full(NX, 1e-2), np.full(ND, 1.0)])
+
+
 class DisturbanceEstimator:
     """Kalman filter on ``[x (10); d_u (3); d_s (2)]`` for one plant, settings and sensors.
 
@@ -197,47 +276,11 @@ class DisturbanceEstimator:
         settings: ControllerSettings,
         sensors: Sensors,
     ):
-        est = settings.estimator
-        dt = settings.dt
-        self.dt = dt
-        linear = plant_model(plant).linear
-        A, B = linear.A, linear.B
-        B_s = linear.B_load[:, :2]
-        Ad, Bd_all = zoh(A, np.hstack([B, B_s]), dt)
-        self.A = np.block([[Ad, Bd_all], [np.zeros((ND, NX)), np.eye(ND)]])  # (15, 15)
-        self.B = np.vstack([Bd_all[:, :NU], np.zeros((ND, NU))])  # (15, 3)
-        self.u_op = linear.u_op.copy()
-
-        vel = est.model_std**2
-        drift = np.r_[
-            np.full(3, est.force_drift**2 * dt), np.full(2, est.sphere_force_drift**2 * dt)
-        ]
-        self.Q = np.diag(
-            np.r_[
-                np.full(3, 1e-3 * vel),
-                np.full(3, vel),
-                np.full(2, 1e-3 * vel),
-                np.full(2, vel),
-                drift if est.enabled else np.zeros(ND),
-            ]
-        )
-        self._channels = {
-            name: (np.arange(NX)[CHANNELS[name]], _variance(name, c, linear.sway_length))
-            for name, c in sensors.measured().items()
-        }
-        self.P0 = self._steady_covariance()
-        self._gate = est.jump_gate
-
-        # Steady state at the origin for a disturbance d: (Ad − I) x + Bd u = −B_dist d,
-        # position = 0; unknowns [x; u]. Rows: 10 dynamics + 3 position pins.
-        lhs = np.zeros((NX + 3, NX + NU))
-        lhs[:NX, :NX] = Ad - np.eye(NX)
-        lhs[:NX, NX:] = Bd_all[:, :NU]
-        lhs[NX:, :3] = np.eye(3)
-        rhs = np.vstack([-Bd_all, np.zeros((3, ND))])
-        self.steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
-        if not est.enabled:
-            self.steady[:] = 0.0
+        self.dt = settings.dt
+        fixed = _filter_model(plant_model(plant), settings, sensors)
+        self.A, self.B, self.u_op, self.Q = fixed.A, fixed.B, fixed.u_op, fixed.Q
+        self._channels, self.P0, self.steady = fixed.channels, fixed.P0, fixed.steady
+        self._gate = settings.estimator.jump_gate
         self.z: np.ndarray | None = None
         self.t: float | None = None  # the time of z, s
         self._memo = _Covariances()
@@ -459,18 +502,6 @@ class DisturbanceEstimator:
                 np.concatenate([variance for _, variance in channels]),
             )
         return rows
-
-    def _steady_covariance(self) -> np.ndarray:
-        """The prior covariance (15, 15) of a filter taking every measured channel each
-        period (the DARE's): where the filter starts, and stays with a perfect sensor."""
-        idx = np.concatenate([idx for idx, _ in self._channels.values()])
-        R = np.concatenate([r for _, r in self._channels.values()])
-        C = np.zeros((idx.size, NZ))
-        C[np.arange(idx.size), idx] = 1.0
-        try:
-            return scipy.linalg.solve_discrete_are(self.A.T, C.T, self.Q, np.diag(R))
-        except (np.linalg.LinAlgError, ValueError):  # not detectable from these channels
-            return np.diag(np.r_[np.full(NX, 1e-2), np.full(ND, 1.0)])
 
 
 def _variance(name: str, channel, length: float) -> np.ndarray:
