@@ -61,13 +61,12 @@ designed for is not the one the load swings at, the textbook failure.
 from __future__ import annotations
 
 import math
-from functools import cache
 
 import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from bench.nmpc import solve_recorded
+from bench.nmpc import rk4_step, solve_recorded
 from bench.shaping import (
     SERVO_DAMPING,
     SERVO_RATIO,
@@ -98,27 +97,6 @@ WEIGHTS = Weights(
     force=1e-3,
     force_rate=1e-2,
 )
-
-
-@cache
-def rk4_step(h: float, substeps: int = 1) -> ca.Function:
-    """``substeps`` classical RK4 steps of model/hoist.py's dynamics over h s, no load force:
-    (x (10,), u (3,) N held, p (4,) = HoistParams.as_vector()) -> x after h. The NMPC's
-    shooting interval and the bench's truth (bench/hoist_peers.py) alike."""
-    f = hoist_functions().dynamics
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", NU)
-    p = ca.SX.sym("p", 4)
-    f_s = ca.DM.zeros(3)
-    dt = h / substeps
-    xi = x
-    for _ in range(substeps):
-        k1 = f(xi, u, f_s, p)
-        k2 = f(xi + dt / 2 * k1, u, f_s, p)
-        k3 = f(xi + dt / 2 * k2, u, f_s, p)
-        k4 = f(xi + dt * k3, u, f_s, p)
-        xi = xi + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("hoist_rk4", [x, u, p], [xi], ["x", "u", "p"], ["x_next"])
 
 
 def plain_load_reference(
@@ -207,7 +185,7 @@ class HoistNMPC(TargetLaw):
         self._r = np.full(NU, w.force)
         s = np.full(NU, w.force_rate * (dt / interval) ** 2)
 
-        N, F = intervals, rk4_step(interval)
+        N, F = intervals, rk4_step("hoist", interval)
         tension = hoist_functions().tension
         opti = ca.Opti()
         X, U = opti.variable(NX, N + 1), opti.variable(NU, N)

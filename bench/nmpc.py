@@ -59,6 +59,7 @@ record what it did; :attr:`NMPCPeer.failures` counts the failed solves.
 from __future__ import annotations
 
 import time
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -67,7 +68,8 @@ import scipy.linalg
 from antisway.config import Config
 from bench.peers import state_reference
 from bench.shaping import TargetLaw, plain_reference
-from model import NU, NX, SWAY, Plant, casadi_functions
+from model import NU, NX, SWAY, Plant
+from model.kinds import PlantKind, derived
 from model.linear import zoh
 
 #: Shooting intervals and their length, s (module docstring: 1 s of preview).
@@ -79,13 +81,16 @@ MAX_ITER = 100
 SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
-def rk4_step(configuration, params, h: float, substeps: int = 1) -> ca.Function:
-    """One shooting interval: ``substeps`` RK4 steps of the nonlinear plant over ``h`` s,
-    (x (10,), u (3,) N) -> x after h, the force held and no sphere force."""
-    f = casadi_functions(configuration).dynamics
-    p = ca.DM(params.as_vector())
+@cache
+def rk4_step(kind: PlantKind, h: float, substeps: int = 1) -> ca.Function:
+    """One shooting interval of a plant of ``kind`` (model/kinds.py: the poles' or the
+    hoisting crane's): ``substeps`` classical RK4 steps of its nonlinear dynamics over ``h``
+    s, (x (10,), u (3,) N held, p (4,): its params' ``as_vector()``) -> x after h, no load
+    force."""
+    f = derived(kind).dynamics
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
+    p = ca.SX.sym("p", 4)
     f_s = ca.DM.zeros(3)
     dt = h / substeps
     xi = x
@@ -95,7 +100,7 @@ def rk4_step(configuration, params, h: float, substeps: int = 1) -> ca.Function:
         k3 = f(xi + dt / 2 * k2, u, f_s, p)
         k4 = f(xi + dt * k3, u, f_s, p)
         xi = xi + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4_interval", [x, u], [xi], ["x", "u"], ["x_next"])
+    return ca.Function(f"rk4_interval_{kind}", [x, u, p], [xi], ["x", "u", "p"], ["x_next"])
 
 
 def solve_recorded(law, opti: ca.Opti, X, U) -> tuple[np.ndarray, np.ndarray] | None:
@@ -166,7 +171,8 @@ class NMPCPeer(TargetLaw):
         P = 0.5 * (P + P.T)
         self.weights = dict(Q=q, R=r, S=s, P=P)
 
-        self.discrete = rk4_step(plant.configuration, plant, interval)
+        interval_map, p = rk4_step(plant.configuration, interval), ca.DM(plant.as_vector())
+        self.discrete = lambda x, u: interval_map(x, u, p)
         N = intervals
         opti = ca.Opti()
         X = opti.variable(NX, N + 1)

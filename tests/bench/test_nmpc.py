@@ -114,7 +114,12 @@ def test_one_shooting_interval_is_the_simulators_step():
     rng = np.random.default_rng(7)
     sway = cfg.plant.l * math.sin(math.radians(8.0))
     F = NMPCPeer(cfg).discrete
-    F_half = rk4_step(cfg.plant.configuration, cfg.plant, INTERVAL_S, substeps=2)
+    half_steps = rk4_step(cfg.plant.configuration, INTERVAL_S, substeps=2)
+    p = cfg.plant.as_vector()
+
+    def F_half(x, u):
+        return half_steps(x, u, p)
+
     for _ in range(5):
         x = np.r_[
             rng.uniform(-0.5, 0.5, 3),
