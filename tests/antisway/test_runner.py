@@ -58,9 +58,14 @@ def check_lockstep_run(out: Path, name: str, output: str, plots: bool) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    # single_move is the demo's: test_run_with_no_arguments_is_the_demo runs it
+    # single_move is the demo's: test_run_with_no_arguments_is_the_demo runs it; the
+    # hoisting crane's, on its own config: tests/antisway/test_hoist_run.py runs each
     "name",
-    sorted(p.stem for p in SCENARIOS.glob("*.yaml") if p.stem != "single_move"),
+    sorted(
+        p.stem
+        for p in SCENARIOS.glob("*.yaml")
+        if p.stem != "single_move" and not p.stem.startswith("hoist_")
+    ),
 )
 def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config, spawn):
     out = tmp_path / "run"
