@@ -29,7 +29,7 @@ from typing import Literal
 import numpy as np
 
 from model import NX, POS, PlantParams, SettingsError, sphere_position, sway_deg
-from model.hoist import LENGTH, HoistParams
+from model.hoist import LENGTH, HoistParams, load_position
 
 
 @dataclass(frozen=True)
@@ -199,10 +199,8 @@ class HoistRig(Rig):
         return np.array(np.asarray(x, dtype=float)[..., LENGTH])
 
     def load(self, x) -> np.ndarray:
-        """model.sphere_position hanging from the trolley on the rope's length."""
-        hung = np.array(x, dtype=float, copy=True)
-        hung[..., LENGTH] = 0.0  # the pivot's height; the length goes in below
-        return sphere_position(hung, self.length(x), -1.0)
+        """model.hoist.load_position: hanging from the trolley on the rope's length."""
+        return load_position(x)
 
     def tracked(self, x) -> np.ndarray:
         """The load."""

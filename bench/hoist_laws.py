@@ -66,7 +66,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from bench.nmpc import rk4_step, solve_recorded
+from bench.nmpc import rk4_step, solve_recorded, use_ipopt
 from bench.shaping import (
     SERVO_DAMPING,
     SERVO_RATIO,
@@ -208,11 +208,7 @@ class HoistNMPC(TargetLaw):
             opti.bounded(ca.repmat(self._force_min, 1, N), U, ca.repmat(self._force_max, 1, N))
         )
         opti.subject_to(opti.bounded(params.length_min, X[LENGTH, 1:], params.length_max))
-        opti.solver(
-            "ipopt",
-            {"expand": True, "print_time": False},
-            {"print_level": 0, "sb": "yes", "max_iter": max_iter},
-        )
+        use_ipopt(opti, max_iter)
         self.opti = opti
         self._X, self._U = X, U
         self._x0, self._u_last, self._x_ref, self._u_ref, self._P = x0, u_last, x_ref, u_ref, P

@@ -61,8 +61,8 @@ from bench.quality import RESIDUAL_AFTER_S, ROOT
 from controller import AntiSwayController
 from controller.hoist_plan import HoistLimits
 from controller.settings import DriveSettings, ReferenceLimits
-from model import NX, POS, SWAY, DomainError, sway_deg
-from model.hoist import HoistParams, HoistPlant, hoist_functions
+from model import NX, SWAY, DomainError, sway_deg
+from model.hoist import HoistParams, HoistPlant, hoist_functions, load_position
 from sim import Simulator
 from sim.settings import ActuatorSettings, SimSettings
 
@@ -280,13 +280,6 @@ class HoistMetrics:
     failed_solves: int | None = None
 
 
-def load_positions(x) -> np.ndarray:
-    """The load's position (n, 3) m for states x (n, 10) (model/hoist.py's r_B)."""
-    x = np.atleast_2d(x)
-    q = np.hstack([x[:, POS], x[:, SWAY]])  # [x_T, y_T, L, x_AB, y_AB]
-    return np.array(hoist_functions().load_position.map(q.shape[0])(q.T)).T
-
-
 def slack_runs(tension) -> int:
     """How many runs of consecutive samples have ``tension`` (n,) N ≤ 0."""
     slack = np.asarray(tension) <= 0.0
@@ -300,7 +293,7 @@ def measure(trace: HoistTrace, target, plain_s: float, g: float) -> HoistMetrics
     sway = sway_deg(trace.x, trace.x[:, LENGTH])
     settle = settle_time(
         trace.t,
-        load_positions(trace.x),
+        load_position(trace.x),
         sway,
         target,
         hold_s=sway_period(-target[2], g),

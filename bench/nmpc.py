@@ -103,6 +103,16 @@ def rk4_step(kind: PlantKind, h: float, substeps: int = 1) -> ca.Function:
     return ca.Function(f"rk4_interval_{kind}", [x, u, p], [xi], ["x", "u", "p"], ["x_next"])
 
 
+def use_ipopt(opti: ca.Opti, max_iter: int) -> None:
+    """Solve ``opti`` with IPOPT as a user would: the problem expanded to SX (the usual way
+    to make Opti fast), quiet, at most ``max_iter`` iterations per solve."""
+    opti.solver(
+        "ipopt",
+        {"expand": True, "print_time": False},
+        {"print_level": 0, "sb": "yes", "max_iter": max_iter},
+    )
+
+
 def solve_recorded(law, opti: ca.Opti, X, U) -> tuple[np.ndarray, np.ndarray] | None:
     """Solve ``opti`` and record on ``law`` (its ``solve_s``, ``iterations``, ``statuses``
     and ``failures``) the solve's wall time, s, IPOPT's iterations and return status; the
@@ -198,11 +208,7 @@ class NMPCPeer(TargetLaw):
             opti.bounded(ca.repmat(self._force_min, 1, N), U, ca.repmat(self._force_max, 1, N))
         )
         opti.subject_to(opti.bounded(-sway_max, X[SWAY.start : SWAY.stop, 1:], sway_max))
-        opti.solver(
-            "ipopt",
-            {"expand": True, "print_time": False},
-            {"print_level": 0, "sb": "yes", "max_iter": max_iter},
-        )
+        use_ipopt(opti, max_iter)
         self.opti = opti
         self._X, self._U = X, U
         self._x0, self._x_ref, self._u_ref, self._u_last = x0, x_ref, u_ref, u_last

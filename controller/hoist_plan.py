@@ -274,10 +274,16 @@ def _at_rest_in_range(params: HoistParams, position, what: str) -> np.ndarray:
         raise TargetError(f"{what} must be 3 finite numbers (got {position!r})") from exc
     if point.shape != (3,) or not np.all(np.isfinite(point)):
         raise TargetError(f"{what} must be 3 finite numbers (got {position!r})")
+    check_rope_at_rest(params, point, what)
+    return point
+
+
+def check_rope_at_rest(params: HoistParams, point: np.ndarray, what: str) -> None:
+    """Raise TargetError naming ``what`` unless the load at rest at ``point`` (3,) m hangs on
+    a rope L = −z within the winch's range."""
     if not params.length_min <= -point[2] <= params.length_max:
         raise TargetError(
             f"{what} z = {point[2]:.4g} m: at rest the rope would be L = −z = "
             f"{-point[2]:.4g} m, outside the winch's range "
             f"[{params.length_min:.4g}, {params.length_max:.4g}] m"
         )
-    return point

@@ -29,12 +29,18 @@ from functools import cache, cached_property
 import casadi as ca
 import numpy as np
 
-from controller.hoist_plan import MIN_TENSION_FRACTION, lead_smoothing, path_violation
+from controller.hoist_plan import (
+    MIN_TENSION_FRACTION,
+    check_rope_at_rest,
+    lead_smoothing,
+    path_violation,
+)
 from controller.reference import (
     ReferenceSamples,
-    TargetError,
     horizontal_accel_cap,
+    horizontal_headroom,
     payload_shaping,
+    sway_accel_cap,
 )
 from controller.settings import ControllerSettings, DriveSettings, Limits
 from model import NU, NX, VEL, Plant, PlantParams, SettingsError, zoh
@@ -228,7 +234,7 @@ class PoleModel:
         """The largest horizontal acceleration a move may ask for, m/s² (in speed mode
         the sway's bound alone: the limits bound setpoints, not forces)."""
         if self.drive.mode == "speed":
-            return _sway_accel_cap(self.params.g, settings)
+            return sway_accel_cap(settings.limits, settings.reference, self.params.g)
         return horizontal_accel_cap(settings.limits, settings.reference, self.params)
 
 
@@ -362,14 +368,8 @@ class HoistModel:
 
     def check_target(self, target: np.ndarray, limits: Limits) -> None:
         """Raise TargetError unless the load at rest at ``target`` hangs on a rope within
-        the winch's range."""
-        p = self.params
-        if not p.length_min <= -target[2] <= p.length_max:
-            raise TargetError(
-                f"target z = {target[2]:.4g} m: at rest the rope would be L = −z = "
-                f"{-target[2]:.4g} m, outside the winch's range "
-                f"[{p.length_min:.4g}, {p.length_max:.4g}] m"
-            )
+        the winch's range (controller.hoist_plan.check_rope_at_rest)."""
+        check_rope_at_rest(self.params, target, "target")
 
     def path_violation(self, s: ReferenceSamples, times, settings: ControllerSettings):
         """The first limit the crane breaks along the load's path samples ``s`` (at
@@ -402,14 +402,13 @@ class HoistModel:
         if self.drive.mode == "speed":
             p = self.params
             return _speed_mode_smoothing(p.length_max, p.g, settings), None
-        lim = settings.limits
-        trolley = min(-lim.force_min[0], lim.force_max[0], -lim.force_min[1], lim.force_max[1])
+        trolley = horizontal_headroom(settings.limits)
         return lead_smoothing(self.params, trolley, settings.reference), None
 
     def accel_cap(self, settings: ControllerSettings) -> float:
         """The largest horizontal acceleration a move may ask for, m/s²: the load's lean
         stays within 80 % of the sway limit (the rope's tension floor is the path check's)."""
-        return _sway_accel_cap(self.params.g, settings)
+        return sway_accel_cap(settings.limits, settings.reference, self.params.g)
 
 
 def _speed_mode_smoothing(length: float, g: float, settings: ControllerSettings) -> float:
@@ -426,13 +425,6 @@ def _speed_mode_smoothing(length: float, g: float, settings: ControllerSettings)
     accel = min(drive.max_accel[0], drive.max_accel[1])
     lead = 2.0 * length * jerk / (g * SPEED_LEAD_SHARE * accel)
     return max(lead, 2.0 * max(settings.dt, drive.time_constant_s))
-
-
-def _sway_accel_cap(g: float, settings: ControllerSettings) -> float:
-    """The horizontal acceleration whose lean, with the vertical acceleration limit working
-    against gravity, is 80 % of the sway limit, m/s² (controller.reference's first cap)."""
-    lift = max(g - settings.reference.acceleration[2], 0.1 * g)
-    return float(lift * np.tan(np.radians(0.8 * settings.limits.sway_deg)))
 
 
 #: What the controller's parts take as a plant: its parameters or its model.

@@ -94,10 +94,16 @@ def horizontal_accel_cap(limits: Limits, reference: ReferenceLimits, plant: Plan
     feedback; and 80 % of the horizontal force headroom over the total mass, so the
     reference never asks for more than the MPC may give.
     """
-    by_force = 0.8 * max(_horizontal_headroom(limits), 0.0) / plant.total_mass
-    lift = max(plant.g - reference.acceleration[2], 0.1 * plant.g)
-    by_sway = lift * np.tan(np.radians(0.8 * limits.sway_deg))
-    return float(min(by_sway, by_force))
+    by_force = 0.8 * max(horizontal_headroom(limits), 0.0) / plant.total_mass
+    return float(min(sway_accel_cap(limits, reference, plant.g), by_force))
+
+
+def sway_accel_cap(limits: Limits, reference: ReferenceLimits, g: float) -> float:
+    """The horizontal acceleration, m/s², whose lean atan(a/(g − a_z)), with the vertical
+    acceleration limit a_z working against gravity g m/s² (a lowering that brakes), is 80 %
+    of the sway limit: the cap a move's planned sway leaves room for feedback under."""
+    lift = max(g - reference.acceleration[2], 0.1 * g)
+    return float(lift * np.tan(np.radians(0.8 * limits.sway_deg)))
 
 
 def payload_shaping(
@@ -116,7 +122,7 @@ def payload_shaping(
     an instant-acceleration one: least at j* = √(a/(1.25·k)), so the jerk is
     capped there. τ is at least two control periods.
     """
-    headroom = max(_horizontal_headroom(limits), 1e-9)
+    headroom = max(horizontal_headroom(limits), 1e-9)
     accel = min(
         max(reference.acceleration[0], reference.acceleration[1]),
         horizontal_accel_cap(limits, reference, plant),
@@ -128,7 +134,7 @@ def payload_shaping(
     return float(max(k * jerk, 2.0 * dt)), jerk_cap
 
 
-def _horizontal_headroom(limits: Limits) -> float:
+def horizontal_headroom(limits: Limits) -> float:
     """The smallest horizontal force bound, N."""
     return min(-limits.force_min[0], limits.force_max[0], -limits.force_min[1], limits.force_max[1])
 

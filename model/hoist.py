@@ -35,7 +35,7 @@ from numbers import Real
 import casadi as ca
 import numpy as np
 
-from model.geometry import NU, NX, SWAY
+from model.geometry import NU, NX, SWAY, sphere_position
 from model.params import SettingsError
 from model.plant import (
     DOMAIN_MARGIN,
@@ -212,3 +212,12 @@ class HoistPlant:
         """Continuous Jacobians (A (10,10), B (10,3)) of ``dynamics`` at (x, u), f_s = 0."""
         A, B, _ = self.functions.jacobians(*self._args(x, u, None))
         return np.array(A), np.array(B)
+
+
+def load_position(x) -> np.ndarray:
+    """The load's position r_B (..., 3), m, of states x (..., 10): the trolley at height 0,
+    the load hanging on the rope of x[LENGTH] (model.geometry.sphere_position)."""
+    hung = np.array(x, dtype=float, copy=True)
+    length = hung[..., LENGTH].copy()
+    hung[..., LENGTH] = 0.0  # the pivot's height; the length goes in below
+    return sphere_position(hung, length, -1.0)

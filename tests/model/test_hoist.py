@@ -23,7 +23,7 @@ import pytest
 
 import model
 from model import NU, NX, SWAY, SWAY_RATE, VEL
-from model.hoist import HoistParams, HoistPlant, hoist_functions
+from model.hoist import HoistParams, HoistPlant, hoist_functions, load_position
 from tests.model.derivatives import central_difference
 from tests.model.rk4 import rk4_step
 
@@ -147,6 +147,7 @@ def test_load_position_and_jacobian_are_the_hanging_kinematics():
     q = x[:, [0, 1, 2, 6, 7]]
     r_b = np.array(f.load_position.map(len(q))(q.T)).T
     np.testing.assert_allclose(r_b, hand_load_position(x), rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(load_position(x), r_b, rtol=1e-14, atol=1e-14)  # numpy's
     assert np.all(r_b[:, 2] < 0)  # below the trolley
     # |r_B − r_T| = L: the rope's length is the coordinate L
     np.testing.assert_allclose(
