@@ -36,11 +36,22 @@ toxiproxy: $(TOXIPROXY)
 demo: install
 	$(BIN)/antisway run --config config/default.yaml --scenario config/scenarios/single_move.yaml --lockstep
 
+# The suite in two parts: everything else on two workers, then the tests marked `alone`
+# (they judge pacing or control quality on the wall clock) one after another with the
+# machine to themselves. Under xdist an `alone` test waits for the other worker's test
+# to end (tests/conftest.py's lock), which idled a worker for up to a minute. Both parts
+# run whatever the first gave; the suite fails if either did.
+PYTEST := $(BIN)/pytest -q -p no:cacheprovider
+SHARED := -n 2 --dist worksteal
+
+SUITE := $(PYTEST) $(SHARED) -m 'not alone'; shared=$$?; $(PYTEST) -p no:xdist -m alone; \
+	alone=$$?; [ $$shared -eq 0 ] && [ $$alone -eq 0 ]
+
 test: install toxiproxy
-	$(BIN)/pytest -q -n 2 --dist worksteal
+	$(SUITE)
 
 test-quick: install
-	$(BIN)/pytest -q -n 2 --dist worksteal -m 'not slow'
+	$(PYTEST) $(SHARED) -m 'not slow'
 
 # The suite STRESS_RUNS times back to back with two busy processes beside it (issue 22's
 # stress run, about an hour for five); a line per run in runs/stress/summary.txt, each
@@ -51,7 +62,7 @@ stress: install toxiproxy
 	$(BIN)/python -c 'while True: pass' & b1=$$!; $(BIN)/python -c 'while True: pass' & b2=$$!; \
 	trap 'kill $$b1 $$b2' EXIT; failed=0; \
 	for i in $$(seq $(STRESS_RUNS)); do \
-	  $(BIN)/pytest -q -n 2 --dist worksteal -p no:cacheprovider > runs/stress/run$$i.log 2>&1; rc=$$?; \
+	  ( $(SUITE) ) > runs/stress/run$$i.log 2>&1; rc=$$?; \
 	  echo "$$(date -u +%FT%TZ) $$(git rev-parse --short HEAD) run $$i rc $$rc: $$(tail -n 1 runs/stress/run$$i.log)" \
 	    | tee -a runs/stress/summary.txt; \
 	  [ $$rc -eq 0 ] || failed=$$((failed + 1)); \
