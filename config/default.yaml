@@ -33,7 +33,8 @@ sensors:
 #     cases missed, 0.37° worst);
 #   estimator.sphere_force_drift 0.001 N/√s (the default 0.003): the steady push the
 #     filter reads from the steps moves the lean the MPC holds, and so the pole.
-# With 20 ms of round trip nobody configured the pole holds within 0.07° (0.12° before).
+# With 20 ms of round trip nobody configured the pole peaks at 0.07–0.10° at rest on a
+# quiet machine (0.12° before these three), 0.13–0.19° on a loaded one (docs/faults.md).
 controller:
   weights:
     sway: 3200.0
