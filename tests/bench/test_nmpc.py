@@ -1,16 +1,16 @@
 """The nonlinear-MPC peer (bench/nmpc.py): CasADi's Opti and IPOPT on the nonlinear plant,
 in the real closed loop with the nonlinear simulator (no mocks).
 
-* On the crane (perfect sensors, deterministic), a 0.5 m move along x from rest: the
-  trolley arrives within 1 cm, the sway left two seconds after the reference ends is
-  small, every force is inside the box, and IPOPT solves every step.
-* With the x force limited to ±LIMIT_N, which binds, the forces stay inside it and the
-  trolley still arrives, later.
+* On the crane (perfect sensors, deterministic), a 0.5 m move along x from rest with
+  the x force limited to ±LIMIT_N, which binds: the forces stay inside the box, the
+  trolley still arrives within 1 cm, later, the sway left two seconds after the
+  reference ends is small, and IPOPT solves every step. (Without the limit ``make bench``
+  runs it: bench/quality.py's NMPC rows.)
 * The model it predicts with is the plant: one shooting interval (one RK4 step of
   0.05 s) from a random state matches the simulator's step to RK4's accuracy there.
 
 The closed loops re-solve the NLP every 20 ms period (a solve takes ~0.1 s of wall time
-here): the two runs are kept to a few seconds of sim time.
+here, 0.15 s in the suite): the one run is kept to a few seconds of sim time.
 """
 
 from __future__ import annotations
@@ -55,57 +55,44 @@ def in_box(u, cfg) -> bool:
     return bool(np.all(u >= np.asarray(lim.force_min)) and np.all(u <= np.asarray(lim.force_max)))
 
 
-def test_crane_move_arrives_without_residual_sway():
-    cfg = crane()
-    end = reference_duration(cfg, TARGET)  # 2.27 s
+def test_a_crane_move_under_a_binding_force_limit_arrives_without_residual_sway():
+    """One closed loop (each re-solves the NLP 50 times a second, ~0.15 s a solve: one
+    run, not two): with the x force limited to ±LIMIT_N, which binds, every force stays
+    inside the box, the trolley arrives later than the reference it cannot follow, and
+    the sway left two seconds after the reference ends is small."""
+    cfg = crane(
+        f"controller.limits.force_min=[{-LIMIT_N}, -60.0, 0.0]",
+        f"controller.limits.force_max=[{LIMIT_N}, 60.0, 250.0]",
+    )
+    end = reference_duration(cfg, TARGET)  # 2.67 s (the reference's own limits follow)
     peer = NMPCPeer(cfg)
     trace = run_loop(cfg, TARGET, end + RESIDUAL_AFTER_S + RESIDUAL_WINDOW_S, controller=peer)
     steps = len(trace.t)
     assert trace.fault is None
     assert len(peer.solve_s) == len(peer.iterations) == steps
+    ux = trace.u[:, 0]
+    at_limit = int(np.sum(np.abs(ux) >= LIMIT_N - 1e-6))
+    arrival = first_within(trace)
     error = np.linalg.norm(trace.final[POS] - np.asarray(TARGET))
     residual = residual_sway(trace.t, trace.sway_deg, trace.reference_end + RESIDUAL_AFTER_S)
     solve = spread(peer.solve_s)
     print(
-        f"\nNMPC crane move: error {1e3 * error:.3f} mm, within 1 cm from "
-        f"{first_within(trace):.2f} s (reference {end:.2f} s), residual {residual:.3f}°, "
-        f"peak sway {trace.sway_deg.max():.2f}°, peak |u_x| {np.abs(trace.u[:, 0]).max():.1f} N,"
-        f" solve median {1e3 * solve.median:.1f} ms, p99 {1e3 * solve.p99:.1f} ms, "
-        f"iterations {spread(peer.iterations)}, failures {peer.failures}"
+        f"\nNMPC crane move at ±{LIMIT_N} N: {at_limit} steps at the limit, error "
+        f"{1e3 * error:.3f} mm, within 1 cm from {arrival:.2f} s (reference {end:.2f} s), "
+        f"residual {residual:.3f}°, peak sway {trace.sway_deg.max():.2f}°, solve median "
+        f"{1e3 * solve.median:.1f} ms, p99 {1e3 * solve.p99:.1f} ms, iterations "
+        f"{spread(peer.iterations)}, failures {peer.failures}"
     )
-    assert error < 0.01
-    # Measured: 0.041° from 2 s after the reference ends (the next peak of |sway|, at
-    # 5.2 s, 0.027°; 0.17° from 0.5 s after, where the trolley catches up its 18 mm lag).
-    assert residual < 0.2
-    assert in_box(trace.u, cfg)
-    assert peer.force_excess < 1e-6  # N, IPOPT's own first input, before the clip
-    # Measured: no failure (Solve_Succeeded every step, 6 iterations median, 8 max).
-    assert peer.failures <= 2
-
-
-def test_a_binding_force_limit_holds_and_the_move_still_arrives():
-    cfg = crane(
-        f"controller.limits.force_min=[{-LIMIT_N}, -60.0, 0.0]",
-        f"controller.limits.force_max=[{LIMIT_N}, 60.0, 250.0]",
-    )
-    peer = NMPCPeer(cfg)
-    trace = run_loop(cfg, TARGET, 4.0, controller=peer)
-    ux = trace.u[:, 0]
-    at_limit = int(np.sum(np.abs(ux) >= LIMIT_N - 1e-6))
-    arrival = first_within(trace)
-    print(
-        f"\nNMPC at ±{LIMIT_N} N: {at_limit} steps at the limit, within 1 cm from "
-        f"{arrival:.2f} s, final error {1e3 * np.linalg.norm(trace.final[POS] - TARGET):.2f} mm,"
-        f" failures {peer.failures}"
-    )
-    # Measured: 31 steps at the limit, within 1 cm from 3.36 s (the unconstrained move
-    # from 3.02 s), 0.01 mm off at 4 s, no failure.
+    # Measured: 31 steps at the limit, within 1 cm from 3.36 s (reference 2.67 s), 0.14 mm
+    # off at the end, residual 0.030° from 2 s after the reference ends (0.17° from 1 s
+    # after), no failure (Solve_Succeeded every step, 6 iterations median).
     assert at_limit >= 10  # it binds
     assert in_box(trace.u, cfg)
-    assert peer.force_excess < 1e-6
-    assert np.linalg.norm(trace.final[POS] - np.asarray(TARGET)) < 0.01
+    assert peer.force_excess < 1e-6  # N, IPOPT's own first input, before the clip
+    assert error < 0.01
     # Later than the reference it cannot follow (0.5 m/s² of 15 kg is 7.5 N).
     assert arrival > trace.reference_end + 0.5
+    assert residual < 0.2
     assert peer.failures <= 2
 
 
