@@ -16,8 +16,10 @@ scenario times, s (sim time minus the run's start ``t0``; 0 in lockstep). The me
   with the controller's own :class:`controller.Reference` from the recorded targets.
 - ``tracking_rmse_m`` — RMS distance of the end-effector (the load) from each ``reference``
   sample.
-- ``max_force_n`` — per axis, the largest |commanded force|; ``force_limit_violations`` —
-  commands outside controller.limits.force_min/max.
+- ``max_force_n`` — per axis, the largest |commanded force|, N; with drives in speed
+  mode (``controller.drive.mode``) None, and ``max_speed_setpoint_m_s`` the largest
+  |speed setpoint| per axis, m/s, instead; ``force_limit_violations`` — commands outside
+  controller.limits.force_min/max (N, or m/s in speed mode).
 - ``loop_latency_us`` — the loop's round trip: the sim's put of a state → its receipt
   of the command answering it, as the sim measured them (``status.round_trips_us``);
   a recording without them (no sim node) falls back to a state's arrival → its
@@ -61,6 +63,7 @@ DETERMINISTIC = (
     "reference_duration_s",
     "tracking_rmse_m",
     "max_force_n",
+    "max_speed_setpoint_m_s",
     "force_limit_violations",
     "laws",
     "targets_rejected",
@@ -169,13 +172,16 @@ def compute_metrics(rec: Recording) -> dict[str, Any]:
     out["tracking_rmse_m"] = _tracking_rmse(s)
 
     limits = cfg.controller.limits
+    peak = peak_force(s.u).tolist() if len(s.u) else None
+    speed = cfg.controller.drive.mode == "speed"
+    out["max_force_n"] = None if speed else peak
+    out["max_speed_setpoint_m_s"] = peak if speed else None
     if len(s.u):
-        out["max_force_n"] = peak_force(s.u).tolist()
         low = s.u < np.asarray(limits.force_min) - 1e-6
         high = s.u > np.asarray(limits.force_max) + 1e-6
         out["force_limit_violations"] = int(np.any(low | high, axis=1).sum())
     else:
-        out["max_force_n"], out["force_limit_violations"] = None, 0
+        out["force_limit_violations"] = 0
     laws: dict[str, int] = {}
     for _, m in s.cmds:
         laws[m.law] = laws.get(m.law, 0) + 1
@@ -320,7 +326,7 @@ def summary(metrics: dict) -> str:
         row("final_position_error_m", metrics["final_position_error_m"], "m"),
         *_rope_rows(metrics, row),
         row("tracking_rmse_m", metrics["tracking_rmse_m"], "m", limit("tracking_rmse_m")),
-        row("max_force_n", " ".join(f"{v:.1f}" for v in metrics["max_force_n"] or []), "N"),
+        _peak_row(metrics, row),
         row(
             "force_limit_violations", metrics["force_limit_violations"], "", "0" if criteria else ""
         ),
@@ -339,6 +345,17 @@ def _rope_rows(metrics: dict, row) -> list[str]:
     if rope is None or rope["min"] is None:
         return []
     return [row("rope_length_m min/max", f"{rope['min']:.3g}/{rope['max']:.3g}", "m")]
+
+
+def _peak_row(metrics: dict, row) -> str:
+    """The summary's row of the commands' peaks: forces, N, or speed setpoints, m/s."""
+    speed = metrics.get("max_speed_setpoint_m_s")
+    key, peak, unit = (
+        ("max_force_n", metrics["max_force_n"], "N")
+        if speed is None
+        else ("max_speed_setpoint_m_s", speed, "m/s")
+    )
+    return row(key, " ".join(f"{v:.{1 if speed is None else 3}f}" for v in peak or []), unit)
 
 
 def _pair(stats: dict) -> str:

@@ -65,6 +65,12 @@ def test_each_hoisting_scenario_passes_and_reports_the_rope(
 
     cfg = load_config(out / "config.yaml")
     assert cfg.controller.drive.mode == cfg.sim.actuator.mode == drive
+    # the commands' peaks in their own unit: speed setpoints, m/s, or forces, N
+    peaks, other = ("max_speed_setpoint_m_s", "max_force_n")[:: 1 if drive == "speed" else -1]
+    assert metrics[other] is None and len(metrics[peaks]) == 3
+    assert np.all(np.asarray(metrics[peaks]) <= np.abs(cfg.controller.limits.force_max) + 1e-9)
+    assert np.asarray(metrics[peaks]).max() > (0.1 if drive == "speed" else 1.0)
+    assert metrics["force_limit_violations"] == 0
     rec = read_recording(out / "recording.mcap")
     last = load_scenario(scenario).targets[-1].position
     # the targets went out, and the controller's status came back, in the target frame
