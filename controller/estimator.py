@@ -203,10 +203,12 @@ class _FilterModel:
     steady: np.ndarray
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=128)
 def _filter_model(model, settings: ControllerSettings, sensors: Sensors) -> _FilterModel:
     """The filter's model (a DARE and a discretisation, milliseconds): a crane's rope that
-    goes back to a length it had, or a re-tune back, costs no rebuild."""
+    goes back to a length it had, or a re-tune back, costs no rebuild. Kept for many (a
+    few kB each): a crane's move prepares the models of every rope length it passes
+    through (controller.schedule.Schedule), and its steps build their filters from here."""
     est = settings.estimator
     dt = settings.dt
     linear = model.linear

@@ -15,7 +15,10 @@
 * the pole length's estimate, which offers a new model (controller/length_model.py);
   applying it, or any re-tune (:meth:`AntiSwayController.prepare`,
   :meth:`AntiSwayController.apply`), rebuilds the QP and the maps off the loop and
-  bends the plan to start from where the payload is.
+  bends the plan to start from where the payload is;
+* the hoisting crane's schedule of linearisations on its rope's length
+  (controller/schedule.py): each planned move prepares those its path passes through, so the
+  step's switch to the rope's next length builds nothing.
 
 What the controller is given is checked first (controller/measurement.py).
 """
@@ -44,6 +47,7 @@ from controller.planning import (
 from controller.plant_models import AnyPlant, HoistModel, PoleModel, plant_model
 from controller.qp import NU, NX, CondensedQP, condensed_qp
 from controller.reference import TargetError
+from controller.schedule import Linearisation, Schedule
 from controller.settings import ControllerSettings, ReferenceLimits
 from controller.solver import QPSolver
 from controller.step_maps import S_PLAN, S_U, S_Z, StepMaps, step_input
@@ -99,6 +103,9 @@ class Tuning:
     estimator: DisturbanceEstimator | None
     solver: QPSolver | None = field(default=None)  # a new solver when the QP's shape changed
     model: PoleModel | HoistModel | None = field(default=None)  # the model it was built for
+    #: The same plant and settings linearised elsewhere, prepared (the crane's rope
+    #: rescheduled): :meth:`AntiSwayController.apply` swaps it in.
+    prepared: Linearisation | None = field(default=None)
 
 
 class AntiSwayController:
@@ -140,7 +147,12 @@ class AntiSwayController:
         self.estimator = DisturbanceEstimator(self.model, settings, self.sensors)
         self.reference = build_reference(self.model, settings)
         measured = self.sensors.measured()
-        self._correction = Correction(self.qp, new_solver(self.qp, settings))
+        #: The solver the controller set up or took last: a drop-in set in its place
+        #: (:attr:`solver`) keeps its own, its values rewritten at a switch.
+        self._own_solver = new_solver(self.qp, settings)
+        self._correction = Correction(self.qp, self._own_solver)
+        self._schedule = Schedule(self.plant, settings, self.sensors)
+        self._lin: Linearisation | None = None  # the prepared one stepping now, if any
         self._length = (
             LengthModel.for_rig(self.plant, settings, measured, not adapt_in_step)
             if self.model.adapts_length
@@ -194,14 +206,17 @@ class AntiSwayController:
         if not self._started:
             self._pending = (target, limits)
             return None
-        return self._plan.move(self._t if t is None else t, target, limits)
+        duration = self._plan.move(self._t if t is None else t, target, limits)
+        self._schedule.prepare_along(self.model, self.reference)
+        return duration
 
     def prepare_target(
         self, position, limits: ReferenceLimits | None = None, t: float | None = None
     ) -> PreparedMove:
         """A move to ``position`` (3,) m to plan off the control path: this checks the
         target and clones the reference (tens of µs); the move's :meth:`PreparedMove.plan`
-        (the cost of :meth:`set_target`) may then run on another thread, and
+        (the cost of :meth:`set_target`, with the linearisations its path passes through)
+        may then run on another thread, and
         :meth:`set_prepared_target` adopts it between two steps. ``t``: when it branches
         off the current path, s (default: the last step's time; a time still ahead when
         it is adopted makes the hand-over exact).
@@ -211,7 +226,8 @@ class AntiSwayController:
         """
         target = self._checked_target(position)
         when = self._t if t is None else t
-        return PreparedMove(self._plan, self.reference.clone(), target, limits, when)
+        along = functools.partial(self._schedule.prepare_along, self.model)
+        return PreparedMove(self._plan, self.reference.clone(), target, limits, when, along)
 
     def set_prepared_target(self, move: PreparedMove) -> float | None:
         """Adopt a planned :class:`PreparedMove` (cheap); one made stale since (a move,
@@ -300,6 +316,7 @@ class AntiSwayController:
             if self._pending is not None:
                 try:
                     self._plan.move(t, *self._pending)
+                    self._schedule.prepare_along(self.model, self.reference)
                 except TargetError as exc:  # known only now, from the measured start
                     self.target_error = str(exc)
                 self._pending = None
@@ -413,13 +430,19 @@ class AntiSwayController:
     def prepare(self, settings: ControllerSettings, plant: AnyPlant | None = None) -> Tuning:
         """Build everything a re-tune needs; pure and slow (a DARE, the condensed QP and
         OSQP's set-up: bench/README.md), so call it outside the control loop and hand
-        the result to :meth:`apply`.
+        the result to :meth:`apply`. The same plant and settings linearised elsewhere
+        (the crane's rope rescheduled) take the :class:`Schedule`'s linearisation,
+        prepared when the move was planned (tens of µs; built here if it was not).
 
         Args:
             settings: the new settings.
             plant: a new model (e.g. :meth:`plant_estimate`'s); default: the current one.
         """
         model = plant_model(self.model if plant is None else plant, settings.drive)
+        if model != self.model and self._schedule.serves(model.params, settings):
+            lin = self._schedule.get(model)
+            estimator = DisturbanceEstimator(model, settings, self.sensors)
+            return Tuning(settings, lin.qp, estimator, None, model, lin)
         qp = condensed_qp(model, settings)
         same_shape = qp.A.shape == self.qp.A.shape and qp.A.nnz == self.qp.A.nnz
         solver = None if same_shape else new_solver(qp, settings)
@@ -427,8 +450,16 @@ class AntiSwayController:
         return Tuning(settings, qp, estimator, solver, model)
 
     def apply(self, tuning: Tuning) -> None:
-        """Switch to a prepared re-tune before the next step (cheap: values in place)."""
+        """Switch to a prepared re-tune before the next step (cheap: values in place; a
+        prepared linearisation of the same plant and settings, tens of µs: :meth:`_switch`)."""
+        if tuning.prepared is not None and self._schedule.serves(
+            tuning.model.params, tuning.settings
+        ):
+            self._switch(tuning)
+            return
         self._correction.retuned(tuning.qp, tuning.solver, tuning.settings)
+        if tuning.solver is not None:
+            self._own_solver = tuning.solver
         self.qp = tuning.qp
         # keep what has been learnt, but for the disturbance under another model: it
         # held that model's error (a pole 30 % long, learnt over the first 0.2 s, pulled
@@ -461,6 +492,35 @@ class AntiSwayController:
             self._plan.restart_from(self._t, self._x, self._delay.sent[0])
         elif self._started:  # the same path and flat map: only the plan's terms are new
             self._plan.replan()
+        if not self._schedule.serves(self.plant, self.settings):
+            self._schedule = Schedule(self.plant, self.settings, self.sensors)
+            self._lin = None  # the solver now holds this re-tune's QP, no linearisation's
+
+    def _switch(self, tuning: Tuning) -> None:
+        """:meth:`apply` of a prepared linearisation of the same plant and settings (the
+        crane's rope rescheduled): its QP, OSQP (set up for it: nothing is refactored),
+        maps and check swap in; the filter goes on with its disturbance (the same plant);
+        the plan keeps its stages (``relinearised``: same path, flat map and u_op), so
+        :meth:`plan` and :meth:`forces_ahead` right after it read the same window."""
+        lin = tuning.prepared
+        if self._correction.solver is self._own_solver:
+            if self._lin is not None:
+                self._lin.solver = self._own_solver  # given back to the one it left
+            solver, lin.solver = lin.solver, None
+            # a re-tune's first solve starts from zero (Correction.retuned), so does this
+            solver.warm_start(x=np.zeros(lin.qp.A.shape[1]), y=lin.qp.y_rest)
+            self._correction.solver = self._own_solver = solver
+            self._correction.qp = lin.qp
+            self._lin = lin
+        else:  # a drop-in in its place: its values rewritten, as a re-tune's
+            self._correction.retuned(lin.qp, None, tuning.settings)
+        self.qp = lin.qp
+        tuning.estimator.continue_from(self.estimator)
+        self.estimator = tuning.estimator
+        self._maps = lin.maps  # the last step's plan part ξ* (in self._s) holds: same plan
+        self._check = lin.check
+        self.model = lin.model
+        self._plan.relinearised(lin.model, lin.qp, self.estimator)
 
     def length_estimate(self) -> tuple[float, float] | None:
         """The pole length the samples show and its standard deviation, m (None before

@@ -278,6 +278,23 @@ class PayloadPlan:
         """Plan with a new model from now on (then :meth:`restart_from` the state)."""
         self._model = model
 
+    def relinearised(
+        self, model: HoistModel, qp: CondensedQP, estimator: DisturbanceEstimator
+    ) -> None:
+        """Go on along the same plan with the plant linearised elsewhere (the crane's rope
+        rescheduled): the same flat map, settings and horizon, and a QP of the same u_op,
+        so every filled stage [x*; u* − u_op] holds as it is. Only the drift, the new
+        discretisation's, is recomputed, in place, from the last step's stage on (a few
+        small products: no stage is refilled, where a :meth:`replan` refills a chunk)."""
+        self._model, self._qp, self._estimator = model, qp, estimator
+        for plan, first in ((self._plan, max(self._k - 1, 0)), (self._ready, 0)):
+            if plan is None:
+                continue
+            last = min(plan.filled - 1, plan.steps)
+            if last > first:
+                plan.drift[first:last] = self._drift_of(plan.stage_rows[first : last + 1])
+            plan.drift[-1] = self._drift_of(plan.stage_rows[plan.rest : plan.rest + 2])[0]
+
     def restart_from(self, t: float, x: np.ndarray, u: np.ndarray) -> None:
         """After a new model, bend the plan so it starts from where the payload is: at
         t s, in the state x (10,) under the force u (3,) N last sent.

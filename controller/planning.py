@@ -6,15 +6,19 @@ force trajectory the flat map gives (:class:`controller.payload_plan.PayloadPlan
 (:class:`controller.end_effector_plan.EndEffectorPlan`). Both offer the step the same
 methods: ``terms`` (its feed-forward, its bounds' shift and its plan force), ``done``,
 ``drift_at``, ``window_states``, ``prefill``, ``move``, ``replan``, ``prepare_next``,
-``retuned``, ``model_changed`` and ``restart_from``. The reference's shaping (its moving averages
-and horizontal caps) follows from the same settings and model, here only.
+``retuned``, ``model_changed`` and ``restart_from`` (and the payload plan
+``relinearised``, for the crane's schedule of linearisations: controller.schedule.Schedule).
+The reference's shaping (its moving averages and horizontal caps) follows from the same
+settings and model, here only.
 
 A move can be planned off the control path (:class:`PreparedMove`): on a clone of the
-reference, on another thread, then adopted between two steps.
+reference, on another thread, then adopted between two steps; the same thread prepares
+what else the planned path needs (the crane's linearisations along it).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +67,8 @@ class PreparedMove:
         target: where it goes, (3,) m (checked).
         limits: its per-move limits (None: the configured ones).
         t: the time it branches off the current path, s.
+        along: what to prepare along the planned path, given the clone once the move is
+            planned (the controller's linearisations the path passes through), or None.
         duration: the move's duration, s, once planned (None before, or if refused).
         error: why the plan refused it (None: it did not).
     """
@@ -72,16 +78,21 @@ class PreparedMove:
     target: np.ndarray
     limits: ReferenceLimits | None
     t: float
+    along: Callable[[Reference], None] | None = None
     duration: float | None = None
     error: TargetError | None = None
 
     def plan(self) -> None:
-        """Plan the move on the clone: the cost of a set_target, touching nothing the
-        control thread uses."""
+        """Plan the move on the clone, then prepare what its path needs (``along``): the
+        cost of a set_target, touching nothing the control thread reads until it is
+        whole."""
         try:
             self.duration = self.planner.move(self.t, self.target, self.limits, self.reference)
         except TargetError as exc:
             self.error = exc
+            return
+        if self.along is not None:
+            self.along(self.reference)
 
 
 def build_reference(plant: AnyPlant, settings: ControllerSettings, position=(0.0, 0.0, 0.0)):

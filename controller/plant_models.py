@@ -36,6 +36,7 @@ from controller.hoist_plan import (
     path_violation,
 )
 from controller.reference import (
+    Reference,
     ReferenceSamples,
     horizontal_accel_cap,
     horizontal_headroom,
@@ -60,6 +61,10 @@ SPEED_LEAD_SHARE = 0.5
 #: How far past the midpoint between two linearisations (as a fraction of the grid's
 #: log step) the rope goes before the model switches.
 SCHEDULE_HYSTERESIS = 0.6
+#: How far, as a fraction of its length, the rope's estimate may stray beyond the span a
+#: planned path gives it (its sway taken at the sway limit) when the linearisations along
+#: the path are prepared (HoistModel.linearisations): overshoot, noise (measured: 0.4 %).
+SCHEDULE_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -181,6 +186,11 @@ class PoleModel:
     def rescheduled(self, x) -> None:
         """No other linearisation: the pole's length is fixed (the length estimate
         corrects the model's, controller/length_model.py)."""
+
+    def linearisations(self, reference: Reference, settings: ControllerSettings) -> tuple:
+        """None to prepare along a path: the pole is never rescheduled (its length
+        estimate offers new models: controller/length_model.py)."""
+        return ()
 
     def flat_output(self, x, command, vertical) -> np.ndarray:
         """The path's point and its first four derivatives (5, 3) for a state x (10,)
@@ -325,14 +335,44 @@ class HoistModel:
         length_min·SCHEDULE_RATIO^k nearest the rope, once the rope is more than
         SCHEDULE_HYSTERESIS of a grid step from this model's length (so a rope resting
         between two points does not switch back and forth); None otherwise."""
-        p = self.params
-        length = min(max(float(x[2]), p.length_min), p.length_max)
-        step = math.log(SCHEDULE_RATIO)
-        if abs(math.log(length / self.length)) <= SCHEDULE_HYSTERESIS * step:
+        length = self._in_range(float(x[2]))
+        if abs(math.log(length / self.length)) <= SCHEDULE_HYSTERESIS * math.log(SCHEDULE_RATIO):
             return None
-        k = round(math.log(length / p.length_min) / step)
-        nearest = min(p.length_min * SCHEDULE_RATIO**k, p.length_max)
-        return HoistModel(p, nearest, self.drive)
+        return HoistModel(self.params, self._grid_length(self._grid_index(length)), self.drive)
+
+    def linearisations(
+        self, reference: Reference, settings: ControllerSettings
+    ) -> tuple[HoistModel, ...]:
+        """The models :meth:`rescheduled` may switch to while the load follows the
+        reference's move (from its start to its end, sampled every control period): the
+        grid points nearest each rope length between the load's shallowest depth and its
+        deepest over the cosine of the sway limit (a rope at an angle is longer than the
+        load is deep), widened by SCHEDULE_MARGIN; shortest first."""
+        dt = settings.dt
+        start, end = reference.start_time, reference.end_time()
+        times = np.r_[start + dt * np.arange(max(int((end - start) / dt), 0) + 1), end]
+        depth = -reference.samples_at(times).position[:, 2]
+        lean = math.cos(math.radians(settings.limits.sway_deg))
+        shortest = self._in_range(depth.min() * (1.0 - SCHEDULE_MARGIN))
+        longest = self._in_range(depth.max() / lean * (1.0 + SCHEDULE_MARGIN))
+        lengths = {
+            self._grid_length(k)
+            for k in range(self._grid_index(shortest), self._grid_index(longest) + 1)
+        }
+        return tuple(HoistModel(self.params, length, self.drive) for length in sorted(lengths))
+
+    def _in_range(self, length: float) -> float:
+        """``length`` m held within the winch's range."""
+        return min(max(length, self.params.length_min), self.params.length_max)
+
+    def _grid_index(self, length: float) -> int:
+        """The index k of the schedule's grid point length_min·SCHEDULE_RATIO^k nearest
+        (in log) a rope of ``length`` m."""
+        return round(math.log(length / self.params.length_min) / math.log(SCHEDULE_RATIO))
+
+    def _grid_length(self, k: int) -> float:
+        """The schedule's k-th grid length, m (the winch's longest past its end)."""
+        return min(self.params.length_min * SCHEDULE_RATIO**k, self.params.length_max)
 
     def path_point(self, x) -> tuple[np.ndarray, np.ndarray]:
         """The load's position (3,) m and velocity (3,) m/s in a state x (10,)."""
