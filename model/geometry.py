@@ -56,6 +56,26 @@ def sway_offsets(angles, length: float) -> np.ndarray:
     return h * tan
 
 
+def sway_angle_values(offset: list[float], length: float) -> list[float]:
+    """:func:`sway_angles` for one state's sway offset [x_AB, y_AB] m on a pole (or
+    rope) of ``length`` m: the projected angles [α_x, α_y] rad, the same IEEE operations in
+    the same order on Python floats, so the same bits, with one numpy call where that takes
+    eight (numpy's arctan2 it must stay: its last bit is not always libm's; on the pair at
+    once, it gives each element's bits of a call on that element alone)."""
+    x_ab, y_ab = offset
+    h = math.sqrt(max(length**2 - x_ab * x_ab - y_ab * y_ab, 1e-12 * length**2))
+    return np.arctan2(offset, h).tolist()
+
+
+def sway_offset_values(angles: list[float], length: float) -> tuple[float, float]:
+    """:func:`sway_offsets` for one pair of projected angles [α_x, α_y] rad on a
+    pole (or rope) of ``length`` m: the offset (x_AB, y_AB) m, the same bits (numpy's tan,
+    the rest on Python floats in the same order)."""
+    tan_x, tan_y = np.tan(angles).tolist()
+    h = length / math.sqrt(1.0 + (tan_x * tan_x + tan_y * tan_y))
+    return h * tan_x, h * tan_y
+
+
 def sphere_position(x, length: float, sign: float) -> np.ndarray:
     """The sphere's centre B, m, shape (..., 3): A + (x_AB, y_AB, s·√(l² − x_AB² − y_AB²)),
     s = +1 inverted, −1 hanging (``PlantParams.sign``)."""

@@ -16,6 +16,7 @@ found the step good, makes it count with :meth:`Drive.commit` (a faulty step cha
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -39,12 +40,9 @@ class Drive(ABC):
 
     Attributes:
         integrator: where the step runs (sim/integrator.py).
-        applied: the force (3,) N on the actuated coordinates over the last committed step
-            (before any, the drive's force at the start).
     """
 
     integrator: Backend
-    applied: np.ndarray
 
     def __init__(self, plant: SimPlant, settings: SimSettings, dt: float, rng, start):
         self._dt = dt
@@ -64,9 +62,9 @@ class Drive(ABC):
         for i, array in enumerate(results):
             self._buffer.set_res(i, memoryview(array))
 
-    def _noise(self) -> np.ndarray | None:
-        """This step's force noise (3,) N, or None without noise."""
-        return self._force_std * self._rng.standard_normal(3) if self._noisy else None
+    def _noise(self) -> np.ndarray:
+        """This step's force noise (3,) N (with noise configured: ``_noisy``)."""
+        return self._force_std * self._rng.standard_normal(3)
 
     @abstractmethod
     def step(self, x: np.ndarray, command: np.ndarray, f_s: np.ndarray) -> np.ndarray:
@@ -75,8 +73,14 @@ class Drive(ABC):
 
     @property
     @abstractmethod
-    def end_force(self) -> np.ndarray:
-        """The drive's force (3,) N at the end of the last :meth:`step`."""
+    def applied(self) -> np.ndarray:
+        """The force (3,) N on the actuated coordinates over the last committed step (before
+        any, the drive's force at the start); a new array."""
+
+    @property
+    @abstractmethod
+    def end_force(self) -> Sequence[float]:
+        """The drive's force (3 floats) N at the end of the last :meth:`step` (read only)."""
 
     @abstractmethod
     def commit(self) -> None:
@@ -84,20 +88,27 @@ class Drive(ABC):
 
 
 class ForceDrive(Drive):
-    """Force mode: saturation, first-order lag (``lag_s``), noise, then the plant."""
+    """Force mode: saturation, first-order lag (``lag_s``), noise, then the plant.
+
+    The few operations per axis run on Python floats, several times cheaper than numpy's on
+    arrays of three, and the same IEEE operations in the same order: the same bits.
+    """
 
     def __init__(self, plant: SimPlant, settings: SimSettings, dt: float, rng, start):
         super().__init__(plant, settings, dt, rng, start)
         act = settings.actuator
-        self._force_min = np.array(act.force_min, dtype=float)
-        self._force_max = np.array(act.force_max, dtype=float)
+        self._limits = tuple(
+            (float(low), float(high))
+            for low, high in zip(act.force_min, act.force_max, strict=True)
+        )
         lag_s = act.lag_s
-        self._lag_state = np.clip(start[1], self._force_min, self._force_max)
+        self._lag_state = _clipped(start[1].tolist(), self._limits)
         # Exact over a step with the target s held: y(t) = s + (y0 − s)·exp(−t/τ), whose
         # end is s + (y0 − s)·decay and whose mean is s + (y0 − s)·(τ/dt)(1 − decay).
-        self._lag_decay = np.exp(-dt / lag_s) if lag_s > 0 else 0.0
-        self._lag_mean = lag_s / dt * (1.0 - self._lag_decay) if lag_s > 0 else 0.0
-        self.applied = self._lag_state.copy()
+        decay = np.exp(-dt / lag_s) if lag_s > 0 else 0.0
+        self._lag_decay = float(decay)
+        self._lag_mean = float(lag_s / dt * (1.0 - decay)) if lag_s > 0 else 0.0
+        self._applied = self._lag_state
         self._x_in = np.zeros(model.N_STATES)
         self._u_in = np.zeros(model.N_INPUTS)
         self._fs_in = np.zeros(3)
@@ -108,13 +119,13 @@ class ForceDrive(Drive):
     def step(self, x: np.ndarray, command: np.ndarray, f_s: np.ndarray) -> np.ndarray:
         """The force ``command`` saturated, lagged (the lag's mean over the step) and noisy,
         held over the step."""
-        target = command.clip(self._force_min, self._force_max)
-        gap = self._lag_state - target
-        lag_end = target + gap * self._lag_decay
-        applied = target + gap * self._lag_mean
-        noise = self._noise()
-        if noise is not None:
-            applied = applied + noise
+        decay, mean = self._lag_decay, self._lag_mean
+        target = _clipped(command.tolist(), self._limits)
+        gap = [y0 - s for y0, s in zip(self._lag_state, target, strict=True)]
+        lag_end = [s + g * decay for s, g in zip(target, gap, strict=True)]
+        applied = [s + g * mean for s, g in zip(target, gap, strict=True)]
+        if self._noisy:
+            applied = [a + n for a, n in zip(applied, self._noise().tolist(), strict=True)]
         self._x_in[:] = x
         self._u_in[:] = applied
         self._fs_in[:] = f_s
@@ -123,12 +134,16 @@ class ForceDrive(Drive):
         return self._x_out
 
     @property
-    def end_force(self) -> np.ndarray:
+    def applied(self) -> np.ndarray:
+        return np.array(self._applied)
+
+    @property
+    def end_force(self) -> Sequence[float]:
         """The force held over the step (constant in force mode)."""
         return self._pending[0]
 
     def commit(self) -> None:
-        self.applied, self._lag_state = self._pending
+        self._applied, self._lag_state = self._pending
 
 
 class SpeedDrive(Drive):
@@ -149,20 +164,25 @@ class SpeedDrive(Drive):
         self._n = n
         x0, command, zero = *start, np.zeros(3)  # the force at the start: no noise, no wind
         u0 = drive_force(plant.kind)(x0, command, zero, zero, plant.p, self._drive)
-        self.applied = np.array(u0).reshape(-1)
+        self._applied = np.array(u0).reshape(-1)
 
     def step(self, x: np.ndarray, command: np.ndarray, f_s: np.ndarray) -> np.ndarray:
         """The setpoints ``command`` held over the step, the force noise too; the applied
-        force is the drive's mean over the step (its RK4 quadrature)."""
+        force is the drive's mean over the step (its RK4 quadrature). The force integral's
+        start (``z_in``'s last 3) and, without noise, the noise stay the zeros they were
+        made."""
         self._z_in[: self._n] = x
-        self._z_in[self._n :] = 0.0
         self._v_in[:] = command
-        noise = self._noise()
-        self._w_in[:] = 0.0 if noise is None else noise
+        if self._noisy:
+            self._w_in[:] = self._noise()
         self._fs_in[:] = f_s
         self._evaluate()
         self._pending = (self._z_out[self._n :] / self._dt,)
         return self._z_out[: self._n]
+
+    @property
+    def applied(self) -> np.ndarray:
+        return self._applied.copy()
 
     @property
     def end_force(self) -> np.ndarray:
@@ -170,7 +190,17 @@ class SpeedDrive(Drive):
         return self._u_end
 
     def commit(self) -> None:
-        (self.applied,) = self._pending
+        (self._applied,) = self._pending
+
+
+def _clipped(values: list[float], limits: tuple[tuple[float, float], ...]) -> list[float]:
+    """``values`` clipped to their (low, high) ``limits`` as numpy's ``clip`` does it
+    (max, then min, a tie giving the bound: the same bits, signed zeros too)."""
+    out = []
+    for v, (low, high) in zip(values, limits, strict=True):
+        v = v if v > low else low
+        out.append(v if v < high else high)
+    return out
 
 
 def make_drive(plant: SimPlant, settings: SimSettings, dt: float, rng, start) -> Drive:

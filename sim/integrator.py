@@ -13,22 +13,32 @@ step, the drive vector (sim/speed_drive.py), and the drive's force at the step's
 
 Two forms of the same arithmetic:
 
-- **compiled**: CasADi's C code of one substep, looped ``substeps`` times (``mapaccum``),
-  built with the machine's C compiler into a shared library and loaded with
-  ``casadi.external``;
+- **compiled**: CasADi's C code of one substep (its common subexpressions shared), looped
+  ``substeps`` times (``mapaccum``), built with the machine's C compiler into a shared
+  library and loaded with ``casadi.external``;
 - **casadi**: the same substep unrolled into one SX function and run by CasADi's virtual
   machine, where no compiler is found (or it fails, with a warning).
 
-Both apply the same IEEE operations to the same operands in the same order (the C is
-built without fused multiply-adds), so they give the same bits (tests/sim/test_integrator.py,
-tests/sim/test_hoist_sim.py).
+Both apply the same IEEE operations to the same operands in the same order, so they give
+the same bits (tests/sim/test_integrator.py, tests/sim/test_hoist_sim.py): the C is built
+without fused multiply-adds and without fast-math, and its ``fmin``/``fmax`` (the speed
+drive's clips) are the virtual machine's (:data:`_PRELUDE`). What makes it fast, all
+without changing a bit (instructions per step 35 k -> 22 k in force mode, 58 k -> 31 k in
+speed mode; python -m bench.sim_step's medians on this project's 2-core machine, busy,
+9.8 -> 7.2 µs and 15-20 -> 9 µs): the substep's shared subexpressions (16 % fewer
+operations in force mode, 33 % in speed mode), ``-O3``, and no function calls inside the
+arithmetic: CasADi's helpers (``casadi_sq``, ``casadi_fmin``) are global functions, which
+a shared library calls through its PLT, spilling every live register at each call, unless
+static (the code generator's ``static_aux``); ``fmin``/``fmax`` are libm calls unless
+given inline; and ``sqrt`` keeps a branch to libm for ``errno`` unless
+``-fno-math-errno``.
 
 The library is cached in ``$ANTISWAY_CACHE`` (default ``$XDG_CACHE_HOME/antisway``, else
 ``~/.cache/antisway``), named by a hash of its C source, the compile flags and the
 platform: a changed plant derivation or CasADi version gets a new file, and processes that
 start together share one (each writes its own temporary file and renames it into
 place). ``make install`` builds the default substeps of every kind (:func:`main`); any
-other is built at its first use, in about a second.
+other is built at its first use, in one to four seconds.
 """
 
 from __future__ import annotations
@@ -56,9 +66,21 @@ from sim.speed_drive import N_DRIVE, drive_force, speed_rhs
 #: Where a step runs: CasADi's generated C, compiled here, or CasADi's virtual machine.
 Backend = Literal["compiled", "casadi"]
 
-#: The compile command after the compiler: optimised, position independent, a shared
-#: library, and no contraction of a·b + c into one rounding (which would change the bits).
-COMPILE_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+#: The compile command after the compiler: optimised, no contraction of a·b + c into one
+#: rounding (which would change the bits), ``sqrt`` without its ``errno`` branch (the same
+#: bits), position independent, a shared library.
+COMPILE_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+
+#: C put before CasADi's generated code: ``fmin``/``fmax`` inline and the virtual
+#: machine's: the number that is not NaN, and ``x`` on a tie (so ``fmin(+0., -0.)`` is
+#: +0., where glibc's gives -0.).
+_PRELUDE = """\
+#include <math.h>
+static inline double antisway_fmin(double x, double y) { return (y < x || x != x) ? y : x; }
+static inline double antisway_fmax(double x, double y) { return (y > x || x != x) ? y : x; }
+#define fmin antisway_fmin
+#define fmax antisway_fmax
+"""
 
 #: C compilers tried in this order when ``CC`` is unset.
 COMPILERS = ("cc", "gcc", "clang")
@@ -108,7 +130,7 @@ def _substep(kind: PlantKind, mode: DriveMode = "force") -> ca.Function:
     x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     state = _STATE_NAME[mode]
     names = [state, *(name for name, _ in _INPUTS[mode]), "h"]
-    return ca.Function("rk4", [x, *args, h], [x_next], names, [f"{state}_next"])
+    return ca.Function("rk4", [x, *args, h], [x_next], names, [f"{state}_next"], {"cse": True})
 
 
 def _outputs(kind: PlantKind, mode: DriveMode, end, args) -> tuple[list, list[str]]:
@@ -186,9 +208,11 @@ def cache_dir() -> Path:
 
 
 def _generated_source(function: ca.Function) -> str:
-    generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": False})
+    """The C of ``function``: :data:`_PRELUDE` and CasADi's code, its helpers static."""
+    options = {"with_header": False, "static_aux": True}
+    generator = ca.CodeGenerator(f"{function.name()}.c", options)
     generator.add(function)
-    return generator.dump()
+    return _PRELUDE + generator.dump()
 
 
 def _build(source: str, command: list[str], library: Path) -> None:
@@ -208,7 +232,7 @@ def _build(source: str, command: list[str], library: Path) -> None:
         if result.returncode != 0:
             raise CompileError(
                 f"{shlex.join(command)} failed ({result.returncode}) on the generated "
-                f"step: {result.stderr.strip()[-500:]}"
+                f"code: {result.stderr.strip()[-500:]}"
             )
         os.replace(built, library)
 
@@ -222,13 +246,24 @@ def compiled_step(
 ) -> ca.Function:
     """The compiled step, (x, u, f_s, p, dt) -> x_next (speed mode: as
     :func:`casadi_step`'s), from ``directory``'s cache or built there with ``compiler``
-    first. The cache's key leaves the compiler out: any
-    compiler gives the same bits (IEEE operations, no contraction).
+    first (:func:`compiled_function`).
 
     Raises:
         CompileError: the compiler failed, or the library would not load.
     """
-    function = _looped_step(kind, substeps, mode)
+    return compiled_function(_looped_step(kind, substeps, mode), compiler, directory)
+
+
+def compiled_function(
+    function: ca.Function, compiler: tuple[str, ...], directory: Path
+) -> ca.Function:
+    """``function`` (an SX or MX Function of doubles) as C compiled with ``compiler``, from
+    ``directory``'s cache or built there first. The cache's key leaves the compiler out:
+    any compiler gives the same bits (IEEE operations, no contraction).
+
+    Raises:
+        CompileError: the compiler failed, or the library would not load.
+    """
     source = _generated_source(function)
     key = hashlib.sha256(
         "\0".join([source, *COMPILE_FLAGS, sys.platform, platform.machine()]).encode()

@@ -14,6 +14,7 @@ the offset's rate as l·(rad/s).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from model.geometry import sway_angles, sway_offsets
+from model.geometry import SWAY, sway_angle_values, sway_offset_values
 from model.sensors import CHANNELS, Channel, Sample, Sensors
 
 #: Times within this fraction of a step of a sample or delivery time count as on it.
@@ -73,6 +74,10 @@ class _Reading:
         )
 
 
+def _arrival(item: tuple[float, Sample]) -> float:
+    return item[0]
+
+
 def _rounded(values: list[float], quantum: float) -> list[float]:
     """``values`` rounded to multiples of ``quantum``, halves to even, a zero keeping its
     sign: numpy's ``round(values / quantum) * quantum``, in Python floats."""
@@ -112,39 +117,37 @@ class SensorModel:
         (and keep as :attr:`delivered`) the samples that arrive at t."""
         eps = self._eps
         values = x.tolist()
+        due, queue = self._next, self._in_flight
         for i, reading in enumerate(self._readings):
-            if t < self._next[i] - eps:
+            if t < due[i] - eps:
                 continue
-            self._next[i] = max(self._next[i] + reading.period, t + reading.period - eps)
+            after_due, after_now = due[i] + reading.period, t + reading.period - eps
+            due[i] = after_now if after_now > after_due else after_due
             measured = self._measured(reading, x, values)
             if reading.dropout > 0 and self._rng.random() < reading.dropout:
                 continue
-            self._insert(t + reading.latency, Sample(reading.name, t, measured))
-        queue = self._in_flight
-        if queue and queue[0][0] <= t + eps:
+            # Queued by arrival time (channels of different latencies interleave), after
+            # those that arrive at the same time.
+            item = (t + reading.latency, Sample(reading.name, t, measured))
+            if not queue or queue[-1][0] <= item[0]:
+                queue.append(item)
+            else:
+                bisect.insort_right(queue, item, key=_arrival)
+        now = t + eps
+        if queue and queue[0][0] <= now:
             out = []
-            while queue and queue[0][0] <= t + eps:
+            while queue and queue[0][0] <= now:
                 out.append(queue.popleft()[1])
             self.delivered = tuple(out)
         else:
             self.delivered = ()
         return self.delivered
 
-    def _insert(self, arrival: float, sample: Sample) -> None:
-        """Queue a sample by arrival time (channels of different latencies interleave)."""
-        queue = self._in_flight
-        if not queue or queue[-1][0] <= arrival:
-            queue.append((arrival, sample))
-            return
-        items = sorted([*queue, (arrival, sample)], key=lambda item: item[0])
-        queue.clear()
-        queue.extend(items)
-
     def _measured(self, reading: _Reading, x: np.ndarray, values: list[float]) -> tuple:
         """The channel's reading of the true state x (10,) (``values``: the same as
         floats): noise, then quantisation; the sway's on its angles."""
         if reading.angular:
-            return self._measured_sway(reading, x)
+            return self._measured_sway(reading, x, values)
         out = values[reading.start : reading.stop]
         scale = self._length(x) if reading.per_length else 1.0
         if reading.noise > 0:
@@ -155,12 +158,13 @@ class SensorModel:
             out = _rounded(out, scale * reading.quantum)
         return tuple(out)
 
-    def _measured_sway(self, reading: _Reading, x: np.ndarray) -> tuple:
+    def _measured_sway(self, reading: _Reading, x: np.ndarray, values: list[float]) -> tuple:
         """The sway's reading: its projected angles, noisy and quantised, as offsets."""
         length = self._length(x)
-        angles = sway_angles(x, length)
+        angles = sway_angle_values(values[SWAY], length)
         if reading.noise > 0:
-            angles += reading.noise * self._rng.standard_normal(angles.shape)
+            noise = self._rng.standard_normal(2).tolist()
+            angles = [a + reading.noise * n for a, n in zip(angles, noise, strict=True)]
         if reading.quantum > 0:
-            angles = np.round(angles / reading.quantum) * reading.quantum
-        return tuple(sway_offsets(angles, length).tolist())
+            angles = _rounded(angles, reading.quantum)
+        return sway_offset_values(angles, length)

@@ -138,6 +138,8 @@ class Simulator:
 
         self._travel = tuple(zip(self._travel_min.tolist(), self._travel_max.tolist(), strict=True))
         self._bounded = any(math.isfinite(v) for limits in self._travel for v in limits)
+        what = "force" if settings.actuator.mode == "force" else "speed setpoint"
+        self._command_name = f"{what} command u"
 
         force_rng, self._gust_rng, sensor_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3)
@@ -204,7 +206,7 @@ class Simulator:
         under the initial safe command. In force mode: after delay,
         saturation, lag (its mean over the step) and noise. Before the first step, the
         lag's initial output (the initial safe force, saturated)."""
-        return self._drive.applied.copy()
+        return self._drive.applied
 
     @property
     def sphere_force(self) -> np.ndarray:
@@ -252,8 +254,7 @@ class Simulator:
         state and the fault). Raises ValueError, with the state unchanged, for a
         non-finite or wrong-shaped u; huge finite forces are saturated.
         """
-        what = "force" if self._settings.actuator.mode == "force" else "speed setpoint"
-        command = _vector(u, model.N_INPUTS, f"{what} command u")
+        command = _vector(u, model.N_INPUTS, self._command_name)
         self._hold = None
         self._advance(command)
 
@@ -286,10 +287,10 @@ class Simulator:
             x_next, self._drive.end_force, sphere_force, t_next
         )
         if self._fault is not None:
-            self._sensors.observe(self.t, self._x)
+            self._sensors.observe(t_next, self._x)
             return
         self._x = x_next.copy()
-        self._sensors.observe(self.t, self._x)
+        self._sensors.observe(t_next, self._x)
         if self._fifo:
             self._fifo.popleft()
             self._fifo.append(command)
@@ -312,10 +313,11 @@ class Simulator:
             fault = self._plant.fault_of(x_next, t)
             if fault is not None:
                 return fault
-        if self._bounded and not all(
-            low <= p <= high for p, (low, high) in zip(v[model.POS], self._travel, strict=True)
-        ):
-            return self._end_stop(x_next, t)
+        if self._bounded:
+            (low_0, high_0), (low_1, high_1), (low_2, high_2) = self._travel
+            p_0, p_1, p_2 = v[model.POS]
+            if not (low_0 <= p_0 <= high_0 and low_1 <= p_1 <= high_1 and low_2 <= p_2 <= high_2):
+                return self._end_stop(x_next, t)
         return None
 
     def _end_stop(self, x_next: np.ndarray, t: float) -> Fault | None:

@@ -1,17 +1,27 @@
 """The plant's step (sim/integrator.py): the compiled and the CasADi forms give the same
-bits, both are RK4 of the derived dynamics, the cache, and the fallback without a compiler."""
+bits (both drive modes, and the compiled ``fmin``/``fmax`` on their corner cases), both are
+RK4 of the derived dynamics, the cache, and the fallback without a compiler."""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
 import model
 from model import NX, SWAY, Plant, PlantParams
 from sim import SimSettings, Simulator, integrator
-from sim.integrator import CompileError, casadi_step, compiled_step, find_compiler
+from sim.integrator import (
+    CompileError,
+    casadi_step,
+    compiled_function,
+    compiled_step,
+    find_compiler,
+)
+from sim.speed_drive import drive_vector
 from tests.model.rk4 import rk4_step
 
 SUBSTEPS = 10
@@ -67,6 +77,39 @@ def test_the_compiled_step_gives_the_bits_of_casadis(p, cache):
         a, b = evaluate(compiled, args), evaluate(reference, args)
         assert np.all(np.isfinite(a))
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("kind", ["inverted", "hanging"])
+def test_the_compiled_speed_step_gives_the_bits_of_casadis(kind, cache):
+    """Speed mode's step (the drives' clipped speed loops inside it), with setpoints that
+    saturate the acceleration and the force limits and ones that do not."""
+    p = PLANTS[0] if kind == "inverted" else PLANTS[1]
+    compiled = compiled_step(kind, SUBSTEPS, needs_compiler(), cache, "speed")
+    reference = casadi_step(kind, SUBSTEPS, "speed")
+    drive = drive_vector(SimSettings().actuator)
+    rng = np.random.default_rng(23)
+    for _ in range(200):
+        x, _, f_s, params, dt = random_inputs(rng, p, rng.choice([0.005, 0.02]))
+        z = np.concatenate([x, np.zeros(3)])
+        v_sp, noise = rng.uniform(-3, 3, 3) * rng.choice([0.01, 1.0]), rng.uniform(-1, 1, 3)
+        args = (z, v_sp, noise, f_s, params, drive, dt)
+        for a, b in zip(compiled(*args), reference(*args), strict=True):
+            a, b = np.array(a).reshape(-1), np.array(b).reshape(-1)
+            assert np.all(np.isfinite(a))
+            np.testing.assert_array_equal(a, b)
+
+
+def test_the_compiled_fmin_and_fmax_are_the_virtual_machines(cache):
+    """The C's inline ``fmin``/``fmax`` (sim/integrator.py's prelude) against CasADi's
+    virtual machine on NaNs, infinities and signed zeros, sign bits compared."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    function = ca.Function("minmax", [x, y], [ca.fmin(x, y), ca.fmax(x, y)])
+    compiled = compiled_function(function, needs_compiler(), cache)
+    special = [0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan]
+    for a, b in itertools.product(special, repeat=2):
+        got = [float(v) for v in compiled(a, b)]
+        want = [float(v) for v in function(a, b)]
+        assert np.array(got).tobytes() == np.array(want).tobytes(), (a, b, got, want)
 
 
 @pytest.mark.parametrize("p", PLANTS[:2], ids=lambda p: p.configuration)
