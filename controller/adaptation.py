@@ -1,105 +1,135 @@
 """Online estimate of the pole length from the sensors' samples, with its uncertainty.
 
-The rod can only push or pull along itself, so the sphere's acceleration plus gravity
-points along the pole: horizontally, ``r̈_B = s·o·(g + z̈_B) / h`` per axis, with
-o = (x_AB, y_AB) the sway offset, h = √(l² − |o|²), z_B = z_A + s·h the sphere's height
-and s = +1 inverted, −1 hanging. The sphere is at ``p_A + o``, so integrating twice over
-a window gives, per axis,
+An output-error fit: the sway offsets o = (x_AB, y_AB) the sensor measured are compared
+with those of the pendulum driven by the end-effector's recorded path, simulated at a
+grid of lengths at once. With the end-effector's position p_A(t) given, the offset obeys,
+per axis,
 
-    p_A(τ) + o(τ) = a + b·τ + c·τ² + (1/l)·Φ(τ),    Φ = s·∬ o·(l/h)·(g + z̈_B),
+    ö = k·o − p̈_A + f,
 
-linear in 1/l (l/h = 1/cos θ and z̈_B, the second difference of the sphere's height
-over the window's samples, are taken at the last estimate), with a window's own start
-position and velocity (a, b) and a steady push's acceleration 2c per axis (wind on the
-sphere, or an offset of the sway sensor's zero: both lean the pole without accelerating
-it, and the lean would otherwise read as a length). The push is steady, so c is one
-unknown per axis for the whole fit, not one per window: a window's own parabola would
-take most of what a short window shows (the lean during an acceleration), and a
-noisy sensor's short windows would then say nothing.
+with k the stiffness ∂ẍ_AB/∂x_AB of the plant's acceleration-input form
+(model/acceleration_input.py, the Lagrangian's) linearised at rest, s·(g + z̈_A)/l for a
+sphere on a massless pole (s = +1 inverted: it grows; −1 hanging: it swings), taken at
+the sphere's vertical acceleration and scaled by l/h (the sway's second order, read off
+the measured offsets: :meth:`_Pendulum.simulate`), and f a steady push on the sphere
+(wind), m/s². Between two position samples the path is taken straight, so p̈_A is an
+impulse at each sample and the offset follows the pendulum's own motion in between: the
+simulation is exact for that path, and never differences a noisy sway sample in the
+regression. A window's record is fitted by least squares in its nuisances, which enter
+linearly and are profiled out at each length: the push per axis and, unless the window
+starts with the rig at rest (then the pole rests in the push's lean), the offset and
+the sphere's velocity at its start. What is left, the residual sum of squares as a
+function of ln l, is scanned on a coarse grid over [0.45, 2.2]× the prior length, then
+on a fine one about its least, and a parabola through the fine one gives the estimate
+(its vertex) and its uncertainty (its curvature: the information on ln l, the residual
+sum scaled by the residual variance, itself at least the sensor's datasheet noise, and
+widened for the residuals' correlation from sample to sample). So a
+noisy sensor gives a wide estimate, never a confident wrong one, and the fit comes near
+the Cramér–Rao bound of the samples (a pendulum's phase says more than its lean).
 
 A window grows from its first sway sample: it is fitted once it spans
 :data:`FIRST_FIT_TIME_CONSTANTS` sway time constants √(l/g) of the prior length (and
-:data:`MIN_WINDOW_SAMPLES` samples), refitted as it grows (every
-:data:`REFIT_SAMPLES` samples), and closed at :data:`WINDOW_TIME_CONSTANTS`; then the
-next one starts. So the estimate comes early in the first move (a model corrected late
-costs more than it saves) and grows as precise as a long window's. The least-squares
-fit needs no mass, no force and no model, and never differences a noisy sample in the
-regression: the sensors' noise sits in the left side, and is integrated in Φ. Its
-uncertainty is the regression's (the residuals' variance times the inverse of the
-normal matrix), so a noisy sensor gives a wide estimate, never a confident wrong one. A
-jump of the state (a push) spoils the window it falls in: :meth:`LengthEstimator.reset`
-drops it; a gap in the sway samples closes it. A window that starts with the rig at rest
-(a controller's first step assumes so) is fitted as such, its sphere still and its push
-the first sample's lean, unless its own residuals refute that.
+:data:`MIN_WINDOW_SAMPLES` samples), refitted as it grows (each
+:data:`REFIT_GROWTH` of its span: often early, when the estimate is needed, seldom
+later), and closed at :data:`WINDOW_TIME_CONSTANTS`; a closed
+window is kept as its own estimate and information (a parabola in ln l), to which the
+next windows' fits add theirs. So the estimate comes early in the first move, and grows
+as precise as many windows'. A jump of the state the sway showed (a push) is a kick of
+the sphere's velocity of unknown size between two sway samples, two more nuisances per
+axis (:meth:`LengthEstimator.push`); :meth:`LengthEstimator.reset` drops the window (a
+restart); a gap in the position samples closes it. A
+window that starts with the rig at rest (a controller's first step assumes so) is
+fitted as such, unless its own residuals refute that. Lost or late sway samples cost
+only their share: the simulation runs on the positions' times.
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections import deque
+from dataclasses import dataclass
+from functools import cache
 
+import casadi as ca
 import numpy as np
 
-from model import PlantParams
+from model import NU, NX, PlantParams
+from model.acceleration_input import acceleration_input
 
-#: The fewest sway samples a window is fitted with: the sphere's vertical acceleration is
-#: the second difference of its height over the window's samples, and over 8 (the crane's
-#: half constant at 50 Hz) a 3D move's lift read as a length 3.5 % short, with a 0.6 %
-#: standard deviation (applied: 1.20× where 1.05× without adaptation).
-MIN_WINDOW_SAMPLES = 16
+#: The fewest sway samples a window is fitted with.
+MIN_WINDOW_SAMPLES = 6
 #: A window is first fitted once it spans this many sway time constants sqrt(l/g) of the
 #: prior length (and MIN_WINDOW_SAMPLES samples) ...
 FIRST_FIT_TIME_CONSTANTS = 0.5
-#: ... refitted each time it has gained this many sway samples ...
-REFIT_SAMPLES = 8
-#: ... and closed (its sums kept for good) once it spans this many.
+#: ... refitted each time its span has grown by this share since its last fit (at 25 Hz
+#: and a crane's √(l/g) of 0.32 s: at spans of 0.16, 0.20, 0.24, 0.32, 0.40, 0.48,
+#: 0.60 s, ..., a dozen fits in a window) ...
+REFIT_GROWTH = 0.2
+#: ... and closed (kept as its estimate and information) once it spans this many.
 WINDOW_TIME_CONSTANTS = 4.0
-#: A gap between two sway samples longer than this many times the window's usual
-#: spacing closes the window before it (skipped states, dropouts: the integral over a
-#: longer gap would be coarse; one lost sample is not).
+#: A gap between two position samples longer than this many times the usual spacing
+#: closes the window before it (skipped states: the path across it is not straight).
 GAP = 2.5
+#: The coarse grid's lengths: this many, log-spaced over [LOWEST, HIGHEST]× the prior
+#: (the model's length is held within [1/2, 2]× it).
+COARSE = 41
+LOWEST, HIGHEST = 0.45, 2.2
+#: The fine grid's: this many, about the coarse grid's least or the last estimate
+#: (:meth:`LengthEstimator._profile`).
+FINE = 9
+#: The most lag-one autocorrelation of the residuals the information is widened for.
+MOST_CORRELATION = 0.9
+#: The most pushes a window takes as nuisances before it is dropped.
+MOST_PUSHES = 4
+#: The most fine grids a fit lays (:meth:`LengthEstimator._profile`).
+REFINES = 4
 #: A start at rest is refuted when fitting it so raises the window's residual sum by
 #: more than this many of its residual variances (the four rest terms fixed: χ²₄ is
-#: above 18.5 one time in a thousand).
-REST_REFUTED = 18.5
+#: above 18.5 one time in a thousand of white noise; the pivot encoder's steps are not,
+#: and a balanced pole dithers a step about rest: at 18.5 its rest was refuted in the
+#: first move's 0.2 s, and the estimate, at 0.40 ± 13 % for 0.65 m, came 0.08 s later and
+#: the move settled at 2.1× instead of 1.14×. The camera's rope released swinging 0.05 m
+#: raised it by 90 at its first fit, 0.2 s in, and by thousands from 0.4 s).
+REST_REFUTED = 60.0
 #: A window is fitted only if its sway moves: the standard deviation of its offsets above
 #: this many of the sway sensor's noise σ and of its quantum q, both at least SWAY_FLOOR
 #: (a quantised angle at rest dithers by a step or two, an error that does not average
-#: out). Below, the offsets are
-#: mostly the sensor's own error, which sits in Φ as well as in the left side and pulls
-#: the estimate off (errors in the variables): the pivot encoder's pole held still read
-#: 0.78 ± 0.11 m for 0.5 m, and a node idling before its first move applied 0.5053 m.
+#: out: the pivot encoder's pole held still read 0.78 ± 0.11 m for 0.5 m, and a node
+#: idling before its first move applied 0.5053 m).
 EXCITATION = 3.0
 #: The least noise a sway sensor is taken to have in the excitation above, m of offset
 #: (the filter's floor): an exact sensor's pole held still says nothing either.
 SWAY_FLOOR = 1e-4
-#: The least residual standard deviation the estimate's uncertainty is read from, m. An
-#: exact sensor's first fit, 55 ms into a move, had residuals of 1e-8 m and read
-#: 0.5113 ± 0.0003 m for 0.5 m (a realtime node applied 0.5206 m so): what is off then
-#: is the fit's own approximation, which its residuals do not show. (1e-4 m kept the
-#: inverted pole's 0.3 m moves waiting for the estimate: 1.22-1.37x.)
+#: The least residual standard deviation the estimate's uncertainty is read from, m: an
+#: exact sensor's residuals are the linear model's own error (the sway's second order,
+#: the straight path between samples), which they show only in part.
 RESIDUAL_FLOOR = 1e-5
+#: The least relative standard deviation the estimate reports: the fit's own accuracy
+#: (exact samples of swings of 5–11°, and of a pole leaning 14° in a wind and swinging to
+#: 27°, read lengths 0.006–0.01 % off, up to three of the deviations their residuals
+#: alone gave).
+LEAST_STD = 2e-4
 #: A window whose offset reaches beyond this share of the length (30°, past both
-#: configurations' sway limits) is not fitted: a pole swinging to 50° fitted itself to a
-#: confident 0.572 ± 0.003 m for 0.35 m from exact samples (l/h and z̈_B taken at a length
-#: far off have more than one length that holds).
+#: configurations' sway limits) is not fitted: the linear pendulum does not hold there.
 MAX_SWAY = 0.5
-#: Refits of a window's terms at its own estimate before it is given up (from a length
-#: 30 % off, two or three).
-REFITS = 6
-#: Position samples kept to interpolate at the sway samples' times.
-POSITIONS_KEPT = 512
+#: The rates of the sway's square and of the end-effector's height (the stiffness's
+#: second order) are read off quadratics over this many sway time constants (the pivot
+#: encoder's steps, differenced, made the sphere's vertical acceleration 10 % of g per
+#: sample); the sway's own second order, at twice the pendulum's rate, loses under 2 %.
+SMOOTHING_TIME_CONSTANTS = 0.2
+#: Position samples kept to span the open window.
+POSITIONS_KEPT = 1024
 
 
 class LengthEstimator:
-    """Least-squares estimate of l from position and sway samples.
+    """Output-error estimate of l from position and sway samples.
 
     Args:
-        params: the model's plant (sign of the configuration, g, the prior l).
-        sway_std, sway_quantum: the sway sensor's noise and quantum, rad (datasheet):
-            a window whose sway moves less than :data:`EXCITATION` times either is not
-            fitted.
+        params: the model's plant (its configuration, masses, g, and the prior l the
+            grid of lengths is laid about).
+        sway_std, sway_quantum: the sway sensor's noise and quantum, rad (datasheet): a
+            window whose sway moves less than :data:`EXCITATION` times either is not
+            fitted, and the residual variance is taken as at least their share.
         deferred: a window due for a fit waits for :meth:`fit_pending` (a fit is a
             few milliseconds of numpy: a realtime loop calls it off its control thread;
             the windows are handed over in a thread-safe queue); else :meth:`update`
@@ -114,86 +144,105 @@ class LengthEstimator:
         deferred: bool = False,
     ):
         self._deferred = deferred
-        noise = max(sway_std * params.l, sway_quantum * params.l, SWAY_FLOOR)  # m
-        self._least_sway = EXCITATION * noise
-        # (window, its positions, whether it is closed, whether it started at rest) to
-        # fit, oldest first
-        self._ready: deque[tuple[list | None, tuple | None, bool, bool]] = deque()
-        self._sign = params.sign
-        self._g = params.g
+        self._least_sway = EXCITATION * max(
+            sway_std * params.l, sway_quantum * params.l, SWAY_FLOOR
+        )
+        # the residual variance's floor, m²: the sensor's noise and rounding as offsets
+        self._least_variance = max(
+            (sway_std * params.l) ** 2 + (sway_quantum * params.l) ** 2 / 12.0, RESIDUAL_FLOOR**2
+        )
+        self._pendulum = _Pendulum(params)
         self._prior = params.l
-        self._last_length = params.l  # the terms' length when the fit has none, m
+        self._coarse = math.log(params.l) + np.linspace(
+            math.log(LOWEST), math.log(HIGHEST), COARSE
+        )  # ln l, (COARSE,)
         time_constant = math.sqrt(params.l / params.g)
         self._first_fit_s = FIRST_FIT_TIME_CONSTANTS * time_constant
         self._window_s = WINDOW_TIME_CONSTANTS * time_constant
+        # (the window's samples, the positions and the pushes; whether it is closed;
+        # whether it started at rest) to fit, oldest first; samples None: it says nothing
+        self._ready: deque[tuple[tuple | None, bool, bool]] = deque()
         self._positions: deque[tuple[float, tuple]] = deque(maxlen=POSITIONS_KEPT)
         self._window: list[tuple[float, tuple]] = []  # (t, o (2,)) of the open window
-        self._fitted_samples = 0  # the open window's samples at its last fit
+        self._pushes: list[float] = []  # the times of the pushes within it, s
+        self._fitted_span = 0.0  # the open window's span at its last fit, s
         self._rest_next = False  # the next window starts with the rig at rest
         self._window_at_rest = False  # the open window started with the rig at rest
         self._moments = [0.0, 0.0, 0.0, 0.0]  # the open window's Σo_x, Σo_y, Σo_x², Σo_y²
-        # the fit's normal equations over the closed windows and both axes, in the
-        # unknowns θ = (1/l, c_x, c_y): Σ r rᵀ (3, 3), Σ r ỹ (3,), Σ ỹ², degrees of
-        # freedom; and the open window's own, replaced at each of its fits
-        self._closed = _Sums()
-        self._open = _Sums()
-        self._solved: tuple = (None, None, None)  # (closed, open, their solution)
-        self.windows = 0  # windows closed
+        # the closed windows' information on ln l and its sum times their estimates
+        self._closed = (0.0, 0.0)
+        # the fit with the open window: (ln l, information), or None; and its own
+        self._open: tuple[float, float] | None = None
+        self._open_own: tuple[float, float] | None = None
+        self.windows = 0  # windows closed and kept
 
     @property
     def information(self) -> float:
-        """Σ Φ̃², m²: how much the fit has seen."""
-        return float(self._closed.normal[0, 0] + self._open.normal[0, 0])
+        """The information the fit has on ln l, 1/var(ln l) (0 before any): how much the
+        samples have said."""
+        if self._open is not None:
+            return self._open[1]
+        return self._closed[0]
 
-    def _solution(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """θ = (1/l, c_x, c_y) and its covariance (3, 3) (None before any information),
-        solved once per change of the sums (a loop reads the length and its deviation
-        every step)."""
-        closed, open_ = self._closed, self._open
-        solved = self._solved
-        if solved[0] is closed and solved[1] is open_:
-            return solved[2]
-        self._solved = (closed, open_, _solve(closed.plus(open_)))
-        return self._solved[2]
+    def _estimate(self) -> tuple[float, float] | None:
+        """(ln l, its information), or None before any."""
+        if self._open is not None:
+            return self._open
+        information, weighted = self._closed
+        return None if information <= 0.0 else (weighted / information, information)
 
     @property
     def length(self) -> float | None:
         """The estimated length, m (None before any information)."""
-        solution = self._solution()
-        if solution is None or solution[0][0] <= 0.0:
-            return None
-        return float(1.0 / solution[0][0])
+        estimate = self._estimate()
+        return None if estimate is None else math.exp(estimate[0])
 
     @property
     def std(self) -> float | None:
-        """The estimate's standard deviation, m (None without an estimate)."""
-        solution = self._solution()
-        if solution is None or solution[0][0] <= 0.0:
+        """The estimate's standard deviation, m (None without an estimate): from the
+        information, and at least :data:`LEAST_STD` of the length."""
+        estimate = self._estimate()
+        if estimate is None:
             return None
-        theta, covariance = solution
-        return float(math.sqrt(covariance[0, 0]) / theta[0] ** 2)
+        return math.exp(estimate[0]) * max(1.0 / math.sqrt(estimate[1]), LEAST_STD)
 
     def reset(self, at_rest: bool = False) -> None:
-        """Forget the window being gathered (after a jump); keep the fit.
+        """Forget the window being gathered (after a jump); keep the closed windows.
 
         Args:
-            at_rest: the rig is at rest (the trolley and the pole still) as the next
-                window starts, as a controller's first step assumes: that window's
-                sphere starts still and its first sway sample is the steady push's
-                lean, which the fit takes where the data do not refute it.
+            at_rest: the rig is at rest (the end-effector and the pole still) as the next
+                window starts, as a controller's first step assumes: that window's sphere
+                starts still at its offset, which the fit takes where the data do not
+                refute it.
         """
         self._window = []
-        self._fitted_samples = 0
+        self._pushes = []
+        self._fitted_span = 0.0
         self._moments = [0.0, 0.0, 0.0, 0.0]
-        self._open = _Sums()
+        self._open = self._open_own = None
         self._rest_next = at_rest
         self._window_at_rest = False
+
+    def push(self, t: float) -> None:
+        """A jump of the state that the sway sample measured at ``t`` s showed (a push
+        on the pole, as the state estimate saw it), so it came after the window's sway
+        sample before: the open window takes the sphere's velocity changes at both
+        samples' times as nuisances (a kick between them, to first order in its time),
+        up to :data:`MOST_PUSHES` pushes; beyond, the window is dropped
+        (:meth:`reset`). Before any window, the next one does not start at rest."""
+        if not self._window:
+            self._rest_next = False
+        elif len(self._pushes) >= 2 * MOST_PUSHES:
+            self.reset()
+        else:
+            before = [s for s, _ in self._window if s < t - 1e-9]
+            self._pushes.extend([before[-1] if before else t, t])
 
     def update(self, samples) -> None:
         """Take one period's samples (any channels; position and sway are used)."""
         for sample in samples:
             if sample.channel == "position":
-                self._positions.append((sample.t, sample.values))
+                self._add_position(sample.t, sample.values)
             elif sample.channel == "sway":
                 if not self._positions or sample.t < self._positions[0][0] - 1e-9:
                     continue  # before the first position: the window could not be fitted
@@ -204,7 +253,7 @@ class LengthEstimator:
         span = window[-1][0] - window[0][0]
         closed = span >= self._window_s
         if span < self._first_fit_s or (
-            not closed and len(window) - self._fitted_samples < REFIT_SAMPLES
+            not closed and span < (1.0 + REFIT_GROWTH) * self._fitted_span - 1e-9
         ):
             return
         if self._positions[-1][0] < window[-1][0] - 1e-9:
@@ -217,36 +266,36 @@ class LengthEstimator:
         """Fit the windows handed over since the last call (of an open window, only its
         latest)."""
         while self._ready:
-            window, recent, closed, at_rest = self._ready.popleft()
-            if window is None:  # moved too little, or not fittable: it says nothing
-                self._open = _Sums()
+            record, closed, at_rest = self._ready.popleft()
+            if record is None:  # moved too little, or not fittable: it says nothing
+                self._open = self._open_own = None
             elif closed or not self._ready:
-                self._fit(window, recent, closed, at_rest)
+                self._fit(_Record.of(*record), closed, at_rest)
 
-    def _add_sway(self, t: float, offset: tuple) -> None:
-        """One sway sample into the open window (in time order); a gap closes the window
-        before it, and the sample starts the next."""
-        window = self._window
-        if window and t < window[-1][0]:  # a late sample among the window's
-            window.append((t, offset))
-            window.sort(key=lambda item: item[0])
-            self._add_moments(offset)
-            return
-        if len(window) >= 3:
-            spacing = (window[-1][0] - window[0][0]) / (len(window) - 1)  # the usual
-            if t - window[-1][0] > GAP * spacing:
-                span = window[-1][0] - window[0][0]
-                if len(window) >= MIN_WINDOW_SAMPLES and span >= self._first_fit_s:
+    def _add_position(self, t: float, values: tuple) -> None:
+        """One position sample; a gap since the last closes the open window."""
+        positions = self._positions
+        if len(positions) >= 2 and self._window:
+            usual = positions[-1][0] - positions[-2][0]
+            if t - positions[-1][0] > GAP * usual:
+                window = self._window
+                if (
+                    len(window) >= MIN_WINDOW_SAMPLES
+                    and window[-1][0] - window[0][0] >= self._first_fit_s
+                ):
                     self._hand_over(closed=True)
                 else:
                     self.reset()
-                window = self._window
+        positions.append((t, values))
+
+    def _add_sway(self, t: float, offset: tuple) -> None:
+        """One sway sample into the open window (kept in time order)."""
+        window = self._window
         if not window:
             self._window_at_rest, self._rest_next = self._rest_next, False
         window.append((t, offset))
-        self._add_moments(offset)
-
-    def _add_moments(self, offset: tuple) -> None:
+        if len(window) > 1 and t < window[-2][0]:  # a late sample among the window's
+            window.sort(key=lambda item: item[0])
         m = self._moments
         m[0] += offset[0]
         m[1] += offset[1]
@@ -262,192 +311,401 @@ class LengthEstimator:
         return variance > self._least_sway**2
 
     def _hand_over(self, closed: bool) -> None:
-        """Queue the open window for a fit (a copy of it while it stays open)."""
+        """Queue the open window's record for a fit (or, if it moved too little or its
+        positions are gone, a note that it says nothing); a closed one starts the next."""
         window, at_rest = self._window, self._window_at_rest
-        if not self._moves():  # the sensor's own error, mostly: nothing to fit
-            if closed:  # a rig at rest that did not move is at rest still
-                self.reset(at_rest=at_rest)
-            else:
-                self._fitted_samples = len(window)
-            self._ready.append((None, None, closed, at_rest))
-            return
-        if self._positions[0][0] > window[0][0] + 1e-9:
-            recent = None  # the positions kept do not reach back to the window's start
-        else:
-            recent = tuple(self._positions)  # sliced to the window's by the fit
+        record = None  # copied as they are: the arrays are the fit's to build, off the loop
+        if self._moves() and self._positions[0][0] <= window[0][0] + 1e-9:
+            record = (list(window), tuple(self._positions), list(self._pushes))
         if closed:
-            self._window = []
-            self._fitted_samples = 0
-            self._moments = [0.0, 0.0, 0.0, 0.0]
-            self._window_at_rest = False
+            still = record is None and not self._moves()
+            standing = self._open, self._open_own  # until the window's fit replaces them
+            self.reset(at_rest=at_rest and still)  # a rig at rest that did not move still is
+            if record is not None:
+                self._open, self._open_own = standing
         else:
-            self._fitted_samples = len(window)
-            window = list(window)
-        if recent is not None:
-            self._ready.append((window, recent, closed, at_rest))
-        else:  # it cannot be fitted: it says nothing
-            self._ready.append((None, None, closed, at_rest))
+            self._fitted_span = window[-1][0] - window[0][0]
+        self._ready.append((record, closed, at_rest))
 
-    def _fit(self, window: list, recent: tuple, closed: bool, at_rest: bool) -> None:
-        """One window's least-squares sums (both axes), from its sway samples and the
-        position samples that span it, kept for good if it is ``closed``, else as the
-        open window's. A window ``at_rest`` at its start is fitted as such (its sphere
-        still, its push the first sample's lean) unless its residuals refute that
-        (:data:`REST_REFUTED`)."""
-        times = np.array([t for t, _ in window])
-        offsets = np.array([o for _, o in window])  # (n, 2)
-        reach = MAX_SWAY * (self.length or self._last_length)
-        sums = None  # past MAX_SWAY (a pole near falling) the window says nothing
-        if (offsets * offsets).sum(axis=1).max() <= reach * reach:
-            recent = _since(recent, times[0])
-            t = np.array([t for t, _ in recent])
-            p = np.array([v for _, v in recent])
-            positions = np.column_stack([np.interp(times, t, p[:, i]) for i in range(3)])
-            tau = times - times[0]
-            sums = self._window_sums(tau, offsets, positions, at_rest=False)
-            if at_rest:
-                rested = self._window_sums(tau, offsets, positions, at_rest=True)
-                if rested is not None and (sums is None or not _refutes(sums, rested)):
-                    sums = rested
-        # the open window's sums are this window's (or its earlier part's): replaced
-        self._open = sums if sums is not None and not closed else _Sums()
-        if sums is None:  # too far a swing, or terms that never matched its length
+    def _fit(self, record: _Record, closed: bool, at_rest: bool) -> None:
+        """Fit one window's record: its own estimate and information, kept for good if it
+        is ``closed`` (added to the closed windows'), else joined with theirs as the open
+        window's."""
+        guess = self._open_own or self._estimate()  # where the window's least likely is
+        self._open = self._open_own = None
+        reach = MAX_SWAY * (self.length or self._prior)
+        if np.max(np.sum(record.offsets**2, axis=1)) > reach * reach:
+            return  # past MAX_SWAY (a pole near falling) the window says nothing
+        own = self._profile(record, at_rest, guess)
+        if own is None:
             return
+        information, weighted = self._closed
         if closed:
-            self._closed = self._closed.plus(sums)
+            self._closed = (information + own[1], weighted + own[1] * own[0])
             self.windows += 1
+        else:
+            self._open_own = own
+            total = information + own[1]
+            self._open = ((weighted + own[1] * own[0]) / total, total)
 
-    def _window_sums(self, tau, offsets, positions, at_rest: bool) -> _Sums | None:
-        """A window's sums; the terms taken at the estimate (l/h, z̈_B) are refitted with
-        the window's own estimate until it holds, from the last estimate the fit gave
-        (the prior before any: a window after one a push dropped starts from where the
-        fit was); None if it does not hold within :data:`REFITS` (its terms would belong
-        to another length than its estimate). At rest the sphere's start velocity is
-        none (only its start position is a nuisance) and a row per axis says its start
-        acceleration is none: 2c + Φ̈(0)/l = 0, Φ̈(0) = s·o₀·g, weighed as the data
-        (its noise, that of o₀ times g/l, over the samples' own)."""
-        columns = [np.ones_like(tau)] if at_rest else [np.ones_like(tau), tau]
-        q, _ = np.linalg.qr(np.column_stack(columns))
+    def _profile(
+        self, record: _Record, at_rest: bool, guess: tuple[float, float] | None
+    ) -> tuple[float, float] | None:
+        """The window's own estimate (ln l, information), None where its cost has no
+        least inside the grid.
 
-        def detrended(f):  # off the window's own start (and speed)
-            return f - q @ (q.T @ f)
+        The first grid is a fine one about the ``guess``, ± four of its deviations, if
+        that is sharper than the coarse grid's step (a window's refits, the windows
+        after the first); else, or if no parabola comes of it, the coarse grid, then a
+        fine one about its least, ± a coarse step. A parabola through a fine grid gives
+        the estimate; the grid is laid again ± four of its deviations about it until
+        that is within a factor of four of the grid's (the cost is a parabola near its
+        least only; at most :data:`REFINES` grids), and moved on where the least is at
+        its edge. The information is the parabola's curvature over the residuals'
+        correlation (:meth:`_correlation`). A window ``at_rest`` is fitted so unless its
+        residuals refute it (:data:`REST_REFUTED`, decided on the first grid)."""
+        step = self._coarse[1] - self._coarse[0]
+        decided: list[bool] = []  # whether the window is fitted at rest, once decided
 
-        y_t = detrended(positions[:, :2] + offsets)  # (n, 2)
-        push_t = detrended(tau * tau)  # the regressor of a steady push's c, (n,)
-        length = self.length or self._last_length
-        for _ in range(REFITS):  # until the length the terms are taken at holds
-            phi_t = detrended(self._phi(tau, offsets, positions[:, 2], length))
-            sums = _Sums.of_window(phi_t, push_t, y_t, len(columns))
-            if at_rest:
-                for axis in range(2):
-                    row = np.zeros(3)
-                    row[0] = length * self._sign * offsets[0, axis]
-                    row[1 + axis] = 2.0 * length / self._g
-                    sums = sums.plus(_Sums(np.outer(row, row), np.zeros(3), 0.0, 1))
-            try:
-                total = self._closed.plus(sums)
-                theta = np.linalg.solve(total.normal, total.rhs)
-            except np.linalg.LinAlgError:
-                return sums  # a window alone cannot part a lean from a push yet
-            if theta[0] <= 0.0:  # no length yet (noise): the terms stay at the last one
-                return sums
-            if abs(1.0 / theta[0] / length - 1.0) < 1e-3:
-                self._last_length = 1.0 / theta[0]
-                return sums
-            length = 1.0 / theta[0]
-        return None
+        kicks = 2 * record.terms(self._pendulum.smoothing_s).kicks.size
 
-    def _phi(self, tau, offsets, z_A, length: float) -> np.ndarray:
-        """Φ (n, 2) over a window at the pole length ``length``, m."""
-        h = length * np.sqrt(np.maximum(1.0 - (offsets**2).sum(axis=1) / length**2, 0.25))
-        height = z_A + self._sign * h  # z_B, m
-        vertical = self._g + np.gradient(np.gradient(height, tau), tau)  # g + z̈_B, m/s²
-        return self._sign * _double_integral(tau, offsets * (length / h * vertical)[:, None])
+        def cost(grid):  # χ²: the window's residual sum over its residual variance
+            rest, free, n = self._residuals(record, grid)
+            if not decided:
+                fits_rest = at_rest
+                if at_rest and n > 7 + kicks:
+                    variance = max(free.min() / (n - 7 - kicks), self._least_variance)
+                    fits_rest = rest.min() - free.min() <= REST_REFUTED * variance
+                decided.append(fits_rest)
+            rss, dof = (rest, n - 3 - kicks) if decided[0] else (free, n - 7 - kicks)
+            return rss / max(rss.min() / max(dof, 1), self._least_variance)
+
+        low, high = self._coarse[0], self._coarse[-1]
+
+        def refined(fine):  # the parabola through a fine grid suited to its curvature
+            fit = None
+            for _ in range(REFINES):
+                values = cost(fine)
+                fit = _parabola(fine, values)
+                span = 0.5 * (fine[-1] - fine[0])
+                if fit is None:
+                    j = int(np.argmin(values))
+                    if not 0 < j < FINE - 1 and low <= fine[j] <= high:
+                        fine = fine + (fine[j] - fine[FINE // 2])  # on to where the least is
+                        continue
+                    return None
+                if not low <= fit[0] <= high:
+                    return None  # beyond the grid: no length holds there
+                width = min(4.0 / math.sqrt(fit[1]), 0.5 * (high - low))  # four deviations
+                if 0.25 * span <= width <= 4.0 * span:
+                    break
+                fine = fit[0] + np.linspace(-width, width, FINE)
+            if fit is None:
+                return None
+            return fit[0], fit[1] / self._correlation(record, fit[0], decided[0])
+
+        if guess is not None and guess[1] * step * step > 1.0:
+            fit = refined(guess[0] + np.linspace(-4.0, 4.0, FINE) / math.sqrt(guess[1]))
+            if fit is not None:
+                return fit
+        values = cost(self._coarse)
+        j = int(np.argmin(values))
+        if j == 0 or j == COARSE - 1:
+            return None  # beyond the grid: no length holds there
+        centre = _vertex(self._coarse[j - 1 : j + 2], values[j - 1 : j + 2])
+        return refined(centre + np.linspace(-step, step, FINE))
+
+    def _correlation(self, record: _Record, x: float, at_rest: bool) -> float:
+        """How much the residuals' correlation from sample to sample widens the estimate,
+        (1 + ρ)/(1 − ρ) ≥ 1 with ρ their lag-one autocorrelation at ln l = x (pooled over
+        both axes, at most :data:`MOST_CORRELATION`): a quantised sway, or the model's
+        own error, is not white, and n correlated samples say what fewer independent
+        ones would."""
+        forced, bases = self._pendulum.simulate(np.array([math.exp(x)]), record)
+        y = record.offsets - forced[:, 0, :]  # (n_s, 2)
+        columns = np.concatenate(
+            [bases[:, 0, 3:4] if at_rest else bases[:, 0, :3], bases[:, 0, 4:]], axis=1
+        )
+        residual = y - columns @ np.linalg.lstsq(columns, y, rcond=None)[0]
+        power = float(np.sum(residual * residual))
+        if power <= 0.0:
+            return 1.0
+        rho = min(float(np.sum(residual[1:] * residual[:-1])) / power, MOST_CORRELATION)
+        return max((1.0 + rho) / (1.0 - rho), 1.0)
+
+    def _residuals(self, record: _Record, grid: np.ndarray):
+        """The residual sums of squares (n_l,) m² of the window's offsets against the
+        pendulum at each ln l of ``grid`` (n_l,), its nuisances profiled out: started at
+        rest (a steady push per axis, the pole at rest in the lean it holds), and free
+        (the push, the start's offset and the sphere's velocity per axis); and the
+        number of offsets fitted (both axes')."""
+        forced, bases = self._pendulum.simulate(np.exp(grid), record)  # (n_s, n_l, 2 | 4)
+        y = record.offsets[:, None, :] - forced  # (n_s, n_l, 2): what the nuisances explain
+        total = np.einsum("sla,sla->l", y, y)
+        kicks = bases[:, :, 4:]  # (n_s, n_l, n_p)
+        rest = total - _explained(np.concatenate([bases[:, :, 3:4], kicks], axis=2), y)
+        free = total - _explained(np.concatenate([bases[:, :, :3], kicks], axis=2), y)
+        return np.maximum(rest, 0.0), np.maximum(free, 0.0), 2 * record.offsets.shape[0]
 
 
-class _Sums:
-    """A fit's normal equations in θ = (1/l, c_x, c_y): ``normal`` Σ r rᵀ (3, 3),
-    ``rhs`` Σ r ỹ (3,), ``yy`` Σ ỹ² (m²) and its degrees of freedom ``dof``."""
+def _explained(columns: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The sum of squares (n_l,) of y (n_s, n_l, 2) that least squares in the columns
+    (n_s, n_l, c) explains, per length (the same columns for both axes)."""
+    gram = np.einsum("slb,slc->lbc", columns, columns)  # (n_l, c, c)
+    gram += 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(columns.shape[2])
+    cross = np.einsum("slb,sla->lba", columns, y)  # (n_l, c, 2)
+    return np.einsum("lba,lba->l", cross, np.linalg.solve(gram, cross))
 
-    def __init__(self, normal=None, rhs=None, yy: float = 0.0, dof: int = 0):
-        self.normal = np.zeros((3, 3)) if normal is None else normal
-        self.rhs = np.zeros(3) if rhs is None else rhs
-        self.yy = yy
-        self.dof = dof
+
+class _Record:
+    """A window's samples: sway offsets ``offsets`` (n_s, 2) m at ``times`` (n_s,) s, the
+    end-effector's positions ``positions`` (n_k, 3) m at ``knots`` (n_k,) s spanning them
+    (the first at or before the first sway sample, the last at or after the last), and
+    the times (n_p,) s of the sphere's velocity changes the pushes seen within it take
+    (two per push)."""
+
+    def __init__(self, times, offsets, knots, positions, pushes=()):
+        self.times, self.offsets, self.knots, self.positions = times, offsets, knots, positions
+        self.pushes = np.asarray(pushes, dtype=float)
+        self._terms: _Terms | None = None
+
+    def terms(self, smoothing_s: float) -> _Terms:
+        """The record's :class:`_Terms` (once), its rates read off quadratics over
+        ``smoothing_s`` s (:func:`_rates`)."""
+        if self._terms is not None:
+            return self._terms
+        knots, path = self.knots, self.positions
+        h = np.diff(knots)  # (n_int,)
+        if h.size == 0:
+            raise ValueError("a record needs two position samples")
+        # the straight path's chords lie h²·p̈/8 off the path between the knots (h²·p̈/12
+        # on average): driven by knots moved by as much the other way, the pendulum
+        # sees the path's mean, and its offsets at the knots are off by the move
+        bend = np.zeros((knots.size, 2))
+        bend[1:-1] = np.diff(path[:, :2], 2, axis=0) / 12.0
+        velocity = np.diff(path[:, :2] - bend, axis=0) / h[:, None]  # (n_int, 2)
+        jumps = np.zeros((knots.size, 3))
+        jumps[0, :2] = -velocity[0]
+        jumps[1:-1, :2] = -np.diff(velocity, axis=0)
+        jumps[:-1, 2] += 0.5 * h  # a steady unit push (1 m/s²), its share of each interval
+        jumps[1:, 2] += 0.5 * h
+        # the sway's square |o|² at the knots, its rates and the end-effector's vertical
+        # acceleration, through the sensors' noise and quantisation
+        step = float(np.mean(h))
+        r2 = np.interp(knots, self.times, np.sum(self.offsets**2, axis=1))
+        r2_dot, r2_ddot = _rates(r2, step, smoothing_s / step)
+        _, lift = _rates(path[:, 2], step, smoothing_s / step)  # z̈_A
+
+        def mid(f):  # over each interval
+            return 0.5 * (f[1:] + f[:-1])
+
+        at = np.clip(np.searchsorted(knots, self.times, side="right") - 1, 0, knots.size - 2)
+        weight = ((self.times - knots[at]) / h[at])[:, None, None]
+        kicks = np.unique(np.minimum(np.searchsorted(knots, self.pushes - 1e-9), knots.size - 1))
+        self._terms = _Terms(
+            h, jumps, bend, mid(r2), mid(r2_dot), mid(r2_ddot), mid(lift), kicks, at, weight
+        )
+        return self._terms
 
     @classmethod
-    def of_window(cls, phi_t, push_t, y_t, nuisances: int) -> _Sums:
-        """One window's: the x axis' regressors are (Φ̃_x, τ̃², 0), the y axis'
-        (Φ̃_y, 0, τ̃²); Φ̃ (n, 2), τ̃² (n,), ỹ (n, 2), detrended off ``nuisances``
-        terms per axis."""
-        sums = cls(yy=float((y_t * y_t).sum()), dof=2 * (push_t.size - nuisances))
-        for axis in range(2):
-            rows = np.zeros((push_t.size, 3))
-            rows[:, 0] = phi_t[:, axis]
-            rows[:, 1 + axis] = push_t
-            sums.normal += rows.T @ rows
-            sums.rhs += rows.T @ y_t[:, axis]
-        return sums
+    def of(cls, window: list, positions: tuple, pushes: list[float]) -> _Record:
+        """The record of a window's sway samples (t, o (2,)), the position samples
+        (t, p (3,)) kept (reaching back to its first) and its pushes' times."""
+        times = np.array([t for t, _ in window])
+        offsets = np.array([o for _, o in window], dtype=float)
+        knots = np.array([t for t, _ in positions])
+        first = max(int(np.searchsorted(knots, times[0] + 1e-9, side="right")) - 1, 0)
+        last = min(int(np.searchsorted(knots, times[-1] - 1e-9, side="left")), knots.size - 1)
+        kept = [v for _, v in positions[first : last + 1]]
+        return cls(times, offsets, knots[first : last + 1], np.array(kept, dtype=float), pushes)
 
-    def plus(self, other: _Sums) -> _Sums:
-        """Both fits' sums together."""
-        return _Sums(
-            self.normal + other.normal,
-            self.rhs + other.rhs,
-            self.yy + other.yy,
-            self.dof + other.dof,
+
+class _Pendulum:
+    """The linear pendulum driven by a recorded end-effector path, at many lengths at once.
+
+    Its stiffness at rest k(l, z̈_A) = k₀(l) + k₁(l)·z̈_A, 1/s² (affine in z̈_A), is the
+    plant's: ∂ẍ_AB/∂x_AB of the acceleration-input form at rest with the end-effector
+    accelerating at (0, 0, z̈_A), read at the prior length and taken as 1/l elsewhere
+    (the length is a point mass's pendulum's only one; checked against the form at
+    half and twice the prior).
+    """
+
+    def __init__(self, params: PlantParams):
+        self._params = params
+        self.smoothing_s = SMOOTHING_TIME_CONSTANTS * math.sqrt(params.l / params.g)
+        lengths = params.l * np.array([1.0, 0.5, 2.0])
+        vectors = np.array([[params.m_e, params.m_s, length, params.g] for length in lengths]).T
+        k0, k1 = (
+            np.asarray(k).ravel() * lengths for k in _stiffness(params.configuration)(vectors)
         )
+        if not (np.allclose(k0, k0[0], rtol=1e-9) and np.allclose(k1, k1[0], rtol=1e-9)):
+            raise ValueError(f"the {params.configuration} pendulum's stiffness is not as 1/l")
+        self._stiffness = float(k0[0]), float(k1[0])  # k₀·l, k₁·l: m/s², 1
+
+    def simulate(self, lengths: np.ndarray, record: _Record) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets the pendulum at each of ``lengths`` (n_l,) m shows at the record's
+        sway times: forced (n_s, n_l, 2) m, by the path from still at the start (offset
+        0, the sphere at rest), and per length the bases (n_s, n_l, 4 + n_p) of what the
+        nuisances add, per unit: the free motion from an offset of 1 m (rate 0) and from
+        a rate of 1 m/s (offset 0); a steady push on the sphere of 1 m/s² from there;
+        that push from the lean it holds at rest; and a kick of the sphere's velocity by
+        1 m/s at the knot at or after each of the record's push times (one per knot).
+
+        The path is straight between the knots (its velocity u̇_j over interval j), so
+        the offset swings freely within each interval and its rate jumps by
+        −(u̇_j − u̇_{j−1}) at knot j (and starts at −u̇_0: the sphere still). With the
+        bases' matrix Y (det 1), a jump δ_j at knot j moves the offset at knot i ≥ j by
+        y₂(t_i)·y₁(t_j)·δ_j − y₁(t_i)·y₂(t_j)·δ_j: the forced offsets are two cumulative
+        sums over the bases. The stiffness over an interval is the model's at rest,
+        taken at the sphere's vertical acceleration z̈_B = z̈_A + s·ḧ and scaled by l/h
+        (the pole leans by o/h, not o/l), h = √(l² − |o|²) read off the measured offsets
+        (the sway's second order, which a swing of 10° makes a length 2–3 % off).
+        """
+        terms = record.terms(self.smoothing_s)
+        h = terms.h
+        a0, a1 = self._stiffness
+        length = lengths[None, :]  # (1, n_l)
+        pole = np.sqrt(np.maximum(length**2 - terms.r2[:, None], 0.25 * length**2))  # h
+        h_dot = -terms.r2_dot[:, None] / (2.0 * pole)
+        h_ddot = -terms.r2_ddot[:, None] / (2.0 * pole) - h_dot**2 / pole
+        sphere_lift = terms.lift[:, None] + self._params.sign * h_ddot  # z̈_B (n_int, n_l)
+        k = (a0 + a1 * sphere_lift) / pole  # (n_int, n_l): (k₀ + k₁ z̈_B)·l/h
+        sign = self._params.sign  # k's: the pole grows (+1) or swings (−1)
+        root = np.sqrt(np.maximum(sign * k, 1e-9))
+        phase = root * h[:, None]
+        if sign > 0.0:
+            c, sine = np.cosh(phase), np.sinh(phase)
+        else:
+            c, sine = np.cos(phase), np.sin(phase)
+        s = sine / root  # ∂o(h)/∂ȯ(0)
+        d = sign * root * sine  # ∂ȯ(h)/∂o(0)
+        # the bases' offsets at the knots: the first row of the intervals' transitions'
+        # products so far
+        row = _prefix_products(c, s, d, c)[:2]
+        y1, y2 = (
+            np.vstack([np.full((1, lengths.size), v), r])
+            for v, r in zip((1.0, 0.0), row, strict=True)
+        )
+        first = np.cumsum(y1[:, :, None] * terms.jumps[:, None, :], axis=0)  # Σ y₁δ (n_k, n_l, 3)
+        second = np.cumsum(y2[:, :, None] * terms.jumps[:, None, :], axis=0)
+        forced = y2[:, :, None] * first - y1[:, :, None] * second
+        # the push's response from its own lean at rest: k·o + f = 0 at the start
+        columns = [y1, y2, forced[:, :, 2], forced[:, :, 2] - y1 / k[0][None, :]]
+        for j in terms.kicks:  # a kick of the sphere's velocity at knot j
+            kick = y2 * y1[j] - y1 * y2[j]
+            kick[:j] = 0.0
+            columns.append(kick)
+        bases = np.stack(columns, axis=2)  # (n_k, n_l, 4 + n_p)
+        forced = forced[:, :, :2] - terms.bend[:, None, :]
+        at, w = terms.at, terms.weight  # at the sway samples' times: straight between knots
+        forced = (1.0 - w) * forced[at] + w * forced[at + 1]
+        return forced, (1.0 - w) * bases[at] + w * bases[at + 1]
 
 
-def _solve(sums: _Sums) -> tuple[np.ndarray, np.ndarray] | None:
-    """θ = (1/l, c_x, c_y) of ``sums`` and its covariance (3, 3), the residual variance
-    at least RESIDUAL_FLOOR² (None before any information)."""
-    if sums.normal[0, 0] <= 0.0 or sums.dof <= 3:
+@dataclass(frozen=True)
+class _Terms:
+    """What a record's simulation takes of it at every length: the knots' spacing ``h``
+    (n_int,) s; the offset rate's jumps ``jumps`` (n_k, 3) m/s at the knots (the path's,
+    both axes, and a steady unit push's share); the knots' move ``bend`` (n_k, 2) m; per
+    interval the sway's square ``r2`` (n_int,) m², its rates ``r2_dot``, ``r2_ddot`` and
+    the end-effector's vertical acceleration ``lift`` m/s²; the knots ``kicks`` (n_p,) of
+    the pushes; and per sway sample the interval ``at`` (n_s,) and its share ``weight``
+    (n_s, 1, 1) of the way along it."""
+
+    h: np.ndarray
+    jumps: np.ndarray
+    bend: np.ndarray
+    r2: np.ndarray
+    r2_dot: np.ndarray
+    r2_ddot: np.ndarray
+    lift: np.ndarray
+    kicks: np.ndarray
+    at: np.ndarray
+    weight: np.ndarray
+
+
+def _rates(f: np.ndarray, step: float, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first and second rates (n,) each of f (n,) sampled every ``step`` s, from
+    least-squares quadratics over centred windows of about ``width`` samples
+    (Savitzky–Golay: exact for a quadratic, smoothing the noise; at the ends, the end
+    windows' quadratics); zeros for fewer than three samples."""
+    n = f.size
+    m = min(max(round(0.5 * width), 1), (n - 1) // 2)
+    if m < 1:
+        return np.zeros(n), np.zeros(n)
+    offsets, fit = _quadratic_fit(m)
+    coefficients = np.lib.stride_tricks.sliding_window_view(f, 2 * m + 1) @ fit.T  # (n−2m, 3)
+    first, second = np.empty(n), np.empty(n)
+    first[m : n - m] = coefficients[:, 1]
+    second[m : n - m] = 2.0 * coefficients[:, 2]
+    for rows, at in ((slice(0, m), coefficients[0]), (slice(n - m, n), coefficients[-1])):
+        x = offsets[:m] if rows.start == 0 else offsets[m + 1 :]
+        first[rows] = at[1] + 2.0 * at[2] * x
+        second[rows] = 2.0 * at[2]
+    return first / step, second / step**2
+
+
+@cache
+def _quadratic_fit(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The offsets −m..m (2m+1,) and the least-squares map (3, 2m+1) from a window's
+    samples to its quadratic's coefficients a₀, a₁, a₂ (per sample, per sample²)."""
+    offsets = np.arange(-m, m + 1, dtype=float)
+    return offsets, np.linalg.pinv(np.vander(offsets, 3, increasing=True))
+
+
+def _prefix_products(a, b, c, d) -> tuple[np.ndarray, ...]:
+    """The products P_j = M_j ··· M_1 M_0 of 2×2 matrices M_j = [[a, b], [c, d]], each of
+    a, b, c, d (n, m) (n matrices in sequence, m sequences), as the same four (n, m):
+    log₂ n steps of doubling (Hillis–Steele), each over all of them at once."""
+    a, b, c, d = (np.array(m) for m in (a, b, c, d))  # written over in place
+    n, shift = a.shape[0], 1
+    while shift < n:
+        la, lb, lc, ld = a[shift:], b[shift:], c[shift:], d[shift:]  # the later ones
+        ea, eb, ec, ed = a[:-shift], b[:-shift], c[:-shift], d[:-shift]  # the earlier
+        products = (la * ea + lb * ec, la * eb + lb * ed, lc * ea + ld * ec, lc * eb + ld * ed)
+        for m, product in zip((a, b, c, d), products, strict=True):
+            m[shift:] = product
+        shift *= 2
+    return a, b, c, d
+
+
+@cache
+def _stiffness(kind: str) -> ca.Function:
+    """p (4, 3) -> (k₀, k₁) (1, 3) each: ∂ẍ_AB/∂x_AB of the acceleration-input form of
+    ``kind`` at rest with the end-effector accelerating at (0, 0, a_z), k₀ + k₁·a_z, 1/s²
+    and 1/m, for three parameter vectors at once."""
+    form = acceleration_input(kind)
+    x, a_z, p = ca.SX.sym("x", NX), ca.SX.sym("a_z"), ca.SX.sym("p", 4)
+    a = ca.vertcat(ca.DM.zeros(NU - 1), a_z)
+    xdot = form(x, a, ca.DM.zeros(3), p)[0]
+    k = ca.substitute(ca.jacobian(xdot[8], x[6]), x, ca.DM.zeros(NX))
+    k0 = ca.substitute(k, a_z, 0.0)
+    k1 = ca.substitute(ca.jacobian(k, a_z), a_z, 0.0)
+    return ca.Function(f"stiffness_{kind}", [p], [k0, k1], ["p"], ["k0", "k1"]).map(3)
+
+
+def _vertex(x: np.ndarray, f: np.ndarray) -> float:
+    """The vertex of the parabola through three points (x (3,) evenly spaced, f (3,)),
+    or the middle one's x if it opens downwards."""
+    curvature = f[0] - 2.0 * f[1] + f[2]
+    if curvature <= 0.0:
+        return float(x[1])
+    step = x[1] - x[0]
+    return float(x[1] + 0.5 * step * (f[0] - f[2]) / curvature)
+
+
+def _parabola(x: np.ndarray, cost: np.ndarray) -> tuple[float, float] | None:
+    """(vertex, information) of the least-squares parabola a·(x − x̂)² + b through a χ²
+    cost (n,) at ln l (n,): x̂ and a = 1/var(x̂); None if it opens downwards or its
+    vertex is beyond the points."""
+    centre = x.mean()
+    c2, c1, _ = np.polyfit(x - centre, cost, 2)
+    if c2 <= 0.0:
         return None
-    try:
-        inverse = np.linalg.inv(sums.normal)
-    except np.linalg.LinAlgError:
+    vertex = centre - c1 / (2.0 * c2)
+    if not x[0] <= vertex <= x[-1]:
         return None
-    theta = inverse @ sums.rhs
-    rss = max(sums.yy - float(theta @ sums.rhs), 0.0)
-    return theta, inverse * max(rss / (sums.dof - 3), RESIDUAL_FLOOR**2)
-
-
-def _refutes(free: _Sums, rested: _Sums) -> bool:
-    """Whether a window's own residuals refute its start at rest: the rest fit's
-    residual sum exceeds the free fit's by more than :data:`REST_REFUTED` of the free
-    fit's residual variance (each fitted alone: a least-squares fit of its sums)."""
-    rss_free, dof_free = _residuals(free)
-    rss_rest, _ = _residuals(rested)
-    if dof_free <= 0:
-        return True
-    return rss_rest - rss_free > REST_REFUTED * max(rss_free, 1e-30) / dof_free
-
-
-def _residuals(sums: _Sums) -> tuple[float, int]:
-    """The residual sum of squares of the least-squares fit of ``sums`` alone, and its
-    degrees of freedom (its normal matrix may be singular: a window alone cannot part
-    a lean from a push)."""
-    theta = np.linalg.lstsq(sums.normal, sums.rhs, rcond=None)[0]
-    rank = np.linalg.matrix_rank(sums.normal)
-    return max(sums.yy - float(theta @ sums.rhs), 0.0), sums.dof - int(rank)
-
-
-def _since(positions: tuple, start: float) -> list[tuple[float, tuple]]:
-    """The position samples (t, p (3,)) from the last one at or before ``start`` on,
-    oldest first (``positions`` reach back to it)."""
-    times = [t for t, _ in positions]
-    first = max(bisect.bisect_right(times, start + 1e-9) - 1, 0)
-    return list(positions[first:])
-
-
-def _double_integral(tau: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """∫₀^τ ∫₀^σ f by the trapezoid rule on the samples' times: (n,) τ, (n, k) f → (n, k)."""
-    h = np.diff(tau)[:, None]
-    first = np.vstack([np.zeros((1, f.shape[1])), np.cumsum(0.5 * h * (f[1:] + f[:-1]), axis=0)])
-    return np.vstack(
-        [np.zeros((1, f.shape[1])), np.cumsum(0.5 * h * (first[1:] + first[:-1]), axis=0)]
-    )
+    return float(vertex), float(c2)
 
 
 __all__ = ["LengthEstimator"]

@@ -1,8 +1,8 @@
 """The model the pole length estimate offers, and when it is to be trusted.
 
 The length estimate (controller/adaptation.py) fits the sensors' samples; this part
-feeds it, drops its window at a push (a jump of the state is not the pendulum's own
-motion), and offers the model with the estimated length once the estimate is trusted
+feeds it, tells it of a push (a jump of the state is not the pendulum's own motion),
+and offers the model with the estimated length once the estimate is trusted
 and differs from the model in use. The controller re-tunes with what it offers
 (in its step, or off the loop: :meth:`controller.mpc.AntiSwayController.plant_estimate`).
 """
@@ -15,6 +15,11 @@ from controller.adaptation import LengthEstimator
 from controller.settings import ControllerSettings, PlanSettings
 from model import PlantParams
 from model.sensors import Channel, Sample
+
+#: A model this offered is offered again, by a change under plan.adapt_threshold, once
+#: the estimate's standard deviation is under this fraction of the one it came from
+#: (:meth:`LengthModel.offer`); so each re-tune is at least this much surer.
+SHARPER = 3.0
 
 
 class LengthModel:
@@ -34,6 +39,7 @@ class LengthModel:
     ):
         self._estimator = LengthEstimator(plant, sway.std, sway.quantum, deferred=deferred)
         self._prior_length = plant.l
+        self._offered: tuple[float, float] | None = None  # the last offer's length and std, m
         self._jumps = 0  # the state estimate's jumps the sway showed, seen
         self._from_velocity = from_velocity
         self._last_velocity: Sample | None = None  # integrated up to it
@@ -60,12 +66,18 @@ class LengthModel:
 
     def update(self, samples: tuple[Sample, ...], jumps: int) -> None:
         """Take a step's samples; ``jumps`` counts the state estimate's jumps the sway
-        samples showed so far (a push on the pole: a new one drops the window it falls
-        in; a jump of the end-effector alone, such as a delay nobody told, does not
-        touch the fit, which takes the positions as they come)."""
+        samples showed so far (a push on the pole: a new one is a push at the newest
+        sway sample's time, which the fit takes as a nuisance,
+        :meth:`controller.adaptation.LengthEstimator.push`; a jump of the end-effector
+        alone, such as a delay nobody told, does not touch the fit, which takes the
+        positions as they come)."""
         if jumps != self._jumps:
             self._jumps = jumps
-            self._estimator.reset()
+            times = [sample.t for sample in samples if sample.channel == "sway"]
+            if times:
+                self._estimator.push(max(times))
+            else:
+                self._estimator.reset()
         if self._from_velocity:
             samples = tuple(self._integrated(samples))
         self._estimator.update(samples)
@@ -102,9 +114,14 @@ class LengthModel:
     def offer(self, plant: PlantParams, plan: PlanSettings) -> PlantParams | None:
         """``plant`` with the estimated length, once it is trusted and differs from
         ``plant``'s; None otherwise. Trusted: its standard deviation is below
-        plan.adapt_std of it; differs: by more than plan.adapt_threshold and by more than
-        three standard deviations. The length is held within [0.5, 2]× the prior. Fits
-        the windows completed since the last call first."""
+        plan.adapt_std of it; differs: by more than three standard deviations and by more
+        than plan.adapt_threshold, or, if ``plant``'s length is the one this offered
+        last, by less but with a standard deviation under a third of that one's
+        (:data:`SHARPER`: the model in use is refuted by an estimate much surer than the
+        one it came from: the inverted pole with its pivot encoder, its first estimate
+        0.6 % off and applied, settled its 0.5 m move at 1.53× where at 1.14× with the
+        sharper one applied). The length is held within [0.5, 2]× the prior. Fits the
+        windows completed since the last call first."""
         self._estimator.fit_pending()
         estimate = self.estimate()
         if estimate is None:
@@ -114,6 +131,11 @@ class LengthModel:
             return None
         length = min(max(length, 0.5 * self._prior_length), 2.0 * self._prior_length)
         change = abs(length - plant.l)
-        if change < plan.adapt_threshold * plant.l or change < 3.0 * std:
+        if change < 3.0 * std:
             return None
+        if change < plan.adapt_threshold * plant.l:
+            last = self._offered
+            if last is None or last[0] != plant.l or std > last[1] / SHARPER:
+                return None
+        self._offered = (length, std)
         return dataclasses.replace(plant, l=length)

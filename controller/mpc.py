@@ -537,10 +537,12 @@ class AntiSwayController:
 
         The pole's length: once its estimate is trusted and differs from the current
         model's; None otherwise (or with plan.adapt_length off). Trusted: its standard
-        deviation is below plan.adapt_std of it; differs: by more than
-        plan.adapt_threshold and by more than three standard deviations. The estimate is
-        held within [0.5, 2]× the configured length. Fits the windows the samples
-        completed since the last call (in step's own call, or off the loop).
+        deviation is below plan.adapt_std of it; differs: by more than three standard
+        deviations and by more than plan.adapt_threshold (or by less, once the estimate
+        is three times surer than the one the model in use came from:
+        :meth:`controller.length_model.LengthModel.offer`). The estimate is held within
+        [0.5, 2]× the configured length. Fits the windows the samples completed since
+        the last call (in step's own call, or off the loop).
         """
         if self._length is not None:
             return self._length.offer(self.plant, self.settings.plan)

@@ -1,6 +1,8 @@
 """The length estimate (controller/adaptation.py): it converges to the true length from
-noise-free and from noisy samples, carries an honest uncertainty, is not fooled by a
-steady push, and the controller applies it only once it is trusted."""
+noise-free and from noisy samples, near the Cramér–Rao bound of a noisy record, carries
+an honest uncertainty (a large one where the record says nothing), is not fooled by a
+steady push nor dropped by a kick, and the controller applies it only once it is
+trusted."""
 
 from __future__ import annotations
 
@@ -68,8 +70,10 @@ def test_from_noisy_late_samples_it_is_right_within_its_own_uncertainty():
 
 
 def test_a_steady_wind_leans_the_pole_but_does_not_read_as_a_length():
+    """A quarter of g on the sphere leans it 14° and it swings to 27° about that: the
+    push is a nuisance of the fit, and what is left (0.1 %) is the sway's third order."""
     est = _swing("hanging", 1.0, 1.0, Sensors(), wind=0.5)  # on 0.2 kg: a quarter of g
-    assert est.length == pytest.approx(1.0, rel=1e-3)
+    assert est.length == pytest.approx(1.0, rel=2e-3)
 
 
 def test_a_deferred_fit_waits_for_its_call_and_then_gives_the_same_estimate():
@@ -138,15 +142,17 @@ def test_a_window_gives_its_estimate_while_it_grows():
     assert abs(est.length - 1.3) < 3.0 * est.std
 
 
-def test_lost_sway_samples_close_a_window_and_the_fit_goes_on():
-    """A tenth of the camera's samples lost: a gap of two or more closes the window
-    before it (an integral across it would be coarse) instead of spoiling it whole."""
+def test_lost_sway_samples_cost_only_their_share():
+    """A tenth of the camera's samples lost: the pendulum is simulated on the positions'
+    times, so a gap in the sway's says nothing there and spoils nothing else."""
     from model.sensors import Channel
 
     camera = Sensors(preset="crane_camera", sway=Channel(dropout=0.1))
     est = _swing("hanging", 0.7, 1.0, camera, seconds=6.0)
-    assert est.windows > 3
+    full = _swing("hanging", 0.7, 1.0, Sensors(preset="crane_camera"), seconds=6.0)
+    assert est.windows == full.windows > 3
     assert abs(est.length - 0.7) < 3.0 * est.std < 0.1 * 0.7
+    assert est.std < 1.3 * full.std
 
 
 def test_a_start_at_rest_gives_an_earlier_estimate_and_a_swinging_one_refutes_it():
@@ -228,20 +234,183 @@ def test_a_swing_far_past_the_sway_limit_after_a_dropped_window_gives_no_confide
 
 
 @pytest.mark.parametrize("conf", ["inverted", "hanging"])
-def test_the_information_only_grows_while_the_pole_swings(conf):
-    """More samples say more: a window that closes is counted once (not again as the
-    open window's until the next is fitted), so Σ Φ̃² never drops step to step."""
+def test_the_information_grows_and_each_window_counts_once(conf):
+    """More samples say more: over six seconds of swinging the information grows many
+    times over, and never drops by much (between two refits of a window it may dip: the
+    residuals say more of the noise as well). A window that closes hands its
+    information from the open fit to the closed ones, counted once: the same as a
+    deferred twin's, which fits each window once, at the end."""
     truth = PlantParams(l=0.35 if conf == "inverted" else 1.3, configuration=conf)
+    model = PlantParams(l=0.5 if conf == "inverted" else 1.0, configuration=conf)
     sim = Simulator(truth, SimSettings(initial_state=(0,) * 6 + (0.02, 0, 0, 0), seed=4),
                     DT, Sensors())  # fmt: skip
-    est = LengthEstimator(PlantParams(l=0.5 if conf == "inverted" else 1.0, configuration=conf))
+    est, twin = LengthEstimator(model), LengthEstimator(model, deferred=True)
     seen = []
     for k in range(round(6.0 / DT)):
-        est.update(sim.measure())
+        samples = sim.measure()
+        est.update(samples)
+        twin.update(samples)
         seen.append(est.information)
         x = sim.state
         hold = 60.0 * x[6] + 8.0 * x[8] if conf == "inverted" else 0.0
         sim.step([3.0 * math.sin(7.0 * k * DT) + hold, 0.0, truth.total_mass * truth.g])
     assert est.windows >= 2
-    drops = [(k, a, b) for k, (a, b) in enumerate(itertools.pairwise(seen)) if b < 0.99 * a]
-    assert not drops
+    first = next(i for i in seen if i > 0.0)
+    assert seen[-1] > 10.0 * first
+    assert all(b >= 0.7 * a for a, b in itertools.pairwise(seen))
+    twin.fit_pending()
+    assert twin.windows == est.windows
+    assert twin.information == pytest.approx(est.information, rel=0.05)
+
+
+def _record(l_true: float, seconds: float):
+    """A crane's move from rest, exact: the trolley's positions every 20 ms and the sway
+    offsets every 40 ms (the camera's rate), as (t, position (3,)) and (t, offset (2,))."""
+    truth = PlantParams(l=l_true, configuration="hanging")
+    sim = Simulator(truth, SimSettings(seed=4), 0.02, Sensors())
+    positions, offsets = [], []
+    for k in range(round(seconds / 0.02) + 1):
+        x = sim.state
+        positions.append((sim.t, tuple(x[0:3])))
+        if k % 2 == 0:
+            offsets.append((sim.t, tuple(x[6:8])))
+        push = 4.0 if sim.t < 0.3 else -4.0 if sim.t < 0.6 else 0.0
+        sim.step([push, 0.5 * push, truth.total_mass * truth.g])
+    return positions, offsets
+
+
+def _cramer_rao(positions, offsets, l_true: float, sigma: float) -> float:
+    """The Cramér–Rao bound of ln l for offsets of white noise σ m, a steady push per
+    axis unknown (the fit's nuisances at rest): the linear pendulum
+    ÿ = −(g/l)(y − p(t)) + f from its lean at rest, driven by the trolley's positions
+    (straight between them), integrated by scipy (not the fit's own simulation)."""
+    from scipy.integrate import solve_ivp
+
+    tp = np.array([t for t, _ in positions])
+    p = np.array([v for _, v in positions])
+    ts = np.array([t for t, _ in offsets])
+
+    def offsets_at(length, push, axis):
+        def rate(t, z):
+            return [z[1], -9.81 / length * (z[0] - np.interp(t, tp, p[:, axis])) + push]
+
+        start = [p[0, axis] + push * length / 9.81, 0.0]
+        y = solve_ivp(rate, (0.0, ts[-1]), start, t_eval=ts, max_step=0.002, rtol=1e-10,
+                      atol=1e-12).y[0]  # fmt: skip
+        return y - np.interp(ts, tp, p[:, axis])
+
+    information = 0.0
+    for axis in range(2):
+        eps = 1e-3
+        up, down = (
+            offsets_at(l_true * (1 + eps), 0.0, axis),
+            offsets_at(l_true * (1 - eps), 0.0, axis),
+        )
+        length = (up - down) / (2 * eps)  # ∂o/∂ln l
+        push = (offsets_at(l_true, 0.01, axis) - offsets_at(l_true, 0.0, axis)) / 0.01  # ∂o/∂f
+        information += length @ length - (length @ push) ** 2 / (push @ push)
+    return sigma / math.sqrt(information)
+
+
+def test_a_noisy_record_reads_the_length_near_the_cramer_rao_bound_and_says_so():
+    """The camera's 0.1° of noise on a second of a crane's move from rest: over many
+    draws of the noise the estimate's spread is within 30 % of the Cramér–Rao bound of
+    the samples (no unbiased estimate does better), its bias a small share of it, and
+    the deviation it reports is the spread it has."""
+    from model.sensors import Sample
+
+    l_true, seconds = 0.7, 1.0
+    positions, offsets = _record(l_true, seconds)
+    sigma = l_true * math.radians(0.1)
+    bound = _cramer_rao(positions, offsets, l_true, sigma)
+    rng = np.random.default_rng(7)
+    errors, stds = [], []
+    for _ in range(40):
+        est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"), math.radians(0.1))
+        est.reset(at_rest=True)
+        sway = iter(offsets)
+        for t, p in positions:
+            samples = [Sample("position", t, p)]
+            if abs(t - offsets[0][0]) < 1e-9 or (len(offsets) and round(t / 0.02) % 2 == 0):
+                o_t, o = next(sway)
+                samples.append(Sample("sway", o_t, tuple(np.add(o, rng.normal(0.0, sigma, 2)))))
+            est.update(samples)
+        errors.append(math.log(est.length / l_true))
+        stds.append(est.std / est.length)
+    errors = np.array(errors)
+    spread = float(np.sqrt(np.mean(errors**2)))
+    assert bound < spread < 1.3 * bound, (spread, bound)
+    assert abs(errors.mean()) < 0.5 * bound
+    assert 0.7 * spread < float(np.median(stds)) < 1.5 * spread, (np.median(stds), spread)
+
+
+def test_a_record_without_a_move_has_a_wide_deviation_or_no_estimate():
+    """The crane at rest, its camera's noise not told (so the fit takes the noise for
+    sway): the record holds nothing of the length, and the fit says so."""
+    truth = PlantParams(l=1.0, configuration="hanging")
+    sim = Simulator(truth, SimSettings(seed=4), 0.02, Sensors(preset="crane_camera"))
+    est = LengthEstimator(truth)  # told no noise: the still pole's samples are fitted
+    est.reset(at_rest=True)
+    seen = []
+    for _ in range(round(4.0 / 0.02)):
+        est.update(sim.measure())
+        sim.step([0.0, 0.0, truth.total_mass * truth.g])
+        seen.append((est.length, est.std))
+    assert any(length is not None for length, _ in seen)  # it was fitted
+    for length, std in seen:
+        assert length is None or std > 0.5 * length
+
+
+def test_a_kick_on_the_sphere_is_a_nuisance_not_a_lost_window():
+    """A push on the sphere mid-move (an impulse the state estimate sees as a jump): the
+    window takes the sphere's velocity change there as a nuisance and keeps its start at
+    rest; the estimate is right, and sharper than with the window dropped at the push
+    (if less so than without the push, whose size and time the fit does not know)."""
+    from sim.settings import Impulse
+
+    def run(kick: str):
+        truth = PlantParams(l=0.7, configuration="hanging")
+        impulses = () if kick == "none" else (Impulse(0.5, (0.05, 0.0, 0.0)),)
+        sim = Simulator(truth, SimSettings(seed=4, impulses=impulses), 0.02,
+                        Sensors(preset="crane_camera"))  # fmt: skip
+        est = LengthEstimator(PlantParams(l=1.0, configuration="hanging"), math.radians(0.1))
+        est.reset(at_rest=True)
+        for _ in range(round(1.2 / 0.02)):
+            if abs(sim.t - 0.56) < 1e-9:  # the camera's sample of 0.52 s shows it
+                est.push(0.52) if kick == "push" else est.reset() if kick == "reset" else None
+            est.update(sim.measure())
+            push = 4.0 if sim.t < 0.3 else -4.0 if sim.t < 0.6 else 0.0
+            sim.step([push, 0.0, truth.total_mass * truth.g])
+        return est
+
+    kicked, dropped, calm = run("push"), run("reset"), run("none")
+    assert abs(kicked.length - 0.7) < 3.0 * kicked.std
+    assert kicked.std < 0.5 * dropped.std
+    assert calm.std < kicked.std < 3.0 * calm.std
+
+
+def test_a_much_surer_estimate_retunes_the_model_it_had_offered_by_less_than_the_threshold():
+    """The first trusted estimate is applied early and a little off; once the estimate is
+    three times surer and says the model in use is off by more than three of its
+    deviations, it is offered again though the change is under plan.adapt_threshold
+    (1 %). A model it did not offer keeps the threshold."""
+    from controller.length_model import SHARPER, LengthModel
+    from controller.settings import PlanSettings
+
+    class Fit:  # the estimator's answer, set by hand
+        length, std = 0.36, 0.01
+
+        def fit_pending(self):
+            pass
+
+    plant, plan = PlantParams(l=0.5), PlanSettings()
+    lengths = LengthModel(plant, Sensors().channel("sway"), deferred=False)
+    lengths._estimator = Fit()
+    first = lengths.offer(plant, plan)
+    assert first.l == 0.36
+    Fit.length, Fit.std = 0.3585, 0.0004  # 0.4 % off, 25× surer, 3.75 deviations
+    second = lengths.offer(first, plan)
+    assert second.l == 0.3585
+    Fit.length, Fit.std = 0.3575, 0.0004 / SHARPER * 2.0  # 3.75 deviations, not 3× surer
+    assert lengths.offer(second, plan) is None
+    assert lengths.offer(PlantParams(l=0.3565), plan) is None  # not its own: 1 % holds
