@@ -36,8 +36,11 @@ signature :data:`PlantStep`.
   reference ends to the run's end (at least ``TAIL_PERIODS`` sway periods later);
 * peak sway; the rope length's min and max; slack-rope occurrences (runs of control
   samples with the truth's rope tension ≤ 0, the tension evaluated at each sample's
-  state and applied force); the law's step time (``time.perf_counter`` around
-  ``law.step``), median and p99.
+  state and applied force); the law's step time around ``law.step``, median and p99: on
+  the wall clock (``time.perf_counter``) and in the process's CPU time
+  (``time.process_time``: the process's threads, not the machine's other work, so on a
+  shared machine a preempted step does not count the other work's time; IPOPT's threads,
+  if any, count).
 
 The NMPC re-solves IPOPT every 20 ms period (~0.12 s of wall time each on an idle
 machine): the whole table takes about 10 minutes, ``--peer zvd`` alone a few seconds.
@@ -171,6 +174,7 @@ class HoistTrace:
         t: (n,) s. x: (n, 10) the true state at t. u: (n, 3) N the force applied from t.
         tension: (n,) N the truth's rope tension at (x, u); ≤ 0 is slack.
         step_s: (n,) the law's step's wall time, s.
+        step_cpu_s: (n,) the law's step's process CPU time, s.
         reference_end: when the law's last reference arrived, s.
         fault: None, or why the run ended early (the rope left the model's domain).
     """
@@ -180,6 +184,7 @@ class HoistTrace:
     u: np.ndarray
     tension: np.ndarray
     step_s: np.ndarray
+    step_cpu_s: np.ndarray
     reference_end: float
     fault: str | None = None
 
@@ -237,10 +242,10 @@ def run(
             law.set_target(pending.pop(0), t=t)
         elif (not pending and t >= end + tail) or t > last:
             break
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         u = np.asarray(law.step(t, x), dtype=float)
-        elapsed = time.perf_counter() - start
-        rows.append((t, x, u, float(tension_of(x, u, ca.DM.zeros(3), p)), elapsed))
+        elapsed, used = time.perf_counter() - start, time.process_time() - cpu
+        rows.append((t, x, u, float(tension_of(x, u, ca.DM.zeros(3), p)), elapsed, used))
         try:
             x = plant_step(x, u)
             if not np.all(np.isfinite(x)):
@@ -250,8 +255,8 @@ def run(
             fault = f"at t = {t + dt:.3f} s: {exc}"
             break
         k += 1
-    t, xs, us, tension, step_s = (np.array(column) for column in zip(*rows, strict=True))
-    return HoistTrace(t, xs, us, tension, step_s, law.reference.end_time(), fault)
+    t, xs, us, tension, step_s, cpu_s = (np.array(column) for column in zip(*rows, strict=True))
+    return HoistTrace(t, xs, us, tension, step_s, cpu_s, law.reference.end_time(), fault)
 
 
 @dataclass(frozen=True)
@@ -263,7 +268,8 @@ class HoistMetrics:
         residual_deg, peak_deg: sway, degrees.
         length_min, length_max: the rope's shortest and longest, m.
         slack: slack-rope occurrences (runs of samples with tension ≤ 0).
-        step_median_us, step_p99_us: the law's step time, µs.
+        step_median_us, step_p99_us: the law's step time on the wall clock, µs.
+        cpu_median_us, cpu_p99_us: the same in the process's CPU time, µs.
         fault: why the run ended early, or None.
         failed_solves: the law's solves that did not succeed (None: it solves nothing).
     """
@@ -276,6 +282,8 @@ class HoistMetrics:
     slack: int
     step_median_us: float
     step_p99_us: float
+    cpu_median_us: float
+    cpu_p99_us: float
     fault: str | None
     failed_solves: int | None = None
 
@@ -298,7 +306,7 @@ def measure(trace: HoistTrace, target, plain_s: float, g: float) -> HoistMetrics
         target,
         hold_s=sway_period(-target[2], g),
     )
-    step = spread(trace.step_s * 1e6)
+    step, cpu = spread(trace.step_s * 1e6), spread(trace.step_cpu_s * 1e6)
     return HoistMetrics(
         settle_ratio=math.inf if settle is None or trace.fault else settle / plain_s,
         residual_deg=residual_sway(trace.t, sway, trace.reference_end + RESIDUAL_AFTER_S),
@@ -308,6 +316,8 @@ def measure(trace: HoistTrace, target, plain_s: float, g: float) -> HoistMetrics
         slack=slack_runs(trace.tension),
         step_median_us=step.median,
         step_p99_us=step.p99,
+        cpu_median_us=cpu.median,
+        cpu_p99_us=cpu.p99,
         fault=trace.fault,
     )
 
@@ -329,34 +339,38 @@ def table_row(peer: str, scenario: str, mass_kg: float, m: HoistMetrics) -> str:
     return (
         f"| {peer} | {scenario} | {mass_kg:.1f} | {ratio}{note} | {m.residual_deg:.3f} | "
         f"{m.peak_deg:.2f} | {m.length_min:.3f}–{m.length_max:.3f} | {m.slack} | "
-        f"{m.step_median_us:,.0f} / {m.step_p99_us:,.0f} | {failed} |"
+        f"{m.step_median_us:,.0f} / {m.step_p99_us:,.0f} | "
+        f"{m.cpu_median_us:,.0f} / {m.cpu_p99_us:,.0f} | {failed} |"
     )
 
 
 HEADER = (
     "| peer | scenario | load kg | settle ratio | residual ° | peak ° | rope m | slack | "
-    "step median / p99 µs | failed solves |\n|---|---|---|---|---|---|---|---|---|---|"
+    "step wall median / p99 µs | step CPU median / p99 µs | failed solves |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
-def fixed_rope_step_us(steps: int = 600) -> tuple[float, float]:
+def fixed_rope_step_us(steps: int = 600) -> tuple[float, float, float, float]:
     """Our step's time on the fixed-rope crane (config/hanging.yaml, perfect sensors, its
-    load 0.8 m along x and back), median and p99 µs: the step the hoisting crane's is
-    held to (issue 19: within 1.5×), measured in the same run."""
+    load 0.8 m along x and back), median and p99 µs on the wall clock, then in CPU time:
+    the step the hoisting crane's is held to (issue 19: within 1.5×), measured in the same
+    run."""
     cfg = load_config(ROOT / "config" / "hanging.yaml", ["sensors.preset=perfect"])
     sim = Simulator(cfg.truth, cfg.sim, cfg.controller.dt, cfg.sim_sensors)
     ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
     ctl.set_target((0.8, 0.0, 0.0))
-    times = []
+    times, cpu_times = [], []
     for k in range(steps):
         if k == steps // 2:
             ctl.set_target((0.0, 0.0, 0.0))
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         u = ctl.step(sim.t, sim.measure())
         times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - cpu)
         sim.step(u)
-    step = spread(np.array(times) * 1e6)
-    return step.median, step.p99
+    step, used = spread(np.array(times) * 1e6), spread(np.array(cpu_times) * 1e6)
+    return step.median, step.p99, used.median, used.p99
 
 
 def rows(peers=PEERS):
@@ -370,11 +384,11 @@ def rows(peers=PEERS):
                 metrics = run_case(peer, scenario, factor)
                 yield table_row(peer.name, scenario.name, factor * CRANE.m_s, metrics)
         if peer.key == "ours":
-            median, p99 = fixed_rope_step_us()
+            median, p99, cpu_median, cpu_p99 = fixed_rope_step_us()
             yield (
                 "| ours, fixed rope (config/hanging.yaml, perfect sensors: the step the "
                 "hoist's is held to) | 0.8 m along x and back | – | – | – | – | – | – | "
-                f"{median:,.0f} / {p99:,.0f} | – |"
+                f"{median:,.0f} / {p99:,.0f} | {cpu_median:,.0f} / {cpu_p99:,.0f} | – |"
             )
 
 
@@ -389,7 +403,8 @@ def section() -> list[str]:
         "",
         f"- hoist-and-travel moves, the rope 2.5×, perfect sensors, the load's mass ±30 %; "
         f"{len(table) - 2} closed loops in {time.monotonic() - started:.0f} s; settle over the "
-        "load's plain Ruckig duration; step time: wall clock per step",
+        "load's plain Ruckig duration; step time per step, on the wall clock and in the "
+        "process's CPU time",
         "",
         *table,
         "<!-- hoist:end -->",

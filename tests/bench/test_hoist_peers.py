@@ -174,6 +174,7 @@ def hand_made(sway_after_deg=0.05, fault=None) -> HoistTrace:
         u=np.zeros((t.size, 3)),
         tension=tension,
         step_s=1e-6 * np.arange(1, t.size + 1),
+        step_cpu_s=0.5e-6 * np.arange(1, t.size + 1),
         reference_end=6.0,
         fault=fault,
     )
@@ -190,6 +191,8 @@ def test_metrics_of_a_hand_made_trajectory():
     steps = np.arange(1, trace.t.size + 1)
     assert m.step_median_us == pytest.approx(np.median(steps))
     assert m.step_p99_us == pytest.approx(np.percentile(steps, 99))
+    assert m.cpu_median_us == pytest.approx(0.5 * np.median(steps))
+    assert m.cpu_p99_us == pytest.approx(0.5 * np.percentile(steps, 99))
     assert m.fault is None
 
 
@@ -206,7 +209,8 @@ def test_settling_needs_a_sway_period_before_the_run_ends():
     period = sway_period(1.0, G)  # 2.0 s at the target's 1 m of rope
     keep = trace.t <= 5.0 + 0.9 * period
     short = replace(
-        trace, **{f: getattr(trace, f)[keep] for f in ("t", "x", "u", "tension", "step_s")}
+        trace,
+        **{f: getattr(trace, f)[keep] for f in ("t", "x", "u", "tension", "step_s", "step_cpu_s")},
     )
     assert math.isinf(measure(short, TARGET, PLAIN_S, G).settle_ratio)
 
