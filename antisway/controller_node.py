@@ -532,7 +532,6 @@ class ControllerNode:
             if cmd is not None:
                 self.pub_cmd.put(encode(cmd))
                 loop.sent((time.perf_counter() - arrived) * 1e6)
-                loop.ctl.prefill()  # the plan's next chunk, now that the command is out
             for t in telemetry:
                 outbox.put(t)
             if self._lockstep:  # the sim waits: adapt at this very step, deterministically

@@ -6,13 +6,12 @@ bookkeeping around the step (timed targets, telemetry items), the step itself (t
 Kalman filter's update, the delay's measurement, the length's sample gathering, then
 the MPC's maps and the plan's gather), encode the ``cmd`` and put it on a real Zenoh
 publisher (a subscriber in a second session on the loopback, so that the put has a
-route); after it, off the state's path, the plan's next chunk (``prefill``) and the
-telemetry (built and put by the telemetry thread). Here every phase runs in one thread
-of one process, timed with the thread's CPU clock, on the default configuration (the
-inverted pole at 200 Hz, its pivot encoder) and the crane's (the camera's late
-samples), in a loop that sends a new target every 2 s: what the node pays before any
-GIL hand-off or scheduling delay, which the loop-latency table (bench/latency.py)
-measures between processes.
+route); after it, off the state's path, the telemetry (built and put by the telemetry
+thread). Here every phase runs in one thread of one process, timed with the thread's
+CPU clock, on the default configuration (the inverted pole at 200 Hz, its pivot
+encoder) and the crane's (the camera's late samples), in a loop that sends a new target
+every 2 s: what the node pays before any GIL hand-off or scheduling delay, which the
+loop-latency table (bench/latency.py) measures between processes.
 """
 
 from __future__ import annotations
@@ -50,7 +49,6 @@ PHASES = (
     "loop, around the step",
     "encode cmd",
     "put cmd",
-    "prefill (after the put)",
     "telemetry (its thread)",
 )
 ON_PATH = PHASES[:8]
@@ -133,14 +131,12 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
             t3 = time.thread_time()
             pubs["cmd"].put(wire)
             t4 = time.thread_time()
-            ctl.prefill()
-            t5 = time.thread_time()
             for item in telemetry:
                 topic = {"event": "events"}.get(item[0], item[0])
                 message = telemetry_message(item, seqs[topic], sim.t, cfg)
                 seqs[topic] += 1
                 pubs[topic].put(encode(message))
-            t6 = time.thread_time()
+            t5 = time.thread_time()
             sim.step(cmd.u)
             if i < warm:
                 continue
@@ -158,7 +154,6 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
                     t3 - t2,
                     t4 - t3,
                     t5 - t4,
-                    t6 - t5,
                 ),
                 strict=True,
             ):
@@ -209,7 +204,6 @@ def retarget_costs(path: str, moves: int = 20) -> dict[str, np.ndarray]:
         for i in range(every * (moves + 1)):
             state = State(seq=i, t=sim.t, samples=[sample_message(s) for s in sim.measure()])
             cmd, _ = loop.state(state, 0.0)
-            loop.ctl.prefill()
             sim.step(cmd.u)
             if i % every or i == 0:
                 continue

@@ -5,7 +5,8 @@ fed forward from its acceleration (s·l·a/g, the pendulum's quasi-static lean).
 tracks it in absolute coordinates: its unconstrained optimum is the exact feed-forward
 v_ff = FF r̄ of the condensed QP (controller/qp.py) over the horizon's reference r̄.
 It has the payload plan's interface (controller/payload_plan.py), where most parts have
-nothing to do: no drift for the estimator, no stages to fill, no workspace lead.
+nothing to do: no drift for the estimator, no stages to fill (the move's path is sampled
+on the control grid when it is planned), no workspace lead.
 """
 
 from __future__ import annotations
@@ -74,9 +75,6 @@ class EndEffectorPlan:
         """No planned states: the predictions are absolute."""
         return None
 
-    def prefill(self) -> None:
-        """Nothing to fill: the feed-forward is computed by each step."""
-
     def move(
         self,
         t: float,
@@ -85,8 +83,15 @@ class EndEffectorPlan:
         reference: Reference | None = None,
     ) -> float:
         """Plan the reference's move (or its clone ``reference``'s) at t s to ``target``
-        (3,) m; its duration, s."""
-        return (self._reference if reference is None else reference).set_target(t, target, limits)
+        (3,) m; its duration, s. The controller's own reference samples the move's
+        control grid now, whole (the steps' windows are then slices of it: no step
+        samples a chunk of the path on its way; a clone's is sampled by the steps)."""
+        if reference is not None:
+            return reference.set_target(t, target, limits)
+        ref, dt = self._reference, self._settings.dt
+        duration = ref.set_target(t, target, limits)
+        ref.sample(ref.start_time, dt, int(np.ceil(duration / dt)) + self._qp.N)
+        return duration
 
     def replan(self) -> None:
         """Nothing to replan: the reference is the plan."""

@@ -166,6 +166,15 @@ class _Covariances:
         self.nodes[self._count] = P
         return self._count
 
+    def posterior(self, P: np.ndarray) -> int:
+        """Keep a posterior P (15, 15) as a node and among the recent ones (a full
+        correction that gives it again is then memoised at once); returns its number."""
+        found = self.node(P)
+        self._recent[self._slot] = P
+        self._recent_node[self._slot] = found
+        self._slot = (self._slot + 1) % RECENT_POSTERIORS
+        return found
+
     def intern(self, P: np.ndarray) -> int | None:
         """The node of a posterior P (15, 15) computed in full: that of the recent one it
         matches (made a node if it was none), else None, and P joins the recent ones."""
@@ -191,6 +200,8 @@ class _FilterModel:
         A (15, 15), B (15, 3): the augmented discrete model; u_op (3,): the input at rest.
         Q (15, 15): the process noise. channels: per measured channel, its state indices
             and measurement variances. P0 (15, 15): the steady prior covariance.
+        P0_posterior (15, 15): P0 corrected by every measured channel, the steady
+            posterior (where a filter that goes on from another's estimate starts).
         steady (13, 5): the steady state [Δx; Δu] per unit disturbance.
     """
 
@@ -200,6 +211,7 @@ class _FilterModel:
     Q: np.ndarray
     channels: dict
     P0: np.ndarray
+    P0_posterior: np.ndarray
     steady: np.ndarray
 
 
@@ -241,19 +253,38 @@ def _filter_model(model, settings: ControllerSettings, sensors: Sensors) -> _Fil
     steady = np.linalg.lstsq(lhs, rhs, rcond=None)[0]  # (13, 5): [Δx; Δu] per d
     if not est.enabled:
         steady[:] = 0.0
-    fixed = _FilterModel(
-        A, B, linear.u_op.copy(), Q, channels, _steady_covariance(A, Q, channels), steady
-    )
-    for value in (fixed.A, fixed.B, fixed.u_op, fixed.Q, fixed.P0, fixed.steady):
+    P0 = _steady_covariance(A, Q, channels)
+    posterior = _corrected(P0, *_every_channel(channels))[1]
+    fixed = _FilterModel(A, B, linear.u_op.copy(), Q, channels, P0, posterior, steady)
+    for value in (fixed.A, fixed.B, fixed.u_op, fixed.Q, fixed.P0, posterior, fixed.steady):
         value.flags.writeable = False
     return fixed
+
+
+def _every_channel(channels: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The state components (m,) every measured channel measures, and their
+    variances (m,)."""
+    return (
+        np.concatenate([idx for idx, _ in channels.values()]),
+        np.concatenate([r for _, r in channels.values()]),
+    )
+
+
+def _corrected(P: np.ndarray, idx: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Kalman correction of a prior covariance P (15, 15) by a measurement of the
+    components idx (m,) with variances R (m,): the gain K (15, m) and the posterior
+    covariance (15, 15) (symmetrised)."""
+    S = P[np.ix_(idx, idx)] + np.diag(R)
+    PC = P[:, idx]  # (15, m)
+    K = np.linalg.solve(S, PC.T).T  # (15, m): S is symmetric
+    P = P - K @ PC.T
+    return K, 0.5 * (P + P.T)
 
 
 def _steady_covariance(A: np.ndarray, Q: np.ndarray, channels: dict) -> np.ndarray:
     """The prior covariance (15, 15) of a filter taking every measured channel each
     period (the DARE's): where the filter starts, and stays with a perfect sensor."""
-    idx = np.concatenate([idx for idx, _ in channels.values()])
-    R = np.concatenate([r for _, r in channels.values()])
+    idx, R = _every_channel(channels)
     C = np.zeros((idx.size, NZ))
     C[np.arange(idx.size), idx] = 1.0
     try:
@@ -282,6 +313,7 @@ class DisturbanceEstimator:
         fixed = _filter_model(plant_model(plant), settings, sensors)
         self.A, self.B, self.u_op, self.Q = fixed.A, fixed.B, fixed.u_op, fixed.Q
         self._channels, self.P0, self.steady = fixed.channels, fixed.P0, fixed.steady
+        self._P0_posterior = fixed.P0_posterior
         self._gate = settings.estimator.jump_gate
         self.z: np.ndarray | None = None
         self.t: float | None = None  # the time of z, s
@@ -318,11 +350,20 @@ class DisturbanceEstimator:
     def continue_from(self, other: DisturbanceEstimator, disturbance: bool = True) -> None:
         """Go on from another filter's estimate and time (a re-tune keeps what was
         learnt); this one's covariance, its own model's. ``disturbance`` False: not its
-        disturbance, which a new model makes stale (it held that model's error)."""
+        disturbance, which a new model makes stale (it held that model's error).
+
+        The other's estimate at its time is a posterior (its samples taken), so this
+        filter starts from its own model's steady posterior there, not its prior P0: the
+        next update's prediction then gives P0 again, and its correction this posterior,
+        which the memo knows: one full correction (from P0, one period too many, the
+        crane's rope switches took 15–58 periods of full corrections to settle)."""
         self.z = None if other.z is None else other.z.copy()
         if self.z is not None and not disturbance:
             self.z[NX:] = 0.0
         self.t = other.t
+        if self.t is not None:
+            self.P = self._P0_posterior
+            self._node = self._memo.posterior(self.P)
         self.jumps = other.jumps
         self.sway_jumps = other.sway_jumps
 
@@ -465,8 +506,7 @@ class DisturbanceEstimator:
         idx, R = self._rows_of(pattern)
         innovation = y - self.z[idx]
         P = self.P
-        S = P[np.ix_(idx, idx)] + np.diag(R)
-        bounds = self._gate * np.sqrt(np.diag(S))
+        bounds = self._gate * np.sqrt(P[idx, idx] + R)  # the innovation's std devs
         beyond = np.abs(innovation) > bounds
         jump = bool(beyond.any())
         if jump:
@@ -480,12 +520,8 @@ class DisturbanceEstimator:
                 P[:NX, :NX] += EE_OPENING
             P[:NX, NX:] = 0.0
             P[NX:, :NX] = 0.0
-            S = P[np.ix_(idx, idx)] + np.diag(R)
-        PC = P[:, idx]  # (15, m)
-        K = np.linalg.solve(S, PC.T).T  # (15, m): S is symmetric
+        K, P = _corrected(P, idx, R)
         self.z = self.z + K @ innovation
-        P = P - K @ PC.T
-        P = 0.5 * (P + P.T)
         node = None if jump else memo.intern(P)
         if node is not None:
             P = memo.nodes[node]

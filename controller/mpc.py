@@ -406,13 +406,6 @@ class AntiSwayController:
         """The last step's predicted states over the horizon, (N+1, 10)."""
         return self.plan_later()()
 
-    def prefill(self) -> None:
-        """Fill the plan's next chunk of stages now if the coming steps would need it
-        soon: a loop calls it once the force it sent is on its way, so that the chunk (a
-        burst of about a millisecond here) is not on the state-to-command path. Without
-        it :meth:`step` fills the chunks itself when it reaches them."""
-        self._plan.prefill()
-
     def plan_later(self) -> Callable[[], np.ndarray]:
         """:meth:`plan`, deferred: takes the last step's inputs now (a few µs) and returns
         the function that predicts the states, so that the prediction (products of the

@@ -6,12 +6,13 @@ crane's, model/hoist_flatness.py: controller/plant_models.py) turns that path in
 state and force trajectory the plant can follow with the load arriving still. The MPC
 works in deviation coordinates about it: its unconstrained optimum is the plan's force
 plus the DARE gain on the deviation, and its QP only adds what the constraints need.
-A move's plan is filled on the control grid in chunks as the steps reach it
-(:class:`_Stages`, :meth:`PayloadPlan.prefill`), so a replan costs no flat map of the
-whole move. A move whose plant's path would break the model's limits (the inverted
-pole's end-effector leads its payload out of the workspace; the crane's rope leaves the
-winch's range or goes slack) is replanned gentler or refused; a new model
-bends the plan so it starts from where the payload is (:meth:`PayloadPlan.restart_from`).
+A move's plan is filled on the control grid whole when it is built: when the move is
+planned (``set_target``, a prepared move's adoption) or the model changes, never by a
+step on its way (:class:`_Stages`). A move whose plant's path would break the model's
+limits (the inverted pole's end-effector leads its payload out of the workspace; the
+crane's rope leaves the winch's range or goes slack) is replanned gentler or refused; a
+new model bends the plan so it starts from where the payload is
+(:meth:`PayloadPlan.restart_from`).
 """
 
 from __future__ import annotations
@@ -29,8 +30,6 @@ from controller.settings import ControllerSettings, ReferenceLimits
 
 #: Replans at half the acceleration before a move that breaks a limit is refused.
 WORKSPACE_RETRIES = 4
-#: The fewest plan stages filled at once (see _Stages).
-PLAN_CHUNK = 64
 #: The spacing of the samples on which a move's path is checked (the pole's end-effector
 #: against the workspace, the crane's rope and forces), s (the control period if longer).
 WORKSPACE_CHECK_S = 0.005
@@ -44,9 +43,12 @@ class _Stages:
 
     Step k (0 ≤ k < steps; k = −1: at rest at the path's end) reads its window of
     N+1 stages from ``start(k)``; its terms cost a gather of two entries per QP row
-    and a few small products (:meth:`PayloadPlan.terms`). The move's stages are filled
-    from the start in chunks of at least PLAN_CHUNK as the steps reach them
-    (:meth:`PayloadPlan._fill`); the rest stages are filled at once.
+    and a few small products (:meth:`PayloadPlan.terms`). Every stage is filled when
+    the plan is built (:meth:`PayloadPlan._fill`), not as the steps reach them: the
+    fill's cost is mostly per call (sampling the path and its flat map for one stage
+    cost ~80 % of what 64 stages cost), so a few stages per step would cost each step
+    about what a chunk of 64 did every 64 steps, while the whole move at once costs
+    about two such chunks (300 stages: ~1 ms here, measured on a loaded machine).
 
     Attributes:
         key: what it was computed for (:meth:`PayloadPlan._key`).
@@ -59,7 +61,6 @@ class _Stages:
         steps: the steps on the move's grid.
         rest: the first stage of the rest window (n − N − 1).
         start_time, end_time: the reference's move, s (when it was planned).
-        filled: the move's stages [0, filled) are filled (rest ones always).
     """
 
     key: tuple
@@ -69,7 +70,6 @@ class _Stages:
     rest: int
     start_time: float
     end_time: float
-    filled: int = 0
 
     states: np.ndarray = field(init=False)
     du: np.ndarray = field(init=False)
@@ -151,8 +151,6 @@ class PayloadPlan:
                 plan = self.replan(k + 1, plan.start_time)
         self._k = k
         start = plan.start(k)
-        if k >= 0 and start + qp.N + 2 > plan.filled:
-            self._fill(plan, start + qp.N + 2)
         xi_star[:NX] = plan.states[start]
         if k < 0:
             xi_star[NX:] = 0.0
@@ -168,8 +166,8 @@ class PayloadPlan:
 
     def drift_at(self, t: float) -> np.ndarray | None:
         """The plan's nonlinear drift over the period from t (10,), for the estimator
-        (None where the plan has none: no plan, off its grid, not filled yet, or before
-        the point a new model bent it from)."""
+        (None where the plan has none: no plan, off its grid, or before the point a new
+        model bent it from)."""
         plan = self._plan
         if plan is None or t < max(plan.start_time, self._drift_from) - 1e-9:
             return None
@@ -177,7 +175,7 @@ class PayloadPlan:
             return plan.drift[-1]
         j = (t - plan.start_time) / self._settings.dt
         k = round(j)
-        if abs(j - k) > 1e-6 or k >= min(plan.filled - 1, plan.steps):
+        if abs(j - k) > 1e-6 or k >= plan.steps:
             return None
         return plan.drift[k]
 
@@ -198,16 +196,6 @@ class PayloadPlan:
             du = np.vstack([du, np.repeat(du[-1:], m + 1 - len(du), axis=0)])
         return du[1:] - du[0]
 
-    def prefill(self) -> None:
-        """Fill the plan's next chunk of stages now if the coming steps would need it
-        within PLAN_CHUNK steps (see :meth:`controller.mpc.AntiSwayController.prefill`)."""
-        plan = self._plan
-        if plan is None or self._k < 0:
-            return
-        need = plan.start(self._k) + self._qp.N + 2 + PLAN_CHUNK
-        if plan.filled < min(need, plan.rest):
-            self._fill(plan, need)
-
     # -- planning -------------------------------------------------------------------
     def move(
         self,
@@ -222,10 +210,12 @@ class PayloadPlan:
         much when starting, and must stay in the workspace; the crane's rope must stay
         taut and in the winch's range, within the force limits). A move that breaks one is
         replanned with half the acceleration and jerk, up to WORKSPACE_RETRIES times, then
-        refused (TargetError); a refusal leaves the reference as it was.
+        refused (TargetError); a refusal leaves the reference as it was. The move's plan
+        is built now, filled whole, for the next step to take up (as :meth:`replan`).
 
         ``reference``: plan on this clone of the reference instead (``Reference.clone``;
-        this only reads the plan's model and settings, so it may run on another thread).
+        this only reads the plan's model and settings, so it may run on another thread;
+        its plan is built when it is adopted: :meth:`prepare_next`).
         """
         ref = self._reference if reference is None else reference
         before = ref.snapshot()
@@ -234,6 +224,8 @@ class PayloadPlan:
             duration = ref.set_target(t, target, move)
             violation = self._path_violation(ref)
             if violation is None:
+                if reference is None:  # the last step's plan stays until the next step
+                    self._ready = self._grid_plan(0, None)
                 return duration
             ref.restore(before)  # its version too: the plan it had is current again
             move = move.gentler()
@@ -242,29 +234,31 @@ class PayloadPlan:
         )
 
     def replan(self, min_steps: int = 0, origin: float | None = None) -> _Stages:
-        """A new plan for the reference's move (its stages filled as the steps reach
-        them): when a move is planned or the model changes, not in a step's routine.
-        ``origin``: the plan's grid starts there, s, if before the move's start."""
+        """A new plan for the reference's move, filled whole: when a move is planned or
+        the model changes, not in a step's routine. ``min_steps``: at least this many
+        steps; ``origin``: the plan's grid starts there, s, if before the move's start."""
         self._plan = self._grid_plan(min_steps, origin)
         self._k = 0
         return self._plan
 
     def prepare_next(self, origin: float) -> None:
-        """Build the plan of the move just planned, and fill its first window, for the
-        step at ``origin`` s to take up (a move planned ahead and adopted between two
+        """Build the plan of the move just planned, filled whole, for the step at
+        ``origin`` s to take up (a move planned ahead and adopted between two
         steps: the steps until it branches off read the path before it, which the
         reference keeps, so its grid starts at ``origin`` if that is before the move's
         start). The last step's plan stays until then: the estimator's drift over the
         period before it is that plan's."""
-        ready = self._grid_plan(0, origin)
-        self._fill(ready, self._qp.N + 2)
-        self._ready = ready
+        self._ready = self._grid_plan(0, origin)
 
     def _grid_plan(self, min_steps: int, origin: float | None) -> _Stages:
+        """The reference's move on the control grid from its start (or ``origin`` s, if
+        before it), at least ``min_steps`` steps, filled whole."""
         ref, dt = self._reference, self._settings.dt
         start = ref.start_time if origin is None else min(origin, ref.start_time)
         steps = max(int(np.ceil((ref.end_time() - start) / dt)) + 2, min_steps)
-        return self._new_plan(steps, start)
+        plan = self._new_plan(steps, start)
+        self._fill(plan)
+        return plan
 
     def retuned(
         self, settings: ControllerSettings, qp: CondensedQP, estimator: DisturbanceEstimator
@@ -284,13 +278,14 @@ class PayloadPlan:
         """Go on along the same plan with the plant linearised elsewhere (the crane's rope
         rescheduled): the same flat map, settings and horizon, and a QP of the same u_op,
         so every filled stage [x*; u* − u_op] holds as it is. Only the drift, the new
-        discretisation's, is recomputed, in place, from the last step's stage on (a few
-        small products: no stage is refilled, where a :meth:`replan` refills a chunk)."""
+        discretisation's, is recomputed, in place, from the last step's stage on (one
+        small product per plan: no stage is refilled, where a :meth:`replan` refills the
+        move)."""
         self._model, self._qp, self._estimator = model, qp, estimator
         for plan, first in ((self._plan, max(self._k - 1, 0)), (self._ready, 0)):
             if plan is None:
                 continue
-            last = min(plan.filled - 1, plan.steps)
+            last = plan.steps
             if last > first:
                 plan.drift[first:last] = self._drift_of(plan.stage_rows[first : last + 1])
             plan.drift[-1] = self._drift_of(plan.stage_rows[plan.rest : plan.rest + 2])[0]
@@ -329,7 +324,7 @@ class PayloadPlan:
 
     def _new_plan(self, steps: int, start: float | None = None) -> _Stages:
         """A plan of ``steps`` steps from ``start`` s (default: the move's start) with its
-        rest stages and rest drift filled."""
+        rest stages and rest drift filled (its move's: :meth:`_fill`)."""
         N = self._qp.N
         rest = steps + N
         rows = np.empty((steps + 2 * N + 1, NXI))
@@ -341,22 +336,14 @@ class PayloadPlan:
         start = ref.start_time if start is None else start
         return _Stages(self._key(), rows, drift, steps, rest, start, ref.end_time())
 
-    def _fill(self, plan: _Stages, end: int) -> None:
-        """Fill the plan's move stages up to ``end`` (at least PLAN_CHUNK more), and the
-        drift of every step whose next stage is filled."""
-        lo = plan.filled
-        hi = min(plan.rest, max(end, lo + PLAN_CHUNK))
-        if hi <= lo:
-            return
-        dt = self._settings.dt
-        samples = self._reference.sample(plan.start_time + lo * dt, dt, hi - lo)
-        X, U = self._flat(samples)
-        plan.stage_rows[lo:hi, :NX] = X
-        plan.stage_rows[lo:hi, NX:] = U - self._qp.u_op
-        plan.filled = hi
-        a, b = max(lo - 1, 0), min(hi - 1, plan.steps)
-        if b > a:
-            plan.drift[a:b] = self._drift_of(plan.stage_rows[a : b + 1])
+    def _fill(self, plan: _Stages) -> None:
+        """Fill the plan's move stages [0, rest) and the drift of its steps: one
+        sampling of the path on the grid (rest + 1 samples), one flat map, one product."""
+        n = plan.rest
+        X, U = self._flat(self._reference.sample(plan.start_time, self._settings.dt, n))
+        plan.stage_rows[:n, :NX] = X
+        plan.stage_rows[:n, NX:] = U - self._qp.u_op
+        plan.drift[:-1] = self._drift_of(plan.stage_rows[: plan.steps + 1])
 
     def _window_plan(self, t: float) -> _Stages:
         """A plan of one step whose window starts at t (off the control grid)."""
@@ -364,7 +351,6 @@ class PayloadPlan:
         X, U = self._flat(self._reference.sample(t, self._settings.dt, self._qp.N + 1))
         plan.stage_rows[: plan.rest, :NX] = X[: plan.rest]
         plan.stage_rows[: plan.rest, NX:] = U[: plan.rest] - self._qp.u_op
-        plan.filled = plan.rest
         plan.drift[0] = self._drift_of(plan.stage_rows[:2])[0]
         return plan
 

@@ -5,7 +5,7 @@ force trajectory the flat map gives (:class:`controller.payload_plan.PayloadPlan
 ``plan.payload: false`` plans the end-effector's path and feeds the sway forward
 (:class:`controller.end_effector_plan.EndEffectorPlan`). Both offer the step the same
 methods: ``terms`` (its feed-forward, its bounds' shift and its plan force), ``done``,
-``drift_at``, ``window_states``, ``prefill``, ``move``, ``replan``, ``prepare_next``,
+``drift_at``, ``window_states``, ``move``, ``replan``, ``prepare_next``,
 ``retuned``, ``model_changed`` and ``restart_from`` (and the payload plan
 ``relinearised``, for the crane's schedule of linearisations: controller.schedule.Schedule).
 The reference's shaping (its moving averages and horizontal caps) follows from the same

@@ -18,7 +18,6 @@ import numpy as np
 
 from controller import AntiSwayController
 from controller.estimator import _filter_model
-from controller.payload_plan import PLAN_CHUNK
 from controller.plant_models import HoistModel
 from controller.qp import condensed_qp
 from sim import Simulator
@@ -96,14 +95,14 @@ def test_a_move_planned_off_the_control_path_builds_them_on_the_planners_thread(
 
 
 def test_a_switch_refills_no_stage_and_keeps_the_window_the_step_read():
-    """The plan is filled once per chunk of the move, as a fixed rope's; right after each
-    switching step the plan its step read (ctl.plan(), from the estimate on) and the
-    forces ahead are still that step's."""
+    """The plan is filled whole when the move is planned, as a fixed rope's, and no switch
+    fills a stage again; right after each switching step the plan its step read
+    (ctl.plan(), from the estimate on) and the forces ahead are still that step's."""
     ctl, sim = _at_rest(_settings(1003.0))
     ctl.set_target(TARGET)
     fills = []
     fill = ctl._plan._fill
-    ctl._plan._fill = lambda plan, end: (fills.append(end), fill(plan, end))[1]
+    ctl._plan._fill = lambda plan: (fills.append(plan.rest), fill(plan))[1]
     switches = []
 
     def check(c: AntiSwayController, switched: bool) -> None:
@@ -114,8 +113,7 @@ def test_a_switch_refills_no_stage_and_keeps_the_window_the_step_read():
 
     _follow(ctl, sim, check)
     assert len(switches) >= 3
-    move_stages = math.ceil(ctl.reference.duration() / DT) + 2 + ctl.qp.N  # _Stages.rest
-    assert len(fills) <= math.ceil(move_stages / PLAN_CHUNK)
+    assert fills == []
 
 
 def test_the_linearisations_along_a_path_span_its_rope_and_hold_the_schedules_choice():

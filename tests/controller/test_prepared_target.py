@@ -35,7 +35,6 @@ class Rig:
     def steps(self, n: int) -> None:
         for _ in range(n):
             u = self.ctl.step(self.sim.t, self.sim.measure())
-            self.ctl.prefill()
             self.sim.step(u)
             self.forces.append(u)
 
