@@ -31,9 +31,10 @@ A window grows from its first sway sample: it is fitted once it spans
 :data:`FIRST_FIT_TIME_CONSTANTS` sway time constants √(l/g) of the prior length (and
 :data:`MIN_WINDOW_SAMPLES` samples), refitted as it grows (each
 :data:`REFIT_GROWTH` of its span: often early, when the estimate is needed, seldom
-later), and closed at :data:`WINDOW_TIME_CONSTANTS`; a closed
-window is kept as its own estimate and information (a parabola in ln l), to which the
-next windows' fits add theirs. So the estimate comes early in the first move, and grows
+later; once the estimate is :data:`PRECISE`, only when closed), and closed at
+:data:`WINDOW_TIME_CONSTANTS` (dropped unfitted once the closed windows are precise); a
+closed window is kept as its own estimate and information (a parabola in ln l), to which
+the next windows' fits add theirs. So the estimate comes early in the first move, and grows
 as precise as many windows'. A jump of the state the sway showed (a push) is a kick of
 the sphere's velocity of unknown size between two sway samples, two more nuisances per
 axis (:meth:`LengthEstimator.push`); :meth:`LengthEstimator.reset` drops the window (a
@@ -67,6 +68,12 @@ FIRST_FIT_TIME_CONSTANTS = 0.5
 REFIT_GROWTH = 0.2
 #: ... and closed (kept as its estimate and information) once it spans this many.
 WINDOW_TIME_CONSTANTS = 4.0
+#: Once the estimate's relative standard deviation is below this, a growing window is
+#: fitted only when it closes, and once the closed windows' is, windows are dropped
+#: unfitted (the pole's length is fixed: they would add nothing the controller uses, and
+#: a library loop's step fits inline: with every window fitted as it grew, 5 % of a
+#: moving loop's steps took ~10 ms, the step's p99).
+PRECISE = 0.003
 #: A gap between two position samples longer than this many times the usual spacing
 #: closes the window before it (skipped states: the path across it is not straight).
 GAP = 2.5
@@ -269,8 +276,15 @@ class LengthEstimator:
             record, closed, at_rest = self._ready.popleft()
             if record is None:  # moved too little, or not fittable: it says nothing
                 self._open = self._open_own = None
-            elif closed or not self._ready:
+            elif (closed or not self._ready) and not self._precise(closed):
                 self._fit(_Record.of(*record), closed, at_rest)
+
+    def _precise(self, closed: bool) -> bool:
+        """Whether a window's fit would add nothing the controller uses (:data:`PRECISE`):
+        a closed one's, once the closed windows' estimate is precise (it is dropped); a
+        growing one's, once the estimate is (it is fitted when it closes)."""
+        information = self._closed[0] if closed else self.information
+        return information * PRECISE**2 > 1.0
 
     def _add_position(self, t: float, values: tuple) -> None:
         """One position sample; a gap since the last closes the open window."""

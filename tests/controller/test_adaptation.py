@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from controller import adaptation
 from controller.adaptation import WINDOW_TIME_CONSTANTS, LengthEstimator
 from model import PlantParams
 from model.sensors import Sensors
@@ -234,12 +235,14 @@ def test_a_swing_far_past_the_sway_limit_after_a_dropped_window_gives_no_confide
 
 
 @pytest.mark.parametrize("conf", ["inverted", "hanging"])
-def test_the_information_grows_and_each_window_counts_once(conf):
+def test_the_information_grows_and_each_window_counts_once(conf, monkeypatch):
     """More samples say more: over six seconds of swinging the information grows many
     times over, and never drops by much (between two refits of a window it may dip: the
     residuals say more of the noise as well). A window that closes hands its
     information from the open fit to the closed ones, counted once: the same as a
-    deferred twin's, which fits each window once, at the end."""
+    deferred twin's, which fits each window once, at the end. (With no estimate ever
+    precise enough to stop fitting: ``PRECISE`` 0.)"""
+    monkeypatch.setattr(adaptation, "PRECISE", 0.0)
     truth = PlantParams(l=0.35 if conf == "inverted" else 1.3, configuration=conf)
     model = PlantParams(l=0.5 if conf == "inverted" else 1.0, configuration=conf)
     sim = Simulator(truth, SimSettings(initial_state=(0,) * 6 + (0.02, 0, 0, 0), seed=4),
@@ -414,3 +417,35 @@ def test_a_much_surer_estimate_retunes_the_model_it_had_offered_by_less_than_the
     Fit.length, Fit.std = 0.3575, 0.0004 / SHARPER * 2.0  # 3.75 deviations, not 3× surer
     assert lengths.offer(second, plan) is None
     assert lengths.offer(PlantParams(l=0.3565), plan) is None  # not its own: 1 % holds
+
+
+@pytest.mark.parametrize("deferred", [False, True])
+def test_a_precise_estimate_stops_fitting_and_keeps_its_length(deferred, monkeypatch):
+    """Once the closed windows' estimate is PRECISE, no window is fitted any more (the
+    pole's length is fixed; a library loop's step fits inline), and the estimate stays:
+    over six seconds of swinging, exact samples, no fit after the first closed window's,
+    the length unchanged from then on, deferred or not."""
+    fits, lengths = [], []
+    real_fit = LengthEstimator._fit
+
+    def counted(self, record, closed, at_rest):
+        fits.append((closed, len(lengths)))
+        return real_fit(self, record, closed, at_rest)
+
+    monkeypatch.setattr(LengthEstimator, "_fit", counted)
+    truth = PlantParams(l=1.3, configuration="hanging")
+    model = PlantParams(l=1.0, configuration="hanging")
+    sim = Simulator(truth, SimSettings(initial_state=(0,) * 6 + (0.02, 0, 0, 0), seed=4),
+                    DT, Sensors())  # fmt: skip
+    est = LengthEstimator(model, deferred=deferred)
+    for k in range(round(6.0 / DT)):
+        est.update(sim.measure())
+        est.fit_pending()
+        lengths.append(est.length)
+        sim.step([3.0 * math.sin(7.0 * k * DT), 0.0, truth.total_mass * truth.g])
+    closed = [step for was_closed, step in fits if was_closed]
+    assert len(closed) == 1 and est.windows == 1  # 6 s is four windows of the 1 m model
+    assert fits[-1] == (True, closed[0])  # nothing fitted after it
+    assert len(fits) < 10
+    assert len(set(lengths[closed[0] :])) == 1
+    assert lengths[-1] == pytest.approx(1.3, rel=0.003)
