@@ -206,7 +206,12 @@ class AntiSwayController:
         if not self._started:
             self._pending = (target, limits)
             return None
-        duration = self._plan.move(self._t if t is None else t, target, limits)
+        return self._move(self._t if t is None else t, target, limits)
+
+    def _move(self, t: float, target: np.ndarray, limits: ReferenceLimits | None) -> float:
+        """Plan the move at t s (its duration, s), with the linearisations its path passes
+        through (:class:`controller.schedule.Schedule`)."""
+        duration = self._plan.move(t, target, limits)
         self._schedule.prepare_along(self.model, self.reference)
         return duration
 
@@ -315,8 +320,7 @@ class AntiSwayController:
             samples = ()
             if self._pending is not None:
                 try:
-                    self._plan.move(t, *self._pending)
-                    self._schedule.prepare_along(self.model, self.reference)
+                    self._move(t, *self._pending)
                 except TargetError as exc:  # known only now, from the measured start
                     self.target_error = str(exc)
                 self._pending = None

@@ -285,9 +285,10 @@ class PayloadPlan:
         for plan, first in ((self._plan, max(self._k - 1, 0)), (self._ready, 0)):
             if plan is None:
                 continue
-            last = plan.steps
-            if last > first:
-                plan.drift[first:last] = self._drift_of(plan.stage_rows[first : last + 1])
+            if plan.steps > first:
+                plan.drift[first : plan.steps] = self._drift_of(
+                    plan.stage_rows[first : plan.steps + 1]
+                )
             plan.drift[-1] = self._drift_of(plan.stage_rows[plan.rest : plan.rest + 2])[0]
 
     def restart_from(self, t: float, x: np.ndarray, u: np.ndarray) -> None:
