@@ -230,7 +230,9 @@ def test_bad_commands_are_reported_and_never_reach_the_plant(
     for event, (_, text) in zip(reported, bad.values(), strict=True):
         assert event.source == "sim" and event.topic == "cmd"
         assert text in event.reason, event.reason
-    last = statuses.wait_for(lambda s: s.commands_late == 2, 5.0, "the late count")
+    # A status from after the last answered state: one from mid-run may predate a count.
+    last = statuses.wait_for(lambda s: s.t >= states[-1].t, 5.0, "a status after the run")
+    assert last.commands_late == 2  # the stale and the future answer
     assert last.commands_rejected == 6  # the five malformed, the speed setpoints
     assert last.fault is None and not last.safe_action
 
