@@ -11,6 +11,8 @@ on the control grid when it is planned), no workspace lead.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from controller.estimator import DisturbanceEstimator
@@ -85,18 +87,27 @@ class EndEffectorPlan:
         """Plan the reference's move (or its clone ``reference``'s) at t s to ``target``
         (3,) m; its duration, s. The controller's own reference samples the move's
         control grid now, whole (the steps' windows are then slices of it: no step
-        samples a chunk of the path on its way; a clone's is sampled by the steps)."""
+        samples a chunk of the path on its way; a clone's: :meth:`plan_ahead`)."""
         if reference is not None:
             return reference.set_target(t, target, limits)
-        ref, dt = self._reference, self._settings.dt
-        duration = ref.set_target(t, target, limits)
-        ref.sample(ref.start_time, dt, int(np.ceil(duration / dt)) + self._qp.N)
+        duration = self._reference.set_target(t, target, limits)
+        self.plan_ahead(self._reference, t)
         return duration
 
     def replan(self) -> None:
         """Nothing to replan: the reference is the plan."""
 
-    def prepare_next(self, origin: float) -> None:
+    def plan_ahead(self, reference: Reference, origin: float) -> None:
+        """Sample the move just planned on ``reference`` on the control grid, whole (the
+        controller's own, or a clone: it hands its samples over when it is adopted,
+        ``Reference.adopt``). Nothing else to build (``origin`` s: the steps before the
+        move's start read the path before it)."""
+        dt = self._settings.dt
+        reference.sample(
+            reference.start_time, dt, math.ceil(reference.duration() / dt) + self._qp.N
+        )
+
+    def prepare_next(self, origin: float, ahead: None = None) -> None:
         """Nothing to prepare: the reference is the plan."""
 
     def retuned(

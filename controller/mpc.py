@@ -232,7 +232,9 @@ class AntiSwayController:
         target = self._checked_target(position)
         when = self._t if t is None else t
         along = functools.partial(self._schedule.prepare_along, self.model)
-        return PreparedMove(self._plan, self.reference.clone(), target, limits, when, along)
+        origin = self._t + self.settings.dt
+        clone = self.reference.clone()
+        return PreparedMove(self._plan, clone, target, limits, when, origin, along)
 
     def set_prepared_target(self, move: PreparedMove) -> float | None:
         """Adopt a planned :class:`PreparedMove` (cheap); one made stale since (a move,
@@ -242,7 +244,7 @@ class AntiSwayController:
         if fresh and move.error is not None and self.reference.unchanged_since(move.reference):
             raise move.error
         if fresh and move.duration is not None and self.reference.adopt(move.reference):
-            self._plan.prepare_next(self._t + self.settings.dt)  # now, not in the step
+            self._plan.prepare_next(self._t + self.settings.dt, move.ahead)  # not in the step
             return move.duration
         return self.set_target(move.target, move.limits, move.t)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,6 +36,17 @@ WORKSPACE_RETRIES = 4
 WORKSPACE_CHECK_S = 0.005
 #: The shortest correction of the plan after the model changed, s.
 CORRECTION_MIN_S = 0.5
+
+
+class _Parts(NamedTuple):
+    """What a plan is built from: the plan's generation (the QPs applied) when they were
+    read, its model, settings, QP and estimator."""
+
+    generation: int
+    model: PoleModel | HoistModel
+    settings: ControllerSettings
+    qp: CondensedQP
+    estimator: DisturbanceEstimator
 
 
 @dataclass
@@ -60,7 +72,8 @@ class _Stages:
             rest), for the estimator.
         steps: the steps on the move's grid.
         rest: the first stage of the rest window (n − N − 1).
-        start_time, end_time: the reference's move, s (when it was planned).
+        start_time, end_time: the plan's first step and the reference's move's end, s.
+        estimator: the estimator whose discretisation gives the drift.
     """
 
     key: tuple
@@ -70,6 +83,7 @@ class _Stages:
     rest: int
     start_time: float
     end_time: float
+    estimator: DisturbanceEstimator
 
     states: np.ndarray = field(init=False)
     du: np.ndarray = field(init=False)
@@ -83,6 +97,14 @@ class _Stages:
     def start(self, k: int) -> int:
         """The first stage of step k's window (k = −1: the rest window)."""
         return k if k >= 0 else self.rest
+
+    def from_step(self, m: int, start_time: float, key: tuple) -> _Stages:
+        """This plan from its step m (0 ≤ m < steps, at ``start_time`` s) on, for
+        ``key``: views, no copy. The plan a build from that step gives, bit for bit (its
+        first step's window reads no stage before it)."""
+        rows, drift = self.stage_rows[m:], self.drift[m:]
+        steps, rest = self.steps - m, self.rest - m
+        return _Stages(key, rows, drift, steps, rest, start_time, self.end_time, self.estimator)
 
 
 class PayloadPlan:
@@ -215,7 +237,8 @@ class PayloadPlan:
 
         ``reference``: plan on this clone of the reference instead (``Reference.clone``;
         this only reads the plan's model and settings, so it may run on another thread;
-        its plan is built when it is adopted: :meth:`prepare_next`).
+        its plan is built on that thread too, :meth:`plan_ahead`, and adopted with
+        the move: :meth:`prepare_next`).
         """
         ref = self._reference if reference is None else reference
         before = ref.snapshot()
@@ -225,7 +248,7 @@ class PayloadPlan:
             violation = self._path_violation(ref)
             if violation is None:
                 if reference is None:  # the last step's plan stays until the next step
-                    self._ready = self._grid_plan(0, None)
+                    self._ready = self._grid_plan(self._parts(), ref, 0, None)
                 return duration
             ref.restore(before)  # its version too: the plan it had is current again
             move = move.gentler()
@@ -237,27 +260,62 @@ class PayloadPlan:
         """A new plan for the reference's move, filled whole: when a move is planned or
         the model changes, not in a step's routine. ``min_steps``: at least this many
         steps; ``origin``: the plan's grid starts there, s, if before the move's start."""
-        self._plan = self._grid_plan(min_steps, origin)
+        self._plan = self._grid_plan(self._parts(), self._reference, min_steps, origin)
         self._k = 0
         return self._plan
 
-    def prepare_next(self, origin: float) -> None:
-        """Build the plan of the move just planned, filled whole, for the step at
-        ``origin`` s to take up (a move planned ahead and adopted between two
-        steps: the steps until it branches off read the path before it, which the
-        reference keeps, so its grid starts at ``origin`` if that is before the move's
-        start). The last step's plan stays until then: the estimator's drift over the
-        period before it is that plan's."""
-        self._ready = self._grid_plan(0, origin)
+    def plan_ahead(self, reference: Reference, origin: float) -> _Stages:
+        """The plan of the move just planned on ``reference`` (a clone, on the thread that
+        planned it), filled whole for the steps from ``origin`` s on: the fill
+        :meth:`prepare_next` would do on the control thread, done with the planning.
+        It holds if nothing the plan depends on changed before it is adopted (a re-tune
+        or a new model: then the adoption fills it again; a linearisation switched in,
+        its drift only)."""
+        return self._grid_plan(self._parts(), reference, 0, origin)
 
-    def _grid_plan(self, min_steps: int, origin: float | None) -> _Stages:
-        """The reference's move on the control grid from its start (or ``origin`` s, if
-        before it), at least ``min_steps`` steps, filled whole."""
-        ref, dt = self._reference, self._settings.dt
-        start = ref.start_time if origin is None else min(origin, ref.start_time)
-        steps = max(int(np.ceil((ref.end_time() - start) / dt)) + 2, min_steps)
-        plan = self._new_plan(steps, start)
-        self._fill(plan)
+    def prepare_next(self, origin: float, ahead: _Stages | None = None) -> None:
+        """Take up the plan of the move just adopted for the step at ``origin`` s, as
+        one built now would be: its grid starts at ``origin`` if that is before the
+        move's start (the steps until the move branches off read the path before it,
+        which the reference keeps), else at the start. That is the one built ahead
+        (:meth:`plan_ahead`) from there on, a view, if it still holds and reaches back
+        so far; else one built now, filled whole. The last step's plan stays until the
+        next step: the estimator's drift over the period before it is that plan's."""
+        m, origin = -1, min(origin, self._reference.start_time)  # as a build from origin
+        if ahead is not None and ahead.key[1] == self._generation:
+            j = (origin - ahead.start_time) / self._settings.dt
+            if abs(j - round(j)) <= 1e-6 and 0 <= round(j) < ahead.steps:
+                m = round(j)
+        if m >= 0:
+            if ahead.estimator is not self._estimator:  # a linearisation switched in since
+                _redrift(ahead, m, self._estimator)
+            self._ready = ahead.from_step(m, origin, self._key())
+            return
+        self._ready = self._grid_plan(self._parts(), self._reference, 0, origin)
+
+    def _parts(self) -> _Parts:
+        """What a plan is built from now (its generation read first: a re-tune that
+        swaps the rest meanwhile leaves a plan that does not hold)."""
+        generation = self._generation
+        return _Parts(generation, self._model, self._settings, self._qp, self._estimator)
+
+    def _grid_plan(
+        self, parts: _Parts, ref: Reference, min_steps: int, origin: float | None
+    ) -> _Stages:
+        """``ref``'s move on the control grid from its start (or ``origin`` s, if before
+        it), at least ``min_steps`` steps, filled whole. A grid reaching back from the
+        start by whole periods keeps the start's own times (t_start + k·dt), so the
+        move's stages are bit for bit those of a plan from its start."""
+        dt = parts.settings.dt
+        start, first = ref.start_time, 0
+        if origin is not None and origin < start:
+            back = (start - origin) / dt
+            first = -math.ceil(back - 1e-6)
+            if abs(back - round(back)) > 1e-6:  # off the move's grid: the origin's own
+                start, first = origin, 0
+        steps = max(int(np.ceil((ref.end_time() - start) / dt)) + 2 - first, min_steps)
+        plan = self._new_plan(parts, ref, steps, start + first * dt)
+        self._fill(parts, ref, plan, start, first)
         return plan
 
     def retuned(
@@ -283,13 +341,8 @@ class PayloadPlan:
         move)."""
         self._model, self._qp, self._estimator = model, qp, estimator
         for plan, first in ((self._plan, max(self._k - 1, 0)), (self._ready, 0)):
-            if plan is None:
-                continue
-            if plan.steps > first:
-                plan.drift[first : plan.steps] = self._drift_of(
-                    plan.stage_rows[first : plan.steps + 1]
-                )
-            plan.drift[-1] = self._drift_of(plan.stage_rows[plan.rest : plan.rest + 2])[0]
+            if plan is not None:
+                _redrift(plan, first, estimator)
 
     def restart_from(self, t: float, x: np.ndarray, u: np.ndarray) -> None:
         """After a new model, bend the plan so it starts from where the payload is: at
@@ -323,43 +376,42 @@ class PayloadPlan:
         (a new model, dt or QP is applied as a new QP)."""
         return (self._reference.version, self._generation)
 
-    def _new_plan(self, steps: int, start: float | None = None) -> _Stages:
-        """A plan of ``steps`` steps from ``start`` s (default: the move's start) with its
-        rest stages and rest drift filled (its move's: :meth:`_fill`)."""
-        N = self._qp.N
+    def _new_plan(self, parts: _Parts, ref: Reference, steps: int, start: float) -> _Stages:
+        """A plan of ``ref``'s move of ``steps`` steps from ``start`` s with its rest
+        stages and rest drift filled (its move's: :meth:`_fill`)."""
+        N = parts.qp.N
         rest = steps + N
         rows = np.empty((steps + 2 * N + 1, NXI))
-        rows[rest:, :NX] = self._model.rest_state(self._reference.target)
+        rows[rest:, :NX] = parts.model.rest_state(ref.target)
         rows[rest:, NX:] = 0.0
         drift = np.empty((steps + 1, NX))
-        drift[-1] = self._drift_of(rows[rest : rest + 2])[0]
-        ref = self._reference
-        start = ref.start_time if start is None else start
-        return _Stages(self._key(), rows, drift, steps, rest, start, ref.end_time())
+        drift[-1] = _drift_of(rows[rest : rest + 2], parts.estimator)[0]
+        key = (ref.version, parts.generation)
+        return _Stages(key, rows, drift, steps, rest, start, ref.end_time(), parts.estimator)
 
-    def _fill(self, plan: _Stages) -> None:
+    def _fill(self, parts: _Parts, ref: Reference, plan: _Stages, start: float, first: int):
         """Fill the plan's move stages [0, rest) and the drift of its steps: one
-        sampling of the path on the grid (rest + 1 samples), one flat map, one product."""
-        n = plan.rest
-        X, U = self._flat(self._reference.sample(plan.start_time, self._settings.dt, n))
+        sampling of ``ref``'s path at start + k·dt, k = first, first + 1, … (rest + 1
+        samples), one flat map, one product."""
+        n, dt = plan.rest, parts.settings.dt
+        if first < 0:
+            samples = ref.samples_at(start + dt * np.arange(first, first + n + 1))
+        else:
+            samples = ref.sample(start, dt, n)
+        X, U = _flat(parts, samples)
         plan.stage_rows[:n, :NX] = X
-        plan.stage_rows[:n, NX:] = U - self._qp.u_op
-        plan.drift[:-1] = self._drift_of(plan.stage_rows[: plan.steps + 1])
+        plan.stage_rows[:n, NX:] = U - parts.qp.u_op
+        plan.drift[:-1] = _drift_of(plan.stage_rows[: plan.steps + 1], parts.estimator)
 
     def _window_plan(self, t: float) -> _Stages:
         """A plan of one step whose window starts at t (off the control grid)."""
-        plan = self._new_plan(1)
-        X, U = self._flat(self._reference.sample(t, self._settings.dt, self._qp.N + 1))
+        parts, ref = self._parts(), self._reference
+        plan = self._new_plan(parts, ref, 1, ref.start_time)
+        X, U = _flat(parts, ref.sample(t, parts.settings.dt, parts.qp.N + 1))
         plan.stage_rows[: plan.rest, :NX] = X[: plan.rest]
-        plan.stage_rows[: plan.rest, NX:] = U[: plan.rest] - self._qp.u_op
-        plan.drift[0] = self._drift_of(plan.stage_rows[:2])[0]
+        plan.stage_rows[: plan.rest, NX:] = U[: plan.rest] - parts.qp.u_op
+        plan.drift[0] = _drift_of(plan.stage_rows[:2], parts.estimator)[0]
         return plan
-
-    def _drift_of(self, rows: np.ndarray) -> np.ndarray:
-        """The plan's nonlinear drift x*_{i+1} − A x*_i − B (u*_i − u_op) over stages
-        ``rows`` (n, 13): (n − 1, 10)."""
-        A, B = self._estimator.A[:NX, :NX], self._estimator.B[:NX]
-        return rows[1:, :NX] - rows[:-1, :NX] @ A.T - rows[:-1, NX:] @ B.T
 
     def _path_violation(self, ref: Reference) -> str | None:
         """The first limit the plant's path along ``ref``'s move breaks (the model's
@@ -373,12 +425,31 @@ class PayloadPlan:
         ]
         return self._model.path_violation(ref.samples_at(times), times, self._settings)
 
-    def _flat(self, s: ReferenceSamples) -> tuple[np.ndarray, np.ndarray]:
-        """States (n, 10) and held forces (n, 3) along n + 1 samples of the path.
 
-        The input held over a period is the model's (``held_inputs``: the mean of the
-        plan's force at the period's ends, second-order accurate where holding its start
-        value would lag the plan by half a period; or the drives' speed setpoints).
-        """
-        X, U = self._model.flat_states(s)
-        return X[:-1], self._model.held_inputs(X, U, self._settings.dt)
+def _flat(parts: _Parts, s: ReferenceSamples) -> tuple[np.ndarray, np.ndarray]:
+    """States (n, 10) and held forces (n, 3) along n + 1 samples of the path.
+
+    The input held over a period is the model's (``held_inputs``: the mean of the
+    plan's force at the period's ends, second-order accurate where holding its start
+    value would lag the plan by half a period; or the drives' speed setpoints).
+    """
+    X, U = parts.model.flat_states(s)
+    return X[:-1], parts.model.held_inputs(X, U, parts.settings.dt)
+
+
+def _drift_of(rows: np.ndarray, estimator: DisturbanceEstimator) -> np.ndarray:
+    """The plan's nonlinear drift x*_{i+1} − A x*_i − B (u*_i − u_op) over stages
+    ``rows`` (n, 13) under the estimator's discretisation: (n − 1, 10)."""
+    A, B = estimator.A[:NX, :NX], estimator.B[:NX]
+    return rows[1:, :NX] - rows[:-1, :NX] @ A.T - rows[:-1, NX:] @ B.T
+
+
+def _redrift(plan: _Stages, first: int, estimator: DisturbanceEstimator) -> None:
+    """The plan's drift from its step ``first`` on and at rest, under another
+    discretisation (its stages hold: the same path, flat map and u_op), in place."""
+    if plan.steps > first:
+        plan.drift[first : plan.steps] = _drift_of(
+            plan.stage_rows[first : plan.steps + 1], estimator
+        )
+    plan.drift[-1] = _drift_of(plan.stage_rows[plan.rest : plan.rest + 2], estimator)[0]
+    plan.estimator = estimator

@@ -67,10 +67,14 @@ class PreparedMove:
         target: where it goes, (3,) m (checked).
         limits: its per-move limits (None: the configured ones).
         t: the time it branches off the current path, s.
+        origin: the first step that may adopt it, s (the one after the last step when it
+            was made): its plan is built from there on.
         along: what to prepare along the planned path, given the clone once the move is
             planned (the controller's linearisations the path passes through), or None.
         duration: the move's duration, s, once planned (None before, or if refused).
         error: why the plan refused it (None: it did not).
+        ahead: the plan's stages built with it (the payload plan's; None before, or for
+            the end-effector plan, whose clone keeps its sampled path instead).
     """
 
     planner: PayloadPlan | EndEffectorPlan
@@ -78,19 +82,22 @@ class PreparedMove:
     target: np.ndarray
     limits: ReferenceLimits | None
     t: float
+    origin: float
     along: Callable[[Reference], None] | None = None
     duration: float | None = None
     error: TargetError | None = None
+    ahead: object | None = None
 
     def plan(self) -> None:
-        """Plan the move on the clone, then prepare what its path needs (``along``): the
-        cost of a set_target, touching nothing the control thread reads until it is
-        whole."""
+        """Plan the move on the clone, fill its plan, then prepare what its path needs
+        (``along``): the cost of a set_target, touching nothing the control thread reads
+        until it is whole."""
         try:
             self.duration = self.planner.move(self.t, self.target, self.limits, self.reference)
         except TargetError as exc:
             self.error = exc
             return
+        self.ahead = self.planner.plan_ahead(self.reference, self.origin)
         if self.along is not None:
             self.along(self.reference)
 

@@ -310,12 +310,13 @@ class Reference:
 
     def adopt(self, trial: Reference) -> bool:
         """Take the path planned on ``trial`` (a :meth:`clone` of this reference) if this
-        one is :meth:`unchanged_since` the clone; returns whether it did (it then has a
-        new version)."""
+        one is :meth:`unchanged_since` the clone, with what the trial sampled of it on
+        the control grid; returns whether it did (it then has a new version)."""
         if not self.unchanged_since(trial):
             return False
         self.restore(trial.snapshot())
         self._invalidate()
+        self._grid, trial._grid = trial._grid, None  # the same path's samples
         return True
 
     def _planning_inputs(self) -> tuple:

@@ -5,6 +5,8 @@ control grid, whatever filled them."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -30,10 +32,10 @@ def _counted_run(name: str, duration: float, on_step=None):
     fill, step = plan._fill, ctl.step
     in_step, filled = [False], []
 
-    def counted(stages):
+    def counted(parts, ref, stages, start, first):
         if in_step[0]:
             filled[-1] += stages.rest
-        fill(stages)
+        fill(parts, ref, stages, start, first)
 
     def counted_step(t, y):
         in_step[0] = True
@@ -82,3 +84,34 @@ def test_the_stages_are_the_flat_map_of_the_grids_samples(name):
     held = plan._model.held_inputs(X, U, dt)
     np.testing.assert_allclose(stages.states[:n], X[:-1], rtol=0, atol=1e-12)
     np.testing.assert_allclose(stages.du[:n], held - ctl.qp.u_op, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("payload", [True, False], ids=["payload plan", "end-effector plan"])
+@pytest.mark.parametrize("name", sorted(MOVES))
+def test_a_prepared_move_is_adopted_without_sampling_its_path(name, payload):
+    """A move planned off the control path (prepare_target, PreparedMove.plan) is filled
+    there too: its adoption, mid-move of another, and the steps after it sample nothing
+    of its path (the end-effector plan's steps read the clone's grid, handed over)."""
+    cfg = config(name)
+    settings = cfg.controller
+    if not payload:
+        if name == "crane_hoist.yaml":
+            pytest.skip("the hoisting crane plans its load's path only")
+        settings = replace(settings, plan=replace(settings.plan, payload=False))
+    ctl = AntiSwayController(cfg.plant, settings, cfg.sensors)
+    sampled = []
+    evaluate = ctl.reference._evaluate
+    ctl.reference._evaluate = lambda times: sampled.append(len(times)) or evaluate(times)
+    a, b = MOVES[name]
+
+    def retarget(k, ctl):
+        if k == 40:  # mid-move of the first
+            move = ctl.prepare_target(b)
+            move.plan()
+            sampled.clear()
+            ctl.set_prepared_target(move)
+
+    trace = run_loop(cfg, [(0.0, a)], 1.0, controller=ctl, on_step=retarget)
+    assert trace.fault is None and len(trace.t) == round(1.0 / settings.dt)
+    np.testing.assert_allclose(ctl.reference.target, b)
+    assert sampled == [], sampled
