@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install toxiproxy demo test test-quick stress bench soak lint format readme clean
+.PHONY: install toxiproxy demo test test-quick stress bench soak lint format config-docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -90,8 +90,8 @@ format: install
 clean:
 	rm -rf $(VENV) build *.egg-info runs .pytest_cache
 
-# Regenerates the README's config-key table from the settings types.
-readme: install
+# Regenerates docs/configuration.md's config-key table from the settings types.
+config-docs: install
 	$(BIN)/python -c "import re, pathlib; from antisway.config import config_keys_markdown as t; \
-	p = pathlib.Path('README.md'); \
+	p = pathlib.Path('docs/configuration.md'); \
 	p.write_text(re.sub(r'(?s)(<!-- config-keys:start -->\n).*?(<!-- config-keys:end -->)', lambda g: g[1] + t() + g[2], p.read_text()))"

@@ -4,8 +4,8 @@ Defaults live in the settings dataclasses (``model.PlantParams``, ``controller.C
 ``sim.SimSettings``, ``BusSettings`` below); a YAML file only overrides them. Every error names
 its source, the dotted key path, the value and the reason, e.g.
 ``config/x.yaml: controller.horizon = 0: must be >= 1``. This module holds the settings and
-the loading; the reflective machinery that reads data into them (and writes the README's key
-table) is :mod:`antisway.config_schema`.
+the loading; the reflective machinery that reads data into them (and writes the key table
+of docs/configuration.md) is :mod:`antisway.config_schema`.
 """
 
 from __future__ import annotations
@@ -353,7 +353,7 @@ def deep_merge(base: dict, extra: dict) -> dict:
 
 
 def config_keys_markdown() -> str:
-    """Every config key as a markdown table (key | default | meaning), for the README."""
+    """Every config key as a markdown table (key | default | meaning), for docs/configuration.md."""
     lines = ["| key | default | meaning |", "|---|---|---|"]
     for key, _type, default, doc in config_reference():
         meaning = doc.replace("``", "`").replace("|", "\\|")

@@ -3,7 +3,7 @@
 It holds what the config (:mod:`antisway.config`) and the scenario files
 (:mod:`antisway.scenario`) share and what knows nothing of either: the YAML reader and
 writer, :class:`SchemaReader` (plain data → dataclass instances, every error collected
-with its key path), and the key reference the README's config table is generated from
+with its key path), and the key reference docs/configuration.md's table is generated from
 (types and defaults from the hints, meanings from the ``Attributes:`` docstrings). It is
 apart from ``config.py`` so that the config there reads as a list of settings, not as
 machinery.

@@ -1,7 +1,7 @@
 # The demo rig on a secured site: an `antisway router` with user/password authentication
 # (Zenoh usrpwd) and access control (default deny) is the meeting point; the sim, the
 # controller and every tool are its clients, each with its own login. Multicast
-# scouting is off everywhere. README, "Security and deployment", walks through it.
+# scouting is off everywhere. docs/deployment.md walks through it.
 #
 #   antisway router     --config config/secure.yaml
 #   antisway sim        --config config/secure.yaml

@@ -64,7 +64,7 @@ def test_hanging_residual_sway_ten_times_below_a_stiff_pd(hanging):
 def test_a_move_needing_more_than_the_force_limit_is_reached_later_within_it():
     # The crane: as configured, this move would need m·a = 15 kg · 4 m/s² = 60 N, three
     # times the limit. (The inverted pole with a force limit this tight is the known
-    # weak spot: see the README's limitations.)
+    # weak spot: see docs/controller.md's known limits.)
     overrides = [
         "controller.reference.acceleration=[4, 4, 4]",
         "controller.reference.jerk=[20, 20, 20]",
@@ -82,8 +82,9 @@ def test_a_move_needing_more_than_the_force_limit_is_reached_later_within_it():
     assert trace.sway_deg.max() <= cfg.controller.limits.sway_deg
 
 
-#: Documented in README: the sway limit holds within this margin, degrees (octagon
-#: approximation, soft constraints on every soft_stride-th stage, linear model).
+#: Documented in docs/design-departures.md: the sway limit holds within this margin,
+#: degrees (octagon approximation, soft constraints on every soft_stride-th stage,
+#: linear model).
 SWAY_TOLERANCE_DEG = 0.5
 
 

@@ -154,7 +154,10 @@ def test_playing_the_plan_keeps_the_single_move_within_its_criteria_on_an_untime
     held = [_untimely_link(cfg, play=False, seed=seed) for seed in seeds]
     assert all(r < 0.1 and s is not None for r, s in played), played
     assert np.median([s for _, s in played]) < 1.5, played
-    assert all(h is None or p <= h for (_, p), (_, h) in zip(played, held)), (played, held)
+    assert all(h is None or p <= h for (_, p), (_, h) in zip(played, held, strict=True)), (
+        played,
+        held,
+    )
     assert np.median([np.inf if s is None else s for _, s in held]) > 1.5, held  # its use
 
 
