@@ -4,7 +4,8 @@
 monotonic clock, s) and returns what to publish: the ``cmd`` answering a state, and
 the telemetry that is due (events, reference samples, plans, statuses) as plain
 :data:`Telemetry` items, which :func:`telemetry_message` turns into messages off the
-control path. It holds the timed targets, the resume after a gap, the watchdog, the
+control path (:meth:`ControlLoop.answer` defers the telemetry's work until after the
+command's put). It holds the timed targets, the resume after a gap, the watchdog, the
 apply of a prepared re-tune, the telemetry decimation, the hot-standby role and the
 delay compensation. :mod:`antisway.controller_node` is the adapter that feeds it.
 
@@ -22,7 +23,9 @@ stands apart at the top.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -206,6 +209,17 @@ class ControlLoop:
         """Answer ``state`` (arrived at ``now``; ``skipped`` older states were dropped
         unanswered to get to it). Returns the command (None in standby, or if the
         controller refuses the state) and the telemetry due."""
+        cmd, telemetry = self.answer(state, now, skipped)
+        return cmd, telemetry()
+
+    def answer(
+        self, state: State, now: float, skipped: int = 0
+    ) -> tuple[Command | None, Callable[[], list[Telemetry]]]:
+        """:meth:`state` with its telemetry deferred, so that the command goes out first:
+        returns the command and the function that returns the telemetry due (the
+        reference sample, the estimate and the plan's inputs are read from the
+        controller then). Call that function after the command's put and before the
+        next state."""
         out: list[Telemetry] = []
         self.counts.skipped += skipped
         backwards = self.last_t is not None and state.t < self.last_t
@@ -220,7 +234,7 @@ class ControlLoop:
                 self._bad_message_event(
                     "state", f"state {state.seq}: cannot restart from it: {exc}", now, out
                 )
-                return None, out
+                return None, lambda: out
             if backwards:
                 self._timed.clear()  # they were for the old sim's clock
                 self._planned.clear()
@@ -239,24 +253,24 @@ class ControlLoop:
             else:
                 self._start_move(target, t, out)  # on the controller's clock
         try:
-            u = self.ctl.step(state.t, state.measurement())
+            self.ctl.step(state.t, state.measurement())
         except ValueError as exc:
             self.counts.states_rejected += 1
             self._bad_message_event(
                 "state", f"state {state.seq} refused by the controller: {exc}", now, out
             )
-            return None, out
+            return None, lambda: out
         stats = self.ctl.stats
         cmd = Command(
             seq=state.seq,
             t=state.t,
-            u=u,
+            u=stats.u,  # the step's force as floats: pydantic checks them faster than an array
             law=stats.law,
             mode=self.ctl.settings.drive.mode,
             solve_time_us=stats.solve_time_us,
             iterations=stats.iterations,
             source=self.source,
-            delay_steps=self.ctl.delay_steps,
+            delay_steps=stats.delay_steps,  # the controller's delay_steps, as the step left it
             ahead=self._ahead(),
         )
         if not self.active:  # kept: the answer a take-over sends at once
@@ -279,22 +293,28 @@ class ControlLoop:
                     "state",
                 )
             )
+        return cmd, functools.partial(self._due, state.t, t, out)
+
+    def _due(self, t: float, acts_at: float, out: list[Telemetry]) -> list[Telemetry]:
+        """``out`` and the decimated telemetry due after the step at sim time ``t`` s
+        whose force acts at ``acts_at`` s: the reference sample and the estimate, the
+        plan's inputs."""
         settings = self.cfg.controller
         rates = settings.telemetry
-        if rates.reference_hz > 0 and state.t >= self._next_reference_t:
-            self._next_reference_t = max(self._next_reference_t, state.t - settings.dt)
+        if rates.reference_hz > 0 and t >= self._next_reference_t:
+            self._next_reference_t = max(self._next_reference_t, t - settings.dt)
             self._next_reference_t += 1.0 / rates.reference_hz
-            now = self.ctl.reference.sample(state.t, settings.dt, 0)  # on the grid: a slice
-            p, v, a = now.position[0], now.velocity[0], now.acceleration[0]
+            sample = self.ctl.reference.sample(t, settings.dt, 0)  # on the grid: a slice
+            p, v, a = sample.position[0], sample.velocity[0], sample.acceleration[0]
             p = self.rig.from_controller(p)
-            out.append(("reference", state.t, p, v.copy(), a.copy(), stats.reference_done))
+            out.append(("reference", t, p, v.copy(), a.copy(), self.stats.reference_done))
             length = self.ctl.length_estimate()
-            out.append(("estimate", state.t, t, self.ctl.estimate, stats.disturbance, length))
-        if rates.plan_hz > 0 and state.t >= self._next_plan_t:
-            self._next_plan_t = max(self._next_plan_t, state.t - settings.dt)
+            out.append(("estimate", t, acts_at, self.ctl.estimate, self.stats.disturbance, length))
+        if rates.plan_hz > 0 and t >= self._next_plan_t:
+            self._next_plan_t = max(self._next_plan_t, t - settings.dt)
             self._next_plan_t += 1.0 / rates.plan_hz
-            out.append(("plan", state.t, settings.dt, self.ctl.plan_later()))
-        return cmd, out
+            out.append(("plan", t, settings.dt, self.ctl.plan_later()))
+        return out
 
     def sent(self, step_us: float) -> None:
         """Record the time from a state's arrival to its command's put, µs."""

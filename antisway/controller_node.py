@@ -8,23 +8,23 @@ one ``cmd`` carrying the same ``seq`` and its ``source`` (this session's Zenoh i
 Threads:
 
 - **control path** — the ``state`` callback (on Zenoh's thread) stamps the arrival,
-  decodes and queues the state; then, if the control path is free, it answers it
-  right there: the inbox (targets, a standby's take-over, prepared re-tunes), the
-  newest state, ``ctl.step``, the ``cmd`` put — first — and only then the telemetry
-  handed to the telemetry thread. If the path is busy, or the state came right behind
-  the previous answer (it waited in Zenoh's queue: the node is behind), the callback
-  only wakes the **control** thread and returns, so the newer states come in; the
-  newest is answered and the older ones are skipped (``status.skipped_states``):
-  latency stays bounded. A hot standby instead steps every queued state in order (it
-  answers nobody, so it has no deadline): its estimator and plan then see what the
-  active controller's saw, and its first command after a take-over is the one the
-  active controller would have sent. The control thread also runs the
-  watchdog and the status ticks when states stop. The lock between the two
-  (``_busy``) is the control path's own; telemetry and reload never take it.
-  Answering in the callback saves the thread hand-off (measured in bench/README.md).
-  With ``bus.receive: spin`` there is no callback: the control thread polls a FIFO
-  queue of states without sleeping, so the path stays hot (no wake-up after idle),
-  answers the newest and counts the rest as skipped; it costs a busy core.
+  decodes and queues the state; then, if the control path is free, it answers it right
+  there: the inbox (targets, a standby's take-over, prepared re-tunes), the newest
+  state, ``ctl.step``, the ``cmd`` put — first — and only then the telemetry items
+  gathered (``ControlLoop.answer``) and handed to the telemetry thread. If the path is
+  busy, or the state came right behind the previous answer (it waited in Zenoh's queue:
+  the node is behind), the callback only wakes the **control** thread and returns, so
+  the newer states come in; the newest is answered and the older ones are skipped
+  (``status.skipped_states``): latency stays bounded. A hot standby instead steps every
+  queued state in order (it answers nobody, so it has no deadline): its estimator and
+  plan then see what the active controller's saw, and its first command after a
+  take-over is the one the active controller would have sent. The control thread also
+  runs the watchdog and the status ticks when states stop. The lock between the two
+  (``_busy``) is the control path's own; telemetry and reload never take it. Answering
+  in the callback saves the thread hand-off (measured in bench/README.md). With
+  ``bus.receive: spin`` there is no callback: the control thread polls a FIFO queue of
+  states without sleeping, so the path stays hot (no wake-up after idle), answers the
+  newest and counts the rest as skipped; it costs a busy core.
 - **telemetry** — builds and publishes ``reference``, ``plan``, ``status`` and
   ``events`` (printing events to stderr).
 - **planner** — realtime: plans each new target's move (milliseconds of Python: Ruckig,
@@ -527,12 +527,12 @@ class ControllerNode:
                 newest = newest.model_copy(update={"samples": older + newest.samples})
             items = [(newest, arrived)]
         for state, arrived in items:
-            cmd, telemetry = loop.state(state, arrived, skipped)
+            cmd, telemetry = loop.answer(state, arrived, skipped)
             skipped = 0
             if cmd is not None:
                 self.pub_cmd.put(encode(cmd))
                 loop.sent((time.perf_counter() - arrived) * 1e6)
-            for t in telemetry:
+            for t in telemetry():  # after the put: none of it is in the answer's time
                 outbox.put(t)
             if self._lockstep:  # the sim waits: adapt at this very step, deterministically
                 offer = loop.adaptation()

@@ -2,16 +2,18 @@
 (also in ``make bench``).
 
 The node's control path for one ``state`` is: decode the payload, the control loop's
-bookkeeping around the step (timed targets, telemetry items), the step itself (the
-Kalman filter's update, the delay's measurement, the length's sample gathering, then
-the MPC's maps and the plan's gather), encode the ``cmd`` and put it on a real Zenoh
-publisher (a subscriber in a second session on the loopback, so that the put has a
-route); after it, off the state's path, the telemetry (built and put by the telemetry
-thread). Here every phase runs in one thread of one process, timed with the thread's
-CPU clock, on the default configuration (the inverted pole at 200 Hz, its pivot
-encoder) and the crane's (the camera's late samples), in a loop that sends a new target
-every 2 s: what the node pays before any GIL hand-off or scheduling delay, which the
-loop-latency table (bench/latency.py) measures between processes.
+bookkeeping around the step (timed targets, the command's plan ahead and its message),
+the step itself (the Kalman filter's update, the delay's measurement, the length's
+sample gathering, then the MPC's maps and the plan's gather), encode the ``cmd`` and put
+it on a real Zenoh publisher (a subscriber in a second session on the loopback, so that
+the put has a route); after it, off the state's path, the loop's telemetry items (the
+reference sample, the estimate and the plan's inputs: ``ControlLoop.answer`` defers
+them) and the telemetry (built and put by the telemetry thread). Here every phase runs
+in one thread of one process, timed with the thread's CPU clock, on the default
+configuration (the inverted pole at 200 Hz, its pivot encoder) and the crane's (the
+camera's late samples), in a loop that sends a new target every 2 s: what the node pays
+before any GIL hand-off or scheduling delay, which the loop-latency table
+(bench/latency.py) measures between processes.
 """
 
 from __future__ import annotations
@@ -49,9 +51,12 @@ PHASES = (
     "loop, around the step",
     "encode cmd",
     "put cmd",
+    "telemetry items (after the put)",
     "telemetry (its thread)",
 )
 ON_PATH = PHASES[:8]
+#: What the node adds to ``ctl.step`` on the state's path (issue 20: at most 100 µs).
+NODE_OWN = ("decode", "loop, around the step", "encode cmd", "put cmd")
 
 
 class _Clock:
@@ -125,18 +130,20 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
             t0 = time.thread_time()
             state = decode(State, payload)
             t1 = time.thread_time()
-            cmd, telemetry = loop.state(state, 0.0)
+            cmd, telemetry = loop.answer(state, 0.0)
             t2 = time.thread_time()
             wire = encode(cmd)
             t3 = time.thread_time()
             pubs["cmd"].put(wire)
             t4 = time.thread_time()
-            for item in telemetry:
+            items = telemetry()
+            t5 = time.thread_time()
+            for item in items:
                 topic = {"event": "events"}.get(item[0], item[0])
                 message = telemetry_message(item, seqs[topic], sim.t, cfg)
                 seqs[topic] += 1
                 pubs[topic].put(encode(message))
-            t5 = time.thread_time()
+            t6 = time.thread_time()
             sim.step(cmd.u)
             if i < warm:
                 continue
@@ -154,6 +161,7 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
                     t3 - t2,
                     t4 - t3,
                     t5 - t4,
+                    t6 - t5,
                 ),
                 strict=True,
             ):
@@ -164,8 +172,8 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
 
 
 def table(states: int = 2000) -> list[str]:
-    """The breakdown's markdown table (both configurations), with the state's path's
-    sum per configuration."""
+    """The breakdown's markdown table (both configurations), with per configuration the
+    state's path's sum and the node's own part of it (all but the step), per state."""
     lines = [
         f"**The node's control path, phase by phase** (`bench/node_phases.py`: {states} "
         "states per configuration, one thread, thread CPU time, a new target every 2 s; "
@@ -178,11 +186,15 @@ def table(states: int = 2000) -> list[str]:
     for phase in PHASES:
         cells = [f"{np.median(r[phase]):.0f} / {np.percentile(r[phase], 99):.0f}" for r in results]
         lines.append(f"| {phase} | " + " | ".join(cells) + " |")
-    sums = []
-    for r in results:
-        path = sum(r[phase] for phase in ON_PATH)
-        sums.append(f"**{np.median(path):.0f} / {np.percentile(path, 99):.0f}**")
-    lines.append("| state to put, sum | " + " | ".join(sums) + " |")
+    for label, phases in (
+        ("state to put, sum", ON_PATH),
+        ("the node's own (decode, loop, encode, put), sum", NODE_OWN),
+    ):
+        sums = []
+        for r in results:
+            total = sum(r[phase] for phase in phases)
+            sums.append(f"**{np.median(total):.0f} / {np.percentile(total, 99):.0f}**")
+        lines.append(f"| {label} | " + " | ".join(sums) + " |")
     return lines
 
 

@@ -398,13 +398,14 @@ class AntiSwayController:
         xi0 = self._maps.initial_state(s)[0] - s[S_PLAN:]  # deviations about the plan
         v_ff, db = self._correction.last_inputs()
         head = slice(0, NU * (m + 1))
-        v_head = v_ff[head] if db is None else v_ff[head] + qp.M[head] @ db
+        # ndarray.dot: the same product as @, without the matmul ufunc's dispatch (1 µs)
+        v_head = v_ff[head] if db is None else v_ff[head] + qp.M[head].dot(db)
         forces = qp.input_changes(xi0, v_head, m)
         forces += self._delay.sent[0]
         plan_changes = self._plan.force_changes(m)
         if plan_changes is not None:
             forces += plan_changes
-        np.minimum(np.maximum(forces, qp.force_min, out=forces), qp.force_max, out=forces)
+        forces.clip(qp.force_min, qp.force_max, out=forces)  # one call: max, then min
         self._delay.ahead = forces.copy() if m else None  # what the rig plays if no step
         return forces
 
