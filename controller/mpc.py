@@ -395,12 +395,14 @@ class AntiSwayController:
         s, qp = self._s, self.qp
         if not 0 <= m < qp.N:
             raise ValueError(f"forces ahead: m must be in [0, N = {qp.N}) (got {m})")
-        xi0 = self._maps.initial_state(s)[0] - s[S_PLAN:]  # deviations about the plan
+        from_s, from_v = self._maps.ahead_maps(m)  # ξ₀ − ξ* composed in: one product
         v_ff, db = self._correction.last_inputs()
         head = slice(0, NU * (m + 1))
         # ndarray.dot: the same product as @, without the matmul ufunc's dispatch (1 µs)
         v_head = v_ff[head] if db is None else v_ff[head] + qp.M[head].dot(db)
-        forces = qp.input_changes(xi0, v_head, m)
+        changes = from_s.dot(s)
+        changes += from_v.dot(v_head)
+        forces = changes.reshape(m, NU)
         forces += self._delay.sent[0]
         plan_changes = self._plan.force_changes(m)
         if plan_changes is not None:

@@ -142,7 +142,7 @@ class CondensedQP:
         W_v = -K_blk @ E_v[: NXI * N] + np.eye(NU * N)
         self.E_xi, self.E_v = E_xi, E_v
         self.W_xi, self.W_v = W_xi, W_v
-        self._change_maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # input_changes'
+        self._change_maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # change_maps'
 
         self._build_cost(N, Q, R, S, P, E_xi, E_v, W_xi, W_v)
         lengths = block_lengths(N, settings.correction_blocks)
@@ -299,19 +299,18 @@ class CondensedQP:
         self.y_rest = np.zeros(n_rows)  # the duals when nothing binds
 
     # -- per-step helpers -----------------------------------------------------------
-    def input_changes(self, xi0: np.ndarray, v_head: np.ndarray, m: int) -> np.ndarray:
-        """The predicted stage inputs' changes from the first, w_i − w_0 (m, 3) N for
-        i = 1…m (m < N), for ξ₀ (13,) and the first m + 1 stages' v (3(m+1),): the forces
-        the step plans for the m periods after its own, less its own (w_k = −K ξ_k + v_k,
-        causal: v after stage m does not reach them)."""
+    def change_maps(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The maps of the predicted stage inputs' changes from the first, w_i − w_0 for
+        i = 1…m (m < N), stacked (3m,): (from ξ₀ (3m, 13), from the first m + 1 stages'
+        v (3m, 3(m+1))); the forces the step plans for the m periods after its own, less
+        its own (w_k = −K ξ_k + v_k, causal: v after stage m does not reach them)."""
         maps = self._change_maps.get(m)
         if maps is None:
             rows = slice(0, NU * (m + 1))
             first = np.tile(np.eye(NU), (m, 1))  # w_0 for each of the m
             pick = np.hstack([-first, np.eye(NU * m)])  # (3m, 3(m+1)): w_i − w_0
             maps = self._change_maps[m] = (pick @ self.W_xi[rows], pick @ self.W_v[rows, rows])
-        change_xi, change_v = maps
-        return (change_xi @ xi0 + change_v @ v_head).reshape(m, NU)
+        return maps
 
     def predict(self, xi0: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Predicted augmented states (N+1, 13) for ξ₀ (13,) and v (3N,)."""

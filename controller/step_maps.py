@@ -40,6 +40,7 @@ class StepMaps:
     Attributes:
         matrix (m + 3, S_SIZE): s ↦ [the rows' bound shift (m); the force less v₀ and u* (3)].
         T_w (13, 18), c_xi (13,): ξ₀ = T_w [x̂; d̂; u_prev] + c_xi.
+        deviation (13, S_SIZE): s ↦ ξ₀ − ξ*, the MPC's initial state about the plan.
         steady (13, 5): S.
     """
 
@@ -64,6 +65,22 @@ class StepMaps:
         force = K_w @ w
         force[:, S_ONE] += qp.u_op - qp.K @ c_xi
         self.matrix = np.vstack([shift, force])
+        self.deviation = np.zeros((NXI, S_SIZE))
+        self.deviation[:, :W_PLAN] = T
+        self.deviation[:, S_ONE] = c_xi
+        self.deviation[:, S_PLAN:] = -np.eye(NXI)
+        self._qp = qp
+        self._ahead: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def ahead_maps(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted stage inputs' changes w_i − w_0, i = 1…m (3m,) as maps (from s
+        (3m, S_SIZE), from the first m + 1 stages' v (3m, 3(m+1))): the QP's
+        (``CondensedQP.change_maps``) with ξ₀ − ξ* composed in, built once per m."""
+        maps = self._ahead.get(m)
+        if maps is None:
+            from_xi, from_v = self._qp.change_maps(m)
+            maps = self._ahead[m] = (from_xi @ self.deviation, from_v)
+        return maps
 
     def initial_state(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The MPC's initial state ξ₀ (13,) for the step input s, and the steady-state
