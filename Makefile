@@ -16,8 +16,10 @@ $(BIN)/python:
 # The simulator's compiled step (sim/integrator.py) is built for both configurations with
 # the machine's C compiler (into ~/.cache/antisway, or $ANTISWAY_CACHE); without one the
 # simulator runs the same step in CasADi, and anything else is built at first use.
+# pip -qq: errors only. setuptools' editable build prints an "InformationOnly" notice
+# (folders named like the packages take precedence on import) on every install.
 $(STAMP): pyproject.toml Makefile | $(BIN)/python
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --quiet -e '.[test]'
 	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	$(BIN)/python -c 'from sim.integrator import main; main()'
 	touch $(STAMP)
@@ -70,7 +72,7 @@ stress: install toxiproxy
 	[ $$failed -eq 0 ]
 
 bench: install
-	$(BIN)/pip install --quiet -e '.[test,bench]'
+	$(BIN)/pip install --quiet --quiet -e '.[test,bench]'
 	$(BIN)/python -m bench.run
 
 # 10 minutes realtime, pushed and retargeted; RSS growth, deadline misses, latency.
