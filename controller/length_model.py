@@ -20,6 +20,9 @@ from model.sensors import Channel, Sample
 #: the estimate's standard deviation is under this fraction of the one it came from
 #: (:meth:`LengthModel.offer`); so each re-tune is at least this much surer.
 SHARPER = 3.0
+#: At rest, a model the estimate refutes (:data:`SHARPER`) is replaced once it is this
+#: many of the estimate's standard deviations off (three while the plan moves).
+REFUTED_AT_REST = 1.0
 
 
 class LengthModel:
@@ -111,7 +114,9 @@ class LengthModel:
         length, std = self._estimator.length, self._estimator.std
         return None if length is None or std is None else (length, std)
 
-    def offer(self, plant: PlantParams, plan: PlanSettings) -> PlantParams | None:
+    def offer(
+        self, plant: PlantParams, plan: PlanSettings, at_rest: bool = False
+    ) -> PlantParams | None:
         """``plant`` with the estimated length, once it is trusted and differs from
         ``plant``'s; None otherwise. Trusted: its standard deviation is below
         plan.adapt_std of it; differs: by more than three standard deviations and by more
@@ -120,8 +125,13 @@ class LengthModel:
         (:data:`SHARPER`: the model in use is refuted by an estimate much surer than the
         one it came from: the inverted pole with its pivot encoder, its first estimate
         0.6 % off and applied, settled its 0.5 m move at 1.53× where at 1.14× with the
-        sharper one applied). The length is held within [0.5, 2]× the prior. Fits the
-        windows completed since the last call first."""
+        sharper one applied). ``at_rest`` (the plan has reached its target): a refuted
+        model is replaced once it is :data:`REFUTED_AT_REST` standard deviations off, not
+        three (no plan is bent then; the crane's camera, its rope 30 % long and a first
+        estimate 3 % off applied mid-move, kept it at 2.8 σ of a surer one and swung
+        0.107° after its short move, settling at 1.70×: 1.04× with it replaced, at the
+        move's end). The length is held within [0.5, 2]× the prior. Fits the windows
+        completed since the last call first."""
         self._estimator.fit_pending()
         estimate = self.estimate()
         if estimate is None:
@@ -131,11 +141,11 @@ class LengthModel:
             return None
         length = min(max(length, 0.5 * self._prior_length), 2.0 * self._prior_length)
         change = abs(length - plant.l)
-        if change < 3.0 * std:
+        last = self._offered
+        refuted = last is not None and last[0] == plant.l and std <= last[1] / SHARPER
+        if change < (REFUTED_AT_REST if refuted and at_rest else 3.0) * std:
             return None
-        if change < plan.adapt_threshold * plant.l:
-            last = self._offered
-            if last is None or last[0] != plant.l or std > last[1] / SHARPER:
-                return None
+        if change < plan.adapt_threshold * plant.l and not refuted:
+            return None
         self._offered = (length, std)
         return dataclasses.replace(plant, l=length)

@@ -541,13 +541,15 @@ class AntiSwayController:
         model's; None otherwise (or with plan.adapt_length off). Trusted: its standard
         deviation is below plan.adapt_std of it; differs: by more than three standard
         deviations and by more than plan.adapt_threshold (or by less, once the estimate
-        is three times surer than the one the model in use came from:
+        is three times surer than the one the model in use came from, and then, with the
+        plan at rest, by one standard deviation:
         :meth:`controller.length_model.LengthModel.offer`). The estimate is held within
         [0.5, 2]× the configured length. Fits the windows the samples completed since
         the last call (in step's own call, or off the loop).
         """
         if self._length is not None:
-            return self._length.offer(self.plant, self.settings.plan)
+            at_rest = self._started and self._plan.done(self._t)
+            return self._length.offer(self.plant, self.settings.plan, at_rest)
         return None if self._x is None else self.model.rescheduled(self._x)
 
     def retune(self, settings: ControllerSettings) -> None:

@@ -6,6 +6,7 @@ trusted."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -417,6 +418,34 @@ def test_a_much_surer_estimate_retunes_the_model_it_had_offered_by_less_than_the
     Fit.length, Fit.std = 0.3575, 0.0004 / SHARPER * 2.0  # 3.75 deviations, not 3× surer
     assert lengths.offer(second, plan) is None
     assert lengths.offer(PlantParams(l=0.3565), plan) is None  # not its own: 1 % holds
+
+
+def test_at_rest_a_refuted_model_is_replaced_one_deviation_off():
+    """The crane's case: a first estimate 3 % off applied mid-move; a surer one (2.8 σ
+    from the model in use, over the 1 % threshold) does not re-tune while the plan
+    moves, and does once it is at rest; a model it did not offer needs three σ there
+    too, and a change within one σ re-tunes nothing."""
+    from controller.length_model import LengthModel
+    from controller.settings import PlanSettings
+
+    class Fit:  # the estimator's answer, set by hand
+        length, std = 1.343, 0.06
+
+        def fit_pending(self):
+            pass
+
+    plant, plan = PlantParams(l=1.0, configuration="hanging"), PlanSettings()
+    lengths = LengthModel(plant, Sensors().channel("sway"), deferred=False)
+    lengths._estimator = Fit()
+    first = lengths.offer(plant, plan)
+    assert first.l == 1.343
+    Fit.length, Fit.std = 1.335, 0.0134  # within one σ of the model it offered
+    assert lengths.offer(first, plan, at_rest=True) is None
+    Fit.length = 1.305  # 2.8 σ off, 4.5× surer
+    assert lengths.offer(first, plan) is None
+    assert lengths.offer(dataclasses.replace(first, l=1.33), plan, at_rest=True) is None
+    again = lengths.offer(first, plan, at_rest=True)
+    assert again is not None and again.l == 1.305
 
 
 @pytest.mark.parametrize("deferred", [False, True])
