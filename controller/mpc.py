@@ -44,14 +44,21 @@ from controller.planning import (
     plan_start,
     retune_reference,
 )
-from controller.plant_models import AnyPlant, HoistModel, PoleModel, plant_model
+from controller.plant_models import (
+    AnyPlant,
+    HoistModel,
+    PoleModel,
+    plant_model,
+    speed_loop_reach,
+    within_speed_loop,
+)
 from controller.qp import NU, NX, CondensedQP, condensed_qp
 from controller.reference import TargetError
 from controller.schedule import Linearisation, Schedule
 from controller.settings import ControllerSettings, ReferenceLimits
 from controller.solver import QPSolver
 from controller.step_maps import S_PLAN, S_U, S_Z, StepMaps, step_input
-from model import PlantParams
+from model import VEL, PlantParams
 from model.hoist import HoistParams
 from model.sensors import Sensors
 
@@ -142,6 +149,7 @@ class AntiSwayController:
         self.model = plant_model(plant, settings.drive)
         self.plant: PlantParams | HoistParams = self.model.params
         self.settings = settings
+        self._reach = speed_loop_reach(settings.drive)  # None: forces
         self.sensors = sensors or Sensors()
         self.qp = condensed_qp(self.model, settings)
         self.estimator = DisturbanceEstimator(self.model, settings, self.sensors)
@@ -361,6 +369,8 @@ class AntiSwayController:
         if u_ff is not None:
             u += u_ff
         np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
+        if self._reach is not None:  # speed setpoints the drive's loop follows as modelled
+            within_speed_loop(u, z[VEL], self._reach, qp.force_min, qp.force_max)
         delay.sent.appendleft(u.copy())
         self.stats = StepStats(
             t=t,
@@ -477,6 +487,7 @@ class AntiSwayController:
         settings_changed = tuning.settings != self.settings
         payload_changed = tuning.settings.plan.payload != self.settings.plan.payload
         self.settings = tuning.settings
+        self._reach = speed_loop_reach(self.settings.drive)
         if settings_changed:  # a new model keeps the running move's shaping
             retune_reference(self.reference, self.model, self.settings)
         if payload_changed:

@@ -122,6 +122,28 @@ def _linear(params, x_rest, u_rest, drive: DriveSettings, force_jacobians, paylo
     return LinearModel(A, B_a / tau, B_load, np.zeros(NU), payload_map, length)
 
 
+def speed_loop_reach(drive: DriveSettings) -> np.ndarray | None:
+    """How far a speed setpoint may lead the axes' speeds for the drive's loop to follow
+    it as the model's first-order lag, a_max·τ per axis (3,) m/s; None in force mode.
+
+    The loop accelerates an axis at (v_sp − ṗ)/τ up to its limit a_max (sim/speed_drive.py:
+    a real drive's current limit): a setpoint further off accelerates it no more, and the
+    lag the MPC, the filter and the delay's prediction model is no longer what the drive
+    does (with two periods of delay a crane driven so swung 5° on, a pole fell)."""
+    if drive.mode == "force":
+        return None
+    return np.asarray(drive.max_accel, dtype=float) * drive.time_constant_s
+
+
+def within_speed_loop(u, rate, reach, lower, upper) -> None:
+    """Bring the speed setpoints u (3,) m/s, in place, within ``reach`` (3,) of the axes'
+    speeds ``rate`` (3,) m/s when the setpoints act (:func:`speed_loop_reach`: the drive
+    then accelerates them exactly as the lag says, and no slower than it would have
+    beyond), then within [lower, upper] (3,) m/s: the limits win."""
+    np.minimum(np.maximum(u, rate - reach, out=u), rate + reach, out=u)
+    np.minimum(np.maximum(u, lower, out=u), upper, out=u)
+
+
 def _held(X: np.ndarray, U: np.ndarray | None, dt, drive: DriveSettings) -> np.ndarray:
     """The inputs (n − 1, 3) to hold over the n − 1 periods of dt s (a float, or one per
     period (n − 1, 1)) between n samples of a plan's states X (n, 10) and forces U (n, 3)

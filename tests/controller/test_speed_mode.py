@@ -110,3 +110,39 @@ def test_both_configurations_bring_the_load_in_still_with_speed_mode_drives(name
             residual = max(residual, sway)
     assert settled_at is not None and settled_at <= 1.2 * ctl.reference.end_time()
     assert residual <= 0.1
+
+
+@pytest.mark.parametrize(
+    ("name", "target"),
+    [("config/hanging.yaml", (0.5, 0.0, 0.0)), ("config/default.yaml", (0.5, 0.0, 0.0))],
+    ids=["crane", "inverted"],
+)
+def test_an_untold_delay_of_speed_setpoints_is_measured_and_the_load_arrives_still(name, target):
+    """Two periods of actuator delay nobody told the controller, drives in speed mode: the
+    delay is measured mid-move and the load still arrives still. Every setpoint stays
+    within the speed loop's reach of the estimated speeds (a_max·τ): beyond it the drive
+    accelerates no more, and a setpoint asking more once left the crane swinging 5° and
+    the pole falling after the delay's switch."""
+    cfg = load_config(name)
+    limits = replace(cfg.controller.limits, force_min=(-1.5, -1.5, -1.0), force_max=(1.5, 1.5, 1.0))
+    drive = DriveSettings("speed")
+    controller = replace(cfg.controller, drive=drive, limits=limits)
+    delay = 2 * controller.dt
+    actuator = replace(cfg.sim.actuator, mode="speed", lag_s=0.0, delay_s=delay)
+    sim = Simulator(cfg.truth, replace(cfg.sim, actuator=actuator), controller.dt)
+    ctl = AntiSwayController(cfg.plant, controller)
+    ctl.set_target(target)
+    reach = np.asarray(drive.max_accel) * drive.time_constant_s
+    residual = 0.0
+    for _ in range(round(6.0 / controller.dt)):
+        u = ctl.step(sim.t, sim.state)
+        lead = np.abs(u - ctl.estimate[VEL])
+        at_limit = np.isclose(np.abs(u), np.asarray(limits.force_max))
+        assert np.all((lead <= reach + 1e-9) | at_limit), (sim.t, u, ctl.estimate[VEL])
+        sim.step(u)
+        assert sim.fault is None, sim.fault.reason
+        if sim.t > ctl.reference.end_time() + 0.5:
+            residual = max(residual, float(sway_deg(sim.state, cfg.truth.l)))
+    assert ctl.delay_steps == 2
+    assert residual <= 0.1
+    assert np.linalg.norm(sim.state[:3] - target) < 0.01
