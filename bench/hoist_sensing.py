@@ -8,21 +8,23 @@ controller (``sim.actuator.delay_s``), and the load's mass 0.7, 1.0, 1.3 × the 
 on bench/hoist_peers.py's three hoist-and-travel scenarios (the rope 2.5×). The loop is
 the plain library loop (``ctl.step(sim.t, sim.measure())``); the scenario's runner,
 metrics and bar are bench/hoist_peers.py's, on the truth: settled within 1 cm and 0.1°
-within 1.2× the load's plain Ruckig duration, residual ≤ 0.1°. Prints a markdown table,
-about a minute for the camera's 27 runs.
+within 1.2× the load's plain Ruckig duration, residual ≤ 0.1°. Prints a markdown table
+(about 25 s for both presets' 54 runs here); ``--write`` puts it into bench/results.md, as
+``make bench`` does.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
 
 from antisway.config import load_config
 from bench.hoist_peers import MASS_FACTORS, SCENARIOS, Scenario, measure, plain_duration, run
-from bench.quality import MAX_RATIO, MAX_RESIDUAL_DEG, ROOT
+from bench.quality import MAX_RATIO, MAX_RESIDUAL_DEG, ROOT, write_section
 from controller import AntiSwayController
 from model import NX, DomainError
 from model.hoist import HoistParams
@@ -109,10 +111,36 @@ def rows(presets=PRESETS):
             )
 
 
+def section() -> list[str]:
+    """Its section of bench/results.md (``make bench``), between its markers."""
+    started = time.monotonic()
+    table = list(rows())
+    return [
+        "<!-- hoist_sensing:start -->",
+        "## The hoisting crane with real sensors and untold delays (bench/hoist_sensing.py)",
+        "",
+        f"- config/crane_hoist.yaml as shipped (speed-mode drives), the three hoist moves x "
+        f"the load's mass ±30 %, each preset and untold delay in control periods; "
+        f"{len(table) - 2} rows in {time.monotonic() - started:.0f} s; the bar: settled "
+        "(1 cm, 0.1°) within 1.2x the load's plain Ruckig duration, residual ≤ 0.1°",
+        "",
+        *table,
+        "<!-- hoist_sensing:end -->",
+    ]
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--preset", action="append", choices=PRESETS, help="default: both")
+    parser.add_argument(
+        "--write", action="store_true", help="write its section of bench/results.md (both presets)"
+    )
     args = parser.parse_args(argv)
+    if args.write:
+        lines = section()
+        write_section(lines, marker="hoist_sensing")
+        print("\n".join(lines))
+        return
     for row in rows(args.preset or PRESETS):
         print(row, flush=True)
 

@@ -684,7 +684,8 @@ def section(
 
 
 def section_pattern(marker: str) -> re.Pattern:
-    """A section of bench/results.md: ``marker`` is ``quality``, ``nmpc`` or ``hoist``."""
+    """A section of bench/results.md: ``marker`` is ``quality``, ``nmpc``, ``hoist`` or
+    ``hoist_sensing``."""
     return re.compile(rf"(?s)<!-- {marker}:start -->.*<!-- {marker}:end -->\n?")
 
 

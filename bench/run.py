@@ -2,8 +2,9 @@
 
 The speed benchmark below, then the control-quality benchmark (bench/quality.py,
 ``--no-quality`` skips it, and the hoisting crane's against its NMPC and ZVD,
-bench/hoist_peers.py). ``--only step`` runs only the MPC step-time table, with
-fewer episodes, and prints it without writing results.md: a quick re-measure.
+bench/hoist_peers.py, and with real sensors and untold delays, bench/hoist_sensing.py).
+``--only step`` runs only the MPC step-time table, with fewer episodes, and prints it
+without writing results.md: a quick re-measure.
 
 Every MPC runs in its own closed loop with the nonlinear simulator, the same move
 (0.5 m along x from a 5° tilt about x), episode after episode, interleaved across
@@ -33,7 +34,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from antisway.bus import free_port
 from antisway.config import Config, load_config
 from antisway.metrics import spread
-from bench import hoist_peers, quality
+from bench import hoist_peers, hoist_sensing, quality
 from bench.episode import CONFIG, EPISODE_S, TARGET, TILT_DEG, Episode, run_episode, us
 from bench.peers import (
     RateProblem,
@@ -645,7 +646,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     text = "\n".join(lines) + "\n"
     old = RESULTS.read_text() if RESULTS.exists() else ""
-    kept = {m: quality.section_pattern(m).search(old) for m in ("quality", "nmpc", "hoist")}
+    markers = ("quality", "nmpc", "hoist", "hoist_sensing")
+    kept = {m: quality.section_pattern(m).search(old) for m in markers}
     RESULTS.write_text(text)
     print(text)
     if not args.no_quality:  # after the timing, which it would disturb
@@ -659,6 +661,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(section))
         section = hoist_peers.section()
         quality.write_section(section, marker="hoist")
+        print("\n".join(section))
+        section = hoist_sensing.section()
+        quality.write_section(section, marker="hoist_sensing")
         print("\n".join(section))
     else:
         for marker, found in kept.items():
