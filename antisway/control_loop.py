@@ -152,8 +152,10 @@ class ControlLoop:
         source: the sending controller's identity, carried by every ``cmd``.
         standby: start as a hot standby: step every state (estimator and reference
             stay current) but return no command until :meth:`take_over`.
-        delay_steps: the command delay known beforehand, control periods (the
-            controller's ``delay.steps`` otherwise; it measures the delay itself too).
+        delay_steps: the link's delay known beforehand, control periods (a command
+            takes that long to reach the rig: compensated at least, and the period the
+            rig applies it from, ``Command.delay_steps``); the controller measures the
+            whole delay itself too, the drives' own dead time with it.
 
     Each ``now`` is the arrival time of what is handed in, on the adapter's monotonic
     clock, s. Rates of ``reference`` and ``plan`` are in sim time; the status and the
@@ -172,8 +174,11 @@ class ControlLoop:
         #: Targets arrive, and the reference and status leave, in the rig's target frame.
         self.rig = rig_of(cfg.plant)
         self.ctl.forces_act = self.active
-        if delay_steps is not None:
-            self.ctl.set_delay(delay_steps)
+        # the link's delay, control periods: told (delay_steps, the sim's link_delay_s)
+        # and measured from the round trips (set_link_delay); the larger is the floor
+        self._link_told = 0 if delay_steps is None else delay_steps
+        self._link_measured = 0
+        self.ctl.set_delay_floor(self._link_told)
         self.counts = _Counters()
         self.fault: str | None = None
         self.stats: StepStats | None = None
@@ -270,7 +275,9 @@ class ControlLoop:
             solve_time_us=stats.solve_time_us,
             iterations=stats.iterations,
             source=self.source,
-            delay_steps=stats.delay_steps,  # the controller's delay_steps, as the step left it
+            # the rig applies it from state seq + the link's delay: the drives' own dead
+            # time, the rest of the delay compensated, follows on the rig
+            delay_steps=self.ctl.link_delay_steps,
             ahead=self._ahead(),
         )
         if not self.active:  # kept: the answer a take-over sends at once
@@ -488,20 +495,25 @@ class ControlLoop:
         return cmd, [("event", "took_over", f"standby controller takes over: {why}", None)]
 
     def set_delay(self, steps: int, why: str) -> list[Telemetry]:
-        """Compensate a command delay of ``steps`` control periods from now on (0 = off)."""
+        """The link's delay is ``steps`` control periods from now on, as told (the sim's
+        ``link_delay_s``; 0 = none): compensated at least, and the period the rig
+        applies each command from (``Command.delay_steps``)."""
         if steps < 0:
             raise ValueError(f"delay steps must be >= 0 (got {steps})")
-        if steps == self.ctl.delay_steps:
+        if steps == self._link_told:
             return []
-        self.ctl.set_delay(steps)
+        self._link_told = steps
+        self.ctl.set_delay_floor(max(self._link_told, self._link_measured))
         reason = f"delay compensation: {steps} control periods ({why})"
         return [("event", "config_applied", reason, None)]
 
     def set_link_delay(self, steps: int) -> None:
-        """Compensate at least ``steps`` control periods from now on: the link's own delay
-        (:mod:`antisway.link_delay`), a measurement like the response's (the status's
-        ``delay_steps`` shows what is compensated)."""
-        self.ctl.set_delay_floor(steps)
+        """The link's delay measured from its round trips is ``steps`` control periods
+        (:mod:`antisway.link_delay`): compensated at least, as the told one (the larger
+        of the two), and tagged on the commands (the status's ``delay_steps`` shows the
+        whole delay compensated)."""
+        self._link_measured = steps
+        self.ctl.set_delay_floor(max(self._link_told, self._link_measured))
 
     def adaptation(self) -> tuple[PlantParams | HoistModel, str] | None:
         """The model the controller offers, and why (None: none): the pole's with the

@@ -214,8 +214,11 @@ class Command(Message):
             the sim applies only the commands of the controller whose liveliness token
             ``alive/controller/<zid>`` holds the rig (:func:`antisway.bus.publish` fills
             it in from the publisher when empty).
-        delay_steps: the command delay the controller compensated, control periods:
-            ``u`` is the force for the period that starts at state ``seq + delay_steps``.
+        delay_steps: the link's part of the delay the controller compensated, control
+            periods (the periods a command takes to reach the rig): the rig applies
+            ``u`` from the period that starts at state ``seq + delay_steps``; the drives'
+            own dead time, the rest of what the controller compensates (its status's
+            ``delay_steps``), follows there.
         ahead: the forces (setpoints) the controller planned for the periods after ``u``'s (at
             most :data:`MAX_AHEAD`): a period that no fresh command reaches in time (a
             late or a lost one) gets its planned force from the newest command taken,

@@ -23,7 +23,8 @@ SENT_KEPT = 256
 
 class PlannedForces:
     """A command's forces by period: ``u`` for the period that starts at state
-    ``first_seq`` (the answered state's seq plus the delay the controller compensated),
+    ``first_seq`` (the answered state's seq plus the link's delay the controller
+    compensated, ``Command.delay_steps``),
     then its ``ahead`` ones, the last held after them (:class:`Command`).
 
     Args:

@@ -291,6 +291,13 @@ class AntiSwayController:
         """The command delay compensated now, control periods."""
         return self._delay.steps
 
+    @property
+    def link_delay_steps(self) -> int:
+        """The part of it that is the link's (:meth:`set_delay_floor`), control periods: a
+        command takes that long to reach the rig, which applies it from then (the
+        drives' own dead time, the rest, follows there)."""
+        return self._delay.floor
+
     def set_delay(self, steps: int) -> None:
         """Compensate a command delay of ``steps`` control periods (told, e.g. the link's);
         with ``delay.identify`` the measured one replaces it when the data disagree."""
