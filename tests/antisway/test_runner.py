@@ -16,6 +16,7 @@ from antisway.bus import free_port
 from antisway.config import load_config
 from antisway.recording import read_recording
 from antisway.scenario import load_scenario
+from tests.helpers import ROOT
 from tests.helpers.live import ANTISWAY, wait_until
 from tests.helpers.runs import (
     REALTIME_ENV,
@@ -68,9 +69,15 @@ def check_lockstep_run(out: Path, name: str, output: str, plots: bool) -> None:
     ),
 )
 def test_every_shipped_scenario_passes_in_lockstep(name, tmp_path, write_config, spawn):
+    """On the shipped config a user runs it with: the scenario's own, else
+    config/default.yaml (the push scenario, passing on the built-in defaults, failed there
+    unnoticed once the default rig had its pivot encoder)."""
     out = tmp_path / "run"
     scenario = SCENARIOS / f"{name}.yaml"
-    args = ["run", "--config", write_config(), "--scenario", scenario, "--lockstep"]
+    default = yaml.safe_load((ROOT / "config" / "default.yaml").read_text(encoding="utf-8"))
+    del default["bus"]
+    config = write_config("default.yaml", **default)
+    args = ["run", "--config", config, "--scenario", scenario, "--lockstep"]
     run = spawn([*args, "--out", out, "--no-plots"])  # the demo's test checks the plots
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     assert f"report: {out}" in run.output()
