@@ -49,6 +49,7 @@ class DelayIdentifier:
         self._expected: np.ndarray | None = None  # v_k + (A − I)_v x̂_k (v_{k+1} if u held)
         self._e_prev: np.ndarray | None = None
         self._b = np.zeros((self._n, 3))  # B_v (u_{k-1-d} − u_{k-2-d}) per candidate d
+        self._b2 = np.zeros(self._n)  # |b_d|² per candidate d
         self._cross = np.zeros(self._n)
         self._bb = np.zeros(self._n)
         self._ee = 0.0
@@ -68,13 +69,17 @@ class DelayIdentifier:
         self._updates += 1
         # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted over the
         # last period if the delay is d; the newest is d = 0, the others shift down
+        # (ndarray.dot: the same products as @, without the matmul ufunc's dispatch)
         if self._gap:  # after skipped periods: all of them anew from the forces
             forces = np.array(list(itertools.islice(sent, self._n + 1)))
-            self._b = (forces[: self._n] - forces[1 : self._n + 1]) @ self._B_v.T
+            self._b = (forces[: self._n] - forces[1 : self._n + 1]).dot(self._B_v.T)
+            self._b2 = (self._b * self._b).sum(axis=1)
             self._gap = False
         else:
             self._b[1:] = self._b[:-1]
-            self._b[0] = self._B_v @ (sent[0] - sent[1])
+            self._b2[1:] = self._b2[:-1]
+            b0 = self._b[0] = self._B_v.dot(sent[0] - sent[1])
+            self._b2[0] = b0.dot(b0)
         if velocity is None:
             self._expected = self._e_prev = None
             return self.steps
@@ -82,16 +87,16 @@ class DelayIdentifier:
             e = velocity - self._expected
             if self._e_prev is not None:
                 de = e - self._e_prev
-                b, lam = self._b, self._decay
-                self._cross = lam * self._cross + b @ de
-                self._bb = lam * self._bb + (b * b).sum(axis=1)
-                self._ee = lam * self._ee + float(de @ de)
+                lam = self._decay
+                self._cross = lam * self._cross + self._b.dot(de)
+                self._bb = lam * self._bb + self._b2
+                self._ee = lam * self._ee + float(de.dot(de))
                 self._count_since += 1
                 if self._count_since >= CHOOSE_EVERY:
                     self._count_since = 0
                     self._choose()
             self._e_prev = e
-        self._expected = velocity + self._A_v @ x_hat
+        self._expected = velocity + self._A_v.dot(x_hat)
         return self.steps
 
     def skipped(self) -> None:

@@ -48,6 +48,7 @@ true sway was under 1°.
 from __future__ import annotations
 
 import functools
+import operator
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -100,7 +101,7 @@ RECENT_POSTERIORS = 32
 MAX_NODES = 256
 
 
-@dataclass
+@dataclass(slots=True)
 class _Period:
     """One control period of the filter's history.
 
@@ -128,12 +129,12 @@ class _Period:
 @dataclass(frozen=True)
 class _Gain:
     """One pattern's correction from one prior: the gain K (15, m), the measured
-    components idx (m,), the jump gate's bounds on the innovation (m,), the posterior
-    (15, 15) and its node (None: not memoised)."""
+    components idx (m,), the jump gate's bounds on the innovation (m floats: the check
+    is plain Python), the posterior (15, 15) and its node (None: not memoised)."""
 
     K: np.ndarray
     idx: np.ndarray
-    bounds: np.ndarray
+    bounds: list[float]
     P: np.ndarray
     node: int | None
 
@@ -437,7 +438,7 @@ class DisturbanceEstimator:
         unchanged."""
         z = self.z.copy()
         for i, u in enumerate(inputs):
-            z = self.A @ z + self.B @ (u - self.u_op)
+            z = self.A.dot(z) + self.B.dot(u - self.u_op)
             if drifts is not None and drifts[i] is not None:
                 z[:NX] += drifts[i]
         return z
@@ -461,9 +462,10 @@ class DisturbanceEstimator:
         """Predict the estimate and its covariance over ``steps`` periods of u (3,) N and
         the plan's drift (10,)."""
         A = self.A
-        du = self.B @ (u - self.u_op)
+        # ndarray.dot: the same product as @, without the matmul ufunc's dispatch (1 µs)
+        du = self.B.dot(u - self.u_op)
         for _ in range(steps):
-            self.z = A @ self.z + du
+            self.z = A.dot(self.z) + du
             self.z[:NX] += drift
         memo, node = self._memo, self._node
         prior = None if node is None else memo.prior.get((node, steps))
@@ -494,13 +496,13 @@ class DisturbanceEstimator:
         if not samples:
             return
         pattern = tuple(s.channel for s in samples)
-        y = np.concatenate([s.values for s in samples])
+        y = np.array([v for s in samples for v in s.values])
         memo, prior_node = self._memo, self._node
         gain = None if prior_node is None else memo.gain.get((prior_node, pattern))
         if gain is not None:
             innovation = y - self.z[gain.idx]
-            if not (np.abs(innovation) > gain.bounds).any():
-                self.z = self.z + gain.K @ innovation
+            if not any(map(operator.lt, gain.bounds, map(abs, innovation.tolist()))):
+                self.z = self.z + gain.K.dot(innovation)
                 self.P, self._node = gain.P, gain.node
                 return
         idx, R = self._rows_of(pattern)
@@ -521,12 +523,12 @@ class DisturbanceEstimator:
             P[:NX, NX:] = 0.0
             P[NX:, :NX] = 0.0
         K, P = _corrected(P, idx, R)
-        self.z = self.z + K @ innovation
+        self.z = self.z + K.dot(innovation)
         node = None if jump else memo.intern(P)
         if node is not None:
             P = memo.nodes[node]
             if prior_node is not None:
-                memo.gain[(prior_node, pattern)] = _Gain(K, idx, bounds, P, node)
+                memo.gain[(prior_node, pattern)] = _Gain(K, idx, bounds.tolist(), P, node)
         self.P, self._node = P, node
 
     def _rows_of(self, pattern: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:

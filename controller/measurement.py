@@ -10,6 +10,8 @@ names what and where, before it reaches the estimator.
 from __future__ import annotations
 
 import math
+import operator
+from typing import NoReturn
 
 import numpy as np
 
@@ -33,17 +35,18 @@ class MeasurementCheck:
     def __init__(self, settings: ControllerSettings, model: PoleModel | HoistModel):
         lo, hi = model.travel(settings.limits)
         self._dt = settings.dt
-        self._lo = np.r_[2 * lo - hi, np.full(NX - 3, -MAX_RATE)]
-        self._hi = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]
-        self._bounds = {  # per channel, as lists (a sample's check is plain Python)
-            name: (self._lo[part].tolist(), self._hi[part].tolist())
-            for name, part in CHANNELS.items()
+        low = np.r_[2 * lo - hi, np.full(NX - 3, -MAX_RATE)]
+        high = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]
+        # as lists: the checks are plain Python (faster than numpy's calls on 10 values)
+        self._lows, self._highs = low.tolist(), high.tolist()
+        self._bounds = {  # per channel
+            name: (self._lows[part], self._highs[part]) for name, part in CHANNELS.items()
         }
 
     def state(self, x) -> np.ndarray:
         """x as a (10,) array if it is a state this rig can be in; ValueError otherwise."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape == (NX,) and ((self._lo <= x) & (x <= self._hi)).all():
+        if x.shape == (NX,) and _within(self._lows, x.tolist(), self._highs):
             return x  # NaN fails every comparison, inf the box
         if x.shape != (NX,) or not np.isfinite(x).all():
             raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
@@ -64,21 +67,39 @@ class MeasurementCheck:
         out = []
         latest = t + self._dt
         for sample in y:
-            if not isinstance(sample, Sample) or sample.channel not in self._bounds:
+            bounds = self._bounds.get(sample.channel) if isinstance(sample, Sample) else None
+            if bounds is None:
                 raise ValueError(f"not a sensor sample: {sample!r}")
-            lows, highs = self._bounds[sample.channel]
+            lows, highs = bounds
             values = sample.values
-            if len(values) != len(lows) or not all(map(math.isfinite, values)):
-                raise ValueError(
-                    f"{sample.channel} sample must be {len(lows)} finite numbers: {sample}"
-                )
-            if not math.isfinite(sample.t) or sample.t > latest:
-                raise ValueError(f"{sample.channel} sample's time {sample.t} is not before t = {t}")
-            if not all(lo <= v <= hi for lo, v, hi in zip(lows, values, highs, strict=True)):
-                raise ValueError(
-                    f"{sample.channel} sample {list(sample.values)} is not one this rig can "
-                    f"give: a position beyond the workspace by more than its size, or a "
-                    f"rate or offset beyond {MAX_RATE}"
-                )
+            # in the box, hence finite (NaN fails every comparison), and on time: taken
+            if not (
+                len(values) == len(lows)
+                and _within(lows, values, highs)
+                and math.isfinite(sample.t)
+                and sample.t <= latest
+            ):
+                _refuse(sample, lows, latest, t)
             out.append(sample)
         return tuple(out)
+
+
+def _within(lows: list[float], values, highs: list[float]) -> bool:
+    """Whether every value lies in [low, high] (equal lengths; False for a NaN)."""
+    return all(map(operator.le, lows, values)) and all(map(operator.le, values, highs))
+
+
+def _refuse(sample: Sample, lows: list[float], latest: float, t: float) -> NoReturn:
+    """Raise the ValueError that says why a sample of a known channel is refused (its
+    values' count or finiteness, then its time, then the box; ``latest``: the latest
+    time a step at t s takes, s)."""
+    values = sample.values
+    if len(values) != len(lows) or not all(map(math.isfinite, values)):
+        raise ValueError(f"{sample.channel} sample must be {len(lows)} finite numbers: {sample}")
+    if not math.isfinite(sample.t) or sample.t > latest:
+        raise ValueError(f"{sample.channel} sample's time {sample.t} is not before t = {t}")
+    raise ValueError(
+        f"{sample.channel} sample {list(sample.values)} is not one this rig can "
+        f"give: a position beyond the workspace by more than its size, or a "
+        f"rate or offset beyond {MAX_RATE}"
+    )

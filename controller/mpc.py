@@ -355,16 +355,15 @@ class AntiSwayController:
             drifts = [plan.drift_at(t + i * dt) for i in range(d)]
             z = est.predict_ahead(delay.in_flight(), drifts)
         t_act = t + d * dt
-        self._check.state(z[:NX])
+        self._x = self._check.state(z[:NX]).copy()  # refused if no state of this rig
         self._t = t_act
-        self._x = z[:NX].copy()
         # One product gives the rows' bound shift and the force: both are affine in
         # s = [ẑ (15), u_prev (3), 1, ξ* (13)] (controller/step_maps.py).
         s = self._s
         s[S_Z] = z
         s[S_U] = delay.sent[0]
         v_ff, shift_ff, u_ff = plan.terms(t_act, s[S_PLAN:])
-        out = self._maps.matrix @ s
+        out = self._maps.matrix.dot(s)  # as @, without the matmul ufunc's dispatch (1 µs)
         m = qp.l0.shape[0]
         shift = out[:m]
         shift += shift_ff
