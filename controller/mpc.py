@@ -26,6 +26,7 @@ What the controller is given is checked first (controller/measurement.py).
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -48,6 +49,7 @@ from controller.plant_models import (
     AnyPlant,
     HoistModel,
     PoleModel,
+    ahead_within_speed_loop,
     plant_model,
     speed_loop_reach,
     within_speed_loop,
@@ -400,10 +402,11 @@ class AntiSwayController:
 
     def forces_ahead(self, m: int) -> np.ndarray:
         """The forces (m, 3) N the last step plans for the m periods after its own
-        (m < N), within the force limits: what a rig plays when no fresh command reaches
-        it in time (a late or lost one) instead of holding the last force; the next step
-        takes them as the forces that acted over the periods the loop did not answer
-        (its own command carries them: ``Command.ahead``). Each is the
+        (m < N), within the force limits (speed setpoints: also within the drive loop's
+        reach of the speeds the lag gives, as the step's own): what a rig plays when no
+        fresh command reaches it in time (a late or lost one) instead of holding the last
+        force; the next step takes them as the forces that acted over the periods the loop
+        did not answer (its own command carries them: ``Command.ahead``). Each is the
         step's force plus the predicted change of the stage input, w_i − w_0, and of the
         payload plan's force: a few small products (the horizon's first m + 1 stages)."""
         if self.stats is None:
@@ -424,6 +427,12 @@ class AntiSwayController:
         if plan_changes is not None:
             forces += plan_changes
         forces.clip(qp.force_min, qp.force_max, out=forces)  # one call: max, then min
+        if self._reach is not None:  # speed setpoints the drive's loop follows as modelled
+            beta = math.exp(-self.settings.dt / self.settings.drive.time_constant_s)
+            first = self._delay.sent[0]
+            ahead_within_speed_loop(
+                self._x[VEL], first, forces, self._reach, beta, qp.force_min, qp.force_max
+            )
         self._delay.ahead = forces.copy() if m else None  # what the rig plays if no step
         return forces
 

@@ -144,6 +144,17 @@ def within_speed_loop(u, rate, reach, lower, upper) -> None:
     np.minimum(np.maximum(u, lower, out=u), upper, out=u)
 
 
+def ahead_within_speed_loop(rate, u, ahead, reach, beta: float, lower, upper) -> None:
+    """:func:`within_speed_loop` for the setpoints ``ahead`` (m, 3) m/s, in place, that
+    follow ``u`` (3,): each within reach of the axes' speeds its period starts at, which
+    the loop's lag gives exactly from ``rate`` (3,) m/s when ``u`` acts, ṗ ← β ṗ + (1 − β)
+    v_sp over each period (β = e^{−dt/τ}; the load does not move a speed loop's axis)."""
+    rate = beta * np.asarray(rate, dtype=float) + (1.0 - beta) * np.asarray(u, dtype=float)
+    for row in ahead:
+        within_speed_loop(row, rate, reach, lower, upper)
+        rate = beta * rate + (1.0 - beta) * row
+
+
 def _held(X: np.ndarray, U: np.ndarray | None, dt, drive: DriveSettings) -> np.ndarray:
     """The inputs (n − 1, 3) to hold over the n − 1 periods of dt s (a float, or one per
     period (n − 1, 1)) between n samples of a plan's states X (n, 10) and forces U (n, 3)

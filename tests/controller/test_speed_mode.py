@@ -114,7 +114,7 @@ def test_both_configurations_bring_the_load_in_still_with_speed_mode_drives(name
 
 @pytest.mark.parametrize(
     ("name", "target"),
-    [("config/hanging.yaml", (0.5, 0.0, 0.0)), ("config/default.yaml", (0.5, 0.0, 0.0))],
+    [("config/hanging.yaml", (0.5, 0.2, 0.0)), ("config/default.yaml", (0.5, 0.0, 0.0))],
     ids=["crane", "inverted"],
 )
 def test_an_untold_delay_of_speed_setpoints_is_measured_and_the_load_arrives_still(name, target):
@@ -133,12 +133,16 @@ def test_an_untold_delay_of_speed_setpoints_is_measured_and_the_load_arrives_sti
     ctl = AntiSwayController(cfg.plant, controller)
     ctl.set_target(target)
     reach = np.asarray(drive.max_accel) * drive.time_constant_s
+    beta = np.exp(-controller.dt / drive.time_constant_s)  # the loop's lag over a period
     residual = 0.0
     for _ in range(round(6.0 / controller.dt)):
         u = ctl.step(sim.t, sim.state)
-        lead = np.abs(u - ctl.estimate[VEL])
-        at_limit = np.isclose(np.abs(u), np.asarray(limits.force_max))
-        assert np.all((lead <= reach + 1e-9) | at_limit), (sim.t, u, ctl.estimate[VEL])
+        rate = ctl.estimate[VEL]
+        for v_sp in [u, *ctl.forces_ahead(10)]:  # and the ones a late command's period plays
+            lead = np.abs(v_sp - rate)
+            at_limit = np.isclose(np.abs(v_sp), np.asarray(limits.force_max))
+            assert np.all((lead <= reach + 1e-9) | at_limit), (sim.t, v_sp, rate)
+            rate = beta * rate + (1 - beta) * v_sp
         sim.step(u)
         assert sim.fault is None, sim.fault.reason
         if sim.t > ctl.reference.end_time() + 0.5:
