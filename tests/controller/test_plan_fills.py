@@ -86,8 +86,13 @@ def test_the_stages_are_the_flat_map_of_the_grids_samples(name):
     np.testing.assert_allclose(stages.du[:n], held - ctl.qp.u_op, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("payload", [True, False], ids=["payload plan", "end-effector plan"])
-@pytest.mark.parametrize("name", sorted(MOVES))
+@pytest.mark.parametrize(
+    ("name", "payload"),
+    # the hoisting crane plans its load's path only
+    [(name, True) for name in sorted(MOVES)]
+    + [(name, False) for name in sorted(MOVES) if name != "crane_hoist.yaml"],
+    ids=lambda value: value if isinstance(value, str) else ("payload", "end-effector")[not value],
+)
 def test_a_prepared_move_is_adopted_without_sampling_its_path(name, payload):
     """A move planned off the control path (prepare_target, PreparedMove.plan) is filled
     there too: its adoption, mid-move of another, and the steps after it sample nothing
@@ -95,8 +100,6 @@ def test_a_prepared_move_is_adopted_without_sampling_its_path(name, payload):
     cfg = config(name)
     settings = cfg.controller
     if not payload:
-        if name == "crane_hoist.yaml":
-            pytest.skip("the hoisting crane plans its load's path only")
         settings = replace(settings, plan=replace(settings.plan, payload=False))
     ctl = AntiSwayController(cfg.plant, settings, cfg.sensors)
     sampled = []
