@@ -62,13 +62,19 @@ def ints(values) -> str:
 
 
 # -- the closed loops -------------------------------------------------------------------
-def ours(cfg: Config):
-    """Our controller: the runner times ctl.step(t, x); the split is measured off the clock."""
-    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+def ours(cfg: Config, fit_in_step: bool = True):
+    """Our controller: the runner times ctl.step(t, x); the split is measured off the clock.
+    ``fit_in_step`` False: the length fit and its re-tune run between the steps, off the
+    clock (``adapt_in_step=False``, as the node does on another thread)."""
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors, adapt_in_step=fit_in_step)
     extra = {"sample_ns": []}
     N, dt = cfg.controller.horizon, cfg.controller.dt
 
     def after_step(k, t, c):
+        if not fit_in_step:
+            plant = c.plant_estimate()
+            if plant is not None:
+                c.apply(c.prepare(c.settings, plant))
         sample_ns = 0
         if t < c.reference.end_time():  # the step sampled (it caches the reference at rest)
             t1 = time.perf_counter_ns()  # the same sampling again, to split the step
@@ -375,6 +381,7 @@ def step_table(cfg: Config, n_episodes: int) -> tuple[list[tuple], list[str], in
     )
     loops = {
         "ours": lambda: ours(cfg),
+        "ours_fit_apart": lambda: ours(cfg, fit_in_step=False),
         "ours_no_filter": lambda: ours(no_filter),
         "ours_before": lambda: ours(before),
         "sparse": lambda: sparse_law(cfg, problem),
@@ -435,6 +442,16 @@ def step_table(cfg: Config, n_episodes: int) -> tuple[list[tuple], list[str], in
             ratio(step),
             f"{osqp_text(pooled('ours', 'iterations'))}; "
             f"laws {law_text}; {outcome(cfg, episodes['ours'])}",
+        )
+    )
+    apart = us(pooled("ours_fit_apart"))
+    rows.append(
+        (
+            "  ours, the length fit between the steps (adapt_in_step=False, as the node)",
+            *spread(apart),
+            ratio(apart),
+            f"{osqp_text(pooled('ours_fit_apart', 'iterations'))}; "
+            f"{outcome(cfg, episodes['ours_fit_apart'])}",
         )
     )
     bare = us(pooled("ours_no_filter"))
