@@ -72,11 +72,20 @@ def test_each_hoisting_scenario_passes_and_reports_the_rope(
     assert np.asarray(metrics[peaks]).max() > (0.1 if drive == "speed" else 1.0)
     assert metrics["force_limit_violations"] == 0
     rec = read_recording(out / "recording.mcap")
-    last = load_scenario(scenario).targets[-1].position
-    # the targets went out, and the controller's status came back, in the target frame
+    targets = [t.position for t in load_scenario(scenario).targets]
+    last = targets[-1]
+    # the targets went out, and the controller's status came back, in the target frame:
+    # each status names the rest at the start or a scenario target (its 5 Hz of wall time
+    # may end before the last move's: a lockstep move can take less than a period)
     assert [m.position for _, m in rec.messages["target"]][-1] == last
     statuses = [m for _, m in rec.messages["status"] if isinstance(m, ControllerStatus)]
-    assert statuses[-1].target == pytest.approx(last)
+    reported = [m.target for m in statuses if m.steps > 0]  # once it has a state
+
+    def named(target, among) -> bool:
+        return any(np.allclose(target, t, atol=1e-9) for t in among)
+
+    assert any(named(r, targets) for r in reported)  # a move's target, not only the rest
+    assert all(named(r, [(0.0, 0.0, 0.0), *targets]) for r in reported), reported
     # the truth's load ends at the target, measured from its rest at the start, on the
     # rope that position takes (2 m less the lift)
     rig = rig_of(cfg.truth)
