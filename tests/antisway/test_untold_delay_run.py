@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from antisway.messages import ControllerStatus
+from antisway.config import load_config
 from antisway.recording import read_recording
 from tests.helpers import ROOT
 from tests.helpers.runs import SCENARIOS, diagnosis, no_processes_left
@@ -28,15 +28,20 @@ pytestmark = pytest.mark.slow
 
 def _run(spawn, out: Path, config: Path, scenario: Path, overrides: list[str]):
     args = ["run", "--config", config, "--scenario", scenario, "--lockstep", "--no-plots"]
+    # no wall-clock limit on OSQP: the outcome is the iterations', not the host's load
+    overrides = [*overrides, "controller.solver.time_limit_fraction=null"]
     run = spawn([*args, *[a for o in overrides for a in ("--set", o)], "--out", out])
     assert run.popen.wait(150) == 0, diagnosis(run, out)
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert metrics["passed"] is True, metrics["failed"]
     rec = read_recording(out / "recording.mcap")
     tags = {m.delay_steps for _, m in rec.messages["cmd"]}
-    statuses = [m for _, m in rec.messages["status"] if isinstance(m, ControllerStatus)]
+    # the delay compensated at the end, from the last estimate (sim-time decimated, so
+    # there is one near the end; the status's 5 Hz of wall time may end sooner)
+    last = rec.messages["estimate"][-1][1]
+    dt = load_config(out / "config.yaml").controller.dt
     no_processes_left(str(out))
-    return tags, statuses[-1].delay_steps
+    return tags, round((last.acts_at - last.t) / dt)
 
 
 def test_the_inverted_pole_measures_an_untold_actuator_delay_and_passes(
