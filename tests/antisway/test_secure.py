@@ -70,9 +70,10 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
     try:
         wait_alive(viewer, bus_keys.alive_controller)
         statuses = Collector(viewer, bus_keys.status, SimStatus)
-        bound = statuses.wait_for(
+        binding = statuses.wait_for(
             lambda s: s.controller is not None and s.commands_received > 20, 30.0, "the binding"
-        ).controller
+        )
+        bound = binding.controller
         # A viewer that answers each state first, claiming to be the bound controller.
         pub = bus.declare_publisher(viewer, bus_keys.cmd, "cmd")
         answered: list[State] = []
@@ -92,7 +93,9 @@ def test_a_viewer_hears_the_states_but_its_commands_never_reach_the_sim(rig_up, 
         assert np.abs(x[:, :3]).max() < 0.01, "the viewer's commands moved the rig"
         n = len(statuses.snapshot())
         last = wait_until(lambda: statuses.snapshot()[n + 1 :], 5.0, "a later status")[-1]
-        assert last.commands_foreign == 0
+        # none refused since the binding (the controller's first command may come before
+        # the sim sees its token, and is refused as foreign then: a startup race, once)
+        assert last.commands_foreign == binding.commands_foreign
         assert last.controller == bound and not last.safe_action
         # the router passed on the controller's commands, never one of the viewer's (the
         # sim's count of late commands is no test of that: a loaded machine makes the
