@@ -155,7 +155,12 @@ def sim_plant(truth: HoistParams, start, limits: HoistLimits = LIMITS, dt: float
     the one it returned last (the simulator holds the state)."""
     lower, upper = force_box(limits)
     drives = ActuatorSettings(force_min=tuple(lower), force_max=tuple(upper))
-    sim = Simulator(truth, SimSettings(initial_state=tuple(start), actuator=drives), dt)
+    return simulated(Simulator(truth, SimSettings(initial_state=tuple(start), actuator=drives), dt))
+
+
+def simulated(sim: Simulator) -> PlantStep:
+    """``sim``'s step as a :data:`PlantStep` (its fault raised as DomainError: the run
+    ends there)."""
 
     def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
         sim.step(u)
@@ -164,6 +169,13 @@ def sim_plant(truth: HoistParams, start, limits: HoistLimits = LIMITS, dt: float
         return sim.state
 
     return step
+
+
+def start_state(scenario: Scenario) -> np.ndarray:
+    """The crane's state (10,) at rest with its load at the scenario's start."""
+    x = np.zeros(NX)
+    x[:2], x[LENGTH] = scenario.start[:2], -scenario.start[2]
+    return x
 
 
 @dataclass(frozen=True)
@@ -225,8 +237,7 @@ def run(
     """
     tension_of = hoist_functions().tension
     p = truth.as_vector()
-    x = np.zeros(NX)
-    x[:2], x[LENGTH] = scenario.start[:2], -scenario.start[2]
+    x = start_state(scenario)
     plant_step = plant_step or sim_plant(truth, x, dt=dt)
     tail = RESIDUAL_AFTER_S + TAIL_PERIODS * sway_period(-scenario.targets[-1][2], truth.g)
     last = plain_duration(truth, scenario) + MAX_OVERRUN_S if until is None else until

@@ -23,10 +23,18 @@ from dataclasses import replace
 import numpy as np
 
 from antisway.config import load_config
-from bench.hoist_peers import MASS_FACTORS, SCENARIOS, Scenario, measure, plain_duration, run
+from bench.hoist_peers import (
+    MASS_FACTORS,
+    SCENARIOS,
+    Scenario,
+    measure,
+    plain_duration,
+    run,
+    simulated,
+    start_state,
+)
 from bench.quality import MAX_RATIO, MAX_RESIDUAL_DEG, ROOT, write_section
 from controller import AntiSwayController
-from model import NX, DomainError
 from model.hoist import HoistParams
 from sim import Simulator
 
@@ -61,21 +69,13 @@ def run_case(scenario: Scenario, mass_factor: float, preset: str, delay: int):
     model: HoistParams = cfg.plant
     truth = replace(model, m_s=mass_factor * model.m_s)
     dt = cfg.controller.dt
-    start = np.zeros(NX)
-    start[:2], start[2] = scenario.start[:2], -scenario.start[2]
+    start = tuple(start_state(scenario))
     drives = replace(cfg.sim.actuator, delay_s=delay * dt)
     sim = Simulator(
-        truth, replace(cfg.sim, initial_state=tuple(start), actuator=drives), dt, cfg.sim_sensors
+        truth, replace(cfg.sim, initial_state=start, actuator=drives), dt, cfg.sim_sensors
     )
-
-    def plant_step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        sim.step(u)
-        if sim.fault is not None:
-            raise DomainError(f"{sim.fault.kind}: {sim.fault.reason}")  # ends the run
-        return sim.state
-
     law = _MeasuredLaw(AntiSwayController(model, cfg.controller, cfg.sensors), sim)
-    trace = run(law, scenario, truth, dt, plant_step)
+    trace = run(law, scenario, truth, dt, simulated(sim))
     plain = plain_duration(model, scenario)
     return measure(trace, scenario.targets[-1], plain, model.g), plain
 

@@ -72,9 +72,7 @@ def ours(cfg: Config, fit_in_step: bool = True):
 
     def after_step(k, t, c):
         if not fit_in_step:
-            plant = c.plant_estimate()
-            if plant is not None:
-                c.apply(c.prepare(c.settings, plant))
+            c.adapt()
         sample_ns = 0
         if t < c.reference.end_time():  # the step sampled (it caches the reference at rest)
             t1 = time.perf_counter_ns()  # the same sampling again, to split the step

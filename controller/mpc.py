@@ -26,7 +26,6 @@ What the controller is given is checked first (controller/measurement.py).
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -49,10 +48,8 @@ from controller.plant_models import (
     AnyPlant,
     HoistModel,
     PoleModel,
-    ahead_within_speed_loop,
+    SpeedLoop,
     plant_model,
-    speed_loop_reach,
-    within_speed_loop,
 )
 from controller.qp import NU, NX, CondensedQP, condensed_qp
 from controller.reference import TargetError
@@ -151,7 +148,7 @@ class AntiSwayController:
         self.model = plant_model(plant, settings.drive)
         self.plant: PlantParams | HoistParams = self.model.params
         self.settings = settings
-        self._reach = speed_loop_reach(settings.drive)  # None: forces
+        self._speed_loop = SpeedLoop.of(settings.drive, settings.dt)  # None: forces
         self.sensors = sensors or Sensors()
         self.qp = condensed_qp(self.model, settings)
         self.estimator = DisturbanceEstimator(self.model, settings, self.sensors)
@@ -376,9 +373,10 @@ class AntiSwayController:
         u += first
         if u_ff is not None:
             u += u_ff
-        np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
-        if self._reach is not None:  # speed setpoints the drive's loop follows as modelled
-            within_speed_loop(u, z[VEL], self._reach, qp.force_min, qp.force_max)
+        if self._speed_loop is None:
+            np.minimum(np.maximum(u, qp.force_min, out=u), qp.force_max, out=u)
+        else:  # speed setpoints the drive's loop follows as modelled, within the limits
+            self._speed_loop.bound(u, z[VEL], qp.force_min, qp.force_max)
         delay.sent.appendleft(u.copy())
         self.stats = StepStats(
             t=t,
@@ -395,10 +393,16 @@ class AntiSwayController:
             delay_steps=d,
         )
         if self._adapt_in_step:
-            plant = self.plant_estimate()
-            if plant is not None:
-                self.apply(self.prepare(self.settings, plant))
+            self.adapt()
         return u.copy()
+
+    def adapt(self) -> None:
+        """Re-tune with the model :meth:`plant_estimate` offers, if any: what :meth:`step`
+        does by itself unless the controller was built with ``adapt_in_step=False``; then
+        a loop calls it between two steps (the fit and the re-tune off the step)."""
+        plant = self.plant_estimate()
+        if plant is not None:
+            self.apply(self.prepare(self.settings, plant))
 
     def forces_ahead(self, m: int) -> np.ndarray:
         """The forces (m, 3) N the last step plans for the m periods after its own
@@ -426,13 +430,11 @@ class AntiSwayController:
         plan_changes = self._plan.force_changes(m)
         if plan_changes is not None:
             forces += plan_changes
-        forces.clip(qp.force_min, qp.force_max, out=forces)  # one call: max, then min
-        if self._reach is not None:  # speed setpoints the drive's loop follows as modelled
-            beta = math.exp(-self.settings.dt / self.settings.drive.time_constant_s)
-            first = self._delay.sent[0]
-            ahead_within_speed_loop(
-                self._x[VEL], first, forces, self._reach, beta, qp.force_min, qp.force_max
-            )
+        loop = self._speed_loop
+        if loop is None:
+            forces.clip(qp.force_min, qp.force_max, out=forces)  # one call: max, then min
+        else:  # as the step's own, from the speeds the lag gives after it
+            loop.bound_ahead(forces, self._delay.sent[0], self._x[VEL], qp.force_min, qp.force_max)
         self._delay.ahead = forces.copy() if m else None  # what the rig plays if no step
         return forces
 
@@ -502,7 +504,7 @@ class AntiSwayController:
         settings_changed = tuning.settings != self.settings
         payload_changed = tuning.settings.plan.payload != self.settings.plan.payload
         self.settings = tuning.settings
-        self._reach = speed_loop_reach(self.settings.drive)
+        self._speed_loop = SpeedLoop.of(self.settings.drive, self.settings.dt)
         if settings_changed:  # a new model keeps the running move's shaping
             retune_reference(self.reference, self.model, self.settings)
         if payload_changed:
@@ -560,8 +562,7 @@ class AntiSwayController:
         samples show, or the hoisting crane's linearised on the rope's present length
         (:meth:`controller.plant_models.HoistModel.rescheduled`); None otherwise.
         :meth:`step` applies it by itself unless the controller was built with
-        ``adapt_in_step=False``; then re-tune with it off the loop:
-        ``ctl.apply(ctl.prepare(ctl.settings, ctl.plant_estimate()))``.
+        ``adapt_in_step=False``; then re-tune with it off the loop (:meth:`adapt`).
 
         The pole's length: once its estimate is trusted and differs from the current
         model's; None otherwise (or with plan.adapt_length off). Trusted: its standard

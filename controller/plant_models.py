@@ -122,37 +122,56 @@ def _linear(params, x_rest, u_rest, drive: DriveSettings, force_jacobians, paylo
     return LinearModel(A, B_a / tau, B_load, np.zeros(NU), payload_map, length)
 
 
-def speed_loop_reach(drive: DriveSettings) -> np.ndarray | None:
-    """How far a speed setpoint may lead the axes' speeds for the drive's loop to follow
-    it as the model's first-order lag, a_max·τ per axis (3,) m/s; None in force mode.
+@dataclass(frozen=True)
+class SpeedLoop:
+    """The drives' own speed loop as the setpoints must respect it (speed mode).
 
     The loop accelerates an axis at (v_sp − ṗ)/τ up to its limit a_max (sim/speed_drive.py:
-    a real drive's current limit): a setpoint further off accelerates it no more, and the
-    lag the MPC, the filter and the delay's prediction model is no longer what the drive
-    does (with two periods of delay a crane driven so swung 5° on, a pole fell)."""
-    if drive.mode == "force":
-        return None
-    return np.asarray(drive.max_accel, dtype=float) * drive.time_constant_s
+    a real drive's current limit): a setpoint further than a_max·τ from the axis's speed
+    accelerates it no more, and the lag the MPC, the filter and the delay's prediction
+    model is no longer what the drive does (with two periods of delay a crane driven so
+    swung 5° on, a pole fell). Within that reach the lag is exact: over a period of dt
+    the speed goes ṗ ← β ṗ + (1 − β) v_sp, β = e^{−dt/τ}, whatever the load does.
 
+    Attributes:
+        reach: a_max·τ per axis (3,) m/s.
+        beta: e^{−dt/τ}, the lag over one control period.
+    """
 
-def within_speed_loop(u, rate, reach, lower, upper) -> None:
-    """Bring the speed setpoints u (3,) m/s, in place, within ``reach`` (3,) of the axes'
-    speeds ``rate`` (3,) m/s when the setpoints act (:func:`speed_loop_reach`: the drive
-    then accelerates them exactly as the lag says, and no slower than it would have
-    beyond), then within [lower, upper] (3,) m/s: the limits win."""
-    np.minimum(np.maximum(u, rate - reach, out=u), rate + reach, out=u)
-    np.minimum(np.maximum(u, lower, out=u), upper, out=u)
+    reach: np.ndarray
+    beta: float
 
+    @classmethod
+    def of(cls, drive: DriveSettings, dt: float) -> SpeedLoop | None:
+        """The loop of ``drive`` stepped every dt s; None in force mode."""
+        if drive.mode == "force":
+            return None
+        reach = np.asarray(drive.max_accel, dtype=float) * drive.time_constant_s
+        return cls(reach, math.exp(-dt / drive.time_constant_s))
 
-def ahead_within_speed_loop(rate, u, ahead, reach, beta: float, lower, upper) -> None:
-    """:func:`within_speed_loop` for the setpoints ``ahead`` (m, 3) m/s, in place, that
-    follow ``u`` (3,): each within reach of the axes' speeds its period starts at, which
-    the loop's lag gives exactly from ``rate`` (3,) m/s when ``u`` acts, ṗ ← β ṗ + (1 − β)
-    v_sp over each period (β = e^{−dt/τ}; the load does not move a speed loop's axis)."""
-    rate = beta * np.asarray(rate, dtype=float) + (1.0 - beta) * np.asarray(u, dtype=float)
-    for row in ahead:
-        within_speed_loop(row, rate, reach, lower, upper)
-        rate = beta * rate + (1.0 - beta) * row
+    def bound(self, u: np.ndarray, rate: np.ndarray, lower, upper) -> None:
+        """Bring the setpoints u (3,) m/s, in place, within reach of the axes' speeds
+        ``rate`` (3,) m/s when they act (the drive then accelerates them exactly as the lag
+        says, and no slower than it would have beyond), then within [lower, upper] (3,)
+        m/s: the limits win."""
+        np.minimum(np.maximum(u, rate - self.reach, out=u), rate + self.reach, out=u)
+        np.minimum(np.maximum(u, lower, out=u), upper, out=u)
+
+    def bound_ahead(self, ahead: np.ndarray, u, rate, lower, upper) -> None:
+        """:meth:`bound` for the setpoints ``ahead`` (m, 3) m/s, in place, that follow
+        ``u`` (3,): each within reach of the speeds its period starts at, which the lag
+        gives from ``rate`` (3,) m/s when ``u`` acts, then within the limits. Plain Python
+        per axis (numpy's bits: the same products and sums, a few µs where numpy's calls
+        per row cost tens)."""
+        beta, rows = self.beta, ahead.tolist()
+        axes = (np.asarray(v, dtype=float).tolist() for v in (self.reach, lower, upper, rate, u))
+        for axis, (lead, low, high, now, first) in enumerate(zip(*axes, strict=True)):
+            speed = beta * now + (1.0 - beta) * first
+            for row in rows:
+                bounded = min(max(row[axis], speed - lead), speed + lead)
+                row[axis] = min(max(bounded, low), high)
+                speed = beta * speed + (1.0 - beta) * row[axis]
+        ahead[:] = rows
 
 
 def _held(X: np.ndarray, U: np.ndarray | None, dt, drive: DriveSettings) -> np.ndarray:
