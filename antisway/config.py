@@ -29,6 +29,7 @@ from antisway.config_schema import (
 )
 from antisway.rig import HoistRigParams, rig_of
 from controller import ControllerSettings
+from controller.plant_models import plant_model
 from model import PlantParams, SettingsError
 from model.sensors import Sensors
 from sim import SimSettings
@@ -233,6 +234,10 @@ class Config:
                 f"controller's {'forces' if drive == 'force' else 'speed setpoints'} as "
                 f"{'speed setpoints' if drive == 'force' else 'forces'}",
             )
+        try:  # the plant with these drives (a hoist's winch must not slacken its rope)
+            plant_model(self.plant, self.controller.drive)
+        except SettingsError as e:
+            raise e.within("controller") from None
         if drive == "force":  # u_z must be able to hold the plant
             hold, name = rig_of(self.plant).hold()
             limits = self.controller.limits

@@ -390,7 +390,7 @@ class ControlLoop:
     def _start_prepared(self, target: Target, move: PreparedMove, out: list[Telemetry]) -> None:
         try:
             self.ctl.set_prepared_target(move)
-        except TargetError as exc:
+        except (TargetError, ValueError) as exc:
             self._reject_target(target, exc, out)
 
     def _reject_target(self, target: Target, exc: Exception, out: list[Telemetry]) -> None:

@@ -599,7 +599,10 @@ class ControllerNode:
             except queue.Empty:
                 continue
             start = time.perf_counter()
-            move.plan()
+            try:
+                move.plan()
+            except Exception as exc:  # a planner's bug refuses its target, not the thread
+                move.error = TargetError(f"its move could not be planned: {exc!r}")
             self._inbox.append(("planned", target, move, timed, time.perf_counter() - start))
             self._wake.set()
 

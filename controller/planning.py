@@ -85,7 +85,7 @@ class PreparedMove:
     origin: float
     along: Callable[[Reference], None] | None = None
     duration: float | None = None
-    error: TargetError | None = None
+    error: TargetError | ValueError | None = None
     ahead: object | None = None
 
     def plan(self) -> None:
@@ -94,7 +94,7 @@ class PreparedMove:
         until it is whole."""
         try:
             self.duration = self.planner.move(self.t, self.target, self.limits, self.reference)
-        except TargetError as exc:
+        except (TargetError, ValueError) as exc:  # what set_target raises, refused the same
             self.error = exc
             return
         self.ahead = self.planner.plan_ahead(self.reference, self.origin)

@@ -311,7 +311,9 @@ class HoistModel:
     force on the rope: −m_s·g holds the load at rest).
 
     Raises:
-        SettingsError: the length is outside the winch's range.
+        SettingsError: the length is outside the winch's range; in speed mode, a winch
+            drive that could pay the rope out fast enough to slacken it
+            (:meth:`input_bounds`).
     """
 
     #: The rope's length is measured (the winch's encoder).
@@ -328,6 +330,14 @@ class HoistModel:
                 "length",
                 self.length,
                 f"must be within the winch's range [{p.length_min}, {p.length_max}] m",
+            )
+        payout = (1.0 - MIN_TENSION_FRACTION) * p.g
+        if self.drive.mode == "speed" and not self.drive.max_accel[2] <= payout:
+            raise SettingsError(
+                "drive.max_accel",
+                self.drive.max_accel,
+                f"z must be at most (1 − MIN_TENSION_FRACTION)·g = {payout:.4g} m/s²: a "
+                "winch paying out faster leaves the rope under its tension floor",
             )
 
     @cached_property
@@ -356,8 +366,11 @@ class HoistModel:
         mode the rope's tension floor (MIN_TENSION_FRACTION of the load's weight, as the
         plan's): linearised at rest the tension depends on the winch's force alone,
         T = m_s (m_w g − F_w)/(m_w + m_s) (the state's entries are zero in its Jacobian), so
-        T ≥ floor is F_w ≤ m_w g − floor·(m_w + m_s)/m_s, an upper bound on paying out. (In
-        speed mode the setpoints do not fix the tension: the plan's floor guards it.)"""
+        T ≥ floor is F_w ≤ m_w g − floor·(m_w + m_s)/m_s, an upper bound on paying out. In
+        speed mode the drive's own acceleration limit is the bound: a load hanging still
+        has T = m_s (g − L̈), and the setpoints are kept within the drive's reach
+        (:class:`SpeedLoop`), so |L̈| ≤ drive.max_accel's z ≤ (1 − MIN_TENSION_FRACTION) g
+        (checked at construction) keeps T at or above the floor (a sway only adds to it)."""
         lo, hi = np.asarray(limits.force_min, float), np.asarray(limits.force_max, float).copy()
         if self.drive.mode == "force":
             p = self.params
@@ -478,7 +491,9 @@ class HoistModel:
             apart = np.r_[True, np.diff(times) > 0.0]  # the end may repeat the last sample
             times, x, tension = times[apart], x[apart], tension[apart]
             held = _held(x, None, np.diff(times)[:, None], self.drive)
-            u = np.vstack([held, held[-1:]])
+            # the last setpoint is held on; a path of one sample (a move to where the load
+            # already rests) holds its own speed, the setpoint that keeps it
+            u = np.vstack([held, held[-1:] if len(held) else x[-1:, VEL]])
         lo, hi = self.travel(lim)
         names = tuple(f"limits.force bound on {axis}" for axis in "xyz")
         return path_violation(

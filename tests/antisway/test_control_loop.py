@@ -14,7 +14,7 @@ from antisway.messages import Command, ControllerStatus, State, Target
 from antisway.sim_inbox import PlannedForces
 from model import POS
 from sim import Simulator
-from tests.helpers import DETERMINISTIC, state_message
+from tests.helpers import DETERMINISTIC, config, state_message
 
 DT = 0.005
 L = 0.5
@@ -412,3 +412,21 @@ def test_the_compensated_delay_can_change_on_the_fly():
     assert loop.ctl.delay_steps == 0 and loop.status().delay_steps == 0
     with pytest.raises(ValueError, match=">= 0"):
         loop.set_delay(-1, "bad")
+
+
+def test_off_the_path_the_hoisting_crane_takes_a_move_to_where_its_load_rests():
+    """The planner thread's work for the hoisting crane (speed-mode drives): a target
+    where the load already hangs, before and after a move, is a move of no length, not a
+    refusal or a planner's crash (a path of one sample had no setpoint to check)."""
+    loop = ControlLoop(config("crane_hoist.yaml"))
+    loop.plan_off_path = True
+    dt = loop.cfg.controller.dt
+    rest = list(loop.cfg.rig_sim.initial_state)
+    loop.state(state(0, x=rest, dt=dt), now=0.0)
+    for seq, position in enumerate(([0.0, 0.0, 0.0], [0.4, 0.0, 0.3], [0.4, 0.0, 0.3])):
+        target = Target(seq=seq, t=0.0, position=position)
+        assert loop.target(target) == []
+        [(_, move, timed)] = _planned(loop)
+        assert move.error is None
+        assert loop.planned(target, move, timed) == []
+    assert loop.status().targets_rejected == 0

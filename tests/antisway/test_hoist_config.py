@@ -113,6 +113,11 @@ def test_the_truths_load_mass_may_differ_by_30_percent(factor):
             "controller.limits.force_max = [60.0, 60.0, -12.0]: z must be above the winch's "
             "hold −m_s g = -9.81 N",
         ),
+        (  # paying out at 9 m/s² the load would hang on 8 % of its weight
+            ["controller.drive.max_accel=[5, 5, 9]"],
+            "controller.drive.max_accel = [5.0, 5.0, 9.0]: z must be at most "
+            "(1 − MIN_TENSION_FRACTION)·g = 7.848 m/s²",
+        ),
     ],
 )
 def test_a_bad_crane_is_refused_naming_the_key_and_why(overrides, expected):

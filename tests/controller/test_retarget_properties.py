@@ -12,6 +12,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from antisway.closed_loop import run_loop
 from controller import AntiSwayController, Limits, Reference, ReferenceLimits, TargetError
 from model import POS, sway_deg
+from model.hoist import LENGTH, load_position
 from tests.helpers import config
 
 WORKSPACE = Limits()
@@ -77,6 +78,49 @@ def test_retargets_at_random_moments_end_at_the_last_accepted_target(name, plan)
         last = accepted[-1] if accepted else np.zeros(3)
         assert np.linalg.norm(trace.final[POS] - last) < 0.01
         assert sway_deg(trace.final[None, :], cfg.truth.l)[0] < 0.5
+
+
+#: The hoisting crane's load targets (its frame: the load hangs at z = −2 m at the start;
+#: the winch's range puts it at −3 … −0.5 m), drawn a little beyond it too.
+load_targets = st.tuples(coordinate, coordinate, st.floats(-3.3, -0.3, allow_nan=False))
+#: (delay since the last event in control periods, target)
+load_events = st.lists(st.tuples(st.integers(0, 80), load_targets), min_size=1, max_size=4)
+
+
+@settings(max_examples=8, suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@given(plan=load_events)
+# Where the load already rests, at the start and again after a move (found by a review:
+# a path of one sample had no setpoint to check in speed mode, and set_target raised)
+@example(plan=[(0, (0.0, 0.0, -2.0))])
+@example(plan=[(0, (0.5, 0.0, -1.5)), (150, (0.5, 0.0, -1.5))])
+def test_the_hoisting_crane_retargets_at_random_moments_to_the_last_accepted_target(plan):
+    """The shipped hoisting crane (speed-mode drives, its camera): the load ends at the
+    last target it accepted, still; a refusal changes nothing."""
+    cfg = config("crane_hoist.yaml")
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    schedule, k = {}, 0
+    for delay, target in plan:
+        k += delay
+        schedule.setdefault(k, []).append(target)
+    rest = np.array([0.0, 0.0, -cfg.rig_sim.initial_state[LENGTH]])
+    accepted = [rest]
+
+    def on_step(step: int, c: AntiSwayController) -> None:
+        for target in schedule.get(step, []):
+            before = _snapshot(c.reference)
+            try:
+                c.set_target(target)
+            except TargetError:
+                assert _snapshot(c.reference) == before
+            else:
+                accepted.append(np.asarray(target))
+
+    duration = (k + 1) * cfg.controller.dt + 9.0
+    trace = run_loop(cfg, rest, duration, controller=ctl, on_step=on_step)
+    assert np.all(np.isfinite(trace.u))
+    if ctl.reference.end_time() + 3.0 < trace.t[-1]:
+        assert np.linalg.norm(load_position(trace.final) - accepted[-1]) < 0.01
+        assert sway_deg(trace.final[None, :], trace.final[LENGTH])[0] < 0.1
 
 
 @settings(max_examples=60)
