@@ -74,17 +74,18 @@ def make_plots(rec: Recording, metrics: dict, out_dir: Path) -> list[Path]:
     ax.grid(True, alpha=0.3)
     save(fig, "sway.png")
 
+    speeds = cfg.controller.drive.mode == "speed"  # the commands are setpoints, m/s
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     for i, (ax, axis) in enumerate(zip(axes, "xyz", strict=True)):
         ax.plot(s.cmd_t, s.u[:, i], label="command")
         ax.axhline(limits.force_min[i], color="r", ls="--", label="limits")
         ax.axhline(limits.force_max[i], color="r", ls="--")
-        ax.set_ylabel(f"u_{axis}, N")
+        ax.set_ylabel(f"u_{axis}, {'m/s' if speeds else 'N'}")
         ax.grid(True, alpha=0.3)
         keep_span(ax, MIN_SPAN["forces"])
     axes[0].legend(loc="best")
     axes[-1].set_xlabel("t, s")
-    axes[0].set_title("Commanded force")
+    axes[0].set_title("Commanded speed setpoint" if speeds else "Commanded force")
     save(fig, "forces.png")
 
     fig, ax = plt.subplots(figsize=(8, 4))

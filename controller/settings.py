@@ -270,10 +270,13 @@ class DriveSettings:
         mode: ``"force"``: forces, N (the MPC's input is the force); ``"speed"``: speed
             setpoints, m/s (the drives run their own speed loop, a first-order lag the
             MPC's model includes). The limits' ``force_min``/``force_max`` bound the
-            command either way: N, or m/s in speed mode.
+            command either way: N, or m/s in speed mode (then below and above 0 on
+            every axis, so each axis can go both ways).
         time_constant_s: the speed loop's time constant τ, s (speed mode).
         max_accel: the speed loop's acceleration limit per axis, m/s² (speed mode): the
-            plan's path is smoothed so its lead over the load stays well within it.
+            plan's path is smoothed so its lead over the load stays well within it; a
+            hoisting crane's winch at most (1 − 0.2)·g, or paying out it could slacken
+            the rope.
     """
 
     mode: Literal["force", "speed"] = "force"
@@ -337,6 +340,18 @@ class ControllerSettings:
                 self.correction_blocks,
                 f"must be in [1, horizon = {self.horizon}]",
             )
+        if self.drive.mode == "speed":  # the limits bound speed setpoints, m/s
+            for name in ("force_min", "force_max"):
+                bound = getattr(self.limits, name)
+                if not all((b < 0.0) if name == "force_min" else (b > 0.0) for b in bound):
+                    raise SettingsError(
+                        f"limits.{name}",
+                        bound,
+                        f"must be {'< 0' if name == 'force_min' else '> 0'} m/s on every axis "
+                        "with speed-mode drives (drive.mode = 'speed': the limits bound the "
+                        "speed setpoints, and an axis whose setpoints cannot change sign "
+                        "cannot come back)",
+                    )
 
     @property
     def ahead_steps(self) -> int:

@@ -85,6 +85,11 @@ ERRORS = [
         "controller.limits.force_max = [40.0, 40.0, 60.0]: "
         "z must be above the weight (m_e+m_s) g = 100.1 N",
     ),
+    (  # the defaults' force limits read as speeds: u_z >= 0 m/s could never lower the pole
+        "controller: {drive: {mode: speed}}\nsim: {actuator: {mode: speed}}",
+        "controller.limits.force_min = [-40.0, -40.0, 0.0]: must be < 0 m/s on every axis "
+        "with speed-mode drives",
+    ),
     ("bus: {rig: a/b}", 'bus.rig = "a/b": must match [A-Za-z0-9_-]+'),
     ("bus: {mode: router}", "bus.mode = \"router\": expected one of 'peer', 'client'"),
     (
