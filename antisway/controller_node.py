@@ -748,10 +748,24 @@ class ControllerNode:
             thread.start()
 
     def run(self) -> None:
-        """:meth:`start`, then wait until :attr:`stop` is set."""
+        """:meth:`start`, then wait until :attr:`stop` is set.
+
+        Raises:
+            RuntimeError: one of the node's threads ended with an exception (its
+                traceback is on stderr): the node ends, its liveliness token with it, so a
+                standby takes over and a supervisor sees the exit, rather than a node that
+                looks alive and no longer steps, publishes or reloads.
+        """
         self.start()
         while not self.stop.wait(0.2):
             self._check_rejoin()
+            self._check_threads()
+
+    def _check_threads(self) -> None:
+        """Raise RuntimeError naming a thread of the node that has ended before ``stop``."""
+        dead = [t.name for t in self._threads if not t.is_alive()]
+        if dead and not self.stop.is_set():
+            raise RuntimeError(f"the node's {', '.join(dead)} thread ended: see its traceback")
 
     def close(self) -> None:
         """Stop the threads, drop the liveliness token, publish a final status, close."""
