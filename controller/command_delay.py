@@ -149,9 +149,9 @@ def _every_period(measured: dict[str, Channel], dt: float) -> bool:
     )
 
 
-def _velocity_at(t: float, dt: float, samples: tuple[Sample, ...]) -> np.ndarray | None:
-    """The end-effector velocity (3,) m/s measured at t (None if no sample of it)."""
+def _velocity_at(t: float, dt: float, samples: tuple[Sample, ...]) -> tuple[float, ...] | None:
+    """The end-effector velocity (3 floats) m/s measured at t (None if no sample of it)."""
     for sample in samples:
         if sample.channel == "velocity" and abs(sample.t - t) < 1e-9 + 0.5 * dt:
-            return np.asarray(sample.values, dtype=float)
+            return tuple(map(float, sample.values))
     return None

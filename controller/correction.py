@@ -53,7 +53,9 @@ class Correction:
         and the feed-forward v_ff (3N,); with the law that gave it, OSQP's solution (None:
         not called), the binding constraint groups and the largest slack (a fraction of
         its limit)."""
-        if lower.max() <= 0.0 <= upper.min():
+        # lower.max(), upper.min(): argmax/argmin skip a ufunc reduction's set-up (~2 µs
+        # each) and are as NaN-aware (a NaN is their first extreme)
+        if lower[lower.argmax()] <= 0.0 <= upper[upper.argmin()]:
             # No correction and no slack meet every row: the QP's unconstrained optimum
             # (its q is zero) is feasible, hence optimal, and OSQP is not needed.
             self._solved = (v_ff, self._zero_db)

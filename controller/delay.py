@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -27,6 +28,9 @@ MIN_CORRELATION = 0.6
 MARGIN = 0.1
 #: The candidates are compared every this many periods (the sums change slowly).
 CHOOSE_EVERY = 8
+#: Rows the buffers of the forces' changes hold beyond the 2 (max + 1) they use: the
+#: window of candidates moves back to their end once every this many periods.
+SPARE_ROWS = 64
 
 
 class DelayIdentifier:
@@ -46,12 +50,21 @@ class DelayIdentifier:
         self._n = max_steps + 1
         self.steps = min(steps, max_steps)
         self._updates = 0  # periods seen (the forces' differences are valid after n + 1)
-        self._expected: np.ndarray | None = None  # v_k + (A − I)_v x̂_k (v_{k+1} if u held)
-        self._e_prev: np.ndarray | None = None
-        self._b = np.zeros((self._n, 3))  # B_v (u_{k-1-d} − u_{k-2-d}) per candidate d
-        self._b2 = np.zeros(self._n)  # |b_d|² per candidate d
-        self._cross = np.zeros(self._n)
-        self._bb = np.zeros(self._n)
+        # v_k + (A − I)_v x̂_k (v_{k+1} if u held) and the last e, as 3 floats each
+        self._expected: list[float] | None = None
+        self._e_prev: list[float] | None = None
+        # b_d = B_v (u_{k-1-d} − u_{k-2-d}) (3,) and |b_d|² per candidate d, newest first:
+        # the rows [p, p + n) of longer buffers, so that a period shifts them by writing
+        # the newest at p − 1 instead of moving every row. The n rows before p are free:
+        # b_d·Δe goes there, so [b_d·Δe; |b_d|²] is one piece (2n,) of the second buffer,
+        # in the order of the sums. At p = n the newest n − 1 go back to the buffers' end,
+        # once every SPARE_ROWS periods.
+        rows = 2 * self._n + SPARE_ROWS
+        self._b = np.zeros((rows, 3))
+        self._b2 = np.zeros(rows)
+        self._p = rows - self._n
+        # the forgetting sums per candidate [Σ λ^(k−i) b_d·Δe_i (n); Σ λ^(k−i) |b_d|² (n)]
+        self._sums = np.zeros(2 * self._n)
         self._ee = 0.0
         self._count_since = 0  # updates since the last choice
         self._gap = False  # periods were skipped before the next update
@@ -59,44 +72,57 @@ class DelayIdentifier:
     @property
     def correlations(self) -> np.ndarray:
         """The normalised correlation per candidate delay 0…max (max+1,), in [−1, 1]."""
-        return self._cross / np.sqrt(np.maximum(self._bb * self._ee, 1e-300))
+        cross, bb = self._sums[: self._n], self._sums[self._n :]
+        return cross / np.sqrt(np.maximum(bb * self._ee, 1e-300))
 
-    def update(self, velocity: np.ndarray | None, x_hat: np.ndarray, sent) -> int:
-        """Take period k's measured velocity (3,) m/s (None: not measured this period,
+    def update(self, velocity: Sequence[float] | None, x_hat: np.ndarray, sent) -> int:
+        """Take period k's measured velocity (3 floats) m/s (None: not measured this period,
         which restarts the differences), state estimate (10,) and the forces sent before
         it, newest first (u_{k-1}, u_{k-2}, …, N; call it every period: it keeps the
         forces' differences); returns the delay to use, control periods."""
         self._updates += 1
+        n = self._n
         # b_d = B_v (u_{k-1-d} − u_{k-2-d}): the change of the force that acted over the
         # last period if the delay is d; the newest is d = 0, the others shift down
         # (ndarray.dot: the same products as @, without the matmul ufunc's dispatch)
         if self._gap:  # after skipped periods: all of them anew from the forces
-            forces = np.array(list(itertools.islice(sent, self._n + 1)))
-            self._b = (forces[: self._n] - forces[1 : self._n + 1]).dot(self._B_v.T)
-            self._b2 = (self._b * self._b).sum(axis=1)
+            forces = np.array(list(itertools.islice(sent, n + 1)))
+            p = self._p = len(self._b) - n
+            b = self._b[p:] = (forces[:n] - forces[1 : n + 1]).dot(self._B_v.T)
+            self._b2[p:] = (b * b).sum(axis=1)
             self._gap = False
         else:
-            self._b[1:] = self._b[:-1]
-            self._b2[1:] = self._b2[:-1]
-            b0 = self._b[0] = self._B_v.dot(sent[0] - sent[1])
-            self._b2[0] = b0.dot(b0)
+            p = self._p - 1
+            if p < n:  # the newest n − 1 rows go back to the buffers' end
+                end = len(self._b) - n + 1
+                self._b[end:] = self._b[n : 2 * n - 1]
+                self._b2[end:] = self._b2[n : 2 * n - 1]
+                p = end - 1
+            self._p = p
+            b0 = self._B_v.dot(sent[0] - sent[1], out=self._b[p])
+            self._b2[p] = b0.dot(b0)
         if velocity is None:
             self._expected = self._e_prev = None
             return self.steps
-        if self._expected is not None and self._updates > self._n + 1:
-            e = velocity - self._expected
+        # 3 values' sums and differences in floats: numpy's arithmetic, without its calls
+        if self._expected is not None and self._updates > n + 1:
+            x = self._expected
+            e = [velocity[0] - x[0], velocity[1] - x[1], velocity[2] - x[2]]
             if self._e_prev is not None:
-                de = e - self._e_prev
+                x = self._e_prev
+                de = [e[0] - x[0], e[1] - x[1], e[2] - x[2]]
                 lam = self._decay
-                self._cross = lam * self._cross + self._b.dot(de)
-                self._bb = lam * self._bb + self._b2
-                self._ee = lam * self._ee + float(de.dot(de))
+                self._b[p : p + n].dot(np.array(de), out=self._b2[p - n : p])
+                self._sums = lam * self._sums + self._b2[p - n : p + n]
+                ee = de[0] * de[0] + de[1] * de[1] + de[2] * de[2]  # |Δe|², in dot's order
+                self._ee = lam * self._ee + ee
                 self._count_since += 1
                 if self._count_since >= CHOOSE_EVERY:
                     self._count_since = 0
                     self._choose()
             self._e_prev = e
-        self._expected = velocity + self._A_v.dot(x_hat)
+        x = self._A_v.dot(x_hat).tolist()
+        self._expected = [velocity[0] + x[0], velocity[1] + x[1], velocity[2] + x[2]]
         return self.steps
 
     def skipped(self) -> None:

@@ -107,8 +107,8 @@ class _Period:
 
     Attributes:
         t: its time, s.
-        z, P: the prior at t (15,), (15, 15) (before its samples; P is never changed
-            in place: it may be shared with the memo).
+        z, P: the prior at t (15,), (15, 15) (before its samples; neither is ever
+            changed in place: z may be the filter's estimate too, P shared with the memo).
         node: P's node in the memo (None: not memoised).
         u: the force applied over the period that led to t (3,), N.
         drift: the plan's drift over that period (10,) (zeros: none).
@@ -388,7 +388,8 @@ class DisturbanceEstimator:
     ) -> np.ndarray:
         """Predict to time t (s) under u_applied (3,) N, held since the last update, and
         take the samples that arrived (late ones where they were measured). Returns the
-        estimate [x (10); d (5)] at t (15,).
+        estimate [x (10); d (5)] at t (15,): the filter's own array (read it, do not change
+        it).
 
         ``drift`` (10,) is what the nonlinear plant does beyond the linear model over
         the period along a planned trajectory, ``x*ₖ₊₁ − A x*ₖ − B (u*ₖ − u_op)``: with
@@ -400,21 +401,31 @@ class DisturbanceEstimator:
         if self.z is None:
             self.reset(self.initial_state(samples))
         steps = 0 if self.t is None else max(0, round((t - self.t) / self.dt))
-        if not (self._history and steps == 0):  # else the same period again: its new samples
+        history = self._history
+        new_period = not (history and steps == 0)  # else the same period again: its new samples
+        if new_period:
             u = np.asarray(u_applied, dtype=float)
             drift = _NO_DRIFT if drift is None else np.asarray(drift, dtype=float)
             if steps:
                 self._predict(u, drift, steps)
-            self._history.append(_Period(t, self.z.copy(), self.P, self._node, u, drift, steps))
+            history.append(_Period(t, self.z, self.P, self._node, u, drift, steps))
         self.t = t
-        oldest = len(self._history)
+        newest = len(history) - 1
+        oldest = newest + 1
+        half = 0.5 * self.dt + 1e-9  # a sample belongs to the period it is this near
+        now = history[newest].t - half
         for sample in samples:
-            j = self._period_of(sample.t)
-            if j is None:  # older than the history: too late to take
-                continue
-            self._history[j].samples.append(sample)
+            if sample.t > now:  # now (or stamped a little ahead of the state: now)
+                j = newest
+            else:
+                j = self._period_of(sample.t, half)
+                if j is None:  # older than the history: too late to take
+                    continue
+            history[j].samples.append(sample)
             oldest = min(oldest, j)
-        if oldest < len(self._history):
+        if oldest == newest and new_period:  # the filter holds the new period's prior
+            self._correct(history[newest].samples)
+        elif oldest <= newest:
             self._replay(oldest)
         return self.z
 
@@ -440,17 +451,16 @@ class DisturbanceEstimator:
         for i, u in enumerate(inputs):
             z = self.A.dot(z) + self.B.dot(u - self.u_op)
             if drifts is not None and drifts[i] is not None:
-                z[:NX] += drifts[i]
+                x = z[:NX]
+                x += drifts[i]
         return z
 
     # -- internals ----------------------------------------------------------------------
-    def _period_of(self, t: float) -> int | None:
-        """The history's period a sample measured at t belongs to (the nearest), or None
-        if it is older than the history or from the future."""
+    def _period_of(self, t: float, half: float) -> int | None:
+        """The history's period a sample measured at t belongs to (the nearest; ``half``:
+        half a period, s, of which t lies at least as far before the newest's time), or
+        None if it is older than the history."""
         history = self._history
-        half = 0.5 * self.dt + 1e-9
-        if t > history[-1].t - half:
-            return len(history) - 1  # now (or stamped a little ahead of the state: now)
         for j in range(len(history) - 1, -1, -1):
             if abs(history[j].t - t) <= half:
                 return j
@@ -464,9 +474,12 @@ class DisturbanceEstimator:
         A = self.A
         # ndarray.dot: the same product as @, without the matmul ufunc's dispatch (1 µs)
         du = self.B.dot(u - self.u_op)
+        z = self.z
         for _ in range(steps):
-            self.z = A.dot(self.z) + du
-            self.z[:NX] += drift
+            z = A.dot(z) + du
+            x = z[:NX]
+            x += drift  # in place (z[:NX] += drift would also write the view back)
+        self.z = z
         memo, node = self._memo, self._node
         prior = None if node is None else memo.prior.get((node, steps))
         if prior is not None and prior in memo.nodes:
@@ -483,19 +496,19 @@ class DisturbanceEstimator:
         """Re-run the filter from period j's prior to now, taking every period's samples."""
         history = self._history
         period = history[j]
-        self.z, self.P, self._node = period.z.copy(), period.P, period.node
+        self.z, self.P, self._node = period.z, period.P, period.node
         self._correct(period.samples)
         for i in range(j + 1, len(history)):
             period = history[i]
             self._predict(period.u, period.drift, period.steps)
-            period.z, period.P, period.node = self.z.copy(), self.P, self._node
+            period.z, period.P, period.node = self.z, self.P, self._node
             self._correct(period.samples)
 
     def _correct(self, samples: list[Sample]) -> None:
         """Take one period's samples, all at once (one gain)."""
         if not samples:
             return
-        pattern = tuple(s.channel for s in samples)
+        pattern = tuple([s.channel for s in samples])
         y = np.array([v for s in samples for v in s.values])
         memo, prior_node = self._memo, self._node
         gain = None if prior_node is None else memo.gain.get((prior_node, pattern))

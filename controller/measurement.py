@@ -46,7 +46,7 @@ class MeasurementCheck:
     def state(self, x) -> np.ndarray:
         """x as a (10,) array if it is a state this rig can be in; ValueError otherwise."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape == (NX,) and _within(self._lows, x.tolist(), self._highs):
+        if x.shape == (NX,) and self.holds(x.tolist()):
             return x  # NaN fails every comparison, inf the box
         if x.shape != (NX,) or not np.isfinite(x).all():
             raise ValueError(f"state must be {NX} finite numbers (got {x.tolist()})")
@@ -54,6 +54,11 @@ class MeasurementCheck:
             f"state {x.tolist()} is not one this rig can be in: its position is beyond "
             f"the workspace by more than the workspace's size, or a rate beyond {MAX_RATE}"
         )
+
+    def holds(self, x: list[float]) -> bool:
+        """Whether a state's 10 values (floats) lie in the box (False for a NaN): the check
+        of :meth:`state`, for values at hand."""
+        return _within(self._lows, x, self._highs)
 
     def samples(self, t: float, y) -> tuple[Sample, ...]:
         """What a step at time t s was given, as checked samples: a sequence of

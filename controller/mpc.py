@@ -343,8 +343,8 @@ class AntiSwayController:
         dt = self.settings.dt
         est, plan, delay = self.estimator, self._plan, self._delay
         delay.advance(t, dt)
-        z = est.update(t, samples, delay.sent[delay.steps], plan.drift_at(t - dt))
         d_before = delay.steps
+        z = est.update(t, samples, delay.sent[d_before], plan.drift_at(t - dt))
         d = delay.update(t, dt, samples, z[:NX], self.forces_act)
         if d != d_before:  # the filter was given the forces of another delay: again
             z = est.reinput(lambda t_i: delay.acting(t_i, dt))
@@ -354,7 +354,10 @@ class AntiSwayController:
             drifts = [plan.drift_at(t + i * dt) for i in range(d)]
             z = est.predict_ahead(delay.in_flight(), drifts)
         t_act = t + d * dt
-        self._x = self._check.state(z[:NX]).copy()  # refused if no state of this rig
+        values = z.tolist()  # the estimate's floats, for its check and the stats
+        if not self._check.holds(values[:NX]):
+            self._check.state(z[:NX])  # refused: no state of this rig (raises)
+        self._x = z[:NX].copy()
         self._t = t_act
         # One product gives the rows' bound shift and the force: both are affine in
         # s = [ẑ (15), u_prev (3), 1, ξ* (13)] (controller/step_maps.py).
@@ -389,7 +392,7 @@ class AntiSwayController:
             slack=slack,
             u=tuple(u.tolist()),
             reference_done=plan.done(t_act),
-            disturbance=tuple(z[NX:].tolist()),
+            disturbance=tuple(values[NX:]),
             delay_steps=d,
         )
         if self._adapt_in_step:
