@@ -181,6 +181,8 @@ class LengthEstimator:
         # the fit with the open window: (ln l, information), or None; and its own
         self._open: tuple[float, float] | None = None
         self._open_own: tuple[float, float] | None = None
+        # (the open and the closed fit it was worked out from, (length, std) or None)
+        self._summary: tuple = (None, None, None)
         self.windows = 0  # windows closed and kept
 
     @property
@@ -193,25 +195,34 @@ class LengthEstimator:
 
     def _estimate(self) -> tuple[float, float] | None:
         """(ln l, its information), or None before any."""
-        if self._open is not None:
-            return self._open
-        information, weighted = self._closed
-        return None if information <= 0.0 else (weighted / information, information)
+        return _joined(self._open, self._closed)
 
     @property
     def length(self) -> float | None:
         """The estimated length, m (None before any information)."""
-        estimate = self._estimate()
-        return None if estimate is None else math.exp(estimate[0])
+        summary = self._length_and_std()
+        return None if summary is None else summary[0]
 
     @property
     def std(self) -> float | None:
         """The estimate's standard deviation, m (None without an estimate): from the
         information, and at least :data:`LEAST_STD` of the length."""
-        estimate = self._estimate()
-        if estimate is None:
-            return None
-        return math.exp(estimate[0]) * max(1.0 / math.sqrt(estimate[1]), LEAST_STD)
+        summary = self._length_and_std()
+        return None if summary is None else summary[1]
+
+    def _length_and_std(self) -> tuple[float, float] | None:
+        """(:attr:`length`, :attr:`std`), m, or None before any information: worked out
+        once per fit (a fit replaces its tuples, the open window's or the closed ones')."""
+        fit, closed = self._open, self._closed  # read once: what the summary is of
+        summary = self._summary
+        if summary[0] is not fit or summary[1] is not closed:
+            estimate = _joined(fit, closed)
+            value = None
+            if estimate is not None:
+                length = math.exp(estimate[0])
+                value = (length, length * max(1.0 / math.sqrt(estimate[1]), LEAST_STD))
+            summary = self._summary = (fit, closed, value)
+        return summary[2]
 
     def reset(self, at_rest: bool = False) -> None:
         """Forget the window being gathered (after a jump); keep the closed windows.
@@ -460,6 +471,18 @@ class LengthEstimator:
         rest = total - _explained(np.concatenate([bases[:, :, 3:4], kicks], axis=2), y)
         free = total - _explained(np.concatenate([bases[:, :, :3], kicks], axis=2), y)
         return np.maximum(rest, 0.0), np.maximum(free, 0.0), 2 * record.offsets.shape[0]
+
+
+def _joined(
+    fit: tuple[float, float] | None, closed: tuple[float, float]
+) -> tuple[float, float] | None:
+    """(ln l, its information) of the fit with the open window, else of the closed
+    windows' (their information on ln l and its sum times their estimates); None before
+    any."""
+    if fit is not None:
+        return fit
+    information, weighted = closed
+    return None if information <= 0.0 else (weighted / information, information)
 
 
 def _explained(columns: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -139,7 +139,8 @@ class LengthModel:
         length, std = estimate
         if std > plan.adapt_std * length:
             return None
-        length = min(max(length, 0.5 * self._prior_length), 2.0 * self._prior_length)
+        low, high = 0.5 * self._prior_length, 2.0 * self._prior_length
+        length = low if length < low else high if length > high else length  # min(max(·)), inline
         change = abs(length - plant.l)
         last = self._offered
         refuted = last is not None and last[0] == plant.l and std <= last[1] / SHARPER

@@ -55,7 +55,8 @@ class _Stages:
 
     Step k (0 ≤ k < steps; k = −1: at rest at the path's end) reads its window of
     N+1 stages from ``start(k)``; its terms cost a gather of two entries per QP row
-    and a few small products (:meth:`PayloadPlan.terms`). Every stage is filled when
+    and a few small products (:meth:`PayloadPlan.terms`; the rest window's, the same
+    at every step at rest, once per QP: :meth:`shift`). Every stage is filled when
     the plan is built (:meth:`PayloadPlan._fill`), not as the steps reach them: the
     fill's cost is mostly per call (sampling the path and its flat map for one stage
     cost ~80 % of what 64 stages cost), so a few stages per step would cost each step
@@ -74,6 +75,8 @@ class _Stages:
         rest: the first stage of the rest window (n − N − 1).
         start_time, end_time: the plan's first step and the reference's move's end, s.
         estimator: the estimator whose discretisation gives the drift.
+        rest_shift: the QP and the rest window's bound shift (m,) under it, read-only
+            (:meth:`shift`); None until a step at rest reads it.
     """
 
     key: tuple
@@ -88,6 +91,7 @@ class _Stages:
     states: np.ndarray = field(init=False)
     du: np.ndarray = field(init=False)
     stages: np.ndarray = field(init=False)
+    rest_shift: tuple[CondensedQP, np.ndarray] | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         self.states = self.stage_rows[:, :NX]
@@ -97,6 +101,22 @@ class _Stages:
     def start(self, k: int) -> int:
         """The first stage of step k's window (k = −1: the rest window)."""
         return k if k >= 0 else self.rest
+
+    def shift(self, start: int, qp: CondensedQP) -> np.ndarray:
+        """The rows' bound shift (m,) of the window from stage ``start`` under ``qp``: their
+        values on the plan, a gather of two entries per row, each times its coefficient.
+        The rest window's (its stages are filled once, with the plan) is taken once per
+        QP and kept, read-only."""
+        rest = start == self.rest
+        if rest and self.rest_shift is not None and self.rest_shift[0] is qp:
+            return self.rest_shift[1]
+        values = self.stages[NXI * start :][qp.plan_index]  # .take's gather, in half its time
+        values *= qp.plan_coef
+        shift = values[:, 0] + values[:, 1]
+        if rest:
+            shift.flags.writeable = False
+            self.rest_shift = (qp, shift)
+        return shift
 
     def from_step(self, m: int, start_time: float, key: tuple) -> _Stages:
         """This plan from its step m (0 ≤ m < steps, at ``start_time`` s) on, for
@@ -173,14 +193,12 @@ class PayloadPlan:
                 plan = self.replan(k + 1, plan.start_time)
         self._k = k
         start = plan.start(k)
-        xi_star[:NX] = plan.states[start]
-        if k < 0:
-            xi_star[NX:] = 0.0
+        if k < 0:  # the rest stage [x*; u* − u_op = 0]
+            xi_star[:] = plan.stage_rows[start]
         else:
-            xi_star[NX:] = plan.du[max(start - 1, 0)]
-        values = plan.stages[NXI * start :].take(qp.plan_index)
-        values *= qp.plan_coef
-        return self._zero_v, values[:, 0] + values[:, 1], plan.du[start]
+            xi_star[:NX] = plan.states[start]
+            xi_star[NX:] = plan.du[start - 1 if start > 0 else 0]
+        return self._zero_v, plan.shift(start, qp), plan.du[start]
 
     def done(self, t: float) -> bool:
         """Whether the plan the last step read has reached its target at t s."""
@@ -191,7 +209,7 @@ class PayloadPlan:
         (None where the plan has none: no plan, off its grid, or before the point a new
         model bent it from)."""
         plan = self._plan
-        if plan is None or t < max(plan.start_time, self._drift_from) - 1e-9:
+        if plan is None or t < plan.start_time - 1e-9 or t < self._drift_from - 1e-9:
             return None
         if t >= plan.end_time:
             return plan.drift[-1]
