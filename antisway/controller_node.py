@@ -96,7 +96,7 @@ from antisway.control_loop import (
 from antisway.daemon import Refused, serve
 from antisway.link_delay import LinkDelay
 from antisway.messages import Command, MessageError, State, Target, decode, encode
-from controller.reference import KEPT_BEFORE_S
+from controller.reference import KEPT_BEFORE_S, TargetError
 
 __all__ = ["ControllerNode", "RigTaken", "main", "overrides_from_payload"]
 

@@ -35,3 +35,37 @@ def test_a_thread_that_ends_with_an_exception_ends_the_node(monkeypatch):
         assert isinstance(died[0], ZeroDivisionError)
     finally:
         node.close()
+
+
+def test_a_move_whose_planning_fails_is_refused_and_the_planner_goes_on():
+    """The planner thread's own guard: a move whose plan raises comes back refused, naming
+    why, and the next one is planned (the hoisting crane's planner once raised there, and
+    the thread ended without a word)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = Config(bus=BusSettings(rig=f"planner-{free_port()}", listen=(endpoint,)))
+    node = ControllerNode(cfg, None, (), False)
+
+    class Move:
+        error = None
+
+        def __init__(self, fails: bool):
+            self.fails, self.planned = fails, False
+
+        def plan(self) -> None:
+            if self.fails:
+                raise KeyError("a bug in a planner")
+            self.planned = True
+
+    broken, fine = Move(fails=True), Move(fails=False)
+    node._handle = lambda item: None  # the control thread's side is not under test
+    try:
+        node.start()
+        node._to_plan.put(("target 1", broken, False))
+        node._to_plan.put(("target 2", fine, False))
+        wait_until(lambda: fine.planned, 10.0, "the next move's plan")
+        assert "its move could not be planned: KeyError('a bug in a planner')" in str(
+            broken.error
+        )
+        node._check_threads()  # the planner thread lives on
+    finally:
+        node.close()
