@@ -42,7 +42,8 @@ rig for up to 5 s (Zenoh's ``wait_before_close``; docs/faults.md has the numbers
 ``antisway router`` (:func:`router_config`) forwards ``state`` and ``cmd`` with DROP
 and queues up to :data:`ROUTER_REALTIME_BATCHES` of them per link: a link that keeps up
 never loses one (each is its own batch, and a lockstep loop has one in flight), a link
-that does not loses those it has no room for. Its TCP send buffers are small
+that does not loses those it has no room for, at once
+(:data:`ROUTER_WAIT_BEFORE_DROP_US`). Its TCP send buffers are small
 (:data:`ROUTER_SEND_BUFFER_BYTES`), so that a slow link's backlog is in those queues. The
 nodes' own puts stay BLOCK.
 
@@ -89,6 +90,13 @@ ROUTER_SEND_BUFFER_BYTES = 65536
 #: How many ``state``/``cmd`` messages (express: one batch each) the router queues per
 #: link before it drops the next one for that link (Zenoh's maximum; its default is 2).
 ROUTER_REALTIME_BATCHES = 16
+
+#: How long the router waits for room on a full link before it drops a message it may
+#: drop (telemetry; ``state`` and ``cmd`` as it forwards them), µs: none (Zenoh's default
+#: is 1 ms). The wait is spent on the link the message came in by, so each message a slow
+#: viewer cannot take held up the sender's next one (a ``cmd`` behind the controller's
+#: telemetry) for up to 1 ms, a few hundred times a second.
+ROUTER_WAIT_BEFORE_DROP_US = 0
 
 #: How often a session retries its connect endpoints: every 0.1–0.5 s, not Zenoh's 1–4 s,
 #: so a tool started before the sim hears it within half a second of its start, and a
@@ -230,6 +238,9 @@ def router_config(bus: BusSettings) -> zenoh.Config:
         "scouting/gossip/enabled": False,
         "transport/link/tcp/so_sndbuf": ROUTER_SEND_BUFFER_BYTES,
         "transport/link/tx/queue/size/real_time": ROUTER_REALTIME_BATCHES,
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop": (
+            ROUTER_WAIT_BEFORE_DROP_US
+        ),
         "qos/network": [*json.loads(config.get_json("qos/network")), never_wait_qos()],
     }
     if router.users_file:

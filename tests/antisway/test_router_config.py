@@ -32,6 +32,8 @@ def test_the_control_topics_are_forwarded_with_drop_after_the_sites_own_qos_rule
     assert queue["real_time"] == bus.ROUTER_REALTIME_BATCHES
     tcp = router_json(RouterSettings(), "transport/link/tcp")
     assert tcp["so_sndbuf"] == bus.ROUTER_SEND_BUFFER_BYTES
+    drop = router_json(RouterSettings(), "transport/link/tx/queue/congestion_control/drop")
+    assert drop["wait_before_drop"] == bus.ROUTER_WAIT_BEFORE_DROP_US == 0
 
 
 def test_a_router_links_to_the_routers_of_connect_with_its_login(tmp_path):
