@@ -63,9 +63,7 @@ def test_a_move_whose_planning_fails_is_refused_and_the_planner_goes_on():
         node._to_plan.put(("target 1", broken, False))
         node._to_plan.put(("target 2", fine, False))
         wait_until(lambda: fine.planned, 10.0, "the next move's plan")
-        assert "its move could not be planned: KeyError('a bug in a planner')" in str(
-            broken.error
-        )
+        assert "its move could not be planned: KeyError('a bug in a planner')" in str(broken.error)
         node._check_threads()  # the planner thread lives on
     finally:
         node.close()
