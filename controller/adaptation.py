@@ -46,10 +46,12 @@ only their share: the simulation runs on the positions' times.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
 from functools import cache
+from operator import itemgetter
 
 import casadi as ca
 import numpy as np
@@ -393,16 +395,20 @@ class LengthEstimator:
         decided: list[bool] = []  # whether the window is fitted at rest, once decided
 
         kicks = 2 * record.terms(self._pendulum.smoothing_s).kicks.size
+        n = 2 * record.offsets.shape[0]  # the offsets fitted, both axes'
 
         def cost(grid):  # χ²: the window's residual sum over its residual variance
-            rest, free, n = self._residuals(record, grid)
-            if not decided:
-                fits_rest = at_rest
-                if at_rest and n > 7 + kicks:
-                    variance = max(free.min() / (n - 7 - kicks), self._least_variance)
-                    fits_rest = rest.min() - free.min() <= REST_REFUTED * variance
-                decided.append(fits_rest)
-            rss, dof = (rest, n - 3 - kicks) if decided[0] else (free, n - 7 - kicks)
+            if decided:
+                (rss,) = self._residuals(record, grid, (decided[0],))
+            elif at_rest and n > 7 + kicks:  # both starts' sums, to decide
+                rest, free = self._residuals(record, grid, (True, False))
+                variance = max(free.min() / (n - 7 - kicks), self._least_variance)
+                decided.append(bool(rest.min() - free.min() <= REST_REFUTED * variance))
+                rss = rest if decided[0] else free
+            else:
+                decided.append(at_rest)
+                (rss,) = self._residuals(record, grid, (decided[0],))
+            dof = n - 3 - kicks if decided[0] else n - 7 - kicks
             return rss / max(rss.min() / max(dof, 1), self._least_variance)
 
         low, high = self._coarse[0], self._coarse[-1]
@@ -448,9 +454,7 @@ class LengthEstimator:
         ones would."""
         forced, bases = self._pendulum.simulate(np.array([math.exp(x)]), record)
         y = record.offsets - forced[:, 0, :]  # (n_s, 2)
-        columns = np.concatenate(
-            [bases[:, 0, 3:4] if at_rest else bases[:, 0, :3], bases[:, 0, 4:]], axis=1
-        )
+        columns = _nuisances(bases[:, 0], at_rest)  # (n_s, c)
         residual = y - columns @ np.linalg.lstsq(columns, y, rcond=None)[0]
         power = float(np.sum(residual * residual))
         if power <= 0.0:
@@ -458,19 +462,20 @@ class LengthEstimator:
         rho = min(float(np.sum(residual[1:] * residual[:-1])) / power, MOST_CORRELATION)
         return max((1.0 + rho) / (1.0 - rho), 1.0)
 
-    def _residuals(self, record: _Record, grid: np.ndarray):
+    def _residuals(
+        self, record: _Record, grid: np.ndarray, starts: tuple[bool, ...]
+    ) -> list[np.ndarray]:
         """The residual sums of squares (n_l,) m² of the window's offsets against the
-        pendulum at each ln l of ``grid`` (n_l,), its nuisances profiled out: started at
-        rest (a steady push per axis, the pole at rest in the lean it holds), and free
-        (the push, the start's offset and the sphere's velocity per axis); and the
-        number of offsets fitted (both axes')."""
+        pendulum at each ln l of ``grid`` (n_l,), its nuisances profiled out, one per
+        start of ``starts``: True, at rest (a steady push per axis, the pole at rest in
+        the lean it holds); False, free (the push, the start's offset and the sphere's
+        velocity per axis)."""
         forced, bases = self._pendulum.simulate(np.exp(grid), record)  # (n_s, n_l, 2 | 4)
         y = record.offsets[:, None, :] - forced  # (n_s, n_l, 2): what the nuisances explain
         total = np.einsum("sla,sla->l", y, y)
-        kicks = bases[:, :, 4:]  # (n_s, n_l, n_p)
-        rest = total - _explained(np.concatenate([bases[:, :, 3:4], kicks], axis=2), y)
-        free = total - _explained(np.concatenate([bases[:, :, :3], kicks], axis=2), y)
-        return np.maximum(rest, 0.0), np.maximum(free, 0.0), 2 * record.offsets.shape[0]
+        return [
+            np.maximum(total - _explained(_nuisances(bases, at_rest), y), 0.0) for at_rest in starts
+        ]
 
 
 def _joined(
@@ -492,6 +497,14 @@ def _explained(columns: np.ndarray, y: np.ndarray) -> np.ndarray:
     gram += 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(columns.shape[2])
     cross = np.einsum("slb,sla->lba", columns, y)  # (n_l, c, 2)
     return np.einsum("lba,lba->l", cross, np.linalg.solve(gram, cross))
+
+
+def _nuisances(bases: np.ndarray, at_rest: bool) -> np.ndarray:
+    """The columns (..., c) of the bases (..., 4 + n_p) (:meth:`_Pendulum.simulate`) the
+    nuisances of a start at rest (the push from its lean, the kicks) or a free one (the
+    start's offset and rate, the push, the kicks) take."""
+    start = bases[..., 3:4] if at_rest else bases[..., :3]
+    return np.concatenate([start, bases[..., 4:]], axis=-1)
 
 
 class _Record:
@@ -528,7 +541,7 @@ class _Record:
         jumps[1:, 2] += 0.5 * h
         # the sway's square |o|² at the knots, its rates and the end-effector's vertical
         # acceleration, through the sensors' noise and quantisation
-        step = float(np.mean(h))
+        step = float(np.sum(h)) / h.size  # the mean spacing
         r2 = np.interp(knots, self.times, np.sum(self.offsets**2, axis=1))
         r2_dot, r2_ddot = _rates(r2, step, smoothing_s / step)
         _, lift = _rates(path[:, 2], step, smoothing_s / step)  # z̈_A
@@ -536,9 +549,13 @@ class _Record:
         def mid(f):  # over each interval
             return 0.5 * (f[1:] + f[:-1])
 
-        at = np.clip(np.searchsorted(knots, self.times, side="right") - 1, 0, knots.size - 2)
+        interval = np.searchsorted(knots, self.times, side="right") - 1
+        at = np.minimum(np.maximum(interval, 0), h.size - 1)  # (np.clip: slower)
         weight = ((self.times - knots[at]) / h[at])[:, None, None]
-        kicks = np.unique(np.minimum(np.searchsorted(knots, self.pushes - 1e-9), knots.size - 1))
+        kicks = np.zeros(0, dtype=int)
+        if self.pushes.size:  # (np.unique takes as long on none)
+            kicks = np.searchsorted(knots, self.pushes - 1e-9)
+            kicks = np.unique(np.minimum(kicks, knots.size - 1))
         self._terms = _Terms(
             h, jumps, bend, mid(r2), mid(r2_dot), mid(r2_ddot), mid(lift), kicks, at, weight
         )
@@ -550,11 +567,12 @@ class _Record:
         (t, p (3,)) kept (reaching back to its first) and its pushes' times."""
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window], dtype=float)
-        knots = np.array([t for t, _ in positions])
-        first = max(int(np.searchsorted(knots, times[0] + 1e-9, side="right")) - 1, 0)
-        last = min(int(np.searchsorted(knots, times[-1] - 1e-9, side="left")), knots.size - 1)
-        kept = [v for _, v in positions[first : last + 1]]
-        return cls(times, offsets, knots[first : last + 1], np.array(kept, dtype=float), pushes)
+        time = itemgetter(0)  # a position sample's
+        first = max(bisect.bisect_right(positions, times[0] + 1e-9, key=time) - 1, 0)
+        last = min(bisect.bisect_left(positions, times[-1] - 1e-9, key=time), len(positions) - 1)
+        kept = positions[first : last + 1]
+        knots = np.array([t for t, _ in kept])
+        return cls(times, offsets, knots, np.array([v for _, v in kept], dtype=float), pushes)
 
 
 class _Pendulum:
@@ -602,9 +620,11 @@ class _Pendulum:
         h = terms.h
         a0, a1 = self._stiffness
         length = lengths[None, :]  # (1, n_l)
-        pole = np.sqrt(np.maximum(length**2 - terms.r2[:, None], 0.25 * length**2))  # h
-        h_dot = -terms.r2_dot[:, None] / (2.0 * pole)
-        h_ddot = -terms.r2_ddot[:, None] / (2.0 * pole) - h_dot**2 / pole
+        squared = length**2
+        pole = np.sqrt(np.maximum(squared - terms.r2[:, None], 0.25 * squared))  # h
+        twice = 2.0 * pole
+        h_dot = -terms.r2_dot[:, None] / twice
+        h_ddot = -terms.r2_ddot[:, None] / twice - h_dot**2 / pole
         sphere_lift = terms.lift[:, None] + self._params.sign * h_ddot  # z̈_B (n_int, n_l)
         k = (a0 + a1 * sphere_lift) / pole  # (n_int, n_l): (k₀ + k₁ z̈_B)·l/h
         sign = self._params.sign  # k's: the pole grows (+1) or swings (−1)
@@ -614,29 +634,35 @@ class _Pendulum:
             c, sine = np.cosh(phase), np.sinh(phase)
         else:
             c, sine = np.cos(phase), np.sin(phase)
-        s = sine / root  # ∂o(h)/∂ȯ(0)
-        d = sign * root * sine  # ∂ȯ(h)/∂o(0)
-        # the bases' offsets at the knots: the first row of the intervals' transitions'
-        # products so far
-        row = _prefix_products(c, s, d, c)[:2]
-        y1, y2 = (
-            np.vstack([np.full((1, lengths.size), v), r])
-            for v, r in zip((1.0, 0.0), row, strict=True)
-        )
-        first = np.cumsum(y1[:, :, None] * terms.jumps[:, None, :], axis=0)  # Σ y₁δ (n_k, n_l, 3)
-        second = np.cumsum(y2[:, :, None] * terms.jumps[:, None, :], axis=0)
-        forced = y2[:, :, None] * first - y1[:, :, None] * second
+        # the intervals' transitions [[c, s], [d, c]] (2, 2, n_k, n_l), after the start's
+        # identity at knot 0: written over by their products so far, whose first row is
+        # the bases' offsets at the knots
+        transitions = np.empty((2, 2, h.size + 1, lengths.size))
+        transitions[:, :, 0] = 0.0
+        transitions[0, 0, 0] = transitions[1, 1, 0] = 1.0
+        transitions[0, 0, 1:] = transitions[1, 1, 1:] = c
+        transitions[0, 1, 1:] = sine / root  # s: ∂o(h)/∂ȯ(0)
+        transitions[1, 0, 1:] = sign * root * sine  # d: ∂ȯ(h)/∂o(0)
+        _prefix_products(transitions[:, :, 1:])
+        y = transitions[0]  # y₁, y₂ (2, n_k, n_l)
+        y1, y2 = y
+        jumps = terms.jumps.T[:, None, :, None]  # (3, 1, n_k, 1)
+        sums = np.cumsum(jumps * y[None], axis=2)  # Σ y₁δ, Σ y₂δ (3, 2, n_k, n_l)
+        forced = y2 * sums[:, 0] - y1 * sums[:, 1]  # (3, n_k, n_l)
+        # at the knots: the forced offsets (2), then the bases (4 + n_p)
+        knotted = np.empty((h.size + 1, lengths.size, 6 + terms.kicks.size))
+        knotted[:, :, :2] = (forced[:2] - terms.bend.T[:, :, None]).transpose(1, 2, 0)
+        knotted[:, :, 2] = y1
+        knotted[:, :, 3] = y2
+        knotted[:, :, 4] = forced[2]
         # the push's response from its own lean at rest: k·o + f = 0 at the start
-        columns = [y1, y2, forced[:, :, 2], forced[:, :, 2] - y1 / k[0][None, :]]
-        for j in terms.kicks:  # a kick of the sphere's velocity at knot j
-            kick = y2 * y1[j] - y1 * y2[j]
-            kick[:j] = 0.0
-            columns.append(kick)
-        bases = np.stack(columns, axis=2)  # (n_k, n_l, 4 + n_p)
-        forced = forced[:, :, :2] - terms.bend[:, None, :]
+        knotted[:, :, 5] = forced[2] - y1 / k[0][None, :]
+        for i, j in enumerate(terms.kicks, start=6):  # a kick of the sphere's velocity at knot j
+            knotted[:, :, i] = y2 * y1[j] - y1 * y2[j]
+            knotted[:j, :, i] = 0.0
         at, w = terms.at, terms.weight  # at the sway samples' times: straight between knots
-        forced = (1.0 - w) * forced[at] + w * forced[at + 1]
-        return forced, (1.0 - w) * bases[at] + w * bases[at + 1]
+        sampled = (1.0 - w) * knotted[at] + w * knotted[at + 1]
+        return sampled[:, :, :2], sampled[:, :, 2:]
 
 
 @dataclass(frozen=True)
@@ -671,7 +697,10 @@ def _rates(f: np.ndarray, step: float, width: float) -> tuple[np.ndarray, np.nda
     if m < 1:
         return np.zeros(n), np.zeros(n)
     offsets, fit = _quadratic_fit(m)
-    coefficients = np.lib.stride_tricks.sliding_window_view(f, 2 * m + 1) @ fit.T  # (n−2m, 3)
+    windows = np.lib.stride_tricks.as_strided(
+        f, (n - 2 * m, 2 * m + 1), (f.strides[0], f.strides[0]), writeable=False
+    )  # (n−2m, 2m+1): the samples about each
+    coefficients = windows @ fit.T  # (n−2m, 3)
     first, second = np.empty(n), np.empty(n)
     first[m : n - m] = coefficients[:, 1]
     second[m : n - m] = 2.0 * coefficients[:, 2]
@@ -690,20 +719,17 @@ def _quadratic_fit(m: int) -> tuple[np.ndarray, np.ndarray]:
     return offsets, np.linalg.pinv(np.vander(offsets, 3, increasing=True))
 
 
-def _prefix_products(a, b, c, d) -> tuple[np.ndarray, ...]:
-    """The products P_j = M_j ··· M_1 M_0 of 2×2 matrices M_j = [[a, b], [c, d]], each of
-    a, b, c, d (n, m) (n matrices in sequence, m sequences), as the same four (n, m):
-    log₂ n steps of doubling (Hillis–Steele), each over all of them at once."""
-    a, b, c, d = (np.array(m) for m in (a, b, c, d))  # written over in place
-    n, shift = a.shape[0], 1
+def _prefix_products(m: np.ndarray) -> None:
+    """Write over the 2×2 matrices M_j (m (2, 2, n, k): n in sequence, k sequences) their
+    products P_j = M_j ··· M_1 M_0: log₂ n steps of doubling (Hillis–Steele), each over
+    all of them at once."""
+    n, shift = m.shape[2], 1
     while shift < n:
-        la, lb, lc, ld = a[shift:], b[shift:], c[shift:], d[shift:]  # the later ones
-        ea, eb, ec, ed = a[:-shift], b[:-shift], c[:-shift], d[:-shift]  # the earlier
-        products = (la * ea + lb * ec, la * eb + lb * ed, lc * ea + ld * ec, lc * eb + ld * ed)
-        for m, product in zip((a, b, c, d), products, strict=True):
-            m[shift:] = product
+        later, earlier = m[:, :, shift:], m[:, :, :-shift]
+        product = later[:, :1] * earlier[None, 0]  # [i, j]: later[i, 0]·earlier[0, j] ...
+        product += later[:, 1:] * earlier[None, 1]  # ... + later[i, 1]·earlier[1, j]
+        later[...] = product
         shift *= 2
-    return a, b, c, d
 
 
 @cache
