@@ -460,7 +460,10 @@ class ControlLoop:
             states_rejected=counts.states_rejected,
             targets_rejected=counts.targets_rejected,
             fault=self.fault,
-            target=self.rig.from_controller(self.ctl.reference.target).tolist(),
+            # before the first state the rig rests where the target frame starts
+            target=[0.0, 0.0, 0.0]
+            if self.last_t is None
+            else self.rig.from_controller(self.ctl.reference.target).tolist(),
             reference_done=done,
             active=stats.active if stats else (),
             slack=stats.slack if stats else 0.0,

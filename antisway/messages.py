@@ -399,7 +399,8 @@ class ControllerStatus(Message):
         states_rejected: malformed or non-finite states, so far (never answered).
         targets_rejected: malformed or refused targets, so far.
         fault: the node's fault, e.g. ``"state_timeout"``; None while states flow.
-        target: where the reference ends, m [x, y, z] (the target frame).
+        target: where the reference ends, m [x, y, z] (the target frame; before the
+            first state, the rest the frame starts at: zeros).
         reference_done: the reference has reached its target.
         active: the constraint groups binding at the last step (force, sway, ...).
         slack: the last step's largest soft-constraint violation, fraction of its limit.

@@ -430,3 +430,16 @@ def test_off_the_path_the_hoisting_crane_takes_a_move_to_where_its_load_rests():
         assert move.error is None
         assert loop.planned(target, move, timed) == []
     assert loop.status().targets_rejected == 0
+
+
+@pytest.mark.parametrize("name", ["default.yaml", "crane_hoist.yaml"])
+def test_before_its_first_state_the_status_names_the_rest_as_the_target(name):
+    """The target frame starts where the rig rests: before any state the status says
+    (0, 0, 0), not the controller's own frame's start (the hoisting crane's trolley, 2 m
+    above its load, read (0, 0, 2) in the target frame)."""
+    loop = ControlLoop(config(name))
+    assert list(loop.status().target) == [0.0, 0.0, 0.0]
+    dt = loop.cfg.controller.dt
+    start = loop.cfg.rig_sim.initial_state  # None: the pole's rest, zeros
+    loop.state(state(0, x=None if start is None else list(start), dt=dt), now=0.0)
+    assert loop.status().target == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
