@@ -178,7 +178,7 @@ class ControlLoop:
         # and measured from the round trips (set_link_delay); the larger is the floor
         self._link_told = 0 if delay_steps is None else delay_steps
         self._link_measured = 0
-        self.ctl.set_delay_floor(self._link_told)
+        self._set_link_floor()
         self.counts = _Counters()
         self.fault: str | None = None
         self.stats: StepStats | None = None
@@ -506,7 +506,7 @@ class ControlLoop:
         if steps == self._link_told:
             return []
         self._link_told = steps
-        self.ctl.set_delay_floor(max(self._link_told, self._link_measured))
+        self._set_link_floor()
         reason = f"delay compensation: {steps} control periods ({why})"
         return [("event", "config_applied", reason, None)]
 
@@ -516,6 +516,11 @@ class ControlLoop:
         of the two), and tagged on the commands (the status's ``delay_steps`` shows the
         whole delay compensated)."""
         self._link_measured = steps
+        self._set_link_floor()
+
+    def _set_link_floor(self) -> None:
+        """Compensate at least the link's delay, the larger of the told and the measured
+        (the controller tags its commands with it: ``Command.delay_steps``)."""
         self.ctl.set_delay_floor(max(self._link_told, self._link_measured))
 
     def adaptation(self) -> tuple[PlantParams | HoistModel, str] | None:
