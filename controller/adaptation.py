@@ -176,7 +176,9 @@ class LengthEstimator:
         self._pushes: list[float] = []  # the times of the pushes within it, s
         self._fitted_span = 0.0  # the open window's span at its last fit, s
         self._rest_next = False  # the next window starts with the rig at rest
+        self._rest_since: float | None = None  # ... still from then on, s (None: not yet known)
         self._window_at_rest = False  # the open window started with the rig at rest
+        self._window_start: float | None = None  # ... still from then on, s
         self._moments = [0.0, 0.0, 0.0, 0.0]  # the open window's Σo_x, Σo_y, Σo_x², Σo_y²
         # the closed windows' information on ln l and its sum times their estimates
         self._closed = (0.0, 0.0)
@@ -226,7 +228,7 @@ class LengthEstimator:
             summary = self._summary = (fit, closed, value)
         return summary[2]
 
-    def reset(self, at_rest: bool = False) -> None:
+    def reset(self, at_rest: bool = False, since: float | None = None) -> None:
         """Forget the window being gathered (after a jump); keep the closed windows.
 
         Args:
@@ -234,6 +236,11 @@ class LengthEstimator:
                 window starts, as a controller's first step assumes: that window's sphere
                 starts still at its offset, which the fit takes where the data do not
                 refute it.
+            since: the time the rig is still from, s (None: the next position sample's,
+                a first step's). The window's pendulum starts still then, not at its
+                first sway sample: a camera's first frame comes up to a frame after the
+                move began (the inverted pole's 0.5 m move, its first frame 40 ms in,
+                read 0.472 ± 0.06 % for 0.5 m from a pendulum started still there).
         """
         self._window = []
         self._pushes = []
@@ -241,7 +248,9 @@ class LengthEstimator:
         self._moments = [0.0, 0.0, 0.0, 0.0]
         self._open = self._open_own = None
         self._rest_next = at_rest
+        self._rest_since = since if at_rest else None
         self._window_at_rest = False
+        self._window_start = None
 
     def push(self, t: float) -> None:
         """A jump of the state that the sway sample measured at ``t`` s showed (a push
@@ -313,6 +322,8 @@ class LengthEstimator:
                     self._hand_over(closed=True)
                 else:
                     self.reset()
+        if self._rest_next and self._rest_since is None:
+            self._rest_since = t
         positions.append((t, values))
 
     def _add_sway(self, t: float, offset: tuple) -> None:
@@ -320,6 +331,7 @@ class LengthEstimator:
         window = self._window
         if not window:
             self._window_at_rest, self._rest_next = self._rest_next, False
+            self._window_start = self._rest_since if self._window_at_rest else None
         window.append((t, offset))
         if len(window) > 1 and t < window[-2][0]:  # a late sample among the window's
             window.sort(key=lambda item: item[0])
@@ -343,11 +355,12 @@ class LengthEstimator:
         window, at_rest = self._window, self._window_at_rest
         record = None  # copied as they are: the arrays are the fit's to build, off the loop
         if self._moves() and self._positions[0][0] <= window[0][0] + 1e-9:
-            record = (list(window), tuple(self._positions), list(self._pushes))
+            record = (list(window), tuple(self._positions), list(self._pushes), self._window_start)
         if closed:
             still = record is None and not self._moves()
             standing = self._open, self._open_own  # until the window's fit replaces them
-            self.reset(at_rest=at_rest and still)  # a rig at rest that did not move still is
+            # a rig at rest that did not move still is, from the window's last sample on
+            self.reset(at_rest=at_rest and still, since=window[-1][0])
             if record is not None:
                 self._open, self._open_own = standing
         else:
@@ -562,13 +575,17 @@ class _Record:
         return self._terms
 
     @classmethod
-    def of(cls, window: list, positions: tuple, pushes: list[float]) -> _Record:
+    def of(
+        cls, window: list, positions: tuple, pushes: list[float], start: float | None = None
+    ) -> _Record:
         """The record of a window's sway samples (t, o (2,)), the position samples
-        (t, p (3,)) kept (reaching back to its first) and its pushes' times."""
+        (t, p (3,)) kept (reaching back to its first, or to ``start`` s: a window at rest,
+        still from then on) and its pushes' times."""
         times = np.array([t for t, _ in window])
         offsets = np.array([o for _, o in window], dtype=float)
+        begin = times[0] if start is None else min(start, times[0])
         time = itemgetter(0)  # a position sample's
-        first = max(bisect.bisect_right(positions, times[0] + 1e-9, key=time) - 1, 0)
+        first = max(bisect.bisect_right(positions, begin + 1e-9, key=time) - 1, 0)
         last = min(bisect.bisect_left(positions, times[-1] - 1e-9, key=time), len(positions) - 1)
         kept = positions[first : last + 1]
         knots = np.array([t for t, _ in kept])

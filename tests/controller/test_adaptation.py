@@ -13,11 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from controller import adaptation
+from controller import AntiSwayController, adaptation
 from controller.adaptation import WINDOW_TIME_CONSTANTS, LengthEstimator
 from model import PlantParams
 from model.sensors import Sensors
 from sim import SimSettings, Simulator, WindSettings
+from tests.helpers import config
 
 DT = 0.005
 
@@ -32,10 +33,13 @@ def _swing(
     deferred=False,
     initial_sway=0.02,
     at_rest=False,
+    phase=0.0,
+    first_frame_s=0.0,
 ):
-    """The estimate of a pole swung by a horizontal force (an open-loop chirp; the
-    inverted one kept up by a PD on its sway), from the rig's samples; released from a
-    sway offset ``initial_sway`` m, the estimator told the rig starts at rest or not."""
+    """The estimate of a pole swung by a horizontal force (3 N, 7 rad/s, from ``phase``
+    rad; the inverted one kept up by a PD on its sway), from the rig's samples (the sway's
+    from ``first_frame_s`` s on); released from a sway offset ``initial_sway`` m, the
+    estimator told the rig starts at rest or not."""
     truth = PlantParams(l=l_true, configuration=conf)
     settings = SimSettings(
         initial_state=(0, 0, 0, 0, 0, 0, initial_sway, 0.0, 0, 0),
@@ -46,9 +50,9 @@ def _swing(
     est = LengthEstimator(PlantParams(l=l_model, configuration=conf), deferred=deferred)
     est.reset(at_rest=at_rest)
     for k in range(round(seconds / DT)):
-        est.update(sim.measure())
+        est.update([s for s in sim.measure() if s.channel != "sway" or s.t >= first_frame_s])
         x = sim.state
-        push = 3.0 * math.sin(7.0 * k * DT)
+        push = 3.0 * math.sin(7.0 * k * DT + phase)
         hold = 60.0 * x[6] + 8.0 * x[8] if conf == "inverted" else 0.0
         sim.step([push + hold, 0.0, truth.total_mass * truth.g])
         assert sim.fault is None
@@ -170,6 +174,30 @@ def test_a_start_at_rest_gives_an_earlier_estimate_and_a_swinging_one_refutes_it
     # taken at its word it read 0.80 ± 0.02 m here, 4.8 of its deviations off
     swinging = _swing("hanging", 0.7, 1.0, camera, seconds=1.5, initial_sway=0.05, at_rest=True)
     assert abs(swinging.length - 0.7) < 3.0 * swinging.std < 0.05 * 0.7
+
+
+@pytest.mark.parametrize(
+    ("conf", "l_true", "l_model"),
+    [("inverted", 0.5, 0.5), ("inverted", 0.35, 0.5), ("hanging", 0.7, 1.0)],
+)
+def test_a_start_at_rest_holds_from_the_rest_not_from_the_first_frame(conf, l_true, l_model):
+    """Pushed from the first instant and seen by a camera whose first frame comes 40 ms
+    later, the pendulum of a window at rest starts still at the rest, not at that frame
+    (started there, while the pole had been falling for 40 ms, the inverted pole read
+    0.453 ± 0.2 % for 0.5 m, 47 of its deviations off)."""
+    camera = Sensors(preset="crane_camera")
+    est = _swing(
+        conf,
+        l_true,
+        l_model,
+        camera,
+        1.0,
+        initial_sway=0.0,
+        at_rest=True,
+        phase=0.5 * math.pi,
+        first_frame_s=0.04,
+    )
+    assert abs(est.length - l_true) < 3.0 * est.std < 0.05 * l_true
 
 
 @pytest.mark.parametrize("preset", ["pivot_encoder", "perfect"])
@@ -478,3 +506,23 @@ def test_a_precise_estimate_stops_fitting_and_keeps_its_length(deferred, monkeyp
     assert len(fits) < 10
     assert len(set(lengths[closed[0] :])) == 1
     assert lengths[-1] == pytest.approx(1.3, rel=0.003)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_library_loop_reads_the_length_of_a_pole_seen_by_a_late_camera(seed):
+    """In a library loop the inverted pole seen by the crane camera, at the model's own
+    length, is read within its deviation and the model stays: the first window's
+    pendulum starts still where the fit's samples begin (the first step's), not at the
+    camera's first frame it kept (the frame of t = 0 comes before them and is dropped;
+    the next is 40 ms into the move). Started still there, it read 0.471–0.472 ± 0.07 %
+    for 0.5 m in four of five noise draws, and the model switched to it mid-move."""
+    cfg = config("default.yaml", ["sensors.preset=crane_camera", f"sim.seed={seed}"])
+    ctl = AntiSwayController(cfg.plant, cfg.controller, cfg.sensors)
+    sim = Simulator(cfg.truth, cfg.rig_sim, cfg.controller.dt, cfg.sim_sensors)
+    ctl.set_target([0.5, 0.0, 0.0])
+    for _ in range(round(1.0 / cfg.controller.dt)):
+        sim.step(ctl.step(sim.t, sim.measure()))
+    length, std = ctl.length_estimate()
+    assert abs(length - cfg.truth.l) < 0.005 * cfg.truth.l
+    assert std < 0.01 * cfg.truth.l
+    assert abs(ctl.plant.l - cfg.truth.l) < 0.01 * cfg.truth.l
