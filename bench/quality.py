@@ -23,7 +23,9 @@ that nobody told the controller (``sim.actuator.delay_s``), ours beside the shap
 (which read only the end-effector's encoders). Metrics judge the true state, never
 the measured one. A last table runs ours alone with each configuration's own preset
 (the crane's camera, the inverted pole's encoder) on every move, the same plants and
-delays. Writes its section of bench/results.md and
+delays, over :data:`NOISE_SEEDS` draws of the sensors' noise (``sim.seed``: the other
+tables draw one, seed 0, and a single draw of the inverted pole's misses was 6 of 45
+where the next four drew 10-12). Writes its section of bench/results.md and
 bench/residual_vs_length.png.
 """
 
@@ -34,6 +36,7 @@ import math
 import re
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,6 +72,8 @@ PERFECT = ("sensors.preset=perfect",)
 SENSOR_PRESETS = ("pivot_encoder", "crane_camera")
 UNTOLD_DELAYS = (0, 1, 2)
 SENSING_PLANTS = ("nominal", "l ×0.7", "l ×1.3", "m_s ×0.7", "m_s ×1.3")
+#: The noise draws (``sim.seed``) of the last table, each configuration's own sensors.
+NOISE_SEEDS = (0, 1, 2, 3, 4)
 MAX_RATIO = 1.2
 MAX_RESIDUAL_DEG = 0.1
 RESIDUAL_AFTER_S = 0.5
@@ -200,6 +205,7 @@ class Case:
     sway_limit_deg: float
     note: str = ""
     sensing: str = "perfect"
+    seed: int = 0
 
     @property
     def ratio(self) -> float:
@@ -237,10 +243,16 @@ def variant_config(setup: Setup, plant_overrides, controller: Controller) -> tup
 
 
 def run_case(
-    setup: Setup, move, plant, controller: Controller, sensing: tuple[str, int] | None = None
+    setup: Setup,
+    move,
+    plant,
+    controller: Controller,
+    sensing: tuple[str, int] | None = None,
+    seed: int = 0,
 ) -> Case:
     """One closed loop; ``sensing``: (sensor preset, untold delay in control periods),
-    None = perfect sensors and no delay."""
+    None = perfect sensors and no delay; ``seed``: the simulator's (``sim.seed``: its
+    sensors' noise, dropouts and disturbances)."""
     move_name, target = move
     plant_name, field, factor = plant
     nominal = load(setup)
@@ -255,6 +267,8 @@ def run_case(
             f"sensors.preset={preset}",
             f"sim.actuator.delay_s={delay * nominal.controller.dt}",
         ]
+    if seed:
+        plant_overrides.append(f"sim.seed={seed}")
     cfg, note = variant_config(setup, plant_overrides, controller)
     trace = run_loop(
         cfg,
@@ -279,6 +293,7 @@ def run_case(
         sway_limit_deg=cfg.controller.limits.sway_deg,
         note=note,
         sensing="perfect" if sensing is None else f"{sensing[0]}, delay {sensing[1]}",
+        seed=seed,
     )
 
 
@@ -318,37 +333,75 @@ def run_sensing(quick: bool = False) -> list[Case]:
 SHIPPED_PRESETS = {"crane": "crane_camera", "inverted": "pivot_encoder"}
 
 
-def run_shipped_sensing(quick: bool = False) -> list[Case]:
+def _shipped_case(job: tuple) -> Case:
+    """One case of :func:`run_shipped_sensing` (setup index, move, plant, delay, seed)."""
+    index, move, plant, delay, seed = job
+    setup = SETUPS[index]
+    ours = next(c for c in CONTROLLERS if c.name == "ours")
+    return run_case(setup, move, plant, ours, (SHIPPED_PRESETS[setup.name], delay), seed)
+
+
+def run_shipped_sensing(quick: bool = False, workers: int = 2) -> list[Case]:
     """Ours with each configuration's own sensor preset on every move of the setup (the
     sensing axis has the longer single-axis one only), the sensing plants and untold
-    delays; ``quick``: delays 0 and 2 only."""
+    delays, over :data:`NOISE_SEEDS`, on ``workers`` processes (the cases are judged on
+    the simulated time, not the wall clock); ``quick``: delays 0 and 2, seed 0 only."""
     delays = (0, 2) if quick else UNTOLD_DELAYS
+    seeds = NOISE_SEEDS[:1] if quick else NOISE_SEEDS
     plants = [p for p in PLANTS if p[0] in SENSING_PLANTS]
-    ours = next(c for c in CONTROLLERS if c.name == "ours")
-    return [
-        run_case(setup, move, plant, ours, (SHIPPED_PRESETS[setup.name], delay))
-        for setup in SETUPS
+    jobs = [
+        (index, move, plant, delay, seed)
+        for index, setup in enumerate(SETUPS)
         for delay in delays
         for move in setup.moves
         for plant in plants
+        for seed in seeds
     ]
+    if workers <= 1:
+        return [_shipped_case(job) for job in jobs]
+    with ProcessPoolExecutor(workers) as pool:
+        return list(pool.map(_shipped_case, jobs, chunksize=4))
+
+
+def _missed_cases(group: list[Case]) -> str:
+    """The cases of ``group`` that miss, per move and plant: ratio and residual (a fault
+    named), or, over several noise draws, how many missed and their ranges."""
+    draws = len({c.seed for c in group})
+    listed = []
+    for key in dict.fromkeys((c.move, c.plant) for c in group):
+        missing = [c for c in group if (c.move, c.plant) == key and c.misses]
+        if not missing:
+            continue
+        name = f"{key[0]}, {key[1]}: "
+        if draws == 1:
+            c = missing[0]
+            listed.append(name + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}"))
+            continue
+        faults = sorted({c.fault for c in missing if c.fault})
+        ok = [c for c in missing if not c.fault]
+        spans = []
+        if ok:
+            ratios = [c.ratio for c in ok]
+            residuals = [c.residual_deg for c in ok]
+            spans.append(f"{_num(min(ratios), 2)}–{_num(max(ratios), 2)}×")
+            spans.append(f"{min(residuals):.3f}–{max(residuals):.3f}")
+        listed.append(name + f"{len(missing)}/{draws} (" + ", ".join(spans + faults) + ")")
+    return "; ".join(listed)
 
 
 def shipped_sensing_rows(cases: list[Case]) -> list[str]:
-    """Per configuration and untold delay: ours' misses over every move and plant, the
-    worst ratio and residual, and the cases that miss."""
+    """Per configuration and untold delay: ours' misses over every move, plant and noise
+    draw, the worst ratio and residual, and the cases that miss."""
     lines = [
         "| configuration | sensors, untold delay | missed | worst ratio | worst residual ° "
-        "| residual median ° | the cases that miss (move, plant: ratio, residual °) |",
+        "| residual median ° | the cases that miss (move, plant: ratio, residual °; "
+        "over the draws: how many, and their ranges) |",
         "|---|---|---:|---:|---:|---:|---|",
     ]
     for setup, label, group in _sensing_groups(cases):
         ok = [c for c in group if not c.fault]
         missing = [c for c in group if c.misses]
-        listed = "; ".join(
-            f"{c.move}, {c.plant}: " + (c.fault or f"{_num(c.ratio, 2)}×, {c.residual_deg:.3f}")
-            for c in missing
-        )
+        listed = _missed_cases(group)
         lines.append(
             f"| {setup.name} | {label} | {len(missing)}/{len(group)} "
             f"| {_num(max((c.ratio for c in ok), default=math.inf), 2)} "
@@ -672,7 +725,9 @@ def section(
         "",
         "Every move with each configuration's own sensors (ours only: "
         + ", ".join(f"{s.name} {SHIPPED_PRESETS[s.name]}" for s in SETUPS)
-        + f"; {len(shipped or [])} closed loops):",
+        + f"; {len({c.seed for c in shipped or []})} noise draws (sim.seed "
+        + ", ".join(str(seed) for seed in sorted({c.seed for c in shipped or []}))
+        + f"); {len(shipped or [])} closed loops):",
         "",
         *shipped_sensing_rows(shipped or []),
         "",

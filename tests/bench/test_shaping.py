@@ -185,3 +185,22 @@ def test_a_timed_law_times_each_step_and_the_nmpc_table_compares_them(tmp_path):
     quality.write_section(section, results, marker="nmpc")  # replaced, not appended twice
     text = results.read_text()
     assert text.count("<!-- nmpc:start -->") == 1 and text.count("<!-- quality:start -->") == 1
+
+
+def test_over_several_noise_draws_the_table_counts_each_draw_and_gives_the_ranges():
+    from dataclasses import replace
+
+    setup = quality.SETUPS[0]
+    pd_zvd = next(c for c in quality.CONTROLLERS if c.name == "PD + ZVD")
+    case = quality.run_case(setup, setup.moves[1], quality.PLANTS[0], pd_zvd)
+    label = "crane_camera, delay 0"
+    good = replace(case, controller="ours", sensing=label, settle_s=case.reference_s)
+    draws = [
+        replace(good, plant="l ×1.3", seed=seed, settle_s=case.reference_s * ratio, residual_deg=r)
+        for seed, ratio, r in ((0, 1.0, 0.05), (1, 1.5, 0.05), (2, 1.3, 0.2))
+    ]
+    rows = quality.shipped_sensing_rows([good, *draws])
+    cells = [c.strip() for c in rows[2].split("|")]
+    assert cells[3] == "2/4"
+    assert "l ×1.3: 2/3 (1.30–1.50×, 0.050–0.200)" in cells[7]
+    assert "nominal" not in cells[7]
