@@ -253,7 +253,6 @@ def run_case(
     """One closed loop; ``sensing``: (sensor preset, untold delay in control periods),
     None = perfect sensors and no delay; ``seed``: the simulator's (``sim.seed``: its
     sensors' noise, dropouts and disturbances)."""
-    move_name, target = move
     plant_name, field, factor = plant
     nominal = load(setup)
     plant_overrides = (
@@ -270,6 +269,24 @@ def run_case(
     if seed:
         plant_overrides.append(f"sim.seed={seed}")
     cfg, note = variant_config(setup, plant_overrides, controller)
+    label = "perfect" if sensing is None else f"{sensing[0]}, delay {sensing[1]}"
+    return judged_case(setup, move, plant_name, controller, cfg, note, label, seed)
+
+
+def judged_case(
+    setup: Setup,
+    move,
+    plant_name: str,
+    controller: Controller,
+    cfg: Config,
+    note: str = "",
+    sensing: str = "perfect",
+    seed: int = 0,
+) -> Case:
+    """One closed loop of ``controller`` on ``cfg`` (the setup's config with the case's
+    overrides) to the ``move`` (name, target (3,) m), judged on the true state against
+    the setup's own reference duration (the module docstring's metrics)."""
+    move_name, target = move
     trace = run_loop(
         cfg,
         target,
@@ -284,7 +301,7 @@ def run_case(
         move=move_name,
         plant=plant_name,
         controller=controller.name,
-        reference_s=reference_duration(nominal, target),
+        reference_s=reference_duration(load(setup), target),
         settle_s=settle_time(trace.t, trace.x[:, POS], sway, target, hold_s=period),
         residual_deg=residual_sway(trace.t, sway, trace.reference_end + RESIDUAL_AFTER_S),
         peak_sway_deg=float(sway.max()),
@@ -292,7 +309,7 @@ def run_case(
         fault=None if trace.fault is None else trace.fault.kind,
         sway_limit_deg=cfg.controller.limits.sway_deg,
         note=note,
-        sensing="perfect" if sensing is None else f"{sensing[0]}, delay {sensing[1]}",
+        sensing=sensing,
         seed=seed,
     )
 
@@ -363,6 +380,12 @@ def run_shipped_sensing(quick: bool = False, workers: int = 2) -> list[Case]:
         return list(pool.map(_shipped_case, jobs, chunksize=4))
 
 
+def _span(values: list[float], digits: int) -> str:
+    """'low–high' of ``values``, or the one value if they are all the same."""
+    low, high = _num(min(values), digits), _num(max(values), digits)
+    return low if low == high else f"{low}–{high}"
+
+
 def _missed_cases(group: list[Case]) -> str:
     """The cases of ``group`` that miss, per move and plant: ratio and residual (a fault
     named), or, over several noise draws, how many missed and their ranges."""
@@ -383,8 +406,8 @@ def _missed_cases(group: list[Case]) -> str:
         if ok:
             ratios = [c.ratio for c in ok]
             residuals = [c.residual_deg for c in ok]
-            spans.append(f"{_num(min(ratios), 2)}–{_num(max(ratios), 2)}×")
-            spans.append(f"{min(residuals):.3f}–{max(residuals):.3f}")
+            spans.append(_span(ratios, 2) + "×")
+            spans.append(_span(residuals, 3))
         listed.append(name + f"{len(missing)}/{draws} (" + ", ".join(spans + faults) + ")")
     return "; ".join(listed)
 
@@ -739,8 +762,8 @@ def section(
 
 
 def section_pattern(marker: str) -> re.Pattern:
-    """A section of bench/results.md: ``marker`` is ``quality``, ``nmpc``, ``hoist`` or
-    ``hoist_sensing``."""
+    """A section of bench/results.md: ``marker`` is ``quality``, ``nmpc``, ``hoist``,
+    ``hoist_sensing`` or ``sensor_draws``."""
     return re.compile(rf"(?s)<!-- {marker}:start -->.*<!-- {marker}:end -->\n?")
 
 

@@ -2,7 +2,8 @@
 
 The speed benchmark below, then the control-quality benchmark (bench/quality.py,
 ``--no-quality`` skips it, and the hoisting crane's against its NMPC and ZVD,
-bench/hoist_peers.py, and with real sensors and untold delays, bench/hoist_sensing.py).
+bench/hoist_peers.py, and with real sensors and untold delays, bench/hoist_sensing.py;
+then random sway sensors, plants and moves, bench/sensor_draws.py).
 ``--only step`` runs only the MPC step-time table, with fewer episodes, and prints it
 without writing results.md: a quick re-measure.
 
@@ -34,7 +35,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from antisway.bus import free_port
 from antisway.config import Config, load_config
 from antisway.metrics import spread
-from bench import hoist_peers, hoist_sensing, quality
+from bench import hoist_peers, hoist_sensing, quality, sensor_draws
 from bench.episode import CONFIG, EPISODE_S, TARGET, TILT_DEG, Episode, run_episode, us
 from bench.peers import (
     RateProblem,
@@ -661,7 +662,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     text = "\n".join(lines) + "\n"
     old = RESULTS.read_text() if RESULTS.exists() else ""
-    markers = ("quality", "nmpc", "hoist", "hoist_sensing")
+    markers = ("quality", "nmpc", "hoist", "hoist_sensing", "sensor_draws")
     kept = {m: quality.section_pattern(m).search(old) for m in markers}
     RESULTS.write_text(text)
     print(text)
@@ -679,6 +680,11 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(section))
         section = hoist_sensing.section()
         quality.write_section(section, marker="hoist_sensing")
+        print("\n".join(section))
+        started = time.monotonic()
+        draws = sensor_draws.run_all()
+        section = sensor_draws.section(draws, time.monotonic() - started)
+        quality.write_section(section, marker="sensor_draws")
         print("\n".join(section))
     else:
         for marker, found in kept.items():
