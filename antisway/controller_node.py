@@ -228,6 +228,15 @@ class ControllerNode:
         self._seqs: dict[str, int] = collections.defaultdict(int)
 
         self.session = bus.open_session(cfg.bus, listen=False)
+        try:
+            self._start(cfg, standby, delay_steps)
+        except BaseException:  # a config the controller refuses: no session left open
+            self.session.close()  # (its threads kept the process from exiting)
+            raise
+
+    def _start(self, cfg: Config, standby: bool, delay_steps: int | str) -> None:
+        """The rest of the set-up, on the open session: presence, the control loop (its
+        controller built from ``cfg``), the publishers, subscribers and threads."""
         self.zid = str(self.session.info.zid())
         self._controllers: set[str] = set()  # other controllers' tokens seen
         self._standbys: set[str] = set()
@@ -238,7 +247,6 @@ class ControllerNode:
         )
         holders = self._wait_for_presence()
         if holders and not standby:
-            self.session.close()
             raise RigTaken(
                 f"rig {cfg.bus.rig!r} already has a controller (session {', '.join(holders)}); "
                 "stop it first, or start this one with --standby"

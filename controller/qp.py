@@ -76,9 +76,16 @@ def lqr_terms(plant: AnyPlant, settings: ControllerSettings):
     A_aug[:NX, :NX] = Ad
     B_aug = np.vstack([Bd, np.eye(NU)])
     N_cross = np.vstack([np.zeros((NX, NU)), -S])
-    P = scipy.linalg.solve_discrete_are(
-        A_aug, B_aug, scipy.linalg.block_diag(Q, S), R + S, s=N_cross
-    )
+    try:
+        P = scipy.linalg.solve_discrete_are(
+            A_aug, B_aug, scipy.linalg.block_diag(Q, S), R + S, s=N_cross
+        )
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(
+            f"controller.weights {w}: the terminal cost's Riccati equation has no finite "
+            f"solution with these weights ({exc}); keep them within a few decades of the "
+            "shipped ones"
+        ) from None
     P = 0.5 * (P + P.T)
     H0 = R + S + B_aug.T @ P @ B_aug
     K = np.linalg.solve(H0, B_aug.T @ P @ A_aug + N_cross.T)
@@ -254,8 +261,13 @@ class CondensedQP:
                 plan_entries.append([(NXI * k + j, c[j]) for j in np.flatnonzero(c[:NX])])
         rows_b = np.array(rows_v) @ self.M
         mask = np.array(masks)
-        if np.abs(rows_b[~mask]).max(initial=0.0) > 1e-9 * np.abs(rows_b).max():
-            raise AssertionError("a constraint entry lies outside the structural pattern")
+        outside = np.abs(rows_b[~mask]).max(initial=0.0) / np.abs(rows_b).max()
+        if not outside <= 1e-9:  # the LQR's closed loop carries a block past its stages
+            raise ValueError(
+                f"controller.weights {self.settings.weights}: the constraints' rows are not "
+                f"block-sparse with these weights (fill-in {outside:.1e} of the largest entry, "
+                "at most 1e-9); keep them within a few decades of the shipped ones"
+            )
         n_rows = rows_b.shape[0]
         soft_index = [
             soft_stages.index(k) if kind != "force" else -1

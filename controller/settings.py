@@ -7,7 +7,7 @@ naming the field, its value and the reason.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 from model import SettingsError
@@ -31,6 +31,11 @@ def _check_ordered(low_name: str, low: Vec3, high_name: str, high: Vec3) -> None
             raise SettingsError(
                 low_name, low, f"must be below {high_name} on every axis ({axis}: {lo} >= {hi})"
             )
+
+
+#: The largest MPC weight taken: the DARE of the terminal cost found no finite solution
+#: at 1e20 on the sway against the force's 1e-2 (and NaN at inf).
+MOST_WEIGHT = 1e9
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,12 @@ class Weights:
     def __post_init__(self) -> None:
         _check_positive(self, "position", "velocity", "force")
         _check_positive(self, "sway", "sway_rate", "force_rate", "slack", allow_zero=True)
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if any(not v <= MOST_WEIGHT for v in (value if isinstance(value, tuple) else (value,))):
+                raise SettingsError(
+                    f.name, value, f"must be at most {MOST_WEIGHT:g} (finite: the LQR's DARE)"
+                )
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,11 @@ class Channel:
         return replace(base, **{k: v for k, v in given.items() if v is not None})
 
 
+#: The coarsest noise σ and quantum a channel's datasheet may give, in its unit (below):
+#: beyond any real sensor of it, and where the filter's variances would overflow.
+MOST_NOISE = {"position": 1.0, "velocity": 10.0, "sway": 30.0, "sway_rate": 300.0}
+UNITS = {"position": "m", "velocity": "m/s", "sway": "deg", "sway_rate": "deg/s"}
+
 _PERFECT = Channel(measured=True, rate_hz=0.0, latency_s=0.0, std=0.0, quantum=0.0, dropout=0.0)
 _UNMEASURED = replace(_PERFECT, measured=False)
 #: The presets' channels: a perfect sensor of the whole state at the control rate; a
@@ -139,6 +144,17 @@ class Sensors:
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise SettingsError("preset", self.preset, f"must be one of {sorted(PRESETS)}")
+        for name, most in MOST_NOISE.items():
+            given = getattr(self, name)
+            for attribute in ("std", "quantum"):
+                value = getattr(given, attribute)
+                if value is not None and value > most:
+                    unit = UNITS[name]
+                    raise SettingsError(
+                        f"{name}.{attribute}",
+                        value,
+                        f"must be at most {most:g} {unit} (no {name} sensor is that coarse)",
+                    )
         if not any(self.channel(name).measured for name in ("position", "velocity")):
             raise SettingsError("position", self.position, "position or velocity must be measured")
 

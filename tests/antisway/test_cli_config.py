@@ -97,3 +97,19 @@ def test_installed_console_script(bad_file):
     assert result.returncode == 2
     assert f"{bad_file}: controller.horizon = 0" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_controller_its_weights_cannot_build_exits_2_at_once_with_why():
+    """Weights within their bounds whose MPC cannot be built (the constraints' rows lose
+    their block pattern): the daemon says so naming the key and exits 2. It used to hang
+    after the message, its Zenoh session left open (and weights past the DARE's reach
+    escaped as a traceback)."""
+    script = Path(sys.executable).with_name("antisway")
+    result = subprocess.run(
+        [script, "controller", "--config", str(CONFIG_DIR / "default.yaml"),
+         "--set", "controller.weights.force_rate=1e9"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert "bad configuration: controller.weights" in result.stderr
+    assert "Traceback" not in result.stderr

@@ -289,6 +289,8 @@ NESTED = [
     ("sim.link.drop", 1.5, "1.5", "must be in [0, 1)"),
     ("sim.wind.gust_time_s", 0, "0.0", "must be > 0"),
     ("sim.plant.l", -1, "-1.0", "must be a finite number > 0"),
+    ("controller.weights.sway", 1e20, "1e+20", "must be at most 1e+09"),
+    ("sensors.sway.std", 1e308, "1e+308", "must be at most 30 deg"),
     ("bus.credentials.sim", {"user": "a b", "password_file": "x"}, '"a b"', "must match"),
 ]
 

@@ -102,3 +102,15 @@ def test_bad_sensor_settings_are_refused_with_their_field():
         Sensors(preset="lidar")
     with pytest.raises(SettingsError, match="position or velocity"):
         Sensors(position=Channel(measured=False), velocity=Channel(measured=False))
+
+
+@pytest.mark.parametrize(
+    ("name", "most"), [("position", 1.0), ("sway", 30.0), ("sway_rate", 300.0)]
+)
+def test_a_datasheet_coarser_than_any_sensor_is_refused_not_overflowed(name, most):
+    """1e308 of noise squared overflowed in the filter's set-up (an OverflowError, not a
+    config error); the bound is far beyond any real sensor and the value at it holds."""
+    for attribute in ("std", "quantum"):
+        with pytest.raises(SettingsError, match=rf"{name}\.{attribute}.*at most"):
+            Sensors(**{name: Channel(**{attribute: 1e308})})
+        Sensors(**{name: Channel(**{attribute: most})})
