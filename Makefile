@@ -22,6 +22,7 @@ $(STAMP): pyproject.toml Makefile | $(BIN)/python
 	$(BIN)/pip install --quiet --quiet -e '.[test]'
 	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	$(BIN)/python -c 'from sim.integrator import main; main()'
+	$(BIN)/python -c 'from controller.length_fit_kernel import main; main()'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -56,8 +56,16 @@ from operator import itemgetter
 import casadi as ca
 import numpy as np
 
+from controller import length_fit_kernel
 from model import NU, NX, PlantParams
 from model.acceleration_input import acceleration_input
+
+#: Where a fit's arithmetic runs (the record's terms, the simulations, the residual sums,
+#: their correlation, the parabola): ``"compiled"``, in C (controller/length_fit.c,
+#: :mod:`controller.length_fit_kernel`; a fit ~0.3 ms for ~1.7 ms) where a C compiler is
+#: found, else numpy; or ``"numpy"``, the reference (the same arithmetic, the same results
+#: to rounding). Read as an estimator is made.
+FIT_BACKEND = "compiled"
 
 #: The fewest sway samples a window is fitted with.
 MIN_WINDOW_SAMPLES = 6
@@ -139,8 +147,8 @@ class LengthEstimator:
         sway_std, sway_quantum: the sway sensor's noise and quantum, rad (datasheet): a
             window whose sway moves less than :data:`EXCITATION` times either is not
             fitted, and the residual variance is taken as at least their share.
-        deferred: a window due for a fit waits for :meth:`fit_pending` (a fit is a
-            few milliseconds of numpy: a realtime loop calls it off its control thread;
+        deferred: a window due for a fit waits for :meth:`fit_pending` (a fit is
+            0.3-0.5 ms in C, 1.7 ms in numpy: a realtime loop calls it off its control thread;
             the windows are handed over in a thread-safe queue); else :meth:`update`
             fits it at once.
     """
@@ -407,7 +415,11 @@ class LengthEstimator:
         step = self._coarse[1] - self._coarse[0]
         decided: list[bool] = []  # whether the window is fitted at rest, once decided
 
-        kicks = 2 * record.terms(self._pendulum.smoothing_s).kicks.size
+        pendulum = self._pendulum
+        if pendulum.kernel is not None:  # (its own terms: _Record.terms' in C)
+            kicks = 2 * pendulum.kernel_record(record).n_p
+        else:
+            kicks = 2 * record.terms(pendulum.smoothing_s).kicks.size
         n = 2 * record.offsets.shape[0]  # the offsets fitted, both axes'
 
         def cost(grid):  # χ²: the window's residual sum over its residual variance
@@ -430,7 +442,7 @@ class LengthEstimator:
             fit = None
             for _ in range(REFINES):
                 values = cost(fine)
-                fit = _parabola(fine, values)
+                fit = _parabola(fine, values, self._pendulum.kernel)
                 span = 0.5 * (fine[-1] - fine[0])
                 if fit is None:
                     j = int(np.argmin(values))
@@ -464,16 +476,35 @@ class LengthEstimator:
         (1 + ρ)/(1 − ρ) ≥ 1 with ρ their lag-one autocorrelation at ln l = x (pooled over
         both axes, at most :data:`MOST_CORRELATION`): a quantised sway, or the model's
         own error, is not white, and n correlated samples say what fewer independent
-        ones would."""
-        forced, bases = self._pendulum.simulate(np.array([math.exp(x)]), record)
+        ones would. The residuals' sums in C where the pendulum has the kernel (the
+        nuisances by their normal equations), else in numpy (by ``lstsq``)."""
+        pendulum = self._pendulum
+        sums = None
+        if pendulum.kernel is not None:
+            sums = pendulum.kernel.correlation(
+                pendulum.kernel_record(record), math.exp(x), *pendulum.constants, at_rest
+            )
+        if sums is None:
+            sums = self._correlation_sums_numpy(record, x, at_rest)
+        power, lagged = sums
+        if power <= 0.0:
+            return 1.0
+        rho = min(lagged / power, MOST_CORRELATION)
+        return max((1.0 + rho) / (1.0 - rho), 1.0)
+
+    def _correlation_sums_numpy(
+        self, record: _Record, x: float, at_rest: bool
+    ) -> tuple[float, float]:
+        """:meth:`_correlation`'s sums in numpy: of the squared residuals at ln l = x and
+        of their lag-one products (both axes), m²."""
+        forced, bases = self._pendulum.simulate_numpy(np.array([math.exp(x)]), record)
         y = record.offsets - forced[:, 0, :]  # (n_s, 2)
         columns = _nuisances(bases[:, 0], at_rest)  # (n_s, c)
         residual = y - columns @ np.linalg.lstsq(columns, y, rcond=None)[0]
         power = float(np.sum(residual * residual))
         if power <= 0.0:
-            return 1.0
-        rho = min(float(np.sum(residual[1:] * residual[:-1])) / power, MOST_CORRELATION)
-        return max((1.0 + rho) / (1.0 - rho), 1.0)
+            return power, 0.0
+        return power, float(np.sum(residual[1:] * residual[:-1]))
 
     def _residuals(
         self, record: _Record, grid: np.ndarray, starts: tuple[bool, ...]
@@ -482,8 +513,23 @@ class LengthEstimator:
         pendulum at each ln l of ``grid`` (n_l,), its nuisances profiled out, one per
         start of ``starts``: True, at rest (a steady push per axis, the pole at rest in
         the lean it holds); False, free (the push, the start's offset and the sphere's
-        velocity per axis)."""
-        forced, bases = self._pendulum.simulate(np.exp(grid), record)  # (n_s, n_l, 2 | 4)
+        velocity per axis). In C where the pendulum has the kernel (:data:`FIT_BACKEND`),
+        else :meth:`_residuals_numpy`."""
+        pendulum = self._pendulum
+        if pendulum.kernel is not None:
+            rss = pendulum.kernel.residuals(
+                pendulum.kernel_record(record), np.exp(grid), *pendulum.constants, starts
+            )
+            if rss is not None:
+                return list(rss)
+        return self._residuals_numpy(record, grid, starts)
+
+    def _residuals_numpy(
+        self, record: _Record, grid: np.ndarray, starts: tuple[bool, ...]
+    ) -> list[np.ndarray]:
+        """:meth:`_residuals` in numpy: the reference, and the fallback without a C
+        compiler."""
+        forced, bases = self._pendulum.simulate_numpy(np.exp(grid), record)  # (n_s, n_l, 2 | 4)
         y = record.offsets[:, None, :] - forced  # (n_s, n_l, 2): what the nuisances explain
         total = np.einsum("sla,sla->l", y, y)
         return [
@@ -531,6 +577,10 @@ class _Record:
         self.times, self.offsets, self.knots, self.positions = times, offsets, knots, positions
         self.pushes = np.asarray(pushes, dtype=float)
         self._terms: _Terms | None = None
+        self.kernel_record: length_fit_kernel.Record | None = None  # (_Pendulum's, once)
+
+    def __getstate__(self) -> dict:  # copied or pickled: without the kernel's pointers
+        return {**self.__dict__, "kernel_record": None}
 
     def terms(self, smoothing_s: float) -> _Terms:
         """The record's :class:`_Terms` (once), its rates read off quadratics over
@@ -600,10 +650,18 @@ class _Pendulum:
     accelerating at (0, 0, z̈_A), read at the prior length and taken as 1/l elsewhere
     (the length is a point mass's pendulum's only one; checked against the form at
     half and twice the prior).
+
+    ``backend`` (default :data:`FIT_BACKEND`): ``"compiled"`` simulates in C
+    (:attr:`kernel`, None where no C compiler is found), ``"numpy"`` in numpy
+    (:meth:`simulate_numpy`).
     """
 
-    def __init__(self, params: PlantParams):
+    def __init__(self, params: PlantParams, backend: str | None = None):
         self._params = params
+        backend = FIT_BACKEND if backend is None else backend
+        if backend not in ("compiled", "numpy"):
+            raise ValueError(f"unknown fit backend {backend!r}: compiled or numpy")
+        self.kernel = length_fit_kernel.load() if backend == "compiled" else None
         self.smoothing_s = SMOOTHING_TIME_CONSTANTS * math.sqrt(params.l / params.g)
         lengths = params.l * np.array([1.0, 0.5, 2.0])
         vectors = np.array([[params.m_e, params.m_s, length, params.g] for length in lengths]).T
@@ -613,8 +671,29 @@ class _Pendulum:
         if not (np.allclose(k0, k0[0], rtol=1e-9) and np.allclose(k1, k1[0], rtol=1e-9)):
             raise ValueError(f"the {params.configuration} pendulum's stiffness is not as 1/l")
         self._stiffness = float(k0[0]), float(k1[0])  # k₀·l, k₁·l: m/s², 1
+        # the kernel's: the stiffness (k₀·l, k₁·l) and the sign
+        self.constants = (*self._stiffness, float(params.sign))
+
+    def kernel_record(self, record: _Record) -> length_fit_kernel.Record:
+        """The record in the kernel's form (made once)."""
+        if record.kernel_record is None:
+            record.kernel_record = self.kernel.record(
+                record.times,
+                record.offsets,
+                record.knots,
+                record.positions,
+                record.pushes,
+                self.smoothing_s,
+            )
+        return record.kernel_record
 
     def simulate(self, lengths: np.ndarray, record: _Record) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`simulate_numpy`'s offsets, in C where the pendulum has the kernel."""
+        if self.kernel is not None:
+            return self.kernel.simulate(self.kernel_record(record), lengths, *self.constants)
+        return self.simulate_numpy(lengths, record)
+
+    def simulate_numpy(self, lengths: np.ndarray, record: _Record) -> tuple[np.ndarray, np.ndarray]:
         """The offsets the pendulum at each of ``lengths`` (n_l,) m shows at the record's
         sway times: forced (n_s, n_l, 2) m, by the path from still at the start (offset
         0, the sphere at rest), and per length the bases (n_s, n_l, 4 + n_p) of what the
@@ -774,12 +853,15 @@ def _vertex(x: np.ndarray, f: np.ndarray) -> float:
     return float(x[1] + 0.5 * step * (f[0] - f[2]) / curvature)
 
 
-def _parabola(x: np.ndarray, cost: np.ndarray) -> tuple[float, float] | None:
+def _parabola(
+    x: np.ndarray, cost: np.ndarray, kernel: length_fit_kernel.Kernel | None = None
+) -> tuple[float, float] | None:
     """(vertex, information) of the least-squares parabola a·(x − x̂)² + b through a χ²
     cost (n,) at ln l (n,): x̂ and a = 1/var(x̂); None if it opens downwards or its
-    vertex is beyond the points."""
+    vertex is beyond the points. The quadratic in C with a ``kernel``, else ``polyfit``."""
     centre = x.mean()
-    c2, c1, _ = np.polyfit(x - centre, cost, 2)
+    quadratic = None if kernel is None else kernel.quadratic(x - centre, cost)
+    c2, c1 = np.polyfit(x - centre, cost, 2)[:2] if quadratic is None else quadratic
     if c2 <= 0.0:
         return None
     vertex = centre - c1 / (2.0 * c2)
