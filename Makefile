@@ -15,7 +15,8 @@ $(BIN)/python:
 # downgrade the project's numpy/scipy. It builds from source (a C++ compiler and CMake).
 # The simulator's compiled step (sim/integrator.py) is built for both configurations with
 # the machine's C compiler (into ~/.cache/antisway, or $ANTISWAY_CACHE); without one the
-# simulator runs the same step in CasADi, and anything else is built at first use.
+# simulator runs the same step in CasADi, and anything else is built at first use. The
+# length fit's kernel (controller/length_fit.c) likewise; without a compiler it runs in numpy.
 # pip -qq: errors only. setuptools' editable build prints an "InformationOnly" notice
 # (folders named like the packages take precedence on import) on every install.
 $(STAMP): pyproject.toml Makefile | $(BIN)/python

@@ -11,9 +11,9 @@ code in controller/adaptation.py stays the reference and the fallback: where no 
 compiler is found (or the build fails, with a warning) the fit runs it, with the same
 results to rounding (tests/controller/test_length_fit_kernel.py).
 
-The library is built with the simulator's compiler and flags (sim/integrator.py:
-:func:`~sim.integrator.find_compiler`, :data:`~sim.integrator.COMPILE_FLAGS`, no fused
-multiply-adds) into its cache (:func:`~sim.integrator.cache_dir`), named by a hash of the
+The library is built with the simulator's compiler and flags (model/native.py:
+:func:`~model.native.find_compiler`, :data:`~model.native.COMPILE_FLAGS`, no fused
+multiply-adds) into its cache (:func:`~model.native.cache_dir`), named by a hash of the
 C source, the flags and the platform, so an edited source is rebuilt; ``make install``
 builds it (:func:`main`), else it is built when the first estimator is made (a second).
 """
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sim import integrator
-from sim.integrator import COMPILE_FLAGS, CompileError, _build, cache_dir
+from model import native
+from model.native import COMPILE_FLAGS, CompileError, build_library, cache_dir
 
 #: The kernel's C source.
 SOURCE = Path(__file__).with_name("length_fit.c")
@@ -254,7 +254,7 @@ def library_path(directory: Path, source: str) -> Path:
 def load() -> Kernel | None:
     """The kernel: from the cache, or built there with the machine's C compiler first;
     None if there is no compiler or the build failed (warned once)."""
-    compiler = integrator.find_compiler()  # (looked up here: a test may replace it)
+    compiler = native.find_compiler()  # (looked up here: a test may replace it)
     return _loaded(compiler and tuple(compiler), cache_dir())
 
 
@@ -280,7 +280,7 @@ def _library(compiler: tuple[str, ...], directory: Path) -> ctypes.CDLL:
     library = library_path(directory, source)
     if not library.exists():
         try:
-            _build(source, list(compiler), library)
+            build_library(source, list(compiler), library)
         except OSError as e:
             raise CompileError(
                 f"the length fit's kernel could not be built at {library}: {e}"

@@ -44,13 +44,8 @@ other is built at its first use, in one to four seconds.
 from __future__ import annotations
 
 import hashlib
-import os
 import platform
-import shlex
-import shutil
-import subprocess
 import sys
-import tempfile
 import warnings
 from functools import cache
 from pathlib import Path
@@ -60,16 +55,18 @@ import casadi as ca
 
 import model
 from model.kinds import KINDS, PlantKind, derived
+from model.native import (
+    COMPILE_FLAGS,
+    CompileError,
+    build_library,
+    cache_dir,
+    find_compiler,
+)
 from sim.settings import DriveMode, SimSettings
 from sim.speed_drive import N_DRIVE, drive_force, speed_rhs
 
 #: Where a step runs: CasADi's generated C, compiled here, or CasADi's virtual machine.
 Backend = Literal["compiled", "casadi"]
-
-#: The compile command after the compiler: optimised, no contraction of a·b + c into one
-#: rounding (which would change the bits), ``sqrt`` without its ``errno`` branch (the same
-#: bits), position independent, a shared library.
-COMPILE_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 
 #: C put before CasADi's generated code: ``fmin``/``fmax`` inline and the virtual
 #: machine's: the number that is not NaN, and ``x`` on a tie (so ``fmin(+0., -0.)`` is
@@ -81,14 +78,6 @@ static inline double antisway_fmax(double x, double y) { return (y > x || x != x
 #define fmin antisway_fmin
 #define fmax antisway_fmax
 """
-
-#: C compilers tried in this order when ``CC`` is unset.
-COMPILERS = ("cc", "gcc", "clang")
-
-
-class CompileError(RuntimeError):
-    """The generated step could not be built or loaded (the message says why)."""
-
 
 #: Each mode's step inputs between the state and dt: (name, size). Force mode's state is x
 #: (10,); speed mode's z = [x, ∫u dt] (13,) (sim/speed_drive.py), d its drive vector.
@@ -187,54 +176,12 @@ def _looped_step(kind: PlantKind, substeps: int, mode: DriveMode) -> ca.Function
     )
 
 
-def find_compiler() -> list[str] | None:
-    """The C compiler command: ``$CC`` (split like a shell word list) if set, else the
-    first of :data:`COMPILERS` on PATH; None if there is none."""
-    given = os.environ.get("CC")
-    if given:
-        command = shlex.split(given)
-        return command if shutil.which(command[0]) else None
-    found = next((path for name in COMPILERS if (path := shutil.which(name))), None)
-    return [found] if found else None
-
-
-def cache_dir() -> Path:
-    """Where compiled steps are kept (see the module docstring)."""
-    given = os.environ.get("ANTISWAY_CACHE")
-    if given:
-        return Path(given)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "antisway"
-
-
 def _generated_source(function: ca.Function) -> str:
     """The C of ``function``: :data:`_PRELUDE` and CasADi's code, its helpers static."""
     options = {"with_header": False, "static_aux": True}
     generator = ca.CodeGenerator(f"{function.name()}.c", options)
     generator.add(function)
     return _PRELUDE + generator.dump()
-
-
-def _build(source: str, command: list[str], library: Path) -> None:
-    """Compile ``source`` into ``library``: into a temporary file beside it, then renamed
-    into place, so a reader never sees half a library."""
-    library.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=library.parent) as work:
-        c_file = Path(work) / f"{library.stem}.c"
-        c_file.write_text(source, encoding="utf-8")
-        built = Path(work) / library.name
-        result = subprocess.run(
-            [*command, *COMPILE_FLAGS, str(c_file), "-o", str(built), "-lm"],
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        if result.returncode != 0:
-            raise CompileError(
-                f"{shlex.join(command)} failed ({result.returncode}) on the generated "
-                f"code: {result.stderr.strip()[-500:]}"
-            )
-        os.replace(built, library)
 
 
 def compiled_step(
@@ -271,7 +218,7 @@ def compiled_function(
     library = directory / f"{function.name()}-{key}.so"
     if not library.exists():
         try:
-            _build(source, list(compiler), library)
+            build_library(source, list(compiler), library)
         except OSError as e:
             raise CompileError(f"the compiled step could not be built at {library}: {e}") from e
     try:

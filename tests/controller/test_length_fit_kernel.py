@@ -25,8 +25,7 @@ from hypothesis import strategies as st
 from antisway.closed_loop import run_loop
 from controller import adaptation, length_fit_kernel
 from controller.adaptation import LengthEstimator, _Pendulum, _Record
-from model import PlantParams
-from sim import integrator
+from model import PlantParams, native
 from tests.helpers import config
 
 pytestmark = pytest.mark.skipif(
@@ -318,7 +317,7 @@ def test_without_a_c_compiler_the_fit_runs_numpy_with_the_same_results(
     assert none is None
     monkeypatch.setattr(adaptation, "FIT_BACKEND", "compiled")
     if missing == "no compiler found":
-        monkeypatch.setattr(integrator, "find_compiler", lambda: None)
+        monkeypatch.setattr(native, "find_compiler", lambda: None)
     else:
         monkeypatch.setenv("CC", "antisway-no-such-compiler")
     assert length_fit_kernel.load() is None

@@ -1,0 +1,77 @@
+"""Compiled C for the simulator and the controller: the machine's compiler, the flags,
+the cache, and the build.
+
+The simulator's step (sim/integrator.py: CasADi's generated C) and the length fit's
+arithmetic (controller/length_fit_kernel.py) are built with the same compiler and flags
+into the same cache: ``$ANTISWAY_CACHE`` (default ``$XDG_CACHE_HOME/antisway``, else
+``~/.cache/antisway``), each library named by a hash of its source. Without a compiler
+both run their Python forms, with the same results.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+#: The compile command after the compiler: optimised, no contraction of a·b + c into one
+#: rounding (which would change the bits), ``sqrt`` without its ``errno`` branch (the same
+#: bits), position independent, a shared library.
+COMPILE_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+
+#: C compilers tried in this order when ``CC`` is unset.
+COMPILERS = ("cc", "gcc", "clang")
+
+
+class CompileError(RuntimeError):
+    """A library could not be built or loaded (the message says why)."""
+
+
+def find_compiler() -> list[str] | None:
+    """The C compiler command: ``$CC`` (split like a shell word list) if set, else the
+    first of :data:`COMPILERS` on PATH; None if there is none."""
+    given = os.environ.get("CC")
+    if given:
+        command = shlex.split(given)
+        return command if shutil.which(command[0]) else None
+    found = next((path for name in COMPILERS if (path := shutil.which(name))), None)
+    return [found] if found else None
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept (see the module docstring)."""
+    given = os.environ.get("ANTISWAY_CACHE")
+    if given:
+        return Path(given)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "antisway"
+
+
+def build_library(source: str, command: list[str], library: Path) -> None:
+    """Compile C ``source`` with the compiler ``command`` into ``library``: into a
+    temporary file beside it, then renamed into place, so a reader never sees half a
+    library.
+
+    Raises:
+        CompileError: the compiler failed (the end of its output in the message).
+    """
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=library.parent) as work:
+        c_file = Path(work) / f"{library.stem}.c"
+        c_file.write_text(source, encoding="utf-8")
+        built = Path(work) / library.name
+        result = subprocess.run(
+            [*command, *COMPILE_FLAGS, str(c_file), "-o", str(built), "-lm"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if result.returncode != 0:
+            raise CompileError(
+                f"{shlex.join(command)} failed ({result.returncode}) on {library.stem}.c: "
+                f"{result.stderr.strip()[-500:]}"
+            )
+        os.replace(built, library)
