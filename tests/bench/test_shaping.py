@@ -149,14 +149,22 @@ def test_a_case_and_the_results_section(tmp_path):
     assert text.count("<!-- quality:start -->") == 1 and "PD + ZVD" in text
 
 
-def test_the_shipped_sensors_table_counts_and_lists_the_misses():
+def _a_settled_row(label: str):
+    """A real crane case (PD + ZVD's) relabelled as ours with the sensing ``label``,
+    settled at its reference's end: the table tests' row to vary."""
     from dataclasses import replace
 
     setup = quality.SETUPS[0]
     pd_zvd = next(c for c in quality.CONTROLLERS if c.name == "PD + ZVD")
     case = quality.run_case(setup, setup.moves[1], quality.PLANTS[0], pd_zvd)
+    return replace(case, controller="ours", sensing=label, settle_s=case.reference_s)
+
+
+def test_the_shipped_sensors_table_counts_and_lists_the_misses():
+    from dataclasses import replace
+
     label = "crane_camera, delay 2"
-    good = replace(case, controller="ours", sensing=label, settle_s=case.reference_s)
+    good = _a_settled_row(label)
     bad = replace(good, plant="l ×1.3", residual_deg=0.25)
     rows = quality.shipped_sensing_rows([good, bad])
     assert len(rows) == 3
@@ -190,13 +198,10 @@ def test_a_timed_law_times_each_step_and_the_nmpc_table_compares_them(tmp_path):
 def test_over_several_noise_draws_the_table_counts_each_draw_and_gives_the_ranges():
     from dataclasses import replace
 
-    setup = quality.SETUPS[0]
-    pd_zvd = next(c for c in quality.CONTROLLERS if c.name == "PD + ZVD")
-    case = quality.run_case(setup, setup.moves[1], quality.PLANTS[0], pd_zvd)
     label = "crane_camera, delay 0"
-    good = replace(case, controller="ours", sensing=label, settle_s=case.reference_s)
+    good = _a_settled_row(label)
     draws = [
-        replace(good, plant="l ×1.3", seed=seed, settle_s=case.reference_s * ratio, residual_deg=r)
+        replace(good, plant="l ×1.3", seed=seed, settle_s=good.reference_s * ratio, residual_deg=r)
         for seed, ratio, r in ((0, 1.0, 0.05), (1, 1.5, 0.05), (2, 1.3, 0.2))
     ]
     rows = quality.shipped_sensing_rows([good, *draws])
