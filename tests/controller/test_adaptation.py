@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controller import AntiSwayController, adaptation
 from controller.adaptation import WINDOW_TIME_CONSTANTS, LengthEstimator
@@ -198,6 +200,26 @@ def test_a_start_at_rest_holds_from_the_rest_not_from_the_first_frame(conf, l_tr
         first_frame_s=0.04,
     )
     assert abs(est.length - l_true) < 3.0 * est.std < 0.05 * l_true
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    first_frame_s=st.floats(0.0, 0.08),
+    phase=st.floats(0.0, 2.0 * math.pi),
+    l_true=st.floats(0.35, 0.65),
+)
+def test_whenever_the_camera_s_first_frame_comes_a_rest_start_reads_the_length_honestly(
+    first_frame_s, phase, l_true
+):
+    """The inverted pole pushed from rest at any phase, its camera's first frame up to two
+    frames late: the estimate holds the truth within three of its deviations."""
+    camera = Sensors(preset="crane_camera")
+    est = _swing(
+        "inverted", l_true, 0.5, camera, 1.0, initial_sway=0.0, at_rest=True, phase=phase,
+        first_frame_s=first_frame_s,
+    )  # fmt: skip
+    assert est.length is not None
+    assert abs(est.length - l_true) < 3.0 * est.std, (est.length, est.std)
 
 
 @pytest.mark.parametrize("preset", ["pivot_encoder", "perfect"])
