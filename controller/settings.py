@@ -53,6 +53,8 @@ class Weights:
         force_rate: on the change of force from one control period to the next, 1/N².
         slack: quadratic penalty on the soft constraints' violation, per unit of
             violation normalised by the limit it breaks, squared (dimensionless).
+
+    Each at most :data:`MOST_WEIGHT` (1e9).
     """
 
     position: Vec3 = (100.0, 100.0, 100.0)

@@ -71,8 +71,10 @@ class Channel:
         measured: whether the rig measures this channel at all.
         rate_hz: samples per second, Hz; 0 = one every control period (the rig's step).
         latency_s: from measurement to arrival, s (the sample keeps its measurement time).
-        std: white noise, standard deviation, in the channel's unit (m, m/s, deg, deg/s).
-        quantum: resolution: values are rounded to multiples of it (0 = none), same unit.
+        std: white noise, standard deviation, in the channel's unit (m, m/s, deg, deg/s;
+            at most 1, 10, 30, 300).
+        quantum: resolution: values are rounded to multiples of it (0 = none), same unit
+            and bound.
         dropout: share of the samples lost, in [0, 1).
     """
 
