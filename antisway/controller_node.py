@@ -93,7 +93,7 @@ from antisway.control_loop import (
     remote_reload_refusals,
     telemetry_message,
 )
-from antisway.daemon import Refused, serve
+from antisway.daemon import Refused, collect_due, serve
 from antisway.link_delay import LinkDelay
 from antisway.messages import Command, MessageError, State, Target, decode, encode
 from controller.reference import KEPT_BEFORE_S, TargetError
@@ -542,6 +542,7 @@ class ControllerNode:
                 loop.sent((time.perf_counter() - arrived) * 1e6)
             for t in telemetry():  # after the put: none of it is in the answer's time
                 outbox.put(t)
+            collect_due()  # the answer is out: the collector's turn, off the state's path
             if self._lockstep:  # the sim waits: adapt at this very step, deterministically
                 offer = loop.adaptation()
                 if offer is not None:

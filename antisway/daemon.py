@@ -1,7 +1,18 @@
-"""The life of a daemon (``antisway sim``, ``antisway controller``), in one place."""
+"""The life of a daemon (``antisway sim``, ``antisway controller``), in one place.
+
+Garbage collection off the control path: Python's cyclic collector runs when an
+allocation crosses its count, wherever that falls, and a controller node's state path
+took it there (measured in-process, 4000 states at 200 Hz: a young collection 134–138 µs
+once per 160 states, an older one 1.1–1.3 ms once per 1600; the crane's state-to-put p99
+2535 µs with it, 709 µs without). A node calls :func:`collect_due` at its safe point,
+after a state's answer is out: the collection CPython's own rule would run, a little
+before its automatic threshold, so that the automatic one is only the fallback of a
+node that gets no states.
+"""
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -28,6 +39,31 @@ def _realtime_priority(name: str) -> None:
             f"antisway {name}: {RT_PRIORITY_ENV}={value!r} not applied ({exc}); normal scheduling",
             file=sys.stderr,
         )
+
+
+#: At its safe point a node collects once the young generation's count reaches this
+#: share of CPython's first threshold (the automatic collection waits for all of it).
+SAFE_POINT_SHARE = 0.5
+#: The oldest generation's size after its last collection here (None: none yet).
+_oldest_after: list[int | None] = [None]
+
+
+def collect_due() -> None:
+    """The collection CPython's rule calls for, if any, now (a node's safe point): once
+    the young count reaches :data:`SAFE_POINT_SHARE` of its threshold, the oldest
+    generation whose count has reached its threshold, the oldest one only if it has
+    grown by a quarter since its last collection (CPython's guard against quadratic
+    full collections); nothing (a few hundred ns) otherwise."""
+    counts, thresholds = gc.get_count(), gc.get_threshold()
+    if counts[0] < SAFE_POINT_SHARE * thresholds[0]:
+        return
+    if counts[2] >= thresholds[2]:
+        size, after = len(gc.get_objects(2)), _oldest_after[0]
+        if after is None or size - after > after / 4:
+            gc.collect(2)
+            _oldest_after[0] = len(gc.get_objects(2))
+            return
+    gc.collect(1 if counts[1] >= thresholds[1] else 0)
 
 
 class Refused(Exception):

@@ -8,7 +8,9 @@ sample gathering, then the MPC's maps and the plan's gather), encode the ``cmd``
 it on a real Zenoh publisher (a subscriber in a second session on the loopback, so that
 the put has a route); after it, off the state's path, the loop's telemetry items (the
 reference sample, the estimate and the plan's inputs: ``ControlLoop.answer`` defers
-them) and the telemetry (built and put by the telemetry thread). Here every phase runs
+them), the telemetry (built and put by the telemetry thread) and the garbage
+collection the node runs at that safe point (antisway/daemon.py: the collector's due
+generation collected there, not wherever an allocation crosses its count). Here every phase runs
 in one thread of one process, timed with the thread's CPU clock, on the default
 configuration (the inverted pole at 200 Hz, its pivot encoder) and the crane's (the
 camera's late samples), in a loop that sends a new target every 2 s: what the node pays
@@ -30,6 +32,7 @@ import numpy as np
 from antisway.bus import declare_publisher, free_port, keys, open_session
 from antisway.config import BusSettings, load_config
 from antisway.control_loop import ControlLoop, telemetry_message
+from antisway.daemon import collect_due
 from antisway.messages import State, Target, decode, encode, sample_message
 from sim import Simulator
 
@@ -53,6 +56,7 @@ PHASES = (
     "put cmd",
     "telemetry items (after the put)",
     "telemetry (its thread)",
+    "garbage collection (after the put)",
 )
 ON_PATH = PHASES[:8]
 #: What the node adds to ``ctl.step`` on the state's path (issue 20: at most 100 µs).
@@ -144,6 +148,8 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
                 seqs[topic] += 1
                 pubs[topic].put(encode(message))
             t6 = time.thread_time()
+            collect_due()  # the node's safe point (antisway/daemon.py)
+            t7 = time.thread_time()
             sim.step(cmd.u)
             if i < warm:
                 continue
@@ -162,6 +168,7 @@ def run(path: str, states: int) -> dict[str, np.ndarray]:
                     t4 - t3,
                     t5 - t4,
                     t6 - t5,
+                    t7 - t6,
                 ),
                 strict=True,
             ):
