@@ -13,10 +13,12 @@ node that gets no states.
 from __future__ import annotations
 
 import gc
+import math
 import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Protocol
 
@@ -44,8 +46,12 @@ def _realtime_priority(name: str) -> None:
 #: At its safe point a node collects once the young generation's count reaches this
 #: share of CPython's first threshold (the automatic collection waits for all of it).
 SAFE_POINT_SHARE = 0.5
-#: The oldest generation's size after its last collection here (None: none yet).
+#: The oldest generation is looked at (its objects listed, a few ms) at most this often, s.
+FULL_CHECK_S = 60.0
+#: The oldest generation's size after its last collection here (None: none yet), and
+#: when it was last looked at (time.monotonic(), s).
 _oldest_after: list[int | None] = [None]
+_oldest_checked = [-math.inf]
 
 
 def collect_due() -> None:
@@ -53,11 +59,15 @@ def collect_due() -> None:
     the young count reaches :data:`SAFE_POINT_SHARE` of its threshold, the oldest
     generation whose count has reached its threshold, the oldest one only if it has
     grown by a quarter since its last collection (CPython's guard against quadratic
-    full collections); nothing (a few hundred ns) otherwise."""
+    full collections; looked at every :data:`FULL_CHECK_S` at most: listing it took
+    milliseconds at every middle collection, and the soak's p99.9 rose by a quarter);
+    nothing (a few hundred ns) otherwise."""
     counts, thresholds = gc.get_count(), gc.get_threshold()
     if counts[0] < SAFE_POINT_SHARE * thresholds[0]:
         return
-    if counts[2] >= thresholds[2]:
+    now = time.monotonic()
+    if counts[2] >= thresholds[2] and now - _oldest_checked[0] >= FULL_CHECK_S:
+        _oldest_checked[0] = now
         size, after = len(gc.get_objects(2)), _oldest_after[0]
         if after is None or size - after > after / 4:
             gc.collect(2)

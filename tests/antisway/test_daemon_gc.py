@@ -4,6 +4,7 @@ runs the collection CPython's rule calls for, and frees cyclic garbage there."""
 from __future__ import annotations
 
 import gc
+import math
 import weakref
 
 import pytest
@@ -59,5 +60,24 @@ def test_the_generation_collected_follows_cpythons_rule(monkeypatch, counts, aft
     monkeypatch.setattr(daemon.gc, "get_objects", lambda generation=None: [None] * size)
     monkeypatch.setattr(daemon.gc, "collect", lambda generation=2: collected.append(generation))
     monkeypatch.setattr(daemon, "_oldest_after", [after])
+    monkeypatch.setattr(daemon, "_oldest_checked", [-math.inf])
     daemon.collect_due()
     assert collected == expected
+
+
+def test_the_oldest_generation_is_looked_at_once_a_minute_at_most(monkeypatch):
+    """Listing it takes milliseconds: between two looks a due full collection waits, and
+    the middle one runs."""
+    collected: list[int] = []
+    looked: list[int] = []
+    monkeypatch.setattr(daemon.gc, "get_count", lambda: (350, 10, 10))
+    monkeypatch.setattr(daemon.gc, "get_threshold", lambda: (700, 10, 10))
+    monkeypatch.setattr(
+        daemon.gc, "get_objects", lambda generation=None: looked.append(1) or [None] * 1000
+    )
+    monkeypatch.setattr(daemon.gc, "collect", lambda generation=2: collected.append(generation))
+    monkeypatch.setattr(daemon, "_oldest_after", [1000])
+    monkeypatch.setattr(daemon, "_oldest_checked", [-math.inf])
+    daemon.collect_due()
+    daemon.collect_due()
+    assert collected == [1, 1] and len(looked) == 1
