@@ -4,7 +4,8 @@ Garbage collection off the control path: Python's cyclic collector runs when an
 allocation crosses its count, wherever that falls, and a controller node's state path
 took it there (measured in-process, 4000 states at 200 Hz: a young collection 134–138 µs
 once per 160 states, an older one 1.1–1.3 ms once per 1600; the crane's state-to-put p99
-2535 µs with it, 709 µs without). A node calls :func:`collect_due` at its safe point,
+2516 µs with them there, 1011 µs with them here, bench/node_phases.py). A node calls
+:func:`collect_due` at its safe point,
 after a state's answer is out: the collection CPython's own rule would run, a little
 before its automatic threshold, so that the automatic one is only the fallback of a
 node that gets no states.
