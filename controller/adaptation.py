@@ -497,7 +497,7 @@ class LengthEstimator:
     ) -> tuple[float, float]:
         """:meth:`_correlation`'s sums in numpy: of the squared residuals at ln l = x and
         of their lag-one products (both axes), m²."""
-        forced, bases = self._pendulum.simulate_numpy(np.array([math.exp(x)]), record)
+        forced, bases = self._pendulum.simulate(np.array([math.exp(x)]), record)
         y = record.offsets - forced[:, 0, :]  # (n_s, 2)
         columns = _nuisances(bases[:, 0], at_rest)  # (n_s, c)
         residual = y - columns @ np.linalg.lstsq(columns, y, rcond=None)[0]
@@ -529,7 +529,7 @@ class LengthEstimator:
     ) -> list[np.ndarray]:
         """:meth:`_residuals` in numpy: the reference, and the fallback without a C
         compiler."""
-        forced, bases = self._pendulum.simulate_numpy(np.exp(grid), record)  # (n_s, n_l, 2 | 4)
+        forced, bases = self._pendulum.simulate(np.exp(grid), record)  # (n_s, n_l, 2 | 4)
         y = record.offsets[:, None, :] - forced  # (n_s, n_l, 2): what the nuisances explain
         total = np.einsum("sla,sla->l", y, y)
         return [
@@ -651,9 +651,9 @@ class _Pendulum:
     (the length is a point mass's pendulum's only one; checked against the form at
     half and twice the prior).
 
-    ``backend`` (default :data:`FIT_BACKEND`): ``"compiled"`` simulates in C
-    (:attr:`kernel`, None where no C compiler is found), ``"numpy"`` in numpy
-    (:meth:`simulate_numpy`).
+    ``backend`` (default :data:`FIT_BACKEND`): ``"compiled"``, the fit's sums in C
+    (:attr:`kernel`, None where no C compiler is found), ``"numpy"``, in numpy
+    (:meth:`simulate`, the reference).
     """
 
     def __init__(self, params: PlantParams, backend: str | None = None):
@@ -688,12 +688,6 @@ class _Pendulum:
         return record.kernel_record
 
     def simulate(self, lengths: np.ndarray, record: _Record) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`simulate_numpy`'s offsets, in C where the pendulum has the kernel."""
-        if self.kernel is not None:
-            return self.kernel.simulate(self.kernel_record(record), lengths, *self.constants)
-        return self.simulate_numpy(lengths, record)
-
-    def simulate_numpy(self, lengths: np.ndarray, record: _Record) -> tuple[np.ndarray, np.ndarray]:
         """The offsets the pendulum at each of ``lengths`` (n_l,) m shows at the record's
         sway times: forced (n_s, n_l, 2) m, by the path from still at the start (offset
         0, the sphere at rest), and per length the bases (n_s, n_l, 4 + n_p) of what the

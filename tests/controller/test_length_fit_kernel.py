@@ -125,7 +125,9 @@ def _agree_terms(record: _Record, pendulum: _Pendulum):
 def _agree_simulation(record: _Record, numpy_pendulum, kernel_pendulum, lengths):
     """Forced offsets and bases agree to 1e-10 of each column's largest."""
     expected = numpy_pendulum.simulate(lengths, _fresh(record))
-    got = kernel_pendulum.simulate(lengths, _fresh(record))
+    got = kernel_pendulum.kernel.simulate(
+        kernel_pendulum.kernel_record(_fresh(record)), lengths, *kernel_pendulum.constants
+    )
     for e, g in zip(expected, got, strict=True):
         assert g.shape == e.shape
         scale = np.maximum(np.max(np.abs(e), axis=0), 1e-300)
@@ -135,7 +137,7 @@ def _agree_simulation(record: _Record, numpy_pendulum, kernel_pendulum, lengths)
 def _sums_of_squares(record, pendulum, lengths) -> np.ndarray:
     """The offsets' sum of squares (n_l,) m² left by the forced motion: what the residual
     sums are taken from."""
-    forced, _ = pendulum.simulate_numpy(lengths, _fresh(record))
+    forced, _ = pendulum.simulate(lengths, _fresh(record))
     y = record.offsets[:, None, :] - forced
     return np.einsum("sla,sla->l", y, y)
 
