@@ -16,7 +16,8 @@ $(BIN)/python:
 # The simulator's compiled step (sim/integrator.py) is built for both configurations with
 # the machine's C compiler (into ~/.cache/antisway, or $ANTISWAY_CACHE); without one the
 # simulator runs the same step in CasADi, and anything else is built at first use. The
-# length fit's kernel (controller/length_fit.c) likewise; without a compiler it runs in numpy.
+# length fit's and the delay's kernels (controller/length_fit.c, controller/delay.c)
+# likewise; without a compiler they run in numpy.
 # pip -qq: errors only. setuptools' editable build prints an "InformationOnly" notice
 # (folders named like the packages take precedence on import) on every install.
 $(STAMP): pyproject.toml Makefile | $(BIN)/python
@@ -24,6 +25,7 @@ $(STAMP): pyproject.toml Makefile | $(BIN)/python
 	$(BIN)/pip install --quiet --no-deps tinympc==0.0.8
 	$(BIN)/python -c 'from sim.integrator import main; main()'
 	$(BIN)/python -c 'from controller.length_fit_kernel import main; main()'
+	$(BIN)/python -c 'from controller.delay_kernel import main; main()'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -5,7 +5,7 @@ estimator the force that acts now (sent d periods ago) and predicts the state ov
 d forces still in flight, so that its own force is computed for the state in which it
 will act. d is told (``delay.steps``, :meth:`CommandDelay.set_steps`) or, with
 ``delay.identify`` and a velocity measured at every period, measured
-(controller/delay.py).
+(controller/delay.py; in C: controller/delay_kernel.py).
 """
 
 from __future__ import annotations
@@ -16,9 +16,18 @@ import math
 import numpy as np
 
 from controller.delay import DelayIdentifier
+from controller.delay_kernel import CompiledIdentifier
+from controller.delay_kernel import load as load_kernel
 from controller.estimator import MAX_HISTORY
 from controller.settings import ControllerSettings
 from model.sensors import Channel, Sample
+
+#: Where the delay's identification runs each period: ``"compiled"``, in C
+#: (controller/delay.c, :mod:`controller.delay_kernel`; :meth:`CommandDelay.update` 6 µs
+#: of the step for 15) where a C compiler is found, else in numpy; or ``"numpy"``,
+#: :class:`DelayIdentifier`, the reference (the same arithmetic: the same delays, the
+#: correlations to rounding). Read as a :class:`CommandDelay` is made.
+IDENTIFY_BACKEND = "compiled"
 
 
 class CommandDelay:
@@ -51,7 +60,7 @@ class CommandDelay:
         delay, dt = settings.delay, settings.dt
         max_steps = max(delay.steps, math.ceil(delay.max_s / dt - 1e-9))
         self._identifier = (
-            DelayIdentifier(A, B, dt, max_steps, delay.steps)
+            _identifier(A, B, dt, max_steps, delay.steps)
             if delay.identify and _every_period(measured, dt)
             else None
         )
@@ -138,6 +147,18 @@ class CommandDelay:
         self._t = None
 
 
+def _identifier(
+    A: np.ndarray, B: np.ndarray, dt: float, max_steps: int, steps: int
+) -> DelayIdentifier | CompiledIdentifier:
+    """The delay's identifier (its arguments: :class:`controller.delay.DelayIdentifier`'s),
+    its update in C where :data:`IDENTIFY_BACKEND` asks for it and the kernel is built,
+    else in numpy."""
+    kernel = load_kernel() if IDENTIFY_BACKEND == "compiled" else None
+    if kernel is None:
+        return DelayIdentifier(A, B, dt, max_steps, steps)
+    return CompiledIdentifier(kernel, A, B, dt, max_steps, steps)
+
+
 def _every_period(measured: dict[str, Channel], dt: float) -> bool:
     """Whether the end-effector's velocity is measured at every control period, at once
     (what the delay's identification needs)."""
@@ -150,8 +171,9 @@ def _every_period(measured: dict[str, Channel], dt: float) -> bool:
 
 
 def _velocity_at(t: float, dt: float, samples: tuple[Sample, ...]) -> tuple[float, ...] | None:
-    """The end-effector velocity (3 floats) m/s measured at t (None if no sample of it)."""
+    """The end-effector velocity (its sample's 3 values) m/s measured at t (None if no
+    sample of it)."""
     for sample in samples:
         if sample.channel == "velocity" and abs(sample.t - t) < 1e-9 + 0.5 * dt:
-            return tuple(map(float, sample.values))
+            return sample.values
     return None

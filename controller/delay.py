@@ -76,7 +76,7 @@ class DelayIdentifier:
         return cross / np.sqrt(np.maximum(bb * self._ee, 1e-300))
 
     def update(self, velocity: Sequence[float] | None, x_hat: np.ndarray, sent) -> int:
-        """Take period k's measured velocity (3 floats) m/s (None: not measured this period,
+        """Take period k's measured velocity (3 numbers) m/s (None: not measured this period,
         which restarts the differences), state estimate (10,) and the forces sent before
         it, newest first (u_{k-1}, u_{k-2}, …, N; call it every period: it keeps the
         forces' differences); returns the delay to use, control periods."""
@@ -104,6 +104,7 @@ class DelayIdentifier:
         if velocity is None:
             self._expected = self._e_prev = None
             return self.steps
+        velocity = tuple(map(float, velocity))
         # 3 values' sums and differences in floats: numpy's arithmetic, without its calls
         if self._expected is not None and self._updates > n + 1:
             x = self._expected

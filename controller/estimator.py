@@ -27,8 +27,10 @@ channels each period took: under a periodic pattern (a 25 Hz camera at 200 Hz) i
 settles on a cycle of a few matrices. :class:`_Covariances` memoises it: a posterior
 that matches (within :data:`SAME_COVARIANCE`) one of the last few computed is kept as a
 node, and from a node each prediction and each pattern's gain is computed once; the
-filter then costs a few products per period, replays included. A jump, a dropout or a
-new pattern leaves the cycle and is computed in full until it is back on it.
+filter then costs a few products per period, replays included: one, a period's
+prediction and correction composed into one matrix (:class:`_Step`; 16 µs of the step
+for 25 as two). A jump, a dropout or a new pattern leaves the cycle and is computed in
+full until it is back on it.
 
 A push on the sphere changes its velocity at once, which in one step looks just
 like a large sphere force; booked as a disturbance it would shift the lean the MPC
@@ -139,12 +141,54 @@ class _Gain:
     node: int | None
 
 
+#: Where :class:`_Step`'s input v holds the force, the plan's drift, the one and the
+#: samples' values (the posterior z first).
+_V_U, _V_DRIFT, _V_ONE, _V_Y = NZ, NZ + NU, NZ + NU + NX, NZ + NU + NX + 1
+
+
+@dataclass(frozen=True)
+class _Step:
+    """One period's prediction from a posterior node and its correction by a pattern, as
+    one product: ``M.dot(v)`` (30 + m,) is [the prior z (15); the innovation (m); the
+    posterior z (15)] for ``v`` (29 + m,) = [the posterior z (15); the force u (3) N; the
+    plan's drift (10); 1; the samples' values (m)] (its buffer, filled anew each period;
+    the offsets :data:`_V_U` …). ``gain`` is the pattern's from the prior node ``prior``.
+    The arithmetic of the prediction and the correction one after the other in another
+    order, so the same to rounding (fed the same samples, the estimates agree to 1e-11:
+    tests/controller/test_lean_step.py); a period whose innovation is beyond the gate (a
+    jump) is corrected in full from the product's prior."""
+
+    M: np.ndarray
+    v: np.ndarray
+    gain: _Gain
+    prior: int
+
+
+def _step_of(A: np.ndarray, B: np.ndarray, u_op: np.ndarray, gain: _Gain, prior: int) -> _Step:
+    """The :class:`_Step` of a gain from its prior node ``prior``, for the model A (15, 15),
+    B (15, 3), u_op (3,) N (the prediction z⁻ = A z + B u − B u_op + [drift; 0])."""
+    m = gain.idx.size
+    predict = np.zeros((NZ, _V_Y + m))
+    predict[:, :NZ] = A
+    predict[:, _V_U:_V_DRIFT] = B
+    predict[:NX, _V_DRIFT:_V_ONE] = np.eye(NX)
+    predict[:, _V_ONE] = -B.dot(u_op)
+    innovation = -predict[gain.idx]  # y − z⁻[idx]
+    innovation[:, _V_Y:] = np.eye(m)
+    M = np.vstack([predict, innovation, predict + gain.K.dot(innovation)])
+    v = np.zeros(_V_Y + m)
+    v[_V_ONE] = 1.0
+    return _Step(M, v, gain, prior)
+
+
 class _Covariances:
     """The memo of the filter's covariance recursion (see the module's doc).
 
     Nodes are covariances kept by number; ``prior[(node, steps)]`` is the node of the
     prediction over ``steps`` periods from a node, ``gain[(node, pattern)]`` the
-    correction of a prior node by a pattern of channels (:class:`_Gain`).
+    correction of a prior node by a pattern of channels (:class:`_Gain`), and
+    ``step[(node, pattern)]`` both in one product: one period's prediction from a
+    posterior node and its prior's correction by a pattern (:class:`_Step`).
     """
 
     def __init__(self) -> None:
@@ -158,6 +202,7 @@ class _Covariances:
         self.nodes: dict[int, np.ndarray] = {}
         self.prior: dict[tuple[int, int], int] = {}
         self.gain: dict[tuple[int, tuple[str, ...]], _Gain] = {}
+        self.step: dict[tuple[int, tuple[str, ...]], _Step] = {}
 
     def node(self, P: np.ndarray) -> int:
         """Keep P (15, 15) as a new node; returns its number."""
@@ -403,16 +448,18 @@ class DisturbanceEstimator:
         steps = 0 if self.t is None else max(0, round((t - self.t) / self.dt))
         history = self._history
         new_period = not (history and steps == 0)  # else the same period again: its new samples
+        half = 0.5 * self.dt + 1e-9  # a sample belongs to the period it is this near
         if new_period:
             u = np.asarray(u_applied, dtype=float)
             drift = _NO_DRIFT if drift is None else np.asarray(drift, dtype=float)
+            if steps == 1 and self._step(t, samples, u, drift, t - half):
+                return self.z
             if steps:
                 self._predict(u, drift, steps)
             history.append(_Period(t, self.z, self.P, self._node, u, drift, steps))
         self.t = t
         newest = len(history) - 1
         oldest = newest + 1
-        half = 0.5 * self.dt + 1e-9  # a sample belongs to the period it is this near
         now = history[newest].t - half
         for sample in samples:
             if sample.t > now:  # now (or stamped a little ahead of the state: now)
@@ -456,6 +503,65 @@ class DisturbanceEstimator:
         return z
 
     # -- internals ----------------------------------------------------------------------
+    def _step(
+        self, t: float, samples: list[Sample], u: np.ndarray, drift: np.ndarray, now: float
+    ) -> bool:
+        """A new period at t s, one after the last, in one product if its samples were all
+        measured after ``now`` s (none late) and the memo has it (:meth:`_stepped`).
+        Returns whether it did (else nothing changed)."""
+        for sample in samples:
+            if sample.t <= now:
+                return False
+        stepped = self._stepped(samples, u, drift)
+        if stepped is None:
+            return False
+        out, step = stepped
+        period = _Period(
+            t, out[:NZ], self._memo.nodes[step.prior], step.prior, u, drift, 1, samples
+        )
+        self._history.append(period)
+        self.t = t
+        self._take(out, step, period)
+        return True
+
+    def _stepped(
+        self, samples: list[Sample], u: np.ndarray, drift: np.ndarray
+    ) -> tuple[np.ndarray, _Step] | None:
+        """One period's prediction from the posterior (the force u (3,) N and the plan's
+        drift (10,)) and its correction by ``samples``, as one product (:class:`_Step`):
+        its output (30 + m,) and the step; None if the memo has no such step (the
+        posterior is no node, the prediction or the gain is not memoised) or there is no
+        sample."""
+        if not samples:
+            return None
+        memo, node = self._memo, self._node
+        pattern = tuple([s.channel for s in samples])
+        step = memo.step.get((node, pattern))
+        if step is None:  # (kept until the memo starts again, as the nodes it reads)
+            prior = memo.prior.get((node, 1))
+            gain = memo.gain.get((prior, pattern))
+            if gain is None or prior not in memo.nodes:
+                return None
+            step = memo.step[(node, pattern)] = _step_of(self.A, self.B, self.u_op, gain, prior)
+        v = step.v
+        v[:NZ] = self.z
+        v[_V_U:_V_DRIFT] = u
+        v[_V_DRIFT:_V_ONE] = drift
+        v[_V_Y:] = [value for s in samples for value in s.values]
+        return step.M.dot(v), step  # ndarray.dot: as @, without the matmul ufunc's dispatch
+
+    def _take(self, out: np.ndarray, step: _Step, period: _Period) -> None:
+        """The posterior of a :meth:`_stepped` period (its prior already in ``period``):
+        the product's, or, if an innovation is beyond the gate, the full correction."""
+        gain = step.gain
+        m = gain.idx.size
+        if any(map(operator.lt, gain.bounds, map(abs, out[NZ : NZ + m].tolist()))):
+            self.z, self.P, self._node = period.z, period.P, period.node  # a jump: in full
+            self._correct_in_full(tuple([s.channel for s in period.samples]), step.v[_V_Y:].copy())
+        else:
+            self.z = out[NZ + m :]
+            self.P, self._node = gain.P, gain.node
+
     def _period_of(self, t: float, half: float) -> int | None:
         """The history's period a sample measured at t belongs to (the nearest; ``half``:
         half a period, s, of which t lies at least as far before the newest's time), or
@@ -500,6 +606,15 @@ class DisturbanceEstimator:
         self._correct(period.samples)
         for i in range(j + 1, len(history)):
             period = history[i]
+            stepped = (
+                self._stepped(period.samples, period.u, period.drift) if period.steps == 1 else None
+            )
+            if stepped is not None:
+                out, step = stepped
+                period.z, period.node = out[:NZ], step.prior
+                period.P = self._memo.nodes[step.prior]
+                self._take(out, step, period)
+                continue
             self._predict(period.u, period.drift, period.steps)
             period.z, period.P, period.node = self.z, self.P, self._node
             self._correct(period.samples)
@@ -518,6 +633,12 @@ class DisturbanceEstimator:
                 self.z = self.z + gain.K.dot(innovation)
                 self.P, self._node = gain.P, gain.node
                 return
+        self._correct_in_full(pattern, y)
+
+    def _correct_in_full(self, pattern: tuple[str, ...], y: np.ndarray) -> None:
+        """Take one period's samples of the channels ``pattern``, their values y (m,), by
+        the Kalman correction from the prior, its gain memoised if its posterior is."""
+        memo, prior_node = self._memo, self._node
         idx, R = self._rows_of(pattern)
         innovation = y - self.z[idx]
         P = self.P

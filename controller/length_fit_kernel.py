@@ -21,17 +21,13 @@ builds it (:func:`main`), else it is built when the first estimator is made (a s
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import platform
-import sys
-import warnings
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 
 from model import native
-from model.native import COMPILE_FLAGS, CompileError, build_library, cache_dir
+from model.native import cache_dir
 
 #: The kernel's C source.
 SOURCE = Path(__file__).with_name("length_fit.c")
@@ -243,52 +239,22 @@ def _check(status: int) -> bool:
 
 
 def library_path(directory: Path, source: str) -> Path:
-    """Where the library built from ``source`` is kept in ``directory``: named by a hash
-    of the source, the compile flags and the platform."""
-    key = hashlib.sha256(
-        "\0".join([source, *COMPILE_FLAGS, sys.platform, platform.machine()]).encode()
-    ).hexdigest()[:16]
-    return directory / f"length_fit-{key}.so"
+    """Where the library built from ``source`` is kept in ``directory``
+    (:func:`model.native.library_path`)."""
+    return native.library_path(directory, SOURCE.stem, source)
 
 
 def load() -> Kernel | None:
     """The kernel: from the cache, or built there with the machine's C compiler first;
     None if there is no compiler or the build failed (warned once)."""
-    compiler = native.find_compiler()  # (looked up here: a test may replace it)
-    return _loaded(compiler and tuple(compiler), cache_dir())
+    library = native.loaded_library(SOURCE, "the length fit", ctypes.CDLL)
+    return None if library is None else _kernel(library)
 
 
 @cache
-def _loaded(compiler: tuple[str, ...] | None, directory: Path) -> Kernel | None:
-    """:func:`load`'s choice, made (and a failed build reported) once per process."""
-    if compiler is None:
-        return None
-    try:
-        return Kernel(_library(compiler, directory))
-    except CompileError as e:
-        warnings.warn(f"{e}; the length fit runs in numpy instead", stacklevel=3)
-        return None
-
-
-def _library(compiler: tuple[str, ...], directory: Path) -> ctypes.CDLL:
-    """The built library, from ``directory``'s cache or built there with ``compiler``.
-
-    Raises:
-        CompileError: the compiler failed, or the library would not load.
-    """
-    source = SOURCE.read_text(encoding="utf-8")
-    library = library_path(directory, source)
-    if not library.exists():
-        try:
-            build_library(source, list(compiler), library)
-        except OSError as e:
-            raise CompileError(
-                f"the length fit's kernel could not be built at {library}: {e}"
-            ) from e
-    try:
-        return ctypes.CDLL(str(library))
-    except OSError as e:
-        raise CompileError(f"the length fit's kernel {library} would not load: {e}") from e
+def _kernel(library: ctypes.CDLL) -> Kernel:
+    """One kernel per loaded library."""
+    return Kernel(library)
 
 
 def main() -> None:

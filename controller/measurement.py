@@ -9,8 +9,10 @@ names what and where, before it reaches the estimator.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
+from collections.abc import Callable
 from typing import NoReturn
 
 import numpy as np
@@ -39,8 +41,13 @@ class MeasurementCheck:
         high = np.r_[2 * hi - lo, np.full(NX - 3, MAX_RATE)]
         # as lists: the checks are plain Python (faster than numpy's calls on 10 values)
         self._lows, self._highs = low.tolist(), high.tolist()
-        self._bounds = {  # per channel
+        self._box = _box(tuple(self._lows), tuple(self._highs), with_length=False)
+        self._bounds = {
             name: (self._lows[part], self._highs[part]) for name, part in CHANNELS.items()
+        }
+        self._boxes = {  # per channel: its values' check
+            name: _box(tuple(lows), tuple(highs), with_length=True)
+            for name, (lows, highs) in self._bounds.items()
         }
 
     def state(self, x) -> np.ndarray:
@@ -58,6 +65,11 @@ class MeasurementCheck:
     def holds(self, x: list[float]) -> bool:
         """Whether a state's 10 values (floats) lie in the box (False for a NaN): the check
         of :meth:`state`, for values at hand."""
+        try:
+            if self._box(x):
+                return True
+        except Exception:  # not floats: the plain check's verdict or error
+            pass
         return _within(self._lows, x, self._highs)
 
     def samples(self, t: float, y) -> tuple[Sample, ...]:
@@ -72,19 +84,16 @@ class MeasurementCheck:
         out = []
         latest = t + self._dt
         for sample in y:
-            bounds = self._bounds.get(sample.channel) if isinstance(sample, Sample) else None
-            if bounds is None:
+            box = self._boxes.get(sample.channel) if isinstance(sample, Sample) else None
+            if box is None:
                 raise ValueError(f"not a sensor sample: {sample!r}")
-            lows, highs = bounds
-            values = sample.values
             # in the box, hence finite (NaN fails every comparison), and on time: taken
-            if not (
-                len(values) == len(lows)
-                and _within(lows, values, highs)
-                and math.isfinite(sample.t)
-                and sample.t <= latest
-            ):
-                _refuse(sample, lows, latest, t)
+            try:
+                taken = box(sample.values)
+            except Exception:  # not floats: the plain check's verdict or error
+                taken = False
+            if not (taken and math.isfinite(sample.t) and sample.t <= latest):
+                _check_sample(sample, *self._bounds[sample.channel], latest, t)
             out.append(sample)
         return tuple(out)
 
@@ -92,6 +101,42 @@ class MeasurementCheck:
 def _within(lows: list[float], values, highs: list[float]) -> bool:
     """Whether every value lies in [low, high] (equal lengths; False for a NaN)."""
     return all(map(operator.le, lows, values)) and all(map(operator.le, values, highs))
+
+
+@functools.lru_cache(maxsize=64)
+def _box(
+    lows: tuple[float, ...], highs: tuple[float, ...], with_length: bool
+) -> Callable[..., bool]:
+    """:func:`_within` of a sequence with these bounds (n floats each), written out as
+    one chained comparison per value (``l0 <= v[0] <= h0 and …``, made as dataclasses
+    makes its methods): a third of its time on 2–3 values, half on 10. Each value is
+    compared with both its bounds before the next, so a True is :func:`_within`'s True
+    (the same comparisons, all true); anything else (False, or an error where the values
+    are no floats) is for :func:`_within` to judge, in its own order. ``with_length``:
+    also that the sequence has n values. Kept for the bounds (compiling one takes 60 µs,
+    and a re-tune makes its check anew on the control thread, mostly of the same box)."""
+    n = len(lows)
+    bounds = {f"l{i}": low for i, low in enumerate(lows)}
+    bounds.update({f"h{i}": high for i, high in enumerate(highs)})
+    compared = " and ".join(f"l{i} <= v[{i}] <= h{i}" for i in range(n))
+    length = f"len(v) == {n} and " if with_length else ""
+    return eval(f"lambda v: {length}{compared}", bounds)  # our own text, bounds by name
+
+
+def _check_sample(
+    sample: Sample, lows: list[float], highs: list[float], latest: float, t: float
+) -> None:
+    """The plain check of a sample of a known channel (bounds ``lows``, ``highs``; the
+    latest time a step at t s takes, ``latest`` s): returns if it is taken, else raises
+    the ValueError :func:`_refuse` gives."""
+    values = sample.values
+    if not (
+        len(values) == len(lows)
+        and _within(lows, values, highs)
+        and math.isfinite(sample.t)
+        and sample.t <= latest
+    ):
+        _refuse(sample, lows, latest, t)
 
 
 def _refuse(sample: Sample, lows: list[float], latest: float, t: float) -> NoReturn:

@@ -1,20 +1,28 @@
 """Compiled C for the simulator and the controller: the machine's compiler, the flags,
 the cache, and the build.
 
-The simulator's step (sim/integrator.py: CasADi's generated C) and the length fit's
-arithmetic (controller/length_fit_kernel.py) are built with the same compiler and flags
-into the same cache: ``$ANTISWAY_CACHE`` (default ``$XDG_CACHE_HOME/antisway``, else
-``~/.cache/antisway``), each library named by a hash of its source. Without a compiler
-both run their Python forms, with the same results.
+The simulator's step (sim/integrator.py: CasADi's generated C) and the controller's
+kernels (the length fit's arithmetic, controller/length_fit_kernel.py; the delay's
+identification, controller/delay_kernel.py: :func:`loaded_library`) are built with the
+same compiler and flags into the same cache: ``$ANTISWAY_CACHE`` (default
+``$XDG_CACHE_HOME/antisway``, else ``~/.cache/antisway``), each library named by a hash
+of its source, the flags and the platform. Without a compiler each runs its Python form,
+with the same results.
 """
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
 import os
+import platform
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
+import warnings
+from functools import cache
 from pathlib import Path
 
 #: The compile command after the compiler: optimised, no contraction of a·b + c into one
@@ -75,3 +83,49 @@ def build_library(source: str, command: list[str], library: Path) -> None:
                 f"{result.stderr.strip()[-500:]}"
             )
         os.replace(built, library)
+
+
+def library_path(directory: Path, stem: str, source: str) -> Path:
+    """Where the library ``stem`` built from C ``source`` is kept in ``directory``: named
+    by a hash of the source, the compile flags and the platform."""
+    key = hashlib.sha256(
+        "\0".join([source, *COMPILE_FLAGS, sys.platform, platform.machine()]).encode()
+    ).hexdigest()[:16]
+    return directory / f"{stem}-{key}.so"
+
+
+def loaded_library(source: Path, what: str, loader: type[ctypes.CDLL]) -> ctypes.CDLL | None:
+    """A controller kernel's library: the C file ``source`` built with the machine's
+    compiler into the cache (or found there), loaded by ``loader`` (``ctypes.CDLL``, or
+    ``ctypes.PyDLL`` to keep the GIL); None if there is no compiler or the build failed,
+    which is warned once per process (``what``: whose arithmetic then runs in numpy)."""
+    compiler = find_compiler()  # (looked up here: a test may replace it)
+    return _loaded(source, what, loader, compiler and tuple(compiler), cache_dir())
+
+
+@cache
+def _loaded(
+    source: Path,
+    what: str,
+    loader: type[ctypes.CDLL],
+    compiler: tuple[str, ...] | None,
+    directory: Path,
+) -> ctypes.CDLL | None:
+    """:func:`loaded_library`'s choice, made (and a failed build reported) once."""
+    if compiler is None:
+        return None
+    text = source.read_text(encoding="utf-8")
+    library = library_path(directory, source.stem, text)
+    try:
+        if not library.exists():
+            try:
+                build_library(text, list(compiler), library)
+            except OSError as e:
+                raise CompileError(f"{what}'s kernel could not be built at {library}: {e}") from e
+        try:
+            return loader(str(library))
+        except OSError as e:
+            raise CompileError(f"{what}'s kernel {library} would not load: {e}") from e
+    except CompileError as e:
+        warnings.warn(f"{e}; {what} runs in numpy instead", stacklevel=4)
+        return None
