@@ -212,17 +212,17 @@ class LengthEstimator:
     @property
     def length(self) -> float | None:
         """The estimated length, m (None before any information)."""
-        summary = self._length_and_std()
+        summary = self.length_and_std()
         return None if summary is None else summary[0]
 
     @property
     def std(self) -> float | None:
         """The estimate's standard deviation, m (None without an estimate): from the
         information, and at least :data:`LEAST_STD` of the length."""
-        summary = self._length_and_std()
+        summary = self.length_and_std()
         return None if summary is None else summary[1]
 
-    def _length_and_std(self) -> tuple[float, float] | None:
+    def length_and_std(self) -> tuple[float, float] | None:
         """(:attr:`length`, :attr:`std`), m, or None before any information: worked out
         once per fit (a fit replaces its tuples, the open window's or the closed ones')."""
         fit, closed = self._open, self._closed  # read once: what the summary is of

@@ -111,8 +111,7 @@ class LengthModel:
 
     def estimate(self) -> tuple[float, float] | None:
         """The length and its standard deviation, m (None before the fit has any)."""
-        length, std = self._estimator.length, self._estimator.std
-        return None if length is None or std is None else (length, std)
+        return self._estimator.length_and_std()
 
     def offer(
         self, plant: PlantParams, plan: PlanSettings, at_rest: bool = False

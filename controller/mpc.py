@@ -182,7 +182,30 @@ class AntiSwayController:
         self._s = step_input()  # the last step's input (its ẑ: at the time its force acts)
         self._maps = StepMaps(self.qp, self.estimator.steady)
         self._check = MeasurementCheck(settings, self.model)
-        self.stats: StepStats | None = None
+        self._last: tuple | None = None  # the last step's outcome, for stats
+        self._stats: StepStats | None = None
+
+    @property
+    def stats(self) -> StepStats | None:
+        """What the last step did (None before the first step)."""
+        if self._stats is None and self._last is not None:
+            t, law, solved, active, slack, u, done, values, d = self._last
+            status, iterations, solve_time_us, cost = solved or ("solved", 0, 0.0, 0.0)
+            self._stats = StepStats(
+                t=t,
+                law=law,
+                status=status,
+                iterations=iterations,
+                solve_time_us=solve_time_us,
+                cost=cost,
+                active=active,
+                slack=slack,
+                u=tuple(u),
+                reference_done=done,
+                disturbance=tuple(values[NX:]),
+                delay_steps=d,
+            )
+        return self._stats
 
     @property
     def solver(self) -> QPSolver:
@@ -381,20 +404,14 @@ class AntiSwayController:
         else:  # speed setpoints the drive's loop follows as modelled, within the limits
             self._speed_loop.bound(u, z[VEL], qp.force_min, qp.force_max)
         delay.sent.appendleft(u.copy())
-        self.stats = StepStats(
-            t=t,
-            law=law,
-            status="solved" if result is None else result.status,
-            iterations=0 if result is None else result.iterations,
-            solve_time_us=0.0 if result is None else result.run_time * 1e6,
-            cost=0.0 if result is None else result.objective if law == "mpc" else float("nan"),
-            active=active,
-            slack=slack,
-            u=tuple(u.tolist()),
-            reference_done=plan.done(t_act),
-            disturbance=tuple(values[NX:]),
-            delay_steps=d,
-        )
+        # what the step did, for stats (made when read: a dataclass of 12 fields costs
+        # 3 µs of the step; OSQP's numbers are read now, as it may be called again)
+        solved = None
+        if result is not None:
+            cost = result.objective if law == "mpc" else float("nan")
+            solved = (result.status, result.iterations, result.run_time * 1e6, cost)
+        self._last = (t, law, solved, active, slack, u.tolist(), plan.done(t_act), values, d)
+        self._stats = None
         if self._adapt_in_step:
             self.adapt()
         return u.copy()

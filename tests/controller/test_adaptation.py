@@ -457,6 +457,9 @@ def test_a_much_surer_estimate_retunes_the_model_it_had_offered_by_less_than_the
         def fit_pending(self):
             pass
 
+        def length_and_std(self):
+            return self.length, self.std
+
     plant, plan = PlantParams(l=0.5), PlanSettings()
     lengths = LengthModel(plant, Sensors().channel("sway"), deferred=False)
     lengths._estimator = Fit()
@@ -483,6 +486,9 @@ def test_at_rest_a_refuted_model_is_replaced_one_deviation_off():
 
         def fit_pending(self):
             pass
+
+        def length_and_std(self):
+            return self.length, self.std
 
     plant, plan = PlantParams(l=1.0, configuration="hanging"), PlanSettings()
     lengths = LengthModel(plant, Sensors().channel("sway"), deferred=False)
