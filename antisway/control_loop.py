@@ -181,7 +181,6 @@ class ControlLoop:
         self._set_link_floor()
         self.counts = _Counters()
         self.fault: str | None = None
-        self.stats: StepStats | None = None
         self.last_t: float | None = None  # the last answered state's sim time, s
         self.last_state_at: float | None = None  # its arrival (now), s
         self._timed: list[Target] = []  # accepted, waiting for their sim time
@@ -203,6 +202,12 @@ class ControlLoop:
         self._applied: dict[int, tuple[float, ...]] = {}  # a standby's: the active's forces
 
     # -- states -----------------------------------------------------------------------
+    @property
+    def stats(self) -> StepStats | None:
+        """What the step of the last answered state did (None before one): the
+        controller's, made when read (off the state's path: its telemetry and status)."""
+        return None if self.last_t is None else self.ctl.stats
+
     def _ahead(self) -> list[list[float]]:
         """The forces the last step planned ahead of its own, for its command."""
         m = self.cfg.controller.ahead_steps
@@ -258,22 +263,22 @@ class ControlLoop:
             else:
                 self._start_move(target, t, out)  # on the controller's clock
         try:
-            self.ctl.step(state.t, state.measurement())
+            u = self.ctl.step(state.t, state.measurement())
         except ValueError as exc:
             self.counts.states_rejected += 1
             self._bad_message_event(
                 "state", f"state {state.seq} refused by the controller: {exc}", now, out
             )
             return None, lambda: out
-        stats = self.ctl.stats
+        law, iterations, solve_time_us = self.ctl.last_solve()  # (its stats: made when read)
         cmd = Command(
             seq=state.seq,
             t=state.t,
-            u=stats.u,  # the step's force as floats: pydantic checks them faster than an array
-            law=stats.law,
+            u=u.tolist(),  # the force as floats: pydantic checks them faster than an array
+            law=law,
             mode=self.ctl.settings.drive.mode,
-            solve_time_us=stats.solve_time_us,
-            iterations=stats.iterations,
+            solve_time_us=solve_time_us,
+            iterations=iterations,
             source=self.source,
             # the rig applies it from state seq + the link's delay: the drives' own dead
             # time, the rest of the delay compensated, follows on the rig
@@ -285,9 +290,9 @@ class ControlLoop:
             applied = self._applied.pop(state.seq, None)
             if applied is not None:
                 self.ctl.force_applied(applied)
-        self.stats, self.last_t = stats, state.t
+        self.last_t = state.t
         self.counts.steps += 1
-        self.counts.solve_us.append(stats.solve_time_us)
+        self.counts.solve_us.append(solve_time_us)
         if resumed:
             was, self.fault = self.fault, None
             why = f"after {was}" if was else "sim time ran backwards (a restarted sim)"

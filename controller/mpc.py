@@ -207,6 +207,12 @@ class AntiSwayController:
             )
         return self._stats
 
+    def last_solve(self) -> tuple[ControlLaw, int, float]:
+        """The last step's law, OSQP iterations and OSQP's run time, µs (what a command
+        reports): :attr:`stats`'s, without making them."""
+        law, solved = self._last[1], self._last[2]
+        return (law, 0, 0.0) if solved is None else (law, solved[1], solved[2])
+
     @property
     def solver(self) -> QPSolver:
         """The QP solver the step calls (replaceable by a drop-in with its methods)."""
