@@ -35,24 +35,29 @@ typedef struct {
 /* The flags of delay_update. */
 enum { MEASURED = 1, GAP = 2 };
 
-/* np.argmax's pick: the first largest, or the first NaN. */
-static int64_t largest(int64_t n, const double *x)
-{
-    int64_t best = 0;
-    for (int64_t i = 0; i < n; i++) {
-        if (isnan(x[i]))
-            return i;
-        if (x[i] > x[best])
-            best = i;
-    }
-    return best;
-}
-
 /* The normalised correlation of candidate d (DelayIdentifier.correlations). */
 static double correlation(const delay_state *s, const double *sums, int64_t d)
 {
     double q = sums[s->n + d] * s->ee;
     return sums[d] / sqrt(q < 1e-300 ? 1e-300 : q); /* np.maximum: a NaN stays */
+}
+
+/* np.argmax's pick among the candidates' correlations: the first largest, or the first
+ * NaN (worked out one by one: no array of n on the stack). */
+static int64_t largest(const delay_state *s, const double *sums)
+{
+    int64_t best = 0;
+    double top = correlation(s, sums, 0);
+    for (int64_t i = 0; i < s->n; i++) {
+        double x = i ? correlation(s, sums, i) : top;
+        if (isnan(x))
+            return i;
+        if (x > top) {
+            best = i;
+            top = x;
+        }
+    }
+    return best;
 }
 
 /* One period's update (DelayIdentifier.update): the inputs are the velocity measured
@@ -116,11 +121,9 @@ int delay_update(delay_state *s, int steps, int flags)
             s->ee = lam * s->ee + (de[0] * de[0] + de[1] * de[1] + de[2] * de[2]);
             if (++s->since >= s->choose_every) {
                 s->since = 0;
-                double rho[n];
-                for (int64_t d = 0; d < n; d++)
-                    rho[d] = correlation(s, sums, d);
-                int64_t best = largest(n, rho);
-                if (rho[best] > s->min_correlation && rho[best] > rho[steps] + s->margin)
+                int64_t best = largest(s, sums);
+                double top = correlation(s, sums, best);
+                if (top > s->min_correlation && top > correlation(s, sums, steps) + s->margin)
                     steps = best;
             }
         }

@@ -36,6 +36,10 @@ def _check_ordered(low_name: str, low: Vec3, high_name: str, high: Vec3) -> None
 #: The largest MPC weight taken: the DARE of the terminal cost found no finite solution
 #: at 1e20 on the sway against the force's 1e-2 (and NaN at inf).
 MOST_WEIGHT = 1e9
+#: The longest command delay the controller keeps the forces for, s: a delay told
+#: (``delay.steps``) or considered (``delay.max_s``) beyond it is refused (each period
+#: keeps the forces of every candidate: a day's worth of them would not fit).
+MOST_DELAY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -263,6 +267,8 @@ class DelaySettings:
             velocity, controller/delay.py) and compensate what is measured; needs the
             velocity measured at every period.
         max_s: the largest delay the identification considers, s.
+
+    Both at most :data:`MOST_DELAY_S` (``steps`` in periods of the controller's dt).
     """
 
     steps: int = 0
@@ -273,6 +279,10 @@ class DelaySettings:
         if not self.steps >= 0:
             raise SettingsError("steps", self.steps, "must be >= 0")
         _check_positive(self, "max_s", allow_zero=True)
+        if not self.max_s <= MOST_DELAY_S:
+            raise SettingsError(
+                "max_s", self.max_s, f"must be at most {MOST_DELAY_S:g} s (the delays kept)"
+            )
 
 
 @dataclass(frozen=True)
@@ -347,6 +357,12 @@ class ControllerSettings:
             )
         if not self.horizon >= 1:
             raise SettingsError("horizon", self.horizon, "must be >= 1")
+        if not self.delay.steps * self.dt <= MOST_DELAY_S:
+            raise SettingsError(
+                "delay.steps",
+                self.delay.steps,
+                f"must be at most {MOST_DELAY_S:g} s of periods (dt = {self.dt} s)",
+            )
         if not 1 <= self.correction_blocks <= self.horizon:
             raise SettingsError(
                 "correction_blocks",

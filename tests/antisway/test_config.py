@@ -291,6 +291,8 @@ NESTED = [
     ("sim.plant.l", -1, "-1.0", "must be a finite number > 0"),
     ("controller.weights.sway", 1e20, "1e+20", "must be at most 1e+09"),
     ("sensors.sway.std", 1e308, "1e+308", "must be at most 30 deg"),
+    ("controller.delay.max_s", 1e5, "100000.0", "must be at most 1 s"),
+    ("controller.delay.steps", 201, "201", "must be at most 1 s of periods (dt = 0.005 s)"),
     ("bus.credentials.sim", {"user": "a b", "password_file": "x"}, '"a b"', "must match"),
 ]
 
