@@ -398,8 +398,9 @@ class Run:
         """Queue the scenario's targets once (call under ``lock``, t0 known), each stamped
         with the sim time it is for (not before ``now``): the controller holds them and
         starts each move at exactly that state. In lockstep they go out once the
-        controller is up, before the sim's first state, so lockstep runs repeat whatever
-        this process's own delays (it is not in the loop)."""
+        controller is up, as the sim's first states do: they repeat as long as the
+        targets arrive before their time (on a heavily loaded machine one arrived 0.9 s of
+        sim time late, README's known limits)."""
         if self.targets_sent:
             return
         for seq, move in enumerate(self.scenario.targets):
