@@ -33,6 +33,13 @@ CHOOSE_EVERY = 8
 SPARE_ROWS = 64
 
 
+def correlations(sums: np.ndarray, ee: float) -> np.ndarray:
+    """The normalised correlation per candidate delay (n,) from the forgetting sums
+    [Σ b_d·Δe (n); Σ |b_d|² (n)] (2n,) and Σ |Δe|² ``ee``."""
+    n = sums.size // 2
+    return sums[:n] / np.sqrt(np.maximum(sums[n:] * ee, 1e-300))
+
+
 class DelayIdentifier:
     """The command delay in control periods, from measured velocities and sent forces.
 
@@ -72,8 +79,7 @@ class DelayIdentifier:
     @property
     def correlations(self) -> np.ndarray:
         """The normalised correlation per candidate delay 0…max (max+1,), in [−1, 1]."""
-        cross, bb = self._sums[: self._n], self._sums[self._n :]
-        return cross / np.sqrt(np.maximum(bb * self._ee, 1e-300))
+        return correlations(self._sums, self._ee)
 
     def update(self, velocity: Sequence[float] | None, x_hat: np.ndarray, sent) -> int:
         """Take period k's measured velocity (3 numbers) m/s (None: not measured this period,

@@ -26,7 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.delay import CHOOSE_EVERY, FORGET_S, MARGIN, MIN_CORRELATION, SPARE_ROWS
+from controller.delay import (
+    CHOOSE_EVERY,
+    FORGET_S,
+    MARGIN,
+    MIN_CORRELATION,
+    SPARE_ROWS,
+    correlations,
+)
 from model import VEL, native
 from model.native import cache_dir
 
@@ -110,8 +117,7 @@ class CompiledIdentifier:
     @property
     def correlations(self) -> np.ndarray:
         """The normalised correlation per candidate delay 0…max (max+1,), in [−1, 1]."""
-        cross, bb = self._sums[: self._n], self._sums[self._n :]
-        return cross / np.sqrt(np.maximum(bb * self._state.ee, 1e-300))
+        return correlations(self._sums, self._state.ee)
 
     def update(self, velocity, x_hat: np.ndarray, sent) -> int:
         """As :meth:`controller.delay.DelayIdentifier.update`."""
@@ -136,12 +142,6 @@ class CompiledIdentifier:
         """As :meth:`controller.delay.DelayIdentifier.skipped`."""
         self._gap = True
         self._state.has_expected = self._state.has_e_prev = 0
-
-
-def library_path(directory: Path, source: str) -> Path:
-    """Where the library built from ``source`` is kept in ``directory``
-    (:func:`model.native.library_path`)."""
-    return native.library_path(directory, SOURCE.stem, source)
 
 
 def load() -> Kernel | None:

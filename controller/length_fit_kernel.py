@@ -238,12 +238,6 @@ def _check(status: int) -> bool:
     return status == 0
 
 
-def library_path(directory: Path, source: str) -> Path:
-    """Where the library built from ``source`` is kept in ``directory``
-    (:func:`model.native.library_path`)."""
-    return native.library_path(directory, SOURCE.stem, source)
-
-
 def load() -> Kernel | None:
     """The kernel: from the cache, or built there with the machine's C compiler first;
     None if there is no compiler or the build failed (warned once)."""

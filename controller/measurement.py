@@ -65,12 +65,7 @@ class MeasurementCheck:
     def holds(self, x: list[float]) -> bool:
         """Whether a state's 10 values (floats) lie in the box (False for a NaN): the check
         of :meth:`state`, for values at hand."""
-        try:
-            if self._box(x):
-                return True
-        except Exception:  # not floats: the plain check's verdict or error
-            pass
-        return _within(self._lows, x, self._highs)
+        return self._box(x)
 
     def samples(self, t: float, y) -> tuple[Sample, ...]:
         """What a step at time t s was given, as checked samples: a sequence of

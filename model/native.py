@@ -94,6 +94,22 @@ def library_path(directory: Path, stem: str, source: str) -> Path:
     return directory / f"{stem}-{key}.so"
 
 
+def cached_library(source: str, stem: str, compiler: tuple[str, ...], directory: Path) -> Path:
+    """The library ``stem`` of C ``source`` in ``directory``'s cache
+    (:func:`library_path`), built there with ``compiler`` first if it is not.
+
+    Raises:
+        CompileError: the compiler failed, or the library could not be written.
+    """
+    library = library_path(directory, stem, source)
+    if not library.exists():
+        try:
+            build_library(source, list(compiler), library)
+        except OSError as e:
+            raise CompileError(f"{stem} could not be built at {library}: {e}") from e
+    return library
+
+
 def loaded_library(source: Path, what: str, loader: type[ctypes.CDLL]) -> ctypes.CDLL | None:
     """A controller kernel's library: the C file ``source`` built with the machine's
     compiler into the cache (or found there), loaded by ``loader`` (``ctypes.CDLL``, or
@@ -114,14 +130,10 @@ def _loaded(
     """:func:`loaded_library`'s choice, made (and a failed build reported) once."""
     if compiler is None:
         return None
-    text = source.read_text(encoding="utf-8")
-    library = library_path(directory, source.stem, text)
     try:
-        if not library.exists():
-            try:
-                build_library(text, list(compiler), library)
-            except OSError as e:
-                raise CompileError(f"{what}'s kernel could not be built at {library}: {e}") from e
+        library = cached_library(
+            source.read_text(encoding="utf-8"), source.stem, compiler, directory
+        )
         try:
             return loader(str(library))
         except OSError as e:

@@ -43,9 +43,6 @@ other is built at its first use, in one to four seconds.
 
 from __future__ import annotations
 
-import hashlib
-import platform
-import sys
 import warnings
 from functools import cache
 from pathlib import Path
@@ -55,13 +52,7 @@ import casadi as ca
 
 import model
 from model.kinds import KINDS, PlantKind, derived
-from model.native import (
-    COMPILE_FLAGS,
-    CompileError,
-    build_library,
-    cache_dir,
-    find_compiler,
-)
+from model.native import CompileError, cache_dir, cached_library, find_compiler
 from sim.settings import DriveMode, SimSettings
 from sim.speed_drive import N_DRIVE, drive_force, speed_rhs
 
@@ -211,16 +202,7 @@ def compiled_function(
     Raises:
         CompileError: the compiler failed, or the library would not load.
     """
-    source = _generated_source(function)
-    key = hashlib.sha256(
-        "\0".join([source, *COMPILE_FLAGS, sys.platform, platform.machine()]).encode()
-    ).hexdigest()[:16]
-    library = directory / f"{function.name()}-{key}.so"
-    if not library.exists():
-        try:
-            build_library(source, list(compiler), library)
-        except OSError as e:
-            raise CompileError(f"the compiled step could not be built at {library}: {e}") from e
+    library = cached_library(_generated_source(function), function.name(), compiler, directory)
     try:
         return ca.external(function.name(), str(library))
     except RuntimeError as e:

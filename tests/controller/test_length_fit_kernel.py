@@ -342,9 +342,9 @@ def test_a_failed_build_warns_and_falls_back_to_numpy(monkeypatch, tmp_path):
 
 def test_the_cached_library_is_named_by_its_source(tmp_path):
     source = length_fit_kernel.SOURCE.read_text(encoding="utf-8")
-    path = length_fit_kernel.library_path(tmp_path, source)
+    path = native.library_path(tmp_path, "length_fit", source)
     assert path.parent == tmp_path and path.name.startswith("length_fit-")
-    assert length_fit_kernel.library_path(tmp_path, source + "\n") != path
+    assert native.library_path(tmp_path, "length_fit", source + "\n") != path
 
 
 def test_an_unknown_backend_is_refused():
